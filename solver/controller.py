@@ -1,0 +1,262 @@
+"""Fixed-order controllers C = N/D, in s or in z, and their parameterization for synthesis.
+
+Coefficients are stored highest power first, s in rad/s (as scipy and python-control use them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+# A root within this distance of s = 0 (or z = 1, relative) counts as an integrator.
+_BOUNDARY_TOL = 1e-7
+
+
+def _trim(poly: np.ndarray) -> np.ndarray:
+    """Drop leading zero coefficients (keeps at least one)."""
+    poly = np.atleast_1d(np.asarray(poly, dtype=float))
+    nz = np.flatnonzero(poly != 0.0)
+    return poly[nz[0]:] if nz.size else poly[-1:]
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A SISO transfer function C = num/den.
+
+    Parameters
+    ----------
+    num, den : ndarray
+        Polynomial coefficients, highest power first (s in rad/s, or z).
+    ts_s : float or None
+        Sample time in s for a discrete controller in z; None for continuous time.
+    """
+
+    num: np.ndarray
+    den: np.ndarray
+    ts_s: float | None = None
+
+    def __post_init__(self) -> None:
+        num = _trim(self.num)
+        den = _trim(self.den)
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ValueError("controller coefficients must be finite numbers")
+        if not np.any(den != 0.0):
+            raise ValueError("controller denominator is zero")
+        if num.size > den.size:
+            raise ValueError(f"controller is improper: numerator degree {num.size - 1} > denominator degree {den.size - 1}")
+        if self.ts_s is not None and not (np.isfinite(self.ts_s) and self.ts_s > 0):
+            raise ValueError(f"sample time ts={self.ts_s} s must be positive")
+        # Normalize so the leading denominator coefficient is 1: one representation per controller.
+        scale = den[0]
+        num, den = num / scale, den / scale
+        num.setflags(write=False)
+        den.setflags(write=False)
+        object.__setattr__(self, "num", num)
+        object.__setattr__(self, "den", den)
+        if self.ts_s is not None:
+            object.__setattr__(self, "ts_s", float(self.ts_s))
+
+    @property
+    def variable(self) -> Literal["s", "z"]:
+        """``"s"`` for continuous, ``"z"`` for discrete time."""
+        return "s" if self.ts_s is None else "z"
+
+    def evaluate(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """C(j w) (continuous) or C(exp(j w ts)) (discrete)."""
+        x = _point(np.asarray(omega_rad_s, dtype=float), self.ts_s)
+        return np.polyval(self.num, x) / np.polyval(self.den, x)
+
+    def poles(self) -> np.ndarray:
+        """Roots of the denominator."""
+        return np.roots(self.den) if self.den.size > 1 else np.zeros(0, dtype=complex)
+
+    def boundary_poles(self) -> int:
+        """Number of integrator poles (at s = 0, or z = 1)."""
+        p = self.poles()
+        ref = 0.0 if self.ts_s is None else 1.0
+        return int(np.sum(np.abs(p - ref) < _BOUNDARY_TOL * max(1.0, np.max(np.abs(p), initial=1.0))))
+
+    def unstable_poles(self) -> int:
+        """Number of poles strictly in the unstable region (integrators not counted)."""
+        p = self.poles()
+        ref = 0.0 if self.ts_s is None else 1.0
+        off_boundary = np.abs(p - ref) >= _BOUNDARY_TOL * max(1.0, np.max(np.abs(p), initial=1.0))
+        if self.ts_s is None:
+            return int(np.sum((p.real > 0) & off_boundary))
+        return int(np.sum((np.abs(p) > 1.0) & off_boundary))
+
+    def to_tf(self):
+        """The controller as a python-control ``TransferFunction``."""
+        import control
+
+        return control.tf(self.num, self.den) if self.ts_s is None else control.tf(self.num, self.den, self.ts_s)
+
+    @classmethod
+    def from_tf(cls, tf) -> "Controller":
+        """A controller from a SISO python-control ``TransferFunction``."""
+        if tf.ninputs != 1 or tf.noutputs != 1:
+            raise ValueError(f"controller must be SISO, got {tf.noutputs}x{tf.ninputs}")
+        num = np.asarray(tf.num[0][0], dtype=float)
+        den = np.asarray(tf.den[0][0], dtype=float)
+        dt = tf.dt
+        ts = None if (dt is None or dt == 0) else float(dt)
+        if dt is True:
+            raise ValueError("discrete controller without a sample time; give dt in seconds")
+        return cls(num, den, ts)
+
+    def discretize(self, ts_s: float, method: Literal["tustin"] = "tustin", prewarp_hz: float | None = None) -> "Controller":
+        """Tustin (bilinear) discretization, optionally prewarped at ``prewarp_hz``.
+
+        Parameters
+        ----------
+        ts_s : float
+            Sample time in s.
+        method : {"tustin"}
+        prewarp_hz : float, optional
+            Frequency at which the discrete response matches the continuous one exactly.
+
+        Returns
+        -------
+        Controller
+            Discrete controller in z with sample time ``ts_s``.
+        """
+        if self.ts_s is not None:
+            raise ValueError("controller is already discrete")
+        if method != "tustin":
+            raise ValueError(f"unknown discretization method {method!r}; use 'tustin'")
+        if not ts_s > 0:
+            raise ValueError(f"sample time ts={ts_s} s must be positive")
+        if prewarp_hz is None:
+            c = 2.0 / ts_s
+        else:
+            w = 2 * np.pi * prewarp_hz
+            if not 0 < w * ts_s < np.pi:
+                raise ValueError(f"prewarp frequency {prewarp_hz} Hz must lie in (0, {0.5 / ts_s} Hz)")
+            c = w / np.tan(w * ts_s / 2.0)
+        order = self.den.size - 1
+        # s = c (z - 1)/(z + 1); multiply through by (z + 1)^order.
+        def substitute(poly: np.ndarray) -> np.ndarray:
+            out = np.zeros(order + 1)
+            for k, a in enumerate(poly[::-1]):  # a multiplies s^k; at most order + 1 terms
+                term = a * c**k * np.polymul(np.poly(np.ones(k)), np.poly(-np.ones(order - k)))
+                out = np.polyadd(out, term)
+            return out
+
+        return Controller(substitute(self.num), substitute(self.den), ts_s)
+
+
+def _point(omega_rad_s: np.ndarray, ts_s: float | None) -> np.ndarray:
+    """The complex point s = j w, or z = exp(j w ts)."""
+    return 1j * omega_rad_s if ts_s is None else np.exp(1j * omega_rad_s * ts_s)
+
+
+@dataclass(frozen=True)
+class Structure:
+    """The fixed-order controller structure that synthesis tunes.
+
+    N = sum_k h_k b^k,  D = f * sum_k t_k b^k, with the basis b = s/omega_scale (continuous) or
+    b = z (discrete) and the fixed factor f = 1, or the integrator f = s/omega_scale (z - 1).
+
+    Parameters
+    ----------
+    qn, qd : int
+        Numerator and denominator orders (without the fixed factor).
+    integrator : bool
+        Fix an integrator 1/s (1/(z-1) in discrete time) in the controller.
+    ts_s : float or None
+        Sample time for a discrete controller; None for continuous.
+    """
+
+    qn: int = 2
+    qd: int = 2
+    integrator: bool = False
+    ts_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("qn", "qd"):
+            value = getattr(self, name)
+            if int(value) != value or value < 0:
+                raise ValueError(f"controller order {name}={value} must be an integer >= 0")
+        if self.qn > self.qd + int(self.integrator):
+            raise ValueError(
+                f"controller with numerator order {self.qn} and denominator order {self.qd + int(self.integrator)} "
+                "is improper; use qn <= qd (+1 with the integrator)"
+            )
+        if self.ts_s is not None and not self.ts_s > 0:
+            raise ValueError(f"sample time ts={self.ts_s} s must be positive")
+
+    @property
+    def n_params(self) -> int:
+        """Number of tuned coefficients (numerator then denominator)."""
+        return self.qn + 1 + self.qd + 1
+
+    def bases(self, omega_rad_s: np.ndarray, omega_scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """Complex basis matrices.
+
+        Returns
+        -------
+        bn : ndarray (K, qn + 1)
+            N(j w_k) = bn[k] @ h.
+        bd : ndarray (K, qd + 1)
+            D(j w_k) = bd[k] @ t, the fixed factor included.
+        """
+        omega = np.asarray(omega_rad_s, dtype=float)
+        if self.ts_s is None:
+            b = 1j * omega / omega_scale
+            fixed = b if self.integrator else np.ones_like(b)
+        else:
+            b = np.exp(1j * omega * self.ts_s)
+            fixed = (b - 1.0) if self.integrator else np.ones_like(b)
+        powers_n = b[:, None] ** np.arange(self.qn + 1)[None, :]
+        powers_d = b[:, None] ** np.arange(self.qd + 1)[None, :]
+        return powers_n, fixed[:, None] * powers_d
+
+    def controller(self, h: np.ndarray, t: np.ndarray, omega_scale: float, gain_scale: float) -> Controller:
+        """The controller with scaled coefficients h (numerator), t (denominator).
+
+        ``gain_scale`` multiplies N (it brings the data's |G| to order one).
+        """
+        h = np.asarray(h, dtype=float)
+        t = np.asarray(t, dtype=float)
+        if self.ts_s is None:
+            num = gain_scale * h / omega_scale ** np.arange(self.qn + 1)
+            den = t / omega_scale ** np.arange(self.qd + 1)
+            num, den = num[::-1], den[::-1]
+            if self.integrator:
+                den = np.append(den, 0.0) / omega_scale
+        else:
+            num = gain_scale * h[::-1]
+            den = t[::-1]
+            if self.integrator:
+                den = np.polymul(den, [1.0, -1.0])
+        return Controller(num, den, self.ts_s)
+
+    def coefficients(self, controller: Controller, omega_scale: float, gain_scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled (h, t) of a controller of this structure (inverse of :meth:`controller`)."""
+        if (controller.ts_s is None) != (self.ts_s is None):
+            raise ValueError("initial controller must be continuous for a continuous design, discrete for a discrete one")
+        num, den = controller.num, controller.den
+        if self.integrator:
+            root = np.array([1.0, 0.0]) if self.ts_s is None else np.array([1.0, -1.0])
+            den, rem = np.polydiv(den, root)
+            if np.max(np.abs(rem)) > 1e-9 * np.max(np.abs(controller.den)):
+                raise ValueError("initial controller has no integrator but the structure fixes one")
+        if num.size > self.qn + 1 or den.size > self.qd + 1:
+            raise ValueError(
+                f"initial controller (degrees {num.size - 1}/{den.size - 1 + int(self.integrator)}) does not fit "
+                f"the structure qn={self.qn}, qd={self.qd}{' + integrator' if self.integrator else ''}"
+            )
+        h = np.zeros(self.qn + 1)
+        t = np.zeros(self.qd + 1)
+        h[: num.size] = num[::-1]
+        t[: den.size] = den[::-1]
+        if self.ts_s is None:
+            h = h * omega_scale ** np.arange(self.qn + 1) / gain_scale
+            t = t * omega_scale ** np.arange(self.qd + 1)
+            if self.integrator:
+                t = t * omega_scale
+        else:
+            h = h / gain_scale
+        return h, t

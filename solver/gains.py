@@ -1,0 +1,176 @@
+"""Gains files: the tuned controller as JSON (``fjrtune.gains/1``), one joint or a set of joints.
+
+Coefficients are highest power first; s in rad/s. The ``discrete`` block is the controller to run
+on a drive at sample time ``ts`` (s).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .controller import Controller
+
+GAINS_FORMAT = "fjrtune.gains/1"
+GAINS_SET_FORMAT = "fjrtune.gains-set/1"
+MAX_GAINS_BYTES = 5_000_000
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The contents of one ``fjrtune.gains/1`` file.
+
+    Parameters
+    ----------
+    controller : Controller
+        The designed controller (continuous or discrete, as synthesized).
+    discrete : Controller
+        The discrete controller to run on the drive.
+    discrete_method : str
+        How ``discrete`` was obtained: ``"tustin"``, ``"tustin-prewarp"`` or ``"direct"``.
+    method : str
+        Design method (``fjrtune``, ``model``, ``heuristic``).
+    spec, achieved, frf : dict
+        As stored in the file (see the README).
+    """
+
+    controller: Controller
+    discrete: Controller
+    discrete_method: str = "tustin"
+    method: str = "fjrtune"
+    spec: Mapping[str, Any] = field(default_factory=dict)
+    achieved: Mapping[str, Any] = field(default_factory=dict)
+    frf: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """The JSON document."""
+        ctrl: dict[str, Any] = {"variable": self.controller.variable}
+        if self.controller.ts_s is not None:
+            ctrl["ts"] = self.controller.ts_s
+        ctrl["num"] = [float(v) for v in self.controller.num]
+        ctrl["den"] = [float(v) for v in self.controller.den]
+        return {
+            "format": GAINS_FORMAT,
+            "method": self.method,
+            "controller": ctrl,
+            "discrete": {
+                "ts": self.discrete.ts_s,
+                "method": self.discrete_method,
+                "num": [float(v) for v in self.discrete.num],
+                "den": [float(v) for v in self.discrete.den],
+            },
+            "spec": dict(self.spec),
+            "achieved": dict(self.achieved),
+            "frf": dict(self.frf),
+        }
+
+    @classmethod
+    def from_dict(cls, doc: Any, where: str = "gains") -> "Gains":
+        """Parse a JSON document; ValueError names ``where`` and the bad key."""
+        if not isinstance(doc, dict):
+            raise ValueError(f"{where}: expected a JSON object")
+        if doc.get("format") != GAINS_FORMAT:
+            raise ValueError(f"{where}: 'format' is {doc.get('format')!r}, expected {GAINS_FORMAT!r}")
+        ctrl = _block(doc, "controller", where)
+        variable = ctrl.get("variable")
+        if variable not in ("s", "z"):
+            raise ValueError(f"{where}: controller.variable is {variable!r}, expected 's' or 'z'")
+        ts = _ts(ctrl, f"{where}: controller") if variable == "z" else None
+        disc = _block(doc, "discrete", where)
+        try:
+            controller = Controller(_coeffs(ctrl, "num", f"{where}: controller"), _coeffs(ctrl, "den", f"{where}: controller"), ts)
+            discrete = Controller(_coeffs(disc, "num", f"{where}: discrete"), _coeffs(disc, "den", f"{where}: discrete"), _ts(disc, f"{where}: discrete"))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        return cls(
+            controller=controller,
+            discrete=discrete,
+            discrete_method=str(disc.get("method", "tustin")),
+            method=str(doc.get("method", "fjrtune")),
+            spec=dict(doc.get("spec") or {}),
+            achieved=dict(doc.get("achieved") or {}),
+            frf=dict(doc.get("frf") or {}),
+        )
+
+
+def _block(doc: dict, key: str, where: str) -> dict:
+    block = doc.get(key)
+    if not isinstance(block, dict):
+        raise ValueError(f"{where}: missing '{key}' object")
+    return block
+
+
+def _coeffs(block: dict, key: str, where: str) -> list[float]:
+    values = block.get(key)
+    if not isinstance(values, list) or not values:
+        raise ValueError(f"{where}.{key} must be a non-empty list of numbers")
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{where}.{key} has a non-numeric or non-finite value {v!r}")
+    return [float(v) for v in values]
+
+
+def _ts(block: dict, where: str) -> float:
+    ts = block.get("ts")
+    if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not (math.isfinite(ts) and ts > 0):
+        raise ValueError(f"{where}.ts must be a positive sample time in s, got {ts!r}")
+    return float(ts)
+
+
+def _load_json(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise ValueError(f"gains file '{path}': cannot be read ({exc.strerror})") from None
+    if size > MAX_GAINS_BYTES:
+        raise ValueError(f"gains file '{path}': {size} bytes, over the {MAX_GAINS_BYTES} byte limit")
+    try:
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"gains file '{path}': not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"gains file '{path}', line {exc.lineno}: invalid JSON ({exc.msg})") from None
+
+
+def write_gains(path: str | Path, gains: Gains) -> None:
+    """Write one gains file."""
+    Path(path).write_text(json.dumps(gains.to_dict(), indent=2) + "\n", encoding="utf-8")
+
+
+def read_gains(path: str | Path) -> Gains:
+    """Read one ``fjrtune.gains/1`` file; ValueError with file and problem on bad input."""
+    return Gains.from_dict(_load_json(path), where=f"gains file '{path}'")
+
+
+def gains_set_to_dict(joints: Mapping[int, Gains]) -> dict:
+    """All joints in one document: ``{"format": "fjrtune.gains-set/1", "joints": {"1": {...}}}``."""
+    return {"format": GAINS_SET_FORMAT, "joints": {str(j): g.to_dict() for j, g in sorted(joints.items())}}
+
+
+def read_gains_any(path: str | Path) -> dict[int | None, Gains]:
+    """Read a single gains file or a gains set.
+
+    Returns
+    -------
+    dict
+        Joint number -> Gains. A single file maps its ``frf.joint`` (or None when unknown).
+    """
+    where = f"gains file '{path}'"
+    doc = _load_json(path)
+    if isinstance(doc, dict) and doc.get("format") == GAINS_SET_FORMAT:
+        joints = doc.get("joints")
+        if not isinstance(joints, dict) or not joints:
+            raise ValueError(f"{where}: 'joints' must be an object of joint number -> gains")
+        out: dict[int | None, Gains] = {}
+        for key, value in joints.items():
+            if not str(key).isdigit():
+                raise ValueError(f"{where}: joint key {key!r} must be a joint number")
+            out[int(key)] = Gains.from_dict(value, where=f"{where}, joint {key}")
+        return out
+    gains = Gains.from_dict(doc, where=where)
+    joint = gains.frf.get("joint")
+    return {int(joint) if joint is not None and str(joint).isdigit() else None: gains}

@@ -1,0 +1,100 @@
+"""Design specifications: margin circle, and the weights W_S, W_T, W_U (METHOD.md eqs. 8-17)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Loop-shaping specification shared by every configuration.
+
+    Parameters
+    ----------
+    gm : float
+        Gain margin g_m (linear, > 1).
+    pm_deg : float
+        Phase margin phi_m in degrees, in (0, 90).
+    mt : float
+        Bound M_t on |T| (> 0).
+    alpha : float
+        Weight of U: |alpha U| <= 1 (>= 0; 0 disables the bound).
+    n : int
+        Roll-off order of W_T (>= 0).
+    tau_s : float
+        Time constant of W_T in s (>= 0): W_T = (tau s + 1)^n / M_t.
+
+    Notes
+    -----
+    The margin circle has centre -sigma and radius r_m with
+    ``sigma = (gm^2 - 1) / (2 gm (gm cos pm - 1))`` and
+    ``r_m = ((gm - 1)^2 + 2 gm (1 - cos pm)) / (2 gm (gm cos pm - 1))``.
+    """
+
+    gm: float = 2.0
+    pm_deg: float = 30.0
+    mt: float = 1.3
+    alpha: float = 0.0
+    n: int = 2
+    tau_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, message: str) -> None:
+            if not ok:
+                raise ValueError(message)
+
+        for name in ("gm", "pm_deg", "mt", "alpha", "tau_s"):
+            value = getattr(self, name)
+            need(isinstance(value, (int, float)) and math.isfinite(value), f"{name}={value!r} must be a finite number")
+        need(self.gm > 1.0, f"gain margin g_m={self.gm} must be > 1")
+        need(0.0 < self.pm_deg < 90.0, f"phase margin phi_m={self.pm_deg} deg must be in (0, 90) deg")
+        need(self.mt > 0.0, f"M_t={self.mt} must be > 0 (it bounds |T|; typical 1.1 to 2)")
+        need(self.alpha >= 0.0, f"alpha={self.alpha} must be >= 0 (0 disables the bound on U)")
+        need(float(self.n) == int(self.n) and self.n >= 0, f"roll-off order n={self.n} must be an integer >= 0")
+        need(self.tau_s >= 0.0, f"tau={self.tau_s} s must be >= 0")
+        object.__setattr__(self, "n", int(self.n))
+        denom = self.gm * math.cos(math.radians(self.pm_deg)) - 1.0
+        need(
+            denom > 0.0,
+            f"g_m={self.gm} and phi_m={self.pm_deg} deg give no valid margin circle: need g_m cos(phi_m) > 1 "
+            f"(for g_m={self.gm}, phi_m < {math.degrees(math.acos(1.0 / self.gm)):.2f} deg)",
+        )
+        sigma, r_m = self.sigma, self.r_m
+        need(0.0 < r_m < sigma, f"margin circle (sigma={sigma:.4g}, r_m={r_m:.4g}) contains 0; lower g_m or phi_m")
+        need(abs(sigma - 1.0) < r_m, f"margin circle (sigma={sigma:.4g}, r_m={r_m:.4g}) does not contain -1")
+
+    @property
+    def pm_rad(self) -> float:
+        """Phase margin in rad."""
+        return math.radians(self.pm_deg)
+
+    @property
+    def sigma(self) -> float:
+        """Margin-circle centre is at -sigma (eq. 9)."""
+        c = math.cos(self.pm_rad)
+        return (self.gm**2 - 1.0) / (2.0 * self.gm * (self.gm * c - 1.0))
+
+    @property
+    def r_m(self) -> float:
+        """Margin-circle radius (eq. 10)."""
+        c = math.cos(self.pm_rad)
+        return ((self.gm - 1.0) ** 2 + 2.0 * self.gm * (1.0 - c)) / (2.0 * self.gm * (self.gm * c - 1.0))
+
+    def w_s(self, zeta_rad_s: float, omega_rad_s: np.ndarray) -> np.ndarray:
+        """W_S = zeta / (j w)."""
+        return zeta_rad_s / (1j * np.asarray(omega_rad_s))
+
+    def w_t(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """W_T = (tau j w + 1)^n / M_t."""
+        return (1j * self.tau_s * np.asarray(omega_rad_s) + 1.0) ** self.n / self.mt
+
+    def w_u(self, omega_rad_s: np.ndarray) -> np.ndarray:
+        """W_U = alpha (constant)."""
+        return np.full(np.shape(omega_rad_s), self.alpha, dtype=complex)
+
+    def to_dict(self) -> dict:
+        """The spec as the gains file stores it."""
+        return {"gm": self.gm, "pm_deg": self.pm_deg, "mt": self.mt, "alpha": self.alpha, "n": self.n, "tau_s": self.tau_s}

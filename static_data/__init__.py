@@ -1,0 +1,1 @@
+"""Bundled data: FRFs, robot parameters, drum layout (package data)."""
