@@ -1,0 +1,218 @@
+"""Plotly figures and the margins table of the dashboard, drawn from analysis results.
+
+Every figure takes ``curves``: design method -> per-configuration analyses (objects with ``name``,
+``theta``, ``freq_hz``, ``L``, ``S``, ``T``, ``U`` and the scalar margins). The first method is
+the active design (solid lines); further methods are baselines (dashed, dotted). Within a method
+the configurations are shaded light to dark by their inertia ``theta``, as in the paper's figures.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.colors import sample_colorscale
+from plotly.subplots import make_subplots
+
+from fjrtune.solver.specs import Spec
+
+# Colour scale and line style per design method.
+METHOD_STYLE: dict[str, tuple[str, str]] = {
+    "fjrtune": ("Blues", "solid"),
+    "model": ("Oranges", "dash"),
+    "heuristic": ("Greens", "dot"),
+}
+_FALLBACK_STYLE = ("Purples", "dashdot")
+_BOUND = dict(color="crimson", width=2, dash="longdash")
+_LAYOUT = dict(
+    template="plotly_white",
+    margin=dict(l=60, r=20, t=40, b=50),
+    legend=dict(orientation="h", yanchor="bottom", y=1.02, x=0, font=dict(size=10)),
+    font=dict(size=12),
+    uirevision="keep",  # keep the user's zoom across updates
+)
+
+
+def shades(thetas: Sequence[float | None], scale: str) -> list[str]:
+    """One colour per configuration, light (smallest theta) to dark (largest theta).
+
+    Configurations without theta are ordered by position. Inertias span decades, so the shade
+    follows the rank, which keeps neighbours distinguishable.
+    """
+    n = len(thetas)
+    if n == 0:
+        return []
+    keys = [t if t is not None else float(i) for i, t in enumerate(thetas)]
+    order = np.argsort(np.argsort(np.asarray(keys, dtype=float), kind="stable"), kind="stable")
+    pos = 0.35 + 0.65 * (order / max(n - 1, 1))
+    return sample_colorscale(scale, list(pos))
+
+
+def _style(method: str) -> tuple[str, str]:
+    return METHOD_STYLE.get(method, _FALLBACK_STYLE)
+
+
+def _label(method: str, a: Any) -> str:
+    theta = "" if a.theta is None else f" (θ={a.theta:.3g})"
+    return f"{method}: {a.name}{theta}"
+
+
+def _db(x: np.ndarray) -> np.ndarray:
+    return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
+
+
+def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "") -> go.Figure:
+    """Bode plot (magnitude in dB, phase in deg) of L for every configuration and method."""
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.06, row_heights=[0.6, 0.4])
+    for method, analyses in curves.items():
+        scale, dash = _style(method)
+        colors = shades([a.theta for a in analyses], scale)
+        for a, color in zip(analyses, colors):
+            line = dict(color=color, dash=dash, width=1.6)
+            group = f"{method}/{a.name}"
+            fig.add_trace(
+                go.Scatter(x=a.freq_hz, y=_db(a.L), mode="lines", line=line, name=_label(method, a), legendgroup=group),
+                row=1, col=1,
+            )
+            phase = np.degrees(np.unwrap(np.angle(a.L)))
+            fig.add_trace(
+                go.Scatter(x=a.freq_hz, y=phase, mode="lines", line=line, name=_label(method, a), legendgroup=group, showlegend=False),
+                row=2, col=1,
+            )
+    fig.add_hline(y=0.0, line=dict(color="gray", width=1), row=1, col=1)
+    fig.add_hline(y=-180.0, line=dict(color="gray", width=1), row=2, col=1)
+    fig.update_xaxes(type="log", row=1, col=1)
+    fig.update_xaxes(type="log", title_text="frequency [Hz]", row=2, col=1)
+    fig.update_yaxes(title_text="|L| [dB]", row=1, col=1)
+    fig.update_yaxes(title_text="∠L [deg]", row=2, col=1)
+    fig.update_layout(**_LAYOUT, title=dict(text=title or "Open loop L = G C", x=0.01, y=0.995, font=dict(size=13)))
+    return fig
+
+
+def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s: float | None, title: str = "") -> go.Figure:
+    """|S|, |T| and |U| for every configuration with the bounds 1/|W_S|, 1/|W_T|, 1/|W_U|."""
+    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.05)
+    f_all = [a.freq_hz for analyses in curves.values() for a in analyses]
+    f = np.logspace(math.log10(min(x[0] for x in f_all)), math.log10(max(x[-1] for x in f_all)), 200) if f_all else np.logspace(-1, 2, 200)
+    w = 2 * np.pi * f
+    for method, analyses in curves.items():
+        scale, dash = _style(method)
+        colors = shades([a.theta for a in analyses], scale)
+        for a, color in zip(analyses, colors):
+            line = dict(color=color, dash=dash, width=1.6)
+            group = f"{method}/{a.name}"
+            for row, (key, values) in enumerate((("S", a.S), ("T", a.T), ("U", a.U)), start=1):
+                fig.add_trace(
+                    go.Scatter(
+                        x=a.freq_hz, y=_db(values), mode="lines", line=line, name=_label(method, a),
+                        legendgroup=group, showlegend=row == 1,
+                    ),
+                    row=row, col=1,
+                )
+    if zeta_rad_s is not None and zeta_rad_s > 0:
+        fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), row=1, col=1)
+    fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), row=2, col=1)
+    if spec.alpha > 0:
+        fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND, name="1/|W_U|"), row=3, col=1)
+    for row in (1, 2, 3):
+        fig.update_xaxes(type="log", row=row, col=1)
+    fig.update_xaxes(title_text="frequency [Hz]", row=3, col=1)
+    fig.update_yaxes(title_text="|S| [dB]", row=1, col=1)
+    fig.update_yaxes(title_text="|T| [dB]", row=2, col=1)
+    fig.update_yaxes(title_text="|U| [dB]", row=3, col=1)
+    fig.update_layout(**_LAYOUT, title=dict(text=title or "Closed loop S, T, U and their bounds", x=0.01, y=0.995, font=dict(size=13)))
+    return fig
+
+
+def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "") -> go.Figure:
+    """Nyquist curves of L with the margin circle (centre -sigma, radius r_m) and -1 marked."""
+    fig = go.Figure()
+    phi = np.linspace(0, 2 * np.pi, 181)
+    fig.add_trace(
+        go.Scatter(
+            x=-spec.sigma + spec.r_m * np.cos(phi), y=spec.r_m * np.sin(phi), mode="lines", line=_BOUND,
+            fill="toself", fillcolor="rgba(220,20,60,0.08)",
+            name=f"margin circle (σ={spec.sigma:.3g}, r_m={spec.r_m:.3g})",
+        )
+    )
+    for method, analyses in curves.items():
+        scale, dash = _style(method)
+        colors = shades([a.theta for a in analyses], scale)
+        for a, color in zip(analyses, colors):
+            fig.add_trace(
+                go.Scatter(x=a.L.real, y=a.L.imag, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a))
+            )
+    fig.add_trace(go.Scatter(x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
+    reach = spec.sigma + spec.r_m
+    fig.update_xaxes(range=[-reach - 1.0, 1.5], title_text="Re L", zeroline=True)
+    fig.update_yaxes(range=[-reach - 0.5, reach + 0.5], title_text="Im L", zeroline=True, scaleanchor="x", scaleratio=1)
+    fig.update_layout(**_LAYOUT, title=dict(text=title or "Nyquist of L", x=0.01, y=0.995, font=dict(size=13)))
+    return fig
+
+
+def draw_zeta_history(history: Sequence[Any], title: str = "") -> go.Figure:
+    """The sensitivity crossover zeta (rad/s) after every convex iteration."""
+    zetas = [r.zeta_rad_s for r in history]
+    status = [str(getattr(r, "status", "")) for r in history]
+    fig = go.Figure(
+        go.Scatter(
+            x=list(range(len(zetas))), y=zetas, mode="lines+markers", text=status,
+            hovertemplate="iteration %{x}<br>ζ = %{y:.4g} rad/s<br>%{text}<extra></extra>", name="ζ",
+        )
+    )
+    fig.update_xaxes(title_text="iteration", dtick=1 if len(zetas) <= 20 else None)
+    fig.update_yaxes(title_text="ζ [rad/s]")
+    fig.update_layout(**_LAYOUT, showlegend=False, title=dict(text=title or "ζ per iteration", x=0.01, y=0.995, font=dict(size=13)))
+    return fig
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "NO"
+    value = float(value)
+    if not math.isfinite(value):
+        return "∞" if value > 0 else "–"
+    return f"{value:.{digits}g}"
+
+
+TABLE_COLUMNS = (
+    ("method", None),
+    ("configuration", None),
+    ("θ", "theta"),
+    ("GM", "gain_margin"),
+    ("PM [deg]", "phase_margin_deg"),
+    ("mod. margin", "modulus_margin"),
+    ("circle dist.", "circle_distance"),
+    ("max|S|", "peak_s"),
+    ("max|T|", "peak_t"),
+    ("max|U|", "peak_u"),
+    ("BW [Hz]", "bandwidth_hz"),
+    ("f_c [Hz]", "crossover_hz"),
+    ("stable", "stable"),
+)
+
+
+def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, float | None] | None = None) -> str:
+    """An HTML table of achieved margins, peaks and bandwidth per configuration and method."""
+    head = "".join(f"<th style='padding:2px 6px;text-align:right'>{html.escape(c)}</th>" for c, _ in TABLE_COLUMNS)
+    rows = []
+    for method, analyses in curves.items():
+        for a in analyses:
+            cells = [html.escape(method), html.escape(a.name)] + [_fmt(getattr(a, attr, None)) for _, attr in TABLE_COLUMNS[2:]]
+            bad = getattr(a, "stable", True) is False
+            style = " style='color:#b00020'" if bad else ""
+            rows.append("<tr" + style + ">" + "".join(f"<td style='padding:2px 6px;text-align:right'>{c}</td>" for c in cells) + "</tr>")
+    zeta_line = ""
+    if zetas:
+        parts = [f"{html.escape(m)}: ζ = {_fmt(z, 4)} rad/s" for m, z in zetas.items() if z is not None]
+        zeta_line = "<p style='margin:4px 0'>" + " · ".join(parts) + "</p>"
+    return (
+        "<div id='fjrtune-margins' style='font-size:12px;overflow-x:auto'>" + zeta_line
+        + "<table style='border-collapse:collapse;width:100%'><thead><tr style='border-bottom:1px solid #999'>" + head
+        + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
+    )

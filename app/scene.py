@@ -1,0 +1,186 @@
+"""The 3D view: the Panda through Pinocchio's own viser visualizer, and the drums.
+
+One :class:`RobotScene` per browser client draws into that client's scene, so every tab shows
+its own pose. The Pinocchio model (7 arm joints, fingers locked) is loaded once and shared
+read-only; each scene has its own ``pinocchio.Data``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import threading
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any, Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PandaModels:
+    """The reduced Panda: kinematic model, visual and collision geometry, and a neutral pose."""
+
+    model: Any
+    visual_model: Any
+    collision_model: Any
+    q_neutral: np.ndarray
+
+
+@functools.lru_cache(maxsize=1)
+def load_panda() -> PandaModels:
+    """The Panda of ``example_robot_data`` reduced to its 7 arm joints (fingers locked).
+
+    Uses the robot package's model when it provides one, so that display and simulator share
+    one model.
+    """
+    import pinocchio as pin
+
+    try:  # the simulator's model, when the robot package has it
+        from fjrtune.robot import model as robot_model  # type: ignore[attr-defined]
+
+        loaded = robot_model.load_panda()
+        return PandaModels(loaded.model, loaded.visual_model, loaded.collision_model, np.asarray(loaded.q0, float))
+    except (ImportError, AttributeError):
+        pass
+    import example_robot_data
+
+    robot = example_robot_data.load("panda")
+    lock = [robot.model.getJointId(n) for n in robot.model.names if "finger" in n]
+    model, (visual, collision) = pin.buildReducedModel(robot.model, [robot.visual_model, robot.collision_model], lock, robot.q0)
+    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+    return PandaModels(model, visual, collision, q0)
+
+
+@dataclass(frozen=True)
+class Drum:
+    """A drum: name, centre of its head in m (world frame), head radius and shell height in m."""
+
+    name: str
+    position: tuple[float, float, float]
+    radius_m: float = 0.12
+    height_m: float = 0.15
+
+
+def load_drums() -> list[Drum]:
+    """The drums of ``static_data/drums.json``; an empty list when the file is not bundled."""
+    try:
+        text = resources.files("fjrtune.static_data").joinpath("drums.json").read_text(encoding="utf-8")
+    except (FileNotFoundError, OSError):
+        return []
+    return parse_drums(json.loads(text))
+
+
+def parse_drums(doc: Any) -> list[Drum]:
+    """Drums from ``{"drums": [{"name", "position" | "center", "radius", "height"}, ...]}`` or a list."""
+    items = doc.get("drums", []) if isinstance(doc, dict) else doc
+    drums = []
+    for i, item in enumerate(items or []):
+        pos = item.get("position", item.get("center", item.get("position_m")))
+        if pos is None or len(pos) != 3:
+            raise ValueError(f"drums.json: drum {i} has no 3D 'position'")
+        drums.append(
+            Drum(
+                name=str(item.get("name", f"D{i + 1}")),
+                position=tuple(float(v) for v in pos),
+                radius_m=float(item.get("radius", item.get("radius_m", 0.12))),
+                height_m=float(item.get("height", item.get("height_m", 0.15))),
+            )
+        )
+    return drums
+
+
+class _SceneHost:
+    """What ``ViserVisualizer`` needs of a viewer: a ``.scene``. Lets it draw into one client's scene."""
+
+    def __init__(self, scene: Any) -> None:
+        self.scene = scene
+
+
+@functools.lru_cache(maxsize=64)
+def _mesh_scene(path: str) -> Any:
+    """A mesh file loaded once (loading the Panda's .dae files takes seconds)."""
+    import trimesh
+
+    return trimesh.load_scene(path)
+
+
+def _cached_visualizer() -> type:
+    """Pinocchio's ViserVisualizer, reading each mesh file once per process."""
+    import trimesh
+    from pinocchio.visualize import ViserVisualizer
+
+    class CachedViserVisualizer(ViserVisualizer):
+        def _add_mesh_from_path(self, name, mesh_path, color, scale):
+            from pathlib import Path
+
+            if Path(mesh_path).suffix.lower() == ".dae" or color is None:
+                mesh = _mesh_scene(str(mesh_path)).copy()
+                mesh.apply_scale(scale)
+                return self.viewer.scene.add_mesh_trimesh(name, mesh)
+            mesh = trimesh.load_mesh(mesh_path)
+            mesh.apply_scale(scale)
+            return self.viewer.scene.add_mesh_simple(name, mesh.vertices, mesh.faces, color=color[:3], opacity=color[3])
+
+    return CachedViserVisualizer
+
+
+class RobotScene:
+    """The Panda and the drums in one client's scene.
+
+    Parameters
+    ----------
+    scene : viser SceneApi
+        ``client.scene`` (per tab) or ``server.scene`` (shared).
+    robot : PandaModels
+    drums : sequence of Drum
+    """
+
+    def __init__(self, scene: Any, robot: PandaModels, drums: Sequence[Drum] = ()) -> None:
+        import trimesh
+
+        self._lock = threading.Lock()
+        self.robot = robot
+        self.viz = _cached_visualizer()(robot.model, robot.collision_model, robot.visual_model)
+        # initViewer insists on a ViserServer; a client's scene is drawn the same way.
+        self.viz.viewer = _SceneHost(scene)
+        self.viz.frames = {}
+        self.viz.loadViewerModel(rootNodeName="/panda")
+        scene.add_grid("/ground", width=2.0, height=2.0, cell_size=0.1, plane="xy")
+        for drum in drums:
+            shell = trimesh.creation.cylinder(radius=drum.radius_m, height=drum.height_m)
+            shell.apply_translation([0.0, 0.0, -drum.height_m / 2])
+            scene.add_mesh_simple(
+                f"/drums/{drum.name}", shell.vertices, shell.faces, color=(200, 60, 50),
+                position=drum.position, opacity=0.9,
+            )
+            scene.add_label(f"/drums/{drum.name}/label", drum.name, position=(0.0, 0.0, 0.05))
+        self.q = np.array(robot.q_neutral, dtype=float)
+        self.show(self.q)
+
+    def show(self, q: np.ndarray) -> None:
+        """Place the arm at joint angles ``q`` (7 values, rad)."""
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.size != self.robot.model.nq:
+            raise ValueError(f"pose has {q.size} joint angles, the arm has {self.robot.model.nq}")
+        with self._lock:
+            self.q = q
+            self.viz.display(q)
+
+
+def link_points(robot: PandaModels, qs: np.ndarray) -> np.ndarray:
+    """Positions of the joint frames along the arm for each pose (for a stick-figure replay).
+
+    Returns
+    -------
+    ndarray (T, njoints, 3)
+    """
+    import pinocchio as pin
+
+    data = robot.model.createData()
+    out = np.empty((len(qs), robot.model.njoints, 3))
+    for k, q in enumerate(qs):
+        pin.forwardKinematics(robot.model, data, np.asarray(q, float))
+        for j in range(robot.model.njoints):
+            out[k, j] = data.oMi[j].translation
+    return out

@@ -1,0 +1,127 @@
+"""Dashboard export and upload: gains documents, the C header's biquads, FRF upload validation."""
+
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from fjrtune.app.export import biquads, c_header, gains_json, gains_set_json, read_frf_upload, sos_response, upload_joint
+from fjrtune.solver.controller import Controller
+from fjrtune.solver.gains import Gains, read_gains_any
+from fjrtune.solver.plants import benchmark_family
+
+
+def joint_controller(k: float) -> Controller:
+    """A 3rd-order lead-lag with integrator (PID with roll-off), Tustin at 1 kHz."""
+    cont = Controller(np.array([k * 0.02, k, k * 5.0]), np.polymul([1 / 300.0, 1.0], [1 / 600.0, 1.0, 0.0]))
+    return cont.discretize(0.001)
+
+
+def parse_sos(header: str, joint: int) -> np.ndarray:
+    block = re.search(rf"fjrtune_joint{joint}_sos\[\d+\]\[5\] = \{{(.*?)\n\}};", header, re.S).group(1)
+    rows = [[float(v) for v in row.split(",")] for row in re.findall(r"\{([^{}]*)\}", block)]
+    return np.array([[b0, b1, b2, 1.0, a1, a2] for b0, b1, b2, a1, a2 in rows])
+
+
+def test_biquads_reproduce_the_controller_frequency_response():
+    c = joint_controller(3.0)
+    sos = biquads(c)
+    assert sos.shape == (2, 6)  # third order: two sections
+    w = 2 * np.pi * np.geomspace(0.01, 499.0, 400)
+    np.testing.assert_allclose(sos_response(sos, w, 0.001), c.evaluate(w), rtol=1e-9)
+
+
+def test_c_header_coefficients_reproduce_every_joint():
+    controllers = {j: joint_controller(1.0 + j) for j in range(1, 8)}
+    header = c_header(controllers, source="unit test")
+    assert "#define FJRTUNE_TS_S 0.001" in header
+    w = 2 * np.pi * np.geomspace(0.05, 450.0, 300)
+    for j, c in controllers.items():
+        sos = parse_sos(header, j)
+        assert f"#define FJRTUNE_JOINT{j}_SECTIONS {len(sos)}" in header
+        # printed with 17 significant digits: the file is as exact as the doubles
+        np.testing.assert_allclose(sos_response(sos, w, 0.001), c.evaluate(w), rtol=1e-10)
+
+
+def test_c_header_refuses_a_controller_at_another_sample_time():
+    c = Controller(np.array([1.0, 2.0]), np.array([1.0, 3.0])).discretize(0.002)
+    with pytest.raises(ValueError, match="joint 2: controller sample time 0.002"):
+        c_header({2: c})
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs a C compiler")
+def test_c_header_compiles_and_its_impulse_response_matches_the_transfer_function(tmp_path):
+    c = joint_controller(2.0)
+    (tmp_path / "fjrtune_gains.h").write_text(c_header({3: c}))
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "fjrtune_gains.h"\n'
+        "int main(void) { fjrtune_biquad_state s[FJRTUNE_JOINT3_SECTIONS] = {{0}};\n"
+        "  for (int k = 0; k < 50; ++k) printf(\"%.17g\\n\", fjrtune_cascade_step(fjrtune_joint3_sos, FJRTUNE_JOINT3_SECTIONS, s, k == 0 ? 1.0 : 0.0));\n"
+        "  return 0; }\n"
+    )
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-o", str(tmp_path / "run"), str(tmp_path / "main.c")], check=True)
+    out = subprocess.run([str(tmp_path / "run")], check=True, capture_output=True, text=True).stdout
+    got = np.array([float(v) for v in out.split()])
+    impulse = np.zeros(50)
+    impulse[0] = 1.0
+    num = np.concatenate([np.zeros(c.den.size - c.num.size), c.num])
+    np.testing.assert_allclose(got, signal.lfilter(num, c.den, impulse), rtol=1e-9, atol=1e-12)
+
+
+def test_gains_documents_round_trip(tmp_path):
+    c = joint_controller(1.5)
+    g = Gains(controller=c, discrete=c, discrete_method="direct", method="fjrtune", frf={"source": "j3.csv", "joint": 3})
+    single = tmp_path / "j3.json"
+    single.write_bytes(gains_json(g))
+    assert json.loads(single.read_text())["frf"]["source"] == "j3.csv"
+    [(joint, back)] = read_gains_any(single).items()
+    assert joint == 3
+    np.testing.assert_array_equal(back.discrete.num, c.num)
+    many = tmp_path / "all.json"
+    many.write_bytes(gains_set_json({j: g for j in range(1, 8)}))
+    joints = read_gains_any(many)
+    assert sorted(joints) == list(range(1, 8))
+    np.testing.assert_array_equal(joints[7].discrete.den, c.den)
+
+
+def test_upload_good_file_names_its_source():
+    _, frf = benchmark_family(n_freq=40)
+    frf = frf.with_source("x")
+    data = read_frf_upload("measured_j3.csv", frf.to_text().encode())
+    assert data.source == "measured_j3.csv"
+    assert data.names == frf.names
+    np.testing.assert_array_equal(data.configs[2].response, frf.configs[2].response)
+
+
+def test_upload_bad_file_names_file_line_and_problem():
+    _, frf = benchmark_family(n_freq=40)
+    lines = frf.to_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if not line.startswith("#")) + 3  # a data row
+    parts = lines[k].split(",")
+    parts[1] = "-1.0"
+    lines[k] = ",".join(parts)
+    with pytest.raises(ValueError) as info:
+        read_frf_upload("broken.csv", ("\n".join(lines) + "\n").encode())
+    message = str(info.value)
+    assert "broken.csv" in message and f"line {k + 1}" in message
+
+
+def test_upload_too_large_is_refused_before_parsing():
+    # Not CSV at all: a parse would fail differently, so the message shows the size check ran first.
+    with pytest.raises(ValueError, match=r"'big.csv': 2.0 MB is over the 1 MB limit"):
+        read_frf_upload("big.csv", b"\xff" * 2_000_000, max_bytes=1_000_000)
+    with pytest.raises(ValueError, match="'empty.csv': the file is empty"):
+        read_frf_upload("empty.csv", b"")
+
+
+def test_upload_joint_from_header_or_fallback():
+    _, frf = benchmark_family(n_freq=20)
+    assert upload_joint(frf, [1, 2, 3], fallback=2) == 2
+    tagged = type(frf)(frf.configs, {"joint": "3"}, "a.csv")
+    assert upload_joint(tagged, [1, 2, 3], fallback=1) == 3
+    with pytest.raises(ValueError, match="'a.csv': '# joint: 9' names no joint"):
+        upload_joint(type(frf)(frf.configs, {"joint": "9"}, "a.csv"), [1, 2, 3], fallback=1)
