@@ -1,0 +1,363 @@
+"""Time-domain simulation of the flexible-joint Panda under its 1 kHz joint drives.
+
+Spong's flexible-joint model, state x = [q, theta, q', theta'] (28 values):
+
+    M(q) q'' + c(q, q') + g(q) = K (theta - q) + D (theta' - q') + J_tip^T f_contact
+    B theta'' + K (theta - q) + D (theta' - q') + fv theta' + fc tanh(theta' / v_eps) = tau
+
+integrated by classical RK4, ``substeps`` steps per control period and ``contact_substeps``
+while the stick tip is at (or within a few millimetres of) a drum head. The link side is one
+Pinocchio ABA call per RK4 stage; all linear terms, and the motor torque, are one 29 x 29
+matrix-vector product on the state augmented with a constant 1. Coulomb friction (smoothed by
+tanh) is evaluated once per control period at the sampled motor velocity and held, like the
+torque; its smoothing velocity keeps that explicit update stable.
+
+Drive realism: every sample k the encoders are read (link and motor angles, quantized), the
+seven discrete controllers compute a torque, and that torque (plus the feedforward of sample k,
+saturated at the torque limit, plus torque noise) is applied, zero-order held, during sample
+k + ``delay_samples`` (1: during the next sample).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .drives import DriveBank
+from .drums import Drum
+from .model import Arm
+from .params import N_JOINTS, RobotParams
+
+N = N_JOINTS
+# Contact mode starts when the tip is this close above a head (m) and within radius + margin.
+CONTACT_MARGIN_M = 0.004
+
+
+@dataclass
+class Contact:
+    """One contact interval of the stick tip with a drum head."""
+
+    drum: int
+    start_s: float
+    end_s: float
+    impact_velocity_m_s: float
+    peak_force_n: float
+    point_m: np.ndarray
+
+
+@dataclass
+class SimResult:
+    """Logged signals, one row per control sample k (at t_k, before the step to t_{k+1})."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    q_meas: np.ndarray
+    theta_meas: np.ndarray
+    tau_cmd: np.ndarray
+    tau_applied: np.ndarray
+    tip_m: np.ndarray
+    force_n: np.ndarray
+    contacts: list[Contact] = field(default_factory=list)
+    wall_s: float = 0.0
+    final_state: np.ndarray | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s.size * (self.t_s[1] - self.t_s[0])) if self.t_s.size > 1 else 0.0
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.duration_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def equilibrium_state(arm: Arm, params: RobotParams, q: np.ndarray) -> np.ndarray:
+    """The static state at link pose ``q``: theta = q + K^-1 g(q), zero velocities."""
+    data = arm.model.createData()
+    g = pin.computeGeneralizedGravity(arm.model, data, np.asarray(q, dtype=float))
+    x = np.zeros(4 * N)
+    x[:N] = q
+    x[N:2 * N] = q + g / params.stiffness_nm_per_rad
+    return x
+
+
+def energy(arm: Arm, params: RobotParams, x: np.ndarray, data: pin.Data | None = None) -> float:
+    """Total mechanical energy: link and motor kinetic, spring and gravity potential (J)."""
+    data = data or arm.model.createData()
+    q, th, v, thd = x[:N], x[N:2 * N], x[2 * N:3 * N], x[3 * N:4 * N]
+    kin = pin.computeKineticEnergy(arm.model, data, q, v)
+    pot = pin.computePotentialEnergy(arm.model, data, q)
+    spring = 0.5 * float(np.sum(params.stiffness_nm_per_rad * (th - q) ** 2))
+    motor = 0.5 * float(np.sum(params.motor_inertia_kgm2 * thd**2))
+    return float(kin + pot + spring + motor)
+
+
+class Simulator:
+    """The flexible-joint arm with drives, encoders and (optionally) drums.
+
+    Parameters
+    ----------
+    arm : Arm
+    params : RobotParams
+    drums : sequence of Drum
+    substeps : int
+        RK4 steps per control period without contact.
+    contact_substeps : int
+        RK4 steps per control period while the tip is at a drum head.
+    seed : int or None
+        Seed of the torque noise.
+    """
+
+    def __init__(self, arm: Arm, params: RobotParams, drums: Sequence[Drum] = (), substeps: int = 1,
+                 contact_substeps: int = 10, seed: int | None = 0) -> None:
+        if int(substeps) < 1 or int(contact_substeps) < 1:
+            raise ValueError("substeps and contact_substeps must be >= 1")
+        self.arm = arm
+        self.params = params
+        self.drums = tuple(drums)
+        self.substeps = int(substeps)
+        self.contact_substeps = int(contact_substeps)
+        self.seed = seed
+        k, d = params.stiffness_nm_per_rad, params.damping_nms_per_rad
+        b, fv = params.motor_inertia_kgm2, params.viscous_friction_nms_per_rad
+        # x = [q, theta, q', theta', 1]; dx = a_lin @ x except rows 2N:3N (spring torque -> ABA).
+        a = np.zeros((4 * N + 1, 4 * N + 1))
+        q_, th_, v_, w_ = slice(0, N), slice(N, 2 * N), slice(2 * N, 3 * N), slice(3 * N, 4 * N)
+        a[q_, v_] = np.eye(N)
+        a[th_, w_] = np.eye(N)
+        a[v_, q_] = -np.diag(k)
+        a[v_, th_] = np.diag(k)
+        a[v_, v_] = -np.diag(d)
+        a[v_, w_] = np.diag(d)
+        a[w_, q_] = np.diag(k / b)
+        a[w_, th_] = -np.diag(k / b)
+        a[w_, v_] = np.diag(d / b)
+        a[w_, w_] = -np.diag((d + fv) / b)
+        self.a_lin = a
+
+    def run(self, x0: np.ndarray, bank: DriveBank, reference: np.ndarray, feedforward: np.ndarray,
+            controller_state: np.ndarray | None = None, initial_torque: np.ndarray | None = None) -> SimResult:
+        """Simulate ``len(reference)`` control samples.
+
+        Parameters
+        ----------
+        x0 : ndarray (28,)
+            Initial state [q, theta, q', theta'].
+        bank : DriveBank
+            The joint controllers; sample time must equal ``params.ts_s``.
+        reference : ndarray (n, 14)
+            Per sample: link-angle references (columns 0-6) and motor-angle references (7-13);
+            each drive uses the half its ``feedback`` names.
+        feedforward : ndarray (n, 7)
+            Torque added to the controller output at each sample (gravity compensation,
+            feedforward, excitation).
+        controller_state : ndarray, optional
+            Initial controller state (default zeros).
+        initial_torque : ndarray (7,), optional
+            The torque applied before the first computed one arrives (default: feedforward[0]).
+
+        Returns
+        -------
+        SimResult
+        """
+        p = self.params
+        ts = p.ts_s
+        if abs(bank.ts_s - ts) > 1e-12:
+            raise ValueError(f"controllers run at ts={bank.ts_s} s but the drive samples at {ts} s")
+        reference = np.ascontiguousarray(reference, dtype=float)
+        feedforward = np.ascontiguousarray(feedforward, dtype=float)
+        n_steps = reference.shape[0]
+        if reference.shape != (n_steps, 2 * N) or feedforward.shape != (n_steps, N):
+            raise ValueError(f"reference must be (n, {2 * N}) and feedforward (n, {N}); got {reference.shape}, {feedforward.shape}")
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (4 * N,):
+            raise ValueError(f"initial state must have {4 * N} values, got {x0.shape}")
+        model = self.arm.model
+        data = model.createData()
+        tip_id = self.arm.tip_frame_id
+        aba = pin.aba
+        fk = pin.forwardKinematics
+        ufp = pin.updateFramePlacement
+        frame_velocity = pin.getFrameVelocity
+        frame_jacobian = pin.computeFrameJacobian
+        world = pin.LOCAL_WORLD_ALIGNED
+        oMf = data.oMf
+        tanh = np.tanh
+        rint = np.rint
+        minimum, maximum = np.minimum, np.maximum
+
+        a_lin = self.a_lin.copy()
+        col = a_lin[3 * N:4 * N, 4 * N]  # view: B^-1 (tau - Coulomb friction), set every sample
+        binv = 1.0 / p.motor_inertia_kgm2
+        fcb = p.coulomb_friction_nm * binv
+        inv_eps = 1.0 / p.coulomb_velocity_rad_s
+        use_coulomb = bool(np.any(fcb > 0))
+        lim = p.torque_limit_nm
+        neg_lim = -lim
+        rng = np.random.default_rng(self.seed)
+        noise = rng.standard_normal((n_steps, N)) * p.torque_noise_nm
+        res = np.concatenate([np.full(N, p.link_resolution_rad), np.full(N, p.motor_resolution_rad)])
+        quantize = bool(np.all(res > 0))
+        inv_res = 1.0 / np.where(res > 0, res, 1.0)
+
+        g_mat = bank.G
+        nc = bank.n_states
+        z = np.zeros(nc + 2 * N)
+        if controller_state is not None:
+            z[:nc] = controller_state
+        z_e = z[nc:]
+        delay = p.delay_samples
+        first = np.array(initial_torque if initial_torque is not None else feedforward[0], dtype=float)
+        pending = [first] * delay
+
+        drum_f = [(tuple(d.centre_m), tuple(d.normal), d.radius_m, d.stiffness_n_per_m, d.damping_ns_per_m)
+                  for d in self.drums]
+        # the tip can only touch a head below this height (horizontal-ish heads)
+        z_gate = max((c[2] + r * math.sqrt(max(0.0, 1 - n[2] ** 2)) + CONTACT_MARGIN_M
+                      for c, n, r, _, _ in drum_f), default=-math.inf)
+
+        log_x = np.empty((n_steps, 4 * N))
+        log_cmd = np.empty((n_steps, N))
+        log_tip = np.full((n_steps, 3), np.nan)
+        log_f = np.zeros(n_steps)
+        contacts: list[Contact] = []
+
+        x = np.append(x0, 1.0)
+        h_free = ts / self.substeps
+        h_contact = ts / self.contact_substeps
+        n_free, n_contact = self.substeps, self.contact_substeps
+        active = -1
+        current: Contact | None = None
+        peak = [0.0]
+        v_ = slice(2 * N, 3 * N)
+
+        def f_free(xs: np.ndarray) -> np.ndarray:
+            y = a_lin @ xs
+            y[v_] = aba(model, data, xs[:N], xs[v_], y[v_])
+            return y
+
+        def f_contact(xs: np.ndarray) -> np.ndarray:
+            y = a_lin @ xs
+            q, v = xs[:N], xs[v_]
+            fk(model, data, q, v)
+            ufp(model, data, tip_id)
+            pos = oMf[tip_id].translation
+            (cx, cy, cz), (nx, ny, nz), radius, stiff, damp = drum_f[active]
+            dx, dy, dz = pos[0] - cx, pos[1] - cy, pos[2] - cz
+            depth = -(dx * nx + dy * ny + dz * nz)
+            tau_link = y[v_]
+            if depth > 0.0 and dx * dx + dy * dy + dz * dz - depth * depth < radius * radius:
+                vel = frame_velocity(model, data, tip_id, world).linear
+                force = stiff * depth - damp * (vel[0] * nx + vel[1] * ny + vel[2] * nz)
+                if force > 0.0:
+                    jac = frame_jacobian(model, data, q, tip_id, world)
+                    tau_link = tau_link + force * (nx * jac[0] + ny * jac[1] + nz * jac[2])
+                    if force > peak[0]:
+                        peak[0] = force
+            y[v_] = aba(model, data, q, v, tau_link)
+            return y
+
+        t_start = time.perf_counter()
+        for k in range(n_steps):
+            log_x[k] = x[:4 * N]
+            # encoders, then the controllers: [u; x_next] = G [x; r - m]
+            if quantize:
+                np.subtract(reference[k], rint(x[:2 * N] * inv_res) * res, out=z_e)
+            else:
+                np.subtract(reference[k], x[:2 * N], out=z_e)
+            w = g_mat @ z
+            z[:nc] = w[N:]
+            cmd = w[:N] + feedforward[k]
+            log_cmd[k] = cmd
+            if delay:
+                pending.append(cmd)
+                cmd = pending.pop(0)
+            applied = minimum(maximum(cmd, neg_lim), lim) + noise[k]
+            if use_coulomb:
+                col[:] = (applied - p.coulomb_friction_nm * tanh(x[3 * N:4 * N] * inv_eps)) * binv
+            else:
+                col[:] = applied * binv
+
+            # tip position and contact mode
+            active = -1
+            if drum_f:
+                fk(model, data, x[:N])
+                ufp(model, data, tip_id)
+                pos = oMf[tip_id].translation
+                log_tip[k] = pos
+                pz = pos[2]
+                if pz < z_gate:
+                    px, py = pos[0], pos[1]
+                    for i, ((cx, cy, cz), (nx, ny, nz), radius, _, _) in enumerate(drum_f):
+                        dx, dy, dz = px - cx, py - cy, pz - cz
+                        hgt = dx * nx + dy * ny + dz * nz
+                        if -0.1 < hgt < CONTACT_MARGIN_M and \
+                                dx * dx + dy * dy + dz * dz - hgt * hgt < (radius + CONTACT_MARGIN_M) ** 2:
+                            active = i
+                            break
+
+            if active < 0:
+                h = h_free
+                h2, h6 = 0.5 * h, h / 6.0
+                for _ in range(n_free):
+                    k1 = f_free(x)
+                    k2 = f_free(x + h2 * k1)
+                    k3 = f_free(x + h2 * k2)
+                    k4 = f_free(x + h * k3)
+                    x = x + h6 * (k1 + k4 + 2.0 * (k2 + k3))
+                if current is not None:
+                    current.end_s = k * ts
+                    contacts.append(current)
+                    current = None
+            else:
+                h = h_contact
+                h2, h6 = 0.5 * h, h / 6.0
+                peak[0] = 0.0
+                for sub in range(n_contact):
+                    k1 = f_contact(x)
+                    k2 = f_contact(x + h2 * k1)
+                    k3 = f_contact(x + h2 * k2)
+                    k4 = f_contact(x + h * k3)
+                    if peak[0] > 0.0 and current is None:
+                        # contact starts in this substep: impact velocity and point at its start
+                        fk(model, data, x[:N], x[v_])
+                        ufp(model, data, tip_id)
+                        vel = frame_velocity(model, data, tip_id, world).linear
+                        current = Contact(active, (k + sub / n_contact) * ts, k * ts,
+                                          float(-np.dot(vel, self.drums[active].normal)), 0.0,
+                                          oMf[tip_id].translation.copy())
+                    x = x + h6 * (k1 + k4 + 2.0 * (k2 + k3))
+                log_f[k] = peak[0]
+                if current is not None:
+                    current.peak_force_n = max(current.peak_force_n, peak[0])
+                    if peak[0] == 0.0:
+                        current.end_s = k * ts
+                        contacts.append(current)
+                        current = None
+        wall = time.perf_counter() - t_start
+        if current is not None:
+            current.end_s = n_steps * ts
+            contacts.append(current)
+
+        # measurements and applied torques, recomputed from the logs exactly as the loop did
+        if quantize:
+            meas = rint(log_x[:, :2 * N] * inv_res) * res
+        else:
+            meas = log_x[:, :2 * N].copy()
+        delayed = np.vstack([np.tile(first, (delay, 1)), log_cmd])[:n_steps] if delay else log_cmd
+        applied_log = np.minimum(np.maximum(delayed, neg_lim), lim) + noise
+        return SimResult(
+            t_s=np.arange(n_steps) * ts,
+            q=log_x[:, :N], theta=log_x[:, N:2 * N], v=log_x[:, 2 * N:3 * N], theta_dot=log_x[:, 3 * N:],
+            q_meas=meas[:, :N], theta_meas=meas[:, N:],
+            tau_cmd=log_cmd, tau_applied=applied_log, tip_m=log_tip, force_n=log_f,
+            contacts=contacts, wall_s=wall, final_state=x[:4 * N].copy(),
+        )
