@@ -29,8 +29,8 @@ _FALLBACK_STYLE = ("Purples", "dashdot")
 _BOUND = dict(color="crimson", width=2, dash="longdash")
 _LAYOUT = dict(
     template="plotly_white",
-    margin=dict(l=60, r=20, t=40, b=50),
-    legend=dict(orientation="h", yanchor="bottom", y=1.02, x=0, font=dict(size=10)),
+    margin=dict(l=60, r=20, t=34, b=50),
+    legend=dict(orientation="h", yanchor="top", y=-0.08, x=0, font=dict(size=10)),
     font=dict(size=12),
     uirevision="keep",  # keep the user's zoom across updates
 )

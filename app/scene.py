@@ -8,10 +8,8 @@ read-only; each scene has its own ``pinocchio.Data``.
 from __future__ import annotations
 
 import functools
-import json
 import threading
 from dataclasses import dataclass
-from importlib import resources
 from typing import Any, Sequence
 
 import numpy as np
@@ -31,18 +29,11 @@ class PandaModels:
 def load_panda() -> PandaModels:
     """The Panda of ``example_robot_data`` reduced to its 7 arm joints (fingers locked).
 
-    Uses the robot package's model when it provides one, so that display and simulator share
-    one model.
+    The same reduction as the simulator's arm (``fjrtune.robot.model``), here with the visual
+    and collision geometry, which the simulator does not need.
     """
     import pinocchio as pin
 
-    try:  # the simulator's model, when the robot package has it
-        from fjrtune.robot import model as robot_model  # type: ignore[attr-defined]
-
-        loaded = robot_model.load_panda()
-        return PandaModels(loaded.model, loaded.visual_model, loaded.collision_model, np.asarray(loaded.q0, float))
-    except (ImportError, AttributeError):
-        pass
     import example_robot_data
 
     robot = example_robot_data.load("panda")
@@ -52,42 +43,11 @@ def load_panda() -> PandaModels:
     return PandaModels(model, visual, collision, q0)
 
 
-@dataclass(frozen=True)
-class Drum:
-    """A drum: name, centre of its head in m (world frame), head radius and shell height in m."""
+def load_drums() -> tuple:
+    """The bundled drum layout (``fjrtune.robot.drums``), as the simulator uses it."""
+    from fjrtune.robot.drums import load_drums as robot_drums
 
-    name: str
-    position: tuple[float, float, float]
-    radius_m: float = 0.12
-    height_m: float = 0.15
-
-
-def load_drums() -> list[Drum]:
-    """The drums of ``static_data/drums.json``; an empty list when the file is not bundled."""
-    try:
-        text = resources.files("fjrtune.static_data").joinpath("drums.json").read_text(encoding="utf-8")
-    except (FileNotFoundError, OSError):
-        return []
-    return parse_drums(json.loads(text))
-
-
-def parse_drums(doc: Any) -> list[Drum]:
-    """Drums from ``{"drums": [{"name", "position" | "center", "radius", "height"}, ...]}`` or a list."""
-    items = doc.get("drums", []) if isinstance(doc, dict) else doc
-    drums = []
-    for i, item in enumerate(items or []):
-        pos = item.get("position", item.get("center", item.get("position_m")))
-        if pos is None or len(pos) != 3:
-            raise ValueError(f"drums.json: drum {i} has no 3D 'position'")
-        drums.append(
-            Drum(
-                name=str(item.get("name", f"D{i + 1}")),
-                position=tuple(float(v) for v in pos),
-                radius_m=float(item.get("radius", item.get("radius_m", 0.12))),
-                height_m=float(item.get("height", item.get("height_m", 0.15))),
-            )
-        )
-    return drums
+    return robot_drums()
 
 
 class _SceneHost:
@@ -133,7 +93,8 @@ class RobotScene:
     scene : viser SceneApi
         ``client.scene`` (per tab) or ``server.scene`` (shared).
     robot : PandaModels
-    drums : sequence of Drum
+    drums : sequence of fjrtune.robot.drums.Drum
+        Drawn as a shell below each head, axis along the head's normal.
     """
 
     def __init__(self, scene: Any, robot: PandaModels, drums: Sequence[Drum] = ()) -> None:
@@ -148,11 +109,12 @@ class RobotScene:
         self.viz.loadViewerModel(rootNodeName="/panda")
         scene.add_grid("/ground", width=2.0, height=2.0, cell_size=0.1, plane="xy")
         for drum in drums:
-            shell = trimesh.creation.cylinder(radius=drum.radius_m, height=drum.height_m)
-            shell.apply_translation([0.0, 0.0, -drum.height_m / 2])
+            height = 0.8 * drum.radius_m
+            shell = trimesh.creation.cylinder(radius=drum.radius_m, height=height)
+            shell.apply_translation([0.0, 0.0, -height / 2])
             scene.add_mesh_simple(
                 f"/drums/{drum.name}", shell.vertices, shell.faces, color=(200, 60, 50),
-                position=drum.position, opacity=0.9,
+                position=tuple(drum.centre_m), wxyz=_wxyz_z_to(drum.normal), opacity=0.9,
             )
             scene.add_label(f"/drums/{drum.name}/label", drum.name, position=(0.0, 0.0, 0.05))
         self.q = np.array(robot.q_neutral, dtype=float)
@@ -166,6 +128,18 @@ class RobotScene:
         with self._lock:
             self.q = q
             self.viz.display(q)
+
+
+def _wxyz_z_to(normal: np.ndarray) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) turning +z onto ``normal``."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    axis = np.cross([0.0, 0.0, 1.0], n)
+    s, c = np.linalg.norm(axis), float(n[2])
+    if s < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0) if c > 0 else (0.0, 1.0, 0.0, 0.0)
+    half = np.arctan2(s, c) / 2
+    a = axis / s * np.sin(half)
+    return (float(np.cos(half)), float(a[0]), float(a[1]), float(a[2]))
 
 
 def link_points(robot: PandaModels, qs: np.ndarray) -> np.ndarray:

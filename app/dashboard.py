@@ -1,0 +1,485 @@
+"""The fjrtune dashboard: tune a joint controller on measured FRFs in the browser.
+
+``fjrtune serve`` calls :func:`serve`. Every browser tab gets its own :class:`ClientSession`:
+its own controls, plots, 3D scene, data (uploads), designs and worker threads, so two tabs tune
+independently. What the tabs share is read-only: the data the server was started with, the
+Pinocchio model and a cache of finished designs (same data and settings give the same design).
+
+Each control change builds a :class:`~fjrtune.app.state.TuneSettings` and hands a design request
+to the tab's :class:`~fjrtune.app.worker.LatestWorker` (one thread; the newest request wins).
+Callbacks never raise into viser: a failure becomes a notification and the last good design
+stays on screen.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import viser
+
+from . import export, plots
+from .scene import RobotScene, load_drums, load_panda
+from .state import METHODS, DesignOutcome, DesignRequest, SessionState, TuneSettings, load_datasets, run_design
+from .worker import LatestWorker
+
+PLOT_PANEL_WIDTH_PX = 780
+
+
+class Dashboard:
+    """The viser server with one :class:`ClientSession` per connected tab.
+
+    Parameters
+    ----------
+    datasets : dict of joint number to FRFData
+        The data every new tab starts with.
+    host, port : str, int
+        Where to listen (loopback by default).
+    show_robot : bool
+        Draw the Panda in 3D (loading its meshes takes a few seconds once).
+    verbose : bool
+        Let viser print its banner.
+    """
+
+    def __init__(self, datasets: dict, host: str = "127.0.0.1", port: int = 8080, show_robot: bool = True, verbose: bool = False) -> None:
+        self.datasets = dict(datasets)
+        self.show_robot = show_robot
+        self.server = viser.ViserServer(host=host, port=port, label="fjrtune", verbose=verbose)
+        self.sessions: dict[int, ClientSession] = {}
+        self._lock = threading.Lock()
+        self._robot = None
+        self._drums: tuple = ()
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'localhost' if host in ('0.0.0.0', '::') else host}:{self.server.get_port()}"
+
+    def robot(self):
+        """The Panda model and drums, loaded on first use (shared, read-only)."""
+        with self._lock:
+            if self._robot is None:
+                self._robot = load_panda()
+                self._drums = load_drums()
+            return self._robot, self._drums
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        try:
+            session = ClientSession(self, client)
+            with self._lock:
+                self.sessions[client.client_id] = session
+            session.start()
+        except Exception as exc:  # noqa: BLE001 - the server must keep serving other tabs
+            traceback.print_exc()
+            client.add_notification("Could not set up this tab", f"{type(exc).__name__}: {exc}", color="red")
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            session = self.sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
+
+    def stop(self) -> None:
+        """Stop all sessions' workers and the server."""
+        with self._lock:
+            sessions = list(self.sessions.values())
+            self.sessions.clear()
+        for s in sessions:
+            s.close()
+        self.server.stop()
+
+
+def _guarded(title: str) -> Callable:
+    """Decorate a session callback: an exception becomes a notification, never a crash."""
+
+    def wrap(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def inner(self: "ClientSession", *args, **kwargs):
+            try:
+                return fn(self, *args, **kwargs)
+            except Exception as exc:  # noqa: BLE001 - shown to the user
+                self.notify_error(title, exc)
+                return None
+
+        return inner
+
+    return wrap
+
+
+class ClientSession:
+    """One browser tab: controls, plots, 3D view and the tab's own state and workers."""
+
+    def __init__(self, app: Dashboard, client: viser.ClientHandle) -> None:
+        self.app = app
+        self.client = client
+        self.gui = client.gui
+        self.state = SessionState(app.datasets)
+        self.scene: RobotScene | None = None
+        self.draws = 0  # number of finished redraws (tests and the benchmark watch it)
+        self.last_draw_s = 0.0
+        self._loading = False  # True while the code sets control values (their callbacks then do nothing)
+        self._closed = False
+        self.worker: LatestWorker[DesignRequest, DesignOutcome] = LatestWorker(
+            run_design, self._design_done, self._design_failed, self._design_busy, name=f"fjrtune-design-{client.client_id}"
+        )
+        self.preview = None
+        self._build_gui()
+
+    # --- layout ---------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.gui
+        gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(30, 90, 160))
+        gui.set_panel_label("fjrtune")
+        s = self.state.settings[self.state.joint]
+
+        with gui.add_folder("Data"):
+            self.data_md = gui.add_markdown("")
+            self.joint_dd = gui.add_dropdown("Joint", [str(j) for j in self.state.joints], initial_value=str(self.state.joint))
+            self.config_dd = gui.add_dropdown("Configuration", self.state.frf.names, initial_value=self.state.config)
+            self.upload_btn = gui.add_upload_button("Upload FRF CSV", icon=viser.Icon.UPLOAD, hint="FRF CSV file (README format), at most 20 MB")
+        with gui.add_folder("Specification"):
+            self.gm = gui.add_slider("g_m", min=1.1, max=4.0, step=0.05, initial_value=s.gm, hint="gain margin (linear)")
+            self.pm = gui.add_slider("φ_m", min=5.0, max=60.0, step=0.5, initial_value=s.pm_deg, hint="phase margin (deg)")
+            self.mt = gui.add_slider("M_t", min=1.05, max=3.0, step=0.05, initial_value=s.mt, hint="bound on |T|")
+            self.alpha = gui.add_slider("α", min=0.0, max=0.1, step=0.001, initial_value=s.alpha, hint="|α U| <= 1; 0 switches the bound off")
+            self.n = gui.add_slider("n", min=0, max=4, step=1, initial_value=s.n, hint="roll-off order of W_T")
+            self.tau = gui.add_slider("τ", min=0.0, max=0.02, step=0.0005, initial_value=s.tau_s, hint="W_T time constant (s)")
+        with gui.add_folder("Controller"):
+            self.order = gui.add_slider("order", min=1, max=4, step=1, initial_value=s.order, hint="numerator and denominator order")
+            self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
+            self.method = gui.add_dropdown("method", list(METHODS), initial_value=s.method)
+            self.compare = gui.add_checkbox("compare baselines", initial_value=s.compare, hint="overlay the model and heuristic designs")
+            self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
+            self.status_md = gui.add_markdown("Designing…")
+        with gui.add_folder("Export"):
+            self.dl_gains = gui.add_button("Download gains", icon=viser.Icon.DOWNLOAD, hint="fjrtune.gains/1 JSON of this joint")
+            self.dl_all = gui.add_button("Download all joints", icon=viser.Icon.DOWNLOAD, hint="every joint in one gains-set file")
+            self.dl_header = gui.add_button("Download C header", icon=viser.Icon.DOWNLOAD, hint="biquad coefficients for a 1 kHz drive")
+        self._build_preview_controls()
+
+        self.panel = gui.add_panel()
+        with self.panel.add_tab("Bode L", viser.Icon.CHART_LINE):
+            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=1.15)
+        with self.panel.add_tab("S T U", viser.Icon.CHART_LINE):
+            self.fig_closed = gui.add_plotly(plots.draw_closed_loop({}, self.state.settings[self.state.joint].spec(), None), aspect=0.85)
+        with self.panel.add_tab("Nyquist", viser.Icon.CHART_DOTS):
+            self.fig_nyquist = gui.add_plotly(plots.draw_nyquist({}, self.state.settings[self.state.joint].spec()), aspect=1.1)
+        with self.panel.add_tab("Margins", viser.Icon.TABLE):
+            self.table = gui.add_html(plots.margins_table_html({}))
+            self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=2.2)
+        self._build_preview_tab()
+        self.panel.dock_left()
+        self.panel.set_width(PLOT_PANEL_WIDTH_PX)
+
+        for handle in (self.gm, self.pm, self.mt, self.alpha, self.n, self.tau, self.order, self.integrator, self.method, self.compare):
+            handle.on_update(self._on_control)
+        self.joint_dd.on_update(self._on_joint)
+        self.config_dd.on_update(self._on_config)
+        self.upload_btn.on_upload(self._on_upload)
+        self.dl_gains.on_click(self._on_download_gains)
+        self.dl_all.on_click(self._on_download_all)
+        self.dl_header.on_click(self._on_download_header)
+        self._draw_data()
+
+    def _build_preview_controls(self) -> None:
+        from .preview import PreviewControls
+
+        self.preview = PreviewControls(self)
+
+    def _build_preview_tab(self) -> None:
+        assert self.preview is not None
+        with self.panel.add_tab("Drumming", viser.Icon.PLAYER_PLAY):
+            self.preview.build_tab()
+
+    def start(self) -> None:
+        """After the GUI is up: the 3D scene and the first design."""
+        self.request_design()
+        if self.app.show_robot:
+            self._build_scene()
+
+    @_guarded("3D view")
+    def _build_scene(self) -> None:
+        robot, drums = self.app.robot()
+        self.scene = RobotScene(self.client.scene, robot, drums)
+        self.client.camera.position = (1.7, 1.1, 1.1)
+        self.client.camera.look_at = (0.35, 0.0, 0.35)
+        self._show_pose()
+
+    def close(self) -> None:
+        self._closed = True
+        self.worker.stop(timeout=0.1)
+        if self.preview is not None:
+            self.preview.close()
+
+    # --- notifications ----------------------------------------------------------------------
+
+    def notify_error(self, title: str, exc: BaseException | str) -> None:
+        """Show a failure; the server and the last good state carry on."""
+        text = str(exc) if isinstance(exc, str) else (str(exc) or type(exc).__name__)
+        if not isinstance(exc, (str, ValueError, KeyError)):
+            traceback.print_exception(exc)
+            text = f"{type(exc).__name__}: {text}"
+        if self._closed:
+            return
+        try:
+            self.client.add_notification(title, text, color="red", with_close_button=True, auto_close_seconds=20.0)
+        except Exception:  # noqa: BLE001 - the tab may be gone
+            traceback.print_exc()
+
+    def notify(self, title: str, text: str) -> None:
+        if not self._closed:
+            self.client.add_notification(title, text, color="blue", auto_close_seconds=6.0)
+
+    # --- controls -> design ---------------------------------------------------------------
+
+    def settings_from_controls(self) -> TuneSettings:
+        return TuneSettings(
+            gm=float(self.gm.value), pm_deg=float(self.pm.value), mt=float(self.mt.value), alpha=float(self.alpha.value),
+            n=int(round(self.n.value)), tau_s=float(self.tau.value), order=int(round(self.order.value)),
+            integrator=bool(self.integrator.value), method=self.method.value, compare=bool(self.compare.value),
+        )
+
+    def _load_controls(self, s: TuneSettings) -> None:
+        self._loading = True
+        try:
+            self.gm.value, self.pm.value, self.mt.value, self.alpha.value = s.gm, s.pm_deg, s.mt, s.alpha
+            self.n.value, self.tau.value, self.order.value = s.n, s.tau_s, s.order
+            self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
+        finally:
+            self._loading = False
+
+    def _on_control(self, _event: Any) -> None:
+        if not self._loading:
+            self.request_design()
+
+    @_guarded("Specification")
+    def request_design(self) -> None:
+        """Hand the current controls to the worker (ValueError for an impossible spec)."""
+        try:
+            request = self.state.update_settings(self.settings_from_controls())
+        except ValueError as exc:
+            self.status_md.content = f"**Spec not possible:** {exc}. Showing the last good design."
+            raise
+        self.worker.submit(request)
+
+    def _design_busy(self, busy: bool) -> None:
+        if self._closed:
+            return
+        self.progress.visible = busy
+        if busy:
+            self.status_md.content = "Designing…"
+
+    def _design_done(self, request: DesignRequest, outcome: DesignOutcome) -> None:
+        if self.state.accept(outcome):
+            self.draw()
+            for note in outcome.notes:
+                self.notify_error("Baseline", note)
+
+    def _design_failed(self, request: DesignRequest, exc: BaseException) -> None:
+        kept = self.state.outcomes.get(request.joint)
+        self.status_md.content = (
+            f"**Design failed** for joint {request.joint}; " + ("showing the last good design." if kept else "no design yet.")
+        )
+        self.notify_error(f"Design failed (joint {request.joint})", exc)
+
+    # --- drawing ----------------------------------------------------------------------------
+
+    @_guarded("Drawing")
+    def draw(self) -> None:
+        """Redraw plots, table and status from the active joint's last good design."""
+        outcome = self.state.outcome
+        if outcome is None:
+            return
+        req = outcome.request
+        spec = req.settings.spec()
+        curves = outcome.curves
+        title = f"joint {req.joint}, {req.frf.source or 'data'}"
+        loop = plots.draw_loop_bode(curves, f"Open loop L = G C · {title}")
+        closed = plots.draw_closed_loop(curves, spec, outcome.zetas.get(req.settings.method), f"S, T, U and bounds · {title}")
+        nyq = plots.draw_nyquist(curves, spec, f"Nyquist of L · {title}")
+        zeta = plots.draw_zeta_history(outcome.history, f"ζ per iteration ({req.settings.method})")
+        table = plots.margins_table_html(curves, outcome.zetas)
+        with self.client.atomic():
+            self.fig_loop.figure = loop
+            self.fig_closed.figure = closed
+            self.fig_nyquist.figure = nyq
+            self.fig_zeta.figure = zeta
+            self.table.content = table
+            z = outcome.zetas.get(req.settings.method)
+            self.status_md.content = (
+                f"**{req.settings.method}** on joint {req.joint}: ζ = {z:.4g} rad/s, "
+                f"designed in {outcome.seconds:.2f} s" if z is not None else f"**{req.settings.method}** on joint {req.joint}"
+            )
+        self.draws += 1
+        self.last_draw_s = time.perf_counter()
+
+    def _draw_data(self) -> None:
+        frf = self.state.frf
+        names = ", ".join(f"`{n}`" for n in frf.names)
+        self.data_md.content = (
+            f"**{frf.source or 'FRF data'}** · joint {self.state.joint} · {len(frf.names)} configurations: {names}"
+        )
+
+    # --- data -------------------------------------------------------------------------------
+
+    @_guarded("Joint")
+    def _on_joint(self, _event: Any) -> None:
+        if self._loading:
+            return
+        self.state.select_joint(int(self.joint_dd.value))
+        self._after_data_change()
+
+    def _after_data_change(self) -> None:
+        self._loading = True
+        try:
+            self.joint_dd.options = [str(j) for j in self.state.joints]
+            self.joint_dd.value = str(self.state.joint)
+            self.config_dd.options = self.state.frf.names
+            self.config_dd.value = self.state.config
+        finally:
+            self._loading = False
+        self._load_controls(self.state.settings[self.state.joint])
+        self._draw_data()
+        self._show_pose()
+        if self.state.outcome is not None and self.state.outcome.request.frf is self.state.frf:
+            self.draw()
+        self.request_design()
+
+    @_guarded("Configuration")
+    def _on_config(self, _event: Any) -> None:
+        if self._loading:
+            return
+        self.state.select_config(self.config_dd.value)
+        self._show_pose()
+
+    def _show_pose(self) -> None:
+        if self.scene is None:
+            return
+        q = config_pose(self.state.frf, self.state.config)
+        if q is not None:
+            self.scene.show(q)
+
+    @_guarded("Upload FRF CSV")
+    def _on_upload(self, _event: Any) -> None:
+        file = self.upload_btn.value
+        try:
+            frf = export.read_frf_upload(file.name, file.content)
+            joint = export.upload_joint(frf, list(range(1, 8)), fallback=self.state.joint)
+        except ValueError as exc:
+            self.notify_error(f"Upload refused: {file.name}", f"{exc}. The previous data stays active.")
+            return
+        self.state.replace_data(joint, frf)
+        self.notify("FRF data loaded", f"'{file.name}': {len(frf.names)} configurations for joint {joint}")
+        self._after_data_change()
+
+    # --- export -----------------------------------------------------------------------------
+
+    def _current_outcome(self) -> DesignOutcome:
+        outcome = self.state.outcome
+        if outcome is None:
+            raise ValueError(f"joint {self.state.joint} has no design yet; wait for the first design to finish")
+        return outcome
+
+    @_guarded("Download gains")
+    def _on_download_gains(self, _event: Any) -> None:
+        outcome = self._current_outcome()
+        name = f"gains_joint{outcome.request.joint}.json"
+        self.client.send_file_download(name, export.gains_json(outcome.gains()), save_immediately=True)
+
+    def all_outcomes(self, progress: Callable[[str], None] | None = None) -> dict[int, DesignOutcome]:
+        """A design for every joint with its current settings (designs the missing ones here)."""
+        out = {}
+        for joint in self.state.joints:
+            current = self.state.outcomes.get(joint)
+            req = self.state.request(joint)
+            if current is not None and current.request.frf is req.frf and current.request.settings == req.settings:
+                out[joint] = current
+                continue
+            if progress is not None:
+                progress(f"designing joint {joint}…")
+            base = dataclasses.replace(req.settings, compare=False)
+            out[joint] = run_design(DesignRequest(joint, req.frf, base))
+        return out
+
+    @_guarded("Download all joints")
+    def _on_download_all(self, _event: Any) -> None:
+        self._export_all("gains_all_joints.json", lambda outs: export.gains_set_json({j: o.gains() for j, o in outs.items()}))
+
+    @_guarded("Download C header")
+    def _on_download_header(self, _event: Any) -> None:
+        def header(outs: dict[int, DesignOutcome]) -> bytes:
+            ctrls = {j: o.design.discrete for j, o in outs.items()}
+            sources = ", ".join(f"joint {j}: {o.request.frf.source} ({o.request.settings.method})" for j, o in outs.items())
+            return export.c_header(ctrls, source=sources).encode("utf-8")
+
+        self._export_all("fjrtune_gains.h", header)
+
+    def _export_all(self, filename: str, render: Callable[[dict[int, DesignOutcome]], bytes]) -> None:
+        """Design what is missing off the callback thread, then send the file."""
+
+        def job() -> None:
+            note = self.client.add_notification("Export", f"preparing {filename}…", loading=True, with_close_button=False)
+            try:
+                outs = self.all_outcomes(lambda text: setattr(note, "body", f"{filename}: {text}"))
+                self.client.send_file_download(filename, render(outs), save_immediately=True)
+            except Exception as exc:  # noqa: BLE001 - shown to the user
+                self.notify_error(f"Export of {filename} failed", exc)
+            finally:
+                note.remove()
+
+        threading.Thread(target=job, name=f"fjrtune-export-{self.client.client_id}", daemon=True).start()
+
+
+def config_pose(frf: Any, name: str) -> np.ndarray | None:
+    """The 7 joint angles (rad) a configuration was measured in, when the data says so.
+
+    Looks for ``fjrtune.robot``'s configuration poses first, then a ``pose.<name>`` metadata
+    entry with seven numbers.
+    """
+    try:
+        from fjrtune.robot import configurations  # type: ignore[attr-defined]
+
+        q = configurations.pose(frf, name)
+        if q is not None:
+            return np.asarray(q, dtype=float)
+    except (ImportError, AttributeError, KeyError, ValueError):
+        pass
+    text = frf.metadata.get(f"pose.{name}") or frf.metadata.get(f"pose_{name}")
+    if text:
+        values = [float(v) for v in text.replace(",", " ").split()]
+        if len(values) == 7:
+            return np.asarray(values)
+    return None
+
+
+def serve(host: str = "127.0.0.1", port: int = 8080, frf_paths: Sequence[str | Path] = ()) -> None:
+    """Run the dashboard until interrupted (``fjrtune serve``).
+
+    Parameters
+    ----------
+    host : str
+        Interface to bind; loopback unless told otherwise.
+    port : int
+    frf_paths : sequence of path
+        FRF CSV files replacing the bundled data of their joints.
+    """
+    datasets = load_datasets(list(frf_paths or ()))
+    app = Dashboard(datasets, host=host, port=port)
+    joints = ", ".join(f"{j} ({d.source})" for j, d in datasets.items())
+    print(f"fjrtune dashboard on {app.url}  (joints: {joints}; Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()

@@ -1,0 +1,342 @@
+"""Drumming preview: run the robot's drumming task with the tab's controllers, replay it.
+
+The task runs in the tab's preview worker (the UI stays live): the active method's controllers
+for all joints, and the same with a baseline method. The result drives a 3D timeline (play,
+pause, scrub), tracking-error plots with the strike windows marked, an RMS table (outside and
+inside the strike windows) side by side, and a standalone HTML replay to download.
+"""
+
+from __future__ import annotations
+
+import html
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+import plotly.graph_objects as go
+import viser
+from plotly.subplots import make_subplots
+
+from .state import DesignRequest, design_one
+from .worker import LatestWorker
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .dashboard import ClientSession
+
+REPLAY_FPS = 25.0
+
+
+@dataclass(frozen=True)
+class PreviewRun:
+    """One drumming run, as the dashboard shows it.
+
+    Attributes
+    ----------
+    label : str
+        Which controllers (method name).
+    t_s : ndarray (T,)
+    q, q_ref : ndarray (T, 7)
+        Link angles and their references, rad.
+    windows : list of (start_s, end_s)
+        Strike windows.
+    rms_free, rms_impact : ndarray (7,)
+        RMS tracking error per joint outside / inside the strike windows, rad.
+    """
+
+    label: str
+    t_s: np.ndarray
+    q: np.ndarray
+    q_ref: np.ndarray
+    windows: list[tuple[float, float]]
+    rms_free: np.ndarray
+    rms_impact: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.q - self.q_ref
+
+    def pose_at(self, t: float) -> np.ndarray:
+        k = int(np.clip(np.searchsorted(self.t_s, t), 0, self.t_s.size - 1))
+        return self.q[k]
+
+
+def rms_split(t_s: np.ndarray, error: np.ndarray, windows: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """RMS of ``error`` (T, J) per joint outside and inside the windows (nan where empty)."""
+    inside = np.zeros(t_s.size, dtype=bool)
+    for a, b in windows:
+        inside |= (t_s >= a) & (t_s <= b)
+
+    def rms(mask: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.mean(error[mask] ** 2, axis=0)) if mask.any() else np.full(error.shape[1], np.nan)
+
+    return rms(~inside), rms(inside)
+
+
+@dataclass(frozen=True)
+class PreviewJob:
+    """What the preview worker needs: every joint's request, and the baseline method."""
+
+    requests: dict[int, DesignRequest]
+    baseline: str
+
+
+@dataclass
+class PreviewResult:
+    runs: list[PreviewRun] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def run_drumming(controllers: dict[int, Any], label: str) -> PreviewRun:
+    """Run the robot package's drumming task with discrete joint controllers (joint -> Controller)."""
+    from fjrtune.robot import drumming  # the robot package's task runner
+
+    result = drumming.run(controllers)
+    t = np.asarray(result.t_s, dtype=float)
+    q = np.asarray(result.q, dtype=float)
+    q_ref = np.asarray(result.q_ref, dtype=float)
+    windows = [(float(a), float(b)) for a, b in result.strike_windows]
+    free, impact = rms_split(t, q - q_ref, windows)
+    return PreviewRun(label, t, q, q_ref, windows, free, impact)
+
+
+def run_preview(job: PreviewJob, progress=None) -> PreviewResult:
+    """Design what is missing (cached), then run the task for the active method and the baseline."""
+    t0 = time.perf_counter()
+    runs = []
+    methods = []
+    any_req = next(iter(job.requests.values()))
+    methods.append(any_req.settings.method)
+    if job.baseline and job.baseline != any_req.settings.method:
+        methods.append(job.baseline)
+    for method in methods:
+        controllers = {}
+        for joint, req in job.requests.items():
+            if progress is not None:
+                progress(f"{method}: designing joint {joint}…")
+            d = design_one(req.frf, req.settings, method)
+            controllers[joint] = d.discrete
+        if progress is not None:
+            progress(f"{method}: simulating the drumming task…")
+        runs.append(run_drumming(controllers, method))
+    return PreviewResult(runs, time.perf_counter() - t0)
+
+
+# --- figures ------------------------------------------------------------------------------
+
+_RUN_COLORS = ("#1f5fa8", "#e07b00", "#2e8b57")
+
+
+def draw_tracking(runs: Sequence[PreviewRun]) -> go.Figure:
+    """Tracking error per joint (mrad) for every run, strike windows shaded."""
+    n = runs[0].q.shape[1] if runs else 7
+    fig = make_subplots(rows=n, cols=1, shared_xaxes=True, vertical_spacing=0.012)
+    for i, run in enumerate(runs):
+        err = 1e3 * run.error
+        for j in range(n):
+            fig.add_trace(
+                go.Scatter(x=run.t_s, y=err[:, j], mode="lines", line=dict(color=_RUN_COLORS[i % 3], width=1.2),
+                           name=run.label, legendgroup=run.label, showlegend=j == 0),
+                row=j + 1, col=1,
+            )
+    if runs:
+        for a, b in runs[0].windows:
+            fig.add_vrect(x0=a, x1=b, fillcolor="rgba(200,30,30,0.12)", line_width=0, row="all", col=1)
+    for j in range(n):
+        fig.update_yaxes(title_text=f"e{j + 1}", title_font=dict(size=10), row=j + 1, col=1)
+    fig.update_xaxes(title_text="time [s] (shaded: strike windows)", row=n, col=1)
+    fig.update_layout(template="plotly_white", margin=dict(l=55, r=15, t=40, b=45), uirevision="keep",
+                      title=dict(text="Joint tracking error [mrad]", x=0.01, font=dict(size=13)),
+                      legend=dict(orientation="h", y=1.02, yanchor="bottom", x=0.5))
+    return fig
+
+
+def rms_table_html(runs: Sequence[PreviewRun]) -> str:
+    """RMS tracking error per joint, outside and inside the strike windows, runs side by side."""
+    head = "<th style='padding:2px 6px'>joint</th>" + "".join(
+        f"<th style='padding:2px 6px'>{html.escape(r.label)} free</th><th style='padding:2px 6px'>{html.escape(r.label)} impact</th>"
+        for r in runs
+    )
+    rows = []
+    n = runs[0].q.shape[1] if runs else 0
+    for j in range(n):
+        cells = "".join(
+            f"<td style='padding:2px 6px;text-align:right'>{1e3 * r.rms_free[j]:.3f}</td>"
+            f"<td style='padding:2px 6px;text-align:right'>{1e3 * r.rms_impact[j]:.3f}</td>"
+            for r in runs
+        )
+        rows.append(f"<tr><td style='padding:2px 6px'>{j + 1}</td>{cells}</tr>")
+    return (
+        "<div id='fjrtune-rms' style='font-size:12px'><p style='margin:4px 0'>RMS tracking error [mrad] "
+        "outside (free) and inside (impact) the strike windows</p><table style='border-collapse:collapse'>"
+        f"<thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></div>"
+    )
+
+
+def replay_html(runs: Sequence[PreviewRun], robot: Any, title: str = "fjrtune drumming replay") -> str:
+    """A standalone HTML page (plotly.js inlined): the arm as a stick figure per run, animated
+    with play/pause and a time slider, and the tracking errors."""
+    from .scene import link_points
+
+    if not runs:
+        raise ValueError("no drumming run to replay")
+    t = runs[0].t_s
+    step = max(1, int(round(1.0 / (REPLAY_FPS * (t[1] - t[0]))))) if t.size > 1 else 1
+    idx = np.arange(0, t.size, step)
+    pts = [link_points(robot, r.q[idx]) for r in runs]
+    fig = go.Figure()
+    for i, (run, p) in enumerate(zip(runs, pts)):
+        fig.add_trace(go.Scatter3d(x=p[0, :, 0], y=p[0, :, 1], z=p[0, :, 2], mode="lines+markers",
+                                   line=dict(color=_RUN_COLORS[i % 3], width=8), marker=dict(size=3), name=run.label))
+    frames = [
+        go.Frame(data=[go.Scatter3d(x=p[k, :, 0], y=p[k, :, 1], z=p[k, :, 2]) for p in pts], name=f"{t[i]:.2f}")
+        for k, i in enumerate(idx)
+    ]
+    fig.frames = frames
+    delay = int(1000 / REPLAY_FPS)
+    fig.update_layout(
+        title=title, template="plotly_white", height=700,
+        scene=dict(aspectmode="data", xaxis=dict(range=[-0.3, 0.9]), yaxis=dict(range=[-0.7, 0.7]), zaxis=dict(range=[0, 1.2])),
+        updatemenus=[dict(type="buttons", x=0.05, y=0.05, buttons=[
+            dict(label="Play", method="animate", args=[None, dict(frame=dict(duration=delay, redraw=True), fromcurrent=True)]),
+            dict(label="Pause", method="animate", args=[[None], dict(frame=dict(duration=0, redraw=False), mode="immediate")]),
+        ])],
+        sliders=[dict(currentvalue=dict(prefix="t = ", suffix=" s"), steps=[
+            dict(method="animate", label=f.name, args=[[f.name], dict(mode="immediate", frame=dict(duration=0, redraw=True))])
+            for f in frames
+        ])],
+    )
+    body = fig.to_html(include_plotlyjs=True, full_html=False, auto_play=False)
+    errors = draw_tracking(runs)
+    errors.update_layout(height=900)
+    body2 = errors.to_html(include_plotlyjs=False, full_html=False)
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head>"
+        f"<body style='font-family:sans-serif'><h2>{html.escape(title)}</h2>{body}{rms_table_html(runs)}{body2}</body></html>"
+    )
+
+
+class PreviewControls:
+    """The drumming-preview controls and tab of one client session."""
+
+    def __init__(self, session: "ClientSession") -> None:
+        self.session = session
+        self.result: PreviewResult | None = None
+        self._playing = threading.Event()
+        self._stop = threading.Event()
+        self._loading = False
+        gui = session.gui
+        with gui.add_folder("Drumming preview", expand_by_default=False):
+            self.run_btn = gui.add_button("Run drumming preview", icon=viser.Icon.PLAYER_PLAY)
+            self.baseline = gui.add_dropdown("baseline", ["heuristic", "model"], initial_value="heuristic")
+            self.show = gui.add_dropdown("replay", ["design"], initial_value="design")
+            with gui.add_folder("Timeline"):
+                self.play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+                self.pause_btn = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+                self.time = gui.add_slider("t [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.status = gui.add_markdown("Not run yet.")
+            self.dl_btn = gui.add_button("Download HTML replay", icon=viser.Icon.DOWNLOAD)
+        self.worker: LatestWorker[PreviewJob, PreviewResult] = LatestWorker(
+            self._compute, self._done, self._failed, self._busy, name=f"fjrtune-preview-{session.client.client_id}"
+        )
+        self.run_btn.on_click(self._on_run)
+        self.play_btn.on_click(lambda _: self._playing.set())
+        self.pause_btn.on_click(lambda _: self._playing.clear())
+        self.time.on_update(self._on_time)
+        self.show.on_update(self._on_time)
+        self.dl_btn.on_click(self._on_download)
+        self._player = threading.Thread(target=self._play_loop, daemon=True, name=f"fjrtune-player-{session.client.client_id}")
+        self._player.start()
+
+    def build_tab(self) -> None:
+        gui = self.session.gui
+        self.rms = gui.add_html(rms_table_html([]))
+        self.fig = gui.add_plotly(draw_tracking([]), aspect=0.6)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.worker.stop(timeout=0.1)
+
+    def _on_run(self, _event: Any) -> None:
+        try:
+            s = self.session
+            requests = {j: s.state.request(j) for j in s.state.joints}
+            requests = {j: DesignRequest(j, r.frf, replace(r.settings, compare=False)) for j, r in requests.items()}
+            self.worker.submit(PreviewJob(requests, self.baseline.value))
+        except Exception as exc:  # noqa: BLE001
+            self.session.notify_error("Drumming preview", exc)
+
+    def _compute(self, job: PreviewJob) -> PreviewResult:
+        return run_preview(job, progress=lambda text: setattr(self.status, "content", text))
+
+    def _busy(self, busy: bool) -> None:
+        self.run_btn.disabled = busy
+        if busy:
+            self.status.content = "Running…"
+
+    def _done(self, job: PreviewJob, result: PreviewResult) -> None:
+        self.result = result
+        runs = result.runs
+        with self.session.client.atomic():
+            self.rms.content = rms_table_html(runs)
+            self.fig.figure = draw_tracking(runs)
+            self._loading = True
+            try:
+                self.show.options = [r.label for r in runs]
+                self.show.value = runs[0].label
+                self.time.max = float(runs[0].t_s[-1])
+                self.time.value = 0.0
+            finally:
+                self._loading = False
+            self.status.content = f"Done in {result.seconds:.1f} s: {', '.join(r.label for r in runs)}. Press Play or drag t."
+        self._show_current()
+
+    def _failed(self, job: PreviewJob, exc: BaseException) -> None:
+        self.status.content = "**Failed**; see the notification."
+        self.session.notify_error("Drumming preview failed", exc)
+
+    def _run(self) -> PreviewRun | None:
+        if self.result is None:
+            return None
+        for r in self.result.runs:
+            if r.label == self.show.value:
+                return r
+        return self.result.runs[0] if self.result.runs else None
+
+    def _on_time(self, _event: Any) -> None:
+        if not self._loading:
+            self._show_current()
+
+    def _show_current(self) -> None:
+        run = self._run()
+        scene = self.session.scene
+        if run is not None and scene is not None:
+            scene.show(run.pose_at(float(self.time.value)))
+
+    def _play_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._playing.wait(0.2):
+                continue
+            run = self._run()
+            if run is None:
+                self._playing.clear()
+                continue
+            t = float(self.time.value) + 1.0 / REPLAY_FPS
+            if t > run.t_s[-1]:
+                t = 0.0
+            try:
+                self.time.value = round(t, 2)
+            except Exception:  # noqa: BLE001 - the tab closed
+                return
+            time.sleep(1.0 / REPLAY_FPS)
+
+    def _on_download(self, _event: Any) -> None:
+        try:
+            if self.result is None:
+                raise ValueError("run the drumming preview first")
+            robot, _ = self.session.app.robot()
+            page = replay_html(self.result.runs, robot)
+            self.session.client.send_file_download("fjrtune_drumming_replay.html", page.encode("utf-8"), save_immediately=True)
+        except Exception as exc:  # noqa: BLE001
+            self.session.notify_error("HTML replay", exc)

@@ -1,0 +1,338 @@
+"""The dashboard's state, without any GUI: data sets, settings, designs per joint.
+
+A browser tab owns one :class:`SessionState`. The GUI turns control values into
+:class:`TuneSettings`, asks for a :class:`DesignRequest`, runs :func:`run_design` in the tab's
+worker thread and hands the outcome back with :meth:`SessionState.accept`. Failures leave the
+last good design in place.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+from fjrtune.solver.frf import FRFData
+from fjrtune.solver.specs import Spec
+
+Method = Literal["fjrtune", "model", "heuristic"]
+METHODS: tuple[Method, ...] = ("fjrtune", "model", "heuristic")
+DRIVE_TS_S = 0.001  # the discrete controllers run at 1 kHz
+
+
+@dataclass(frozen=True)
+class TuneSettings:
+    """Everything a design depends on besides the data: the spec and the controller structure.
+
+    Parameters
+    ----------
+    gm, pm_deg, mt, alpha, n, tau_s
+        The :class:`~fjrtune.solver.specs.Spec` (slider values).
+    order : int
+        Controller order (numerator and denominator).
+    integrator : bool
+        Fix an integrator in the controller.
+    method : {"fjrtune", "model", "heuristic"}
+        Design method of the active design.
+    compare : bool
+        Also design the two baselines and overlay them.
+    """
+
+    gm: float = 2.0
+    pm_deg: float = 30.0
+    mt: float = 1.3
+    alpha: float = 0.0
+    n: int = 2
+    tau_s: float = 0.0
+    order: int = 2
+    integrator: bool = False
+    method: Method = "fjrtune"
+    compare: bool = False
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method {self.method!r} must be one of {', '.join(METHODS)}")
+        if int(self.order) != self.order or not 1 <= self.order <= 6:
+            raise ValueError(f"controller order {self.order} must be an integer from 1 to 6")
+
+    def spec(self) -> Spec:
+        """The specification; ValueError (with the reason) for impossible values."""
+        return Spec(gm=float(self.gm), pm_deg=float(self.pm_deg), mt=float(self.mt), alpha=float(self.alpha), n=int(self.n), tau_s=float(self.tau_s))
+
+    def options(self, method: Method | None = None) -> Any:
+        """The solver's ``DesignOptions`` for ``method`` (default: the active one)."""
+        from fjrtune.solver.design import DesignOptions
+
+        return DesignOptions(
+            spec=self.spec(), order=int(self.order), integrator=bool(self.integrator), discrete=False,
+            ts_s=DRIVE_TS_S, method=method or self.method,
+        )
+
+    def design_key(self, method: Method) -> tuple:
+        """What a design with ``method`` depends on (the compare flag does not count)."""
+        return (method, self.spec(), int(self.order), bool(self.integrator))
+
+
+@dataclass(frozen=True)
+class DesignRequest:
+    """One design job for the worker: a joint's data and settings."""
+
+    joint: int
+    frf: FRFData
+    settings: TuneSettings
+
+
+@dataclass(frozen=True)
+class DesignOutcome:
+    """A finished design and, with compare on, the baselines.
+
+    Attributes
+    ----------
+    request : DesignRequest
+    design : solver Design
+        The active method's design.
+    baselines : dict of method to Design
+        The other methods (compare overlay); empty without compare.
+    notes : list of str
+        Why a baseline is missing, in words.
+    seconds : float
+        Wall time of the request (cached designs count as zero).
+    """
+
+    request: DesignRequest
+    design: Any
+    baselines: dict[str, Any] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def curves(self) -> dict[str, list]:
+        """Method -> per-configuration analyses, active design first."""
+        out = {self.request.settings.method: list(self.design.analysis)}
+        out.update({m: list(d.analysis) for m, d in self.baselines.items()})
+        return out
+
+    @property
+    def zetas(self) -> dict[str, float | None]:
+        """Method -> sensitivity crossover zeta (rad/s)."""
+        out = {self.request.settings.method: _zeta(self.design)}
+        out.update({m: _zeta(d) for m, d in self.baselines.items()})
+        return out
+
+    @property
+    def history(self) -> list:
+        """The zeta history of the active design's iterations (empty for a baseline)."""
+        synthesis = getattr(self.design, "synthesis", None)
+        return list(getattr(synthesis, "history", None) or [])
+
+    def gains(self) -> Any:
+        """The active design as a gains file, ``frf.source`` naming the data's file."""
+        gains = self.design.gains(source_name=self.request.frf.source)
+        frf = dict(gains.frf)
+        frf.setdefault("source", self.request.frf.source)
+        frf["joint"] = self.request.joint
+        return replace(gains, frf=frf)
+
+
+def _zeta(design: Any) -> float | None:
+    z = getattr(design, "zeta_rad_s", None)
+    return float(z) if z is not None else None
+
+
+class DesignCache:
+    """Finished designs by (data, settings), shared by all tabs; thread-safe, least recently used out.
+
+    Moving a slider back to a value tried before, or toggling the compare overlay, then costs
+    nothing. Data sets are keyed by identity (they are immutable); the cache keeps them alive.
+    """
+
+    def __init__(self, size: int = 256) -> None:
+        self._size = size
+        self._items: OrderedDict[tuple, tuple[FRFData, Any]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, frf: FRFData, key: tuple) -> Any | None:
+        with self._lock:
+            item = self._items.get((id(frf),) + key)
+            if item is None or item[0] is not frf:
+                return None
+            self._items.move_to_end((id(frf),) + key)
+            return item[1]
+
+    def put(self, frf: FRFData, key: tuple, design: Any) -> None:
+        with self._lock:
+            self._items[(id(frf),) + key] = (frf, design)
+            self._items.move_to_end((id(frf),) + key)
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+
+
+CACHE = DesignCache()
+
+
+def design_one(frf: FRFData, settings: TuneSettings, method: Method, cache: DesignCache = CACHE) -> Any:
+    """One design (cached). Raises the solver's DesignError, or ValueError, with the reason."""
+    from fjrtune.solver.design import design
+
+    key = settings.design_key(method)
+    found = cache.get(frf, key)
+    if found is not None:
+        return found
+    result = design(frf, settings.options(method))
+    cache.put(frf, key, result)
+    return result
+
+
+def run_design(request: DesignRequest, cache: DesignCache = CACHE) -> DesignOutcome:
+    """The worker's job: the active design, and the baselines when comparing.
+
+    Raises
+    ------
+    ValueError
+        (including the solver's ``DesignError``) when the active design fails; the message is
+        the diagnosis. A failed baseline only adds a note.
+    """
+    t0 = time.perf_counter()
+    settings = request.settings
+    main = design_one(request.frf, settings, settings.method, cache)
+    baselines: dict[str, Any] = {}
+    notes: list[str] = []
+    if settings.compare:
+        for method in METHODS:
+            if method == settings.method or method == "fjrtune":
+                continue
+            try:
+                baselines[method] = design_one(request.frf, settings, method, cache)
+            except ValueError as exc:
+                notes.append(f"baseline '{method}': {exc}")
+    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0)
+
+
+class SessionState:
+    """One tab's state: active data per joint, settings per joint, last good design per joint.
+
+    Parameters
+    ----------
+    datasets : dict of joint number to FRFData
+        The data the tab starts with (shared, immutable).
+    joint : int, optional
+        The joint shown first; default joint 3 if present (the paper's example), else the first.
+    """
+
+    def __init__(self, datasets: dict[int, FRFData], joint: int | None = None) -> None:
+        if not datasets:
+            raise ValueError("no FRF data to tune on")
+        self.datasets: dict[int, FRFData] = dict(sorted(datasets.items()))
+        self.settings: dict[int, TuneSettings] = {j: TuneSettings() for j in self.datasets}
+        self.outcomes: dict[int, DesignOutcome] = {}
+        self.joint: int = joint if joint in self.datasets else (3 if 3 in self.datasets else next(iter(self.datasets)))
+        self.config: str = self.frf.names[0]
+        self._lock = threading.RLock()
+
+    @property
+    def joints(self) -> list[int]:
+        return list(self.datasets)
+
+    @property
+    def frf(self) -> FRFData:
+        """The active joint's data."""
+        return self.datasets[self.joint]
+
+    @property
+    def outcome(self) -> DesignOutcome | None:
+        """The active joint's last good design."""
+        return self.outcomes.get(self.joint)
+
+    def select_joint(self, joint: int) -> None:
+        with self._lock:
+            if joint not in self.datasets:
+                raise ValueError(f"no FRF data for joint {joint}; have {', '.join(map(str, self.joints))}")
+            self.joint = joint
+            if self.config not in self.frf.names:
+                self.config = self.frf.names[0]
+
+    def select_config(self, name: str) -> None:
+        with self._lock:
+            self.frf.config(name)  # KeyError naming the choices
+            self.config = name
+
+    def update_settings(self, settings: TuneSettings) -> DesignRequest:
+        """Store the active joint's settings (they must give a valid spec) and make a request."""
+        settings.spec()  # ValueError with the reason, before anything is stored
+        with self._lock:
+            self.settings[self.joint] = settings
+            return self.request()
+
+    def request(self, joint: int | None = None) -> DesignRequest:
+        with self._lock:
+            j = self.joint if joint is None else joint
+            return DesignRequest(j, self.datasets[j], self.settings[j])
+
+    def replace_data(self, joint: int, frf: FRFData) -> DesignRequest:
+        """Make ``frf`` the active data of ``joint`` (added if new) and select that joint."""
+        with self._lock:
+            self.datasets[joint] = frf
+            self.datasets = dict(sorted(self.datasets.items()))
+            self.settings.setdefault(joint, TuneSettings())
+            self.joint = joint
+            self.config = frf.names[0]
+            return self.request()
+
+    def accept(self, outcome: DesignOutcome) -> bool:
+        """Keep an outcome if it still matches the joint's data and settings; True if kept."""
+        with self._lock:
+            req = outcome.request
+            if self.datasets.get(req.joint) is not req.frf or self.settings.get(req.joint) != req.settings:
+                return False
+            self.outcomes[req.joint] = outcome
+            return True
+
+    def missing_joints(self) -> list[int]:
+        """Joints without a design for their current data and settings."""
+        with self._lock:
+            return [j for j in self.datasets if not self._current(j)]
+
+    def _current(self, joint: int) -> bool:
+        o = self.outcomes.get(joint)
+        return o is not None and o.request.frf is self.datasets[joint] and o.request.settings == self.settings[joint]
+
+
+def bundled_frf_paths() -> list[Path]:
+    """The bundled per-joint FRF files ``static_data/frf/joint1.csv`` .. ``joint7.csv`` that exist."""
+    root = resources.files("fjrtune.static_data").joinpath("frf")
+    paths = [Path(str(root.joinpath(f"joint{j}.csv"))) for j in range(1, 8)]
+    return [p for p in paths if p.is_file()]
+
+
+def load_datasets(frf_paths: Sequence[str | Path] = ()) -> dict[int, FRFData]:
+    """FRF data per joint: the bundled 7 joints, each replaced by a given file for its joint.
+
+    A file's joint is its ``# joint: J`` header; a file without one is taken for the joint of
+    its position on the command line (first file joint 1, ...).
+
+    Raises
+    ------
+    ValueError
+        For a file that cannot be read or parsed (the message names file, line, problem).
+    """
+    from .export import upload_joint
+
+    datasets: dict[int, FRFData] = {}
+    for path in bundled_frf_paths():
+        frf = FRFData.from_csv(path)
+        datasets[int(path.stem.removeprefix("joint"))] = frf
+    if not datasets:
+        # Until the robot's measured data is bundled: the solver's generated benchmark joint.
+        from fjrtune.solver.plants import benchmark_family
+
+        _, frf = benchmark_family()
+        datasets[3] = FRFData(frf.configs, {**frf.metadata, "joint": "3"}, "benchmark_family (generated)")
+    joints = list(range(1, 8))
+    for k, path in enumerate(frf_paths, start=1):
+        frf = FRFData.from_csv(path)
+        datasets[upload_joint(frf, joints, fallback=k)] = frf
+    return dict(sorted(datasets.items()))
