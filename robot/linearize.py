@@ -1,0 +1,111 @@
+"""The flexible-joint arm linearized about a static pose, and its frequency responses.
+
+About the equilibrium (q0, theta0 = q0 + K^-1 g(q0)), with small deviations:
+
+    M(q0) dq'' + dg/dq(q0) dq = K (dtheta - dq) + D (dtheta' - dq')
+    B dtheta'' + K (dtheta - dq) + D (dtheta' - dq') + (fv + fc / v_eps) dtheta' = du
+
+(Coriolis terms vanish at zero velocity; Coulomb friction enters by its slope at rest). The
+continuous model is discretized exactly with a zero-order hold at the drive's sample time and the
+drive delay is added, so :func:`measured_frf` is what :mod:`.measurement` should measure up to
+nonlinearity and noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+
+from .drives import DriveBank
+from .model import Arm, mass_matrix
+from .params import N_JOINTS, RobotParams
+
+N = N_JOINTS
+
+
+def linear_model(arm: Arm, params: RobotParams, q0: np.ndarray, coulomb: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, B): state [dq, dtheta, dq', dtheta'], input the motor torques."""
+    data = arm.model.createData()
+    q0 = np.asarray(q0, dtype=float)
+    m = mass_matrix(arm, data, q0)
+    dg = pin.computeGeneralizedGravityDerivatives(arm.model, data, q0).copy()
+    k = np.diag(params.stiffness_nm_per_rad)
+    d = np.diag(params.damping_nms_per_rad)
+    fric = params.viscous_friction_nms_per_rad + (params.coulomb_friction_nm / params.coulomb_velocity_rad_s if coulomb else 0.0)
+    binv = np.diag(1.0 / params.motor_inertia_kgm2)
+    minv = np.linalg.inv(m)
+    a = np.zeros((4 * N, 4 * N))
+    a[:N, 2 * N:3 * N] = np.eye(N)
+    a[N:2 * N, 3 * N:] = np.eye(N)
+    a[2 * N:3 * N, :N] = -minv @ (k + dg)
+    a[2 * N:3 * N, N:2 * N] = minv @ k
+    a[2 * N:3 * N, 2 * N:3 * N] = -minv @ d
+    a[2 * N:3 * N, 3 * N:] = minv @ d
+    a[3 * N:, :N] = binv @ k
+    a[3 * N:, N:2 * N] = -binv @ k
+    a[3 * N:, 2 * N:3 * N] = binv @ d
+    a[3 * N:, 3 * N:] = -binv @ (d + np.diag(fric))
+    b = np.zeros((4 * N, N))
+    b[3 * N:] = binv
+    return a, b
+
+
+def zoh(a: np.ndarray, b: np.ndarray, ts_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization."""
+    n, m = b.shape
+    big = np.zeros((n + m, n + m))
+    big[:n, :n] = a
+    big[:n, n:] = b
+    e = scipy.linalg.expm(big * ts_s)
+    return e[:n, :n], e[:n, n:]
+
+
+def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank: DriveBank,
+                 freq_hz: np.ndarray, coulomb: bool = True) -> np.ndarray:
+    """Commanded torque -> sampled link angle of ``joint`` with the other joints under ``bank``.
+
+    The loop of ``joint`` itself is left open (the indirect estimate removes it); the others'
+    discrete controllers act on their measured angles with the drive delay, as in the simulator.
+    """
+    j = int(joint) - 1
+    a, b = linear_model(arm, params, q0, coulomb)
+    ad, bd = zoh(a, b, params.ts_s)
+    z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * params.ts_s)
+    delay = z ** (-params.delay_samples)
+    out = np.empty(z.size, dtype=complex)
+    eye = np.eye(4 * N)
+    # controller matrix C(z): 7 x 14 on [link angles; motor angles]
+    ctrl = [(d.controller, (i if d.feedback == "link" else N + i)) for i, d in enumerate(bank.drives)]
+    for i, zi in enumerate(z):
+        p = np.linalg.solve(zi * eye - ad, bd)[: 2 * N] * delay[i]  # 14 x 7, sampled [q; theta]
+        c = np.zeros((N, 2 * N), dtype=complex)
+        for r, (cont, colx) in enumerate(ctrl):
+            if r != j:
+                c[r, colx] = np.polyval(cont.num, zi) / np.polyval(cont.den, zi)
+        # y = P (w e_j - C y)  ->  y = (I + P C)^-1 P e_j w
+        y = np.linalg.solve(np.eye(2 * N) + p @ c, p[:, j])
+        out[i] = y[j]
+    return out
+
+
+def locked_resonances_hz(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int) -> np.ndarray:
+    """Undamped natural frequencies with every motor but ``joint``'s locked (its motor free).
+
+    The link side stays flexible in every joint. Sorted, in Hz.
+    """
+    j = int(joint) - 1
+    data = arm.model.createData()
+    m = mass_matrix(arm, data, np.asarray(q0, dtype=float))
+    dg = pin.computeGeneralizedGravityDerivatives(arm.model, data, np.asarray(q0, dtype=float)).copy()
+    k = params.stiffness_nm_per_rad
+    # coordinates: 7 link angles + the free motor angle
+    mass = np.zeros((N + 1, N + 1))
+    mass[:N, :N] = m
+    mass[N, N] = params.motor_inertia_kgm2[j]
+    stiff = np.zeros((N + 1, N + 1))
+    stiff[:N, :N] = np.diag(k) + dg
+    stiff[N, N] = k[j]
+    stiff[j, N] = stiff[N, j] = -k[j]
+    w2 = scipy.linalg.eigh(stiff, mass, eigvals_only=True)
+    return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
