@@ -109,3 +109,33 @@ def locked_resonances_hz(arm: Arm, params: RobotParams, q0: np.ndarray, joint: i
     stiff[j, N] = stiff[N, j] = -k[j]
     w2 = scipy.linalg.eigh(stiff, mass, eigvals_only=True)
     return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
+
+
+def closed_loop_poles(arm: Arm, params: RobotParams, q0: np.ndarray, bank: DriveBank, coulomb: bool = False) -> np.ndarray:
+    """Eigenvalues (z-plane) of the linearized arm under ``bank`` at pose ``q0``, drive delay included.
+
+    All magnitudes < 1 means the controllers stabilize the arm at that pose.
+    """
+    a, b = linear_model(arm, params, q0, coulomb)
+    ad, bd = zoh(a, b, params.ts_s)
+    nc = bank.n_states
+    g = bank.G
+    cc, dc, ac, bc = g[:N, :nc], g[:N, nc:], g[N:, :nc], g[N:, nc:]
+    cm = np.zeros((2 * N, 4 * N))
+    cm[:, :2 * N] = np.eye(2 * N)
+    nd = N * params.delay_samples
+    n = 4 * N + nd + nc
+    big = np.zeros((n, n))
+    big[:4 * N, :4 * N] = ad
+    if nd:
+        big[:4 * N, 4 * N + nd - N:4 * N + nd] = bd          # oldest delayed command is applied
+        big[4 * N:4 * N + N, 4 * N + nd:] = cc
+        big[4 * N:4 * N + N, :4 * N] = -dc @ cm
+        for i in range(1, params.delay_samples):              # shift register
+            big[4 * N + i * N:4 * N + (i + 1) * N, 4 * N + (i - 1) * N:4 * N + i * N] = np.eye(N)
+    else:
+        big[:4 * N, :4 * N] += -bd @ dc @ cm
+        big[:4 * N, 4 * N:] = bd @ cc
+    big[4 * N + nd:, 4 * N + nd:] = ac
+    big[4 * N + nd:, :4 * N] = -bc @ cm
+    return np.linalg.eigvals(big)

@@ -195,8 +195,9 @@ def measure_joint(joint: int, n_configs: int = 8, seed: int = 0, options: Measur
                       f"{rms} Nm rms",
         "seed": str(seed),
         "noise_rel_std_median": noise,
-        "poses_rad": ";".join(f"{n}=" + ",".join(f"{v:.4f}" for v in q) for n, q in zip(names, poses)),
     }
+    for n, q in zip(names, poses):
+        meta[f"pose.{n}"] = " ".join(f"{v:.6f}" for v in q)
     frf = FRFData.from_arrays([e.freq_hz for e in estimates], [e.response for e in estimates], names=names,
                               thetas=thetas, metadata=meta, source=f"joint{joint}")
     return JointMeasurement(frf=frf, poses=poses, estimates=estimates,

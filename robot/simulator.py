@@ -36,6 +36,8 @@ from .params import N_JOINTS, RobotParams
 N = N_JOINTS
 # Contact mode starts when the tip is this close above a head (m) and within radius + margin.
 CONTACT_MARGIN_M = 0.004
+# |state| beyond this (rad, rad/s) is divergence
+DIVERGED = 1e3
 
 
 @dataclass
@@ -48,6 +50,10 @@ class Contact:
     impact_velocity_m_s: float
     peak_force_n: float
     point_m: np.ndarray
+
+
+class SimulationDiverged(ValueError):
+    """The state left any plausible range: the controllers do not stabilize the arm."""
 
 
 @dataclass
@@ -67,6 +73,7 @@ class SimResult:
     force_n: np.ndarray
     contacts: list[Contact] = field(default_factory=list)
     wall_s: float = 0.0
+    contact_samples: int = 0
     final_state: np.ndarray | None = None
 
     @property
@@ -117,7 +124,7 @@ class Simulator:
     """
 
     def __init__(self, arm: Arm, params: RobotParams, drums: Sequence[Drum] = (), substeps: int = 1,
-                 contact_substeps: int = 10, seed: int | None = 0) -> None:
+                 contact_substeps: int = 4, seed: int | None = 0) -> None:
         if int(substeps) < 1 or int(contact_substeps) < 1:
             raise ValueError("substeps and contact_substeps must be >= 1")
         self.arm = arm
@@ -265,9 +272,14 @@ class Simulator:
             y[v_] = aba(model, data, q, v, tau_link)
             return y
 
+        n_in_contact = 0
         t_start = time.perf_counter()
         for k in range(n_steps):
             log_x[k] = x[:4 * N]
+            if k % 50 == 0 and not (np.abs(x).max() < DIVERGED):
+                raise SimulationDiverged(
+                    f"simulation diverged at t = {k * ts:.3f} s (a joint angle or velocity above {DIVERGED:g}): "
+                    "the joint controllers do not stabilize the flexible-joint arm; check the gains")
             # encoders, then the controllers: [u; x_next] = G [x; r - m]
             if quantize:
                 np.subtract(reference[k], rint(x[:2 * N] * inv_res) * res, out=z_e)
@@ -318,6 +330,7 @@ class Simulator:
                     contacts.append(current)
                     current = None
             else:
+                n_in_contact += 1
                 h = h_contact
                 h2, h6 = 0.5 * h, h / 6.0
                 peak[0] = 0.0
@@ -359,5 +372,5 @@ class Simulator:
             q=log_x[:, :N], theta=log_x[:, N:2 * N], v=log_x[:, 2 * N:3 * N], theta_dot=log_x[:, 3 * N:],
             q_meas=meas[:, :N], theta_meas=meas[:, N:],
             tau_cmd=log_cmd, tau_applied=applied_log, tip_m=log_tip, force_n=log_f,
-            contacts=contacts, wall_s=wall, final_state=x[:4 * N].copy(),
+            contacts=contacts, wall_s=wall, contact_samples=n_in_contact, final_state=x[:4 * N].copy(),
         )

@@ -1,0 +1,312 @@
+"""The drumming task: strike D1 -> D2 -> D3 -> D4, two strikes per drum at 120 BPM.
+
+Plan: rest at the approach pose of D1 (stick tip ``APPROACH_HEIGHT_M`` above the head), then per
+drum two strokes 0.5 s apart, each a quintic down to ``STRIKE_DEPTH_M`` below the head arriving
+with tip speed ``STRIKE_SPEED_M_S`` and a mirrored quintic back up (the reference rebounds like a
+stick); a rest-to-rest quintic of ``transition_s`` (0.4 s fast, 1.0 s slow) moves between drums.
+
+Each joint runs its discrete controller on the link angle, plus gravity compensation g(q_ref)
+(and, optionally, the rigid inverse dynamics of the reference as feedforward). Reported: per joint
+the RMS tracking error outside and inside the strike windows (+-``WINDOW_S`` around the planned
+strikes) and the maximum error; per strike the timing error, the impact speed, the peak force and
+the strike-point error (distance of the first contact point from the drum centre).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from fjrtune.solver.controller import Controller
+
+from .drives import DriveBank, JointDrive
+from .drums import Drum, load_drums
+from .model import Arm, build_arm
+from .params import N_JOINTS, RobotParams, load_params
+from .simulator import SimResult, Simulator, equilibrium_state
+from .trajectory import NOMINAL_POSE_RAD, Segment, ik, sample, tip_velocity_to_joint
+
+DRUMMING_FORMAT = "fjrtune.drumming/1"
+BEAT_S = 0.5                # 120 BPM
+STROKE_DOWN_S = 0.25
+APPROACH_HEIGHT_M = 0.08
+STRIKE_DEPTH_M = 0.01
+STRIKE_SPEED_M_S = 0.6
+LEAD_IN_S = 0.25
+TAIL_S = 0.75
+WINDOW_S = 0.05
+# contacts on one drum closer than this belong to one strike (stick bounce)
+BOUNCE_GAP_S = 0.1
+
+
+@dataclass(frozen=True)
+class PlannedStrike:
+    drum: int
+    time_s: float
+
+
+@dataclass(frozen=True)
+class DrumPlan:
+    """The sampled reference and the planned strikes."""
+
+    t_s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    strikes: tuple[PlannedStrike, ...]
+    transition_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] + (self.t_s[1] - self.t_s[0]))
+
+    def window_mask(self, half_width_s: float = WINDOW_S) -> np.ndarray:
+        """True for samples within +-half_width_s of a planned strike."""
+        mask = np.zeros(self.t_s.size, dtype=bool)
+        for s in self.strikes:
+            mask |= np.abs(self.t_s - s.time_s) <= half_width_s
+        return mask
+
+
+def plan_drumming(arm: Arm, drums: Sequence[Drum], transition_s: float = 0.4, ts_s: float = 0.001) -> DrumPlan:
+    """Joint-space reference striking every drum twice in order."""
+    if not (isinstance(transition_s, (int, float)) and math.isfinite(transition_s) and 0.1 <= transition_s <= 10):
+        raise ValueError(f"transition {transition_s!r} s must be a number in [0.1, 10] s (the paper uses 0.4 and 1.0)")
+    if not drums:
+        raise ValueError("the drumming task needs at least one drum")
+    segments: list[Segment] = []
+    strikes: list[PlannedStrike] = []
+    t = LEAD_IN_S
+    prev_approach = None
+    zero = np.zeros(N_JOINTS)
+    stroke_up = BEAT_S - STROKE_DOWN_S
+    for i, drum in enumerate(drums):
+        seed = NOMINAL_POSE_RAD.copy()
+        seed[0] = math.atan2(drum.centre_m[1], drum.centre_m[0])
+        q_app = ik(arm, drum.centre_m + APPROACH_HEIGHT_M * drum.normal, seed if prev_approach is None else prev_approach)
+        q_app = ik(arm, drum.centre_m + APPROACH_HEIGHT_M * drum.normal, q_app, nominal=q_app)
+        q_hit = ik(arm, drum.centre_m - STRIKE_DEPTH_M * drum.normal, q_app, nominal=q_app)
+        v_hit = tip_velocity_to_joint(arm, q_hit, -STRIKE_SPEED_M_S * drum.normal)
+        if prev_approach is not None:
+            segments.append(Segment(t, t + transition_s, prev_approach, q_app, zero, zero))
+            t += transition_s
+        elif not segments:
+            first = q_app
+        for _ in range(2):
+            segments.append(Segment(t, t + STROKE_DOWN_S, q_app, q_hit, zero, v_hit))
+            # the reference reaches the head plane STRIKE_DEPTH_M before its lowest point
+            strikes.append(PlannedStrike(i, t + STROKE_DOWN_S - STRIKE_DEPTH_M / STRIKE_SPEED_M_S))
+            segments.append(Segment(t + STROKE_DOWN_S, t + BEAT_S, q_hit, q_app, -v_hit, zero))
+            t += BEAT_S
+        prev_approach = q_app
+    duration = t + TAIL_S
+    lead = Segment(0.0, LEAD_IN_S, first, first, zero, zero)
+    tt, q, qd, qdd = sample([lead] + segments, ts_s, duration)
+    return DrumPlan(tt, q, qd, qdd, tuple(strikes), float(transition_s))
+
+
+@dataclass
+class StrikeReport:
+    drum: str
+    planned_time_s: float
+    time_s: float | None
+    impact_velocity_m_s: float | None
+    peak_force_n: float | None
+    position_error_m: float | None
+
+    @property
+    def timing_error_s(self) -> float | None:
+        return None if self.time_s is None else self.time_s - self.planned_time_s
+
+    def to_dict(self) -> dict:
+        return {"drum": self.drum, "time_s": self.time_s, "planned_time_s": self.planned_time_s,
+                "impact_velocity_m_s": self.impact_velocity_m_s, "peak_force_n": self.peak_force_n,
+                "position_error_m": self.position_error_m}
+
+
+@dataclass
+class JointReport:
+    joint: int
+    rms_no_impact_rad: float
+    rms_impact_rad: float
+    max_abs_error_rad: float
+
+    def to_dict(self) -> dict:
+        return {"joint": self.joint, "rms_no_impact_rad": self.rms_no_impact_rad,
+                "rms_impact_rad": self.rms_impact_rad, "max_abs_error_rad": self.max_abs_error_rad}
+
+
+@dataclass
+class DrummingResult:
+    plan: DrumPlan
+    sim: SimResult
+    drums: tuple[Drum, ...]
+    joints: list[JointReport]
+    strikes: list[StrikeReport]
+    method: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim.realtime_factor
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.plan.t_s
+
+    @property
+    def q(self) -> np.ndarray:
+        """Link angles (n, 7)."""
+        return self.sim.q
+
+    @property
+    def q_ref(self) -> np.ndarray:
+        return self.plan.q
+
+    @property
+    def strike_windows(self) -> list[tuple[float, float]]:
+        """(start, end) of every strike window, s."""
+        return [(s.time_s - WINDOW_S, s.time_s + WINDOW_S) for s in self.plan.strikes]
+
+    def to_dict(self) -> dict:
+        """The ``fjrtune.drumming/1`` JSON document."""
+        doc = {"format": DRUMMING_FORMAT}
+        if self.method is not None:
+            doc["method"] = self.method
+        doc.update({
+            "transition_s": self.plan.transition_s,
+            "duration_s": self.plan.duration_s,
+            "realtime_factor": self.realtime_factor,
+            "joints": [j.to_dict() for j in self.joints],
+            "strikes": [s.to_dict() for s in self.strikes],
+        })
+        return doc
+
+
+def group_strikes(sim: SimResult) -> list[tuple[int, float, float, float, np.ndarray]]:
+    """Contacts merged into strikes: (drum, time, impact speed, peak force, contact point)."""
+    out: list[list] = []
+    for c in sorted(sim.contacts, key=lambda c: c.start_s):
+        prev = next((g for g in reversed(out) if g[0] == c.drum), None)
+        if prev is not None and c.start_s - prev[5] < BOUNCE_GAP_S:
+            prev[3] = max(prev[3], c.peak_force_n)
+            prev[5] = c.end_s
+            continue
+        out.append([c.drum, c.start_s, c.impact_velocity_m_s, c.peak_force_n, c.point_m, c.end_s])
+    return [(g[0], g[1], g[2], g[3], g[4]) for g in out]
+
+
+def evaluate(plan: DrumPlan, sim: SimResult, drums: Sequence[Drum]) -> tuple[list[JointReport], list[StrikeReport]]:
+    """Tracking and strike metrics of one run."""
+    err = plan.q - sim.q
+    inside = plan.window_mask()
+    joints = []
+    for j in range(N_JOINTS):
+        e = err[:, j]
+        joints.append(JointReport(
+            joint=j + 1,
+            rms_no_impact_rad=float(np.sqrt(np.mean(e[~inside] ** 2))),
+            rms_impact_rad=float(np.sqrt(np.mean(e[inside] ** 2))) if inside.any() else float("nan"),
+            max_abs_error_rad=float(np.max(np.abs(e))),
+        ))
+    detected = group_strikes(sim)
+    used: set[int] = set()
+    strikes = []
+    for ps in plan.strikes:
+        best = None
+        for k, (drum, t, v, f, point) in enumerate(detected):
+            if k in used or drum != ps.drum or not (ps.time_s - 0.2 <= t <= ps.time_s + 0.25):
+                continue
+            if best is None or abs(t - ps.time_s) < abs(detected[best][1] - ps.time_s):
+                best = k
+        d = drums[ps.drum]
+        if best is None:
+            strikes.append(StrikeReport(d.name, ps.time_s, None, None, None, None))
+            continue
+        used.add(best)
+        drum, t, v, f, point = detected[best]
+        rel = point - d.centre_m
+        lateral = rel - np.dot(rel, d.normal) * d.normal
+        strikes.append(StrikeReport(d.name, ps.time_s, float(t), float(v), float(f), float(np.linalg.norm(lateral))))
+    return joints, strikes
+
+
+def link_drives(controllers: Mapping[int, Controller]) -> DriveBank:
+    """Link-angle feedback drives from one discrete controller per joint (keys 1..7)."""
+    missing = [j for j in range(1, N_JOINTS + 1) if j not in controllers]
+    if missing:
+        raise ValueError(f"no controller for joint(s) {', '.join(map(str, missing))}; give one per joint 1..{N_JOINTS}")
+    return DriveBank.from_drives([JointDrive(controllers[j], "link") for j in range(1, N_JOINTS + 1)])
+
+
+def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.4, feedforward: bool = False,
+                 params: RobotParams | None = None, drums: Sequence[Drum] | None = None, seed: int = 0,
+                 method: str | None = None, plan: DrumPlan | None = None) -> DrummingResult:
+    """Simulate the drumming task with the given joint controllers.
+
+    Parameters
+    ----------
+    controllers : mapping joint (1..7) -> Controller
+        Discrete controllers (in z) at the drive's sample time, acting on the link-angle error.
+    transition_s : float
+        Duration of the moves between drums.
+    feedforward : bool
+        Add the rigid inverse dynamics M q''_ref + c + B q''_ref to the gravity compensation.
+    """
+    params = params or load_params()
+    drums = tuple(drums) if drums is not None else load_drums()
+    for j, c in controllers.items():
+        if c.ts_s is None:
+            raise ValueError(f"joint {j}: controller must be discrete (z) at ts={params.ts_s} s")
+        if abs(c.ts_s - params.ts_s) > 1e-12:
+            raise ValueError(f"joint {j}: controller sample time {c.ts_s} s differs from the drive's {params.ts_s} s; "
+                             "re-discretize it at the drive rate")
+    arm = build_arm(params)
+    bank = link_drives(controllers)
+    plan = plan or plan_drumming(arm, drums, transition_s, params.ts_s)
+    data = arm.model.createData()
+    n = plan.t_s.size
+    ff = np.empty((n, N_JOINTS))
+    for k in range(n):
+        if feedforward:
+            ff[k] = pin.rnea(arm.model, data, plan.q[k], plan.qd[k], plan.qdd[k])
+        else:
+            ff[k] = pin.computeGeneralizedGravity(arm.model, data, plan.q[k])
+    if feedforward:
+        ff += params.motor_inertia_kgm2 * plan.qdd + params.viscous_friction_nms_per_rad * plan.qd
+    reference = np.zeros((n, 2 * N_JOINTS))
+    reference[:, :N_JOINTS] = plan.q
+    x0 = equilibrium_state(arm, params, plan.q[0])
+    reference[:, N_JOINTS:] = x0[N_JOINTS:2 * N_JOINTS]
+    sim = Simulator(arm, params, drums, seed=seed)
+    # controllers with an integrator start holding their share of the static torque: none (gravity is fed forward)
+    res = sim.run(x0, bank, reference, ff)
+    joints, strikes = evaluate(plan, res, drums)
+    return DrummingResult(plan, res, drums, joints, strikes, method)
+
+
+def format_report(result: DrummingResult) -> str:
+    """The per-joint and per-strike tables as text."""
+    lines = [f"drumming, transition {result.plan.transition_s:g} s"
+             + (f", method {result.method}" if result.method else "")
+             + f": {result.plan.duration_s:.2f} s simulated, real-time factor {result.realtime_factor:.1f}x",
+             "", "joint  rms outside strikes [mrad]  rms in strike windows [mrad]  max |error| [mrad]"]
+    for j in result.joints:
+        lines.append(f"{j.joint:5d}  {1e3 * j.rms_no_impact_rad:26.3f}  {1e3 * j.rms_impact_rad:28.3f}  {1e3 * j.max_abs_error_rad:18.3f}")
+    lines += ["", "drum  planned [s]  timing error [ms]  impact speed [m/s]  peak force [N]  strike-point error [mm]"]
+    for s in result.strikes:
+        if s.time_s is None:
+            lines.append(f"{s.drum:>4}  {s.planned_time_s:11.3f}  missed (no contact)")
+        else:
+            lines.append(f"{s.drum:>4}  {s.planned_time_s:11.3f}  {1e3 * s.timing_error_s:17.1f}  {s.impact_velocity_m_s:18.3f}"
+                         f"  {s.peak_force_n:14.1f}  {1e3 * s.position_error_m:23.1f}")
+    return "\n".join(lines)
+
+
+def run(controllers: Mapping[int, Controller], transition_s: float = 0.4, **kwargs) -> DrummingResult:
+    """Shorthand for :func:`run_drumming`."""
+    return run_drumming(controllers, transition_s, **kwargs)

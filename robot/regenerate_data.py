@@ -1,0 +1,47 @@
+"""Regenerate the bundled FRFs ``static_data/frf/joint1.csv`` ... ``joint7.csv``.
+
+Run ``python -m fjrtune.robot.regenerate_data [--joints 1 2 ...] [--configs 8] [--out DIR]``.
+Each joint is measured by :func:`fjrtune.robot.measurement.measure_joint` (multisine, 8
+configurations spanning the joint's reflected-inertia range, seed = joint number), so the files
+are reproducible bit for bit on one machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .measurement import measure_joint
+from .params import N_JOINTS
+
+
+def default_out_dir() -> Path:
+    from importlib import resources
+
+    return Path(str(resources.files("fjrtune.static_data"))) / "frf"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fjrtune.robot.regenerate_data", description=__doc__.splitlines()[0])
+    parser.add_argument("--joints", type=int, nargs="+", default=list(range(1, N_JOINTS + 1)))
+    parser.add_argument("--configs", type=int, default=8)
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: the package's static_data/frf)")
+    args = parser.parse_args(argv)
+    out = args.out or default_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    for joint in args.joints:
+        t0 = time.perf_counter()
+        m = measure_joint(joint, n_configs=args.configs, seed=joint)
+        path = out / f"joint{joint}.csv"
+        m.frf.to_csv(path)
+        thetas = [t for t in m.frf.thetas if t is not None]
+        print(f"joint {joint}: {len(m.frf.configs)} configurations, theta {min(thetas):.4g}-{max(thetas):.4g} kg m^2 "
+              f"({max(thetas) / min(thetas):.1f}x), {m.simulated_s:.0f} s simulated in {time.perf_counter() - t0:.1f} s "
+              f"-> {path} ({path.stat().st_size} bytes)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
