@@ -10,10 +10,6 @@ from typing import Literal
 
 import numpy as np
 
-# A root within this distance of s = 0 (or z = 1, relative) counts as an integrator.
-_BOUNDARY_TOL = 1e-7
-
-
 def _trim(poly: np.ndarray) -> np.ndarray:
     """Drop leading zero coefficients (keeps at least one)."""
     poly = np.atleast_1d(np.asarray(poly, dtype=float))
@@ -72,20 +68,29 @@ class Controller:
         """Roots of the denominator."""
         return np.roots(self.den) if self.den.size > 1 else np.zeros(0, dtype=complex)
 
+    def _deflate_boundary(self) -> tuple[int, np.ndarray]:
+        """Integrators (exact factors s, or z - 1) and the denominator left after removing them."""
+        den = self.den
+        count = 0
+        while den.size > 1:
+            at_boundary = den[-1] if self.ts_s is None else np.sum(den)
+            if abs(at_boundary) > 1e-12 * np.sum(np.abs(den)):
+                break
+            den = den[:-1] if self.ts_s is None else np.polydiv(den, [1.0, -1.0])[0]
+            count += 1
+        return count, den
+
     def boundary_poles(self) -> int:
-        """Number of integrator poles (at s = 0, or z = 1)."""
-        p = self.poles()
-        ref = 0.0 if self.ts_s is None else 1.0
-        return int(np.sum(np.abs(p - ref) < _BOUNDARY_TOL * max(1.0, np.max(np.abs(p), initial=1.0))))
+        """Number of integrator poles (exact factors s, or z - 1, of the denominator)."""
+        return self._deflate_boundary()[0]
 
     def unstable_poles(self) -> int:
         """Number of poles strictly in the unstable region (integrators not counted)."""
-        p = self.poles()
-        ref = 0.0 if self.ts_s is None else 1.0
-        off_boundary = np.abs(p - ref) >= _BOUNDARY_TOL * max(1.0, np.max(np.abs(p), initial=1.0))
+        den = self._deflate_boundary()[1]
+        p = np.roots(den) if den.size > 1 else np.zeros(0, dtype=complex)
         if self.ts_s is None:
-            return int(np.sum((p.real > 0) & off_boundary))
-        return int(np.sum((np.abs(p) > 1.0) & off_boundary))
+            return int(np.sum(p.real > 0))
+        return int(np.sum(np.abs(p) > 1.0))
 
     def to_tf(self):
         """The controller as a python-control ``TransferFunction``."""

@@ -1,0 +1,253 @@
+"""Analysis of a controller on FRF data: margins, peaks, bandwidth, Nyquist stability per configuration.
+
+Frequencies in Hz (``*_hz``) or rad/s (``omega_rad_s``); margins linear, phases in degrees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import Controller
+from .frf import FRFConfig, FRFData
+from .specs import Spec
+
+
+@dataclass(frozen=True)
+class ConfigAnalysis:
+    """Closed-loop figures of one configuration.
+
+    Attributes
+    ----------
+    name, theta : configuration name and scheduling value.
+    freq_hz : ndarray (N,)
+    L, S, T, U : ndarray (N,), complex
+        Loop gain G C, sensitivity 1/(1+L), complementary sensitivity L/(1+L), C S.
+    gain_margin : float
+        1/|L| at the negative-real-axis crossing closest to gain 1 in log terms (inf if none).
+    phase_margin_deg : float
+        Phase margin at the gain crossover with the smallest |margin| (inf if none).
+    modulus_margin : float
+        min |1 + L| (= 1 / max |S|).
+    circle_distance : float or None
+        min |L + sigma| - r_m (>= 0 when the margin circle is respected); None without a spec.
+    peak_s, peak_t, peak_u : float
+        max |S|, max |T|, max |U|.
+    bandwidth_hz : float or None
+        Lowest frequency at which |T| falls below 1/sqrt(2) (-3 dB); None if it never does.
+    crossover_hz : float or None
+        Lowest frequency at which |L| falls through 1.
+    stable : bool
+        Closed-loop stability by the Nyquist criterion on the data.
+    closed_loop_unstable_poles : int
+        Z = P - (winding of 1 + L around 0); 0 when stable.
+    """
+
+    name: str
+    theta: float | None
+    freq_hz: np.ndarray
+    L: np.ndarray
+    S: np.ndarray
+    T: np.ndarray
+    U: np.ndarray
+    gain_margin: float
+    phase_margin_deg: float
+    modulus_margin: float
+    circle_distance: float | None
+    peak_s: float
+    peak_t: float
+    peak_u: float
+    bandwidth_hz: float | None
+    crossover_hz: float | None
+    stable: bool
+    closed_loop_unstable_poles: int
+
+    def summary(self) -> dict:
+        """Scalar figures as a JSON-ready dict (the gains file's ``achieved.configs`` entry)."""
+        return {
+            "name": self.name,
+            "theta": self.theta,
+            "gain_margin": _finite_or_none(self.gain_margin),
+            "phase_margin_deg": _finite_or_none(self.phase_margin_deg),
+            "modulus_margin": self.modulus_margin,
+            "circle_distance": self.circle_distance,
+            "peak_s": self.peak_s,
+            "peak_t": self.peak_t,
+            "peak_u": self.peak_u,
+            "bandwidth_hz": self.bandwidth_hz,
+            "crossover_hz": self.crossover_hz,
+            "stable": self.stable,
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _wrap(angle_rad: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to (-pi, pi]."""
+    return np.pi - np.remainder(np.pi - np.asarray(angle_rad), 2 * np.pi)
+
+
+def estimate_integrators(config: FRFConfig) -> int:
+    """Integrators the data shows at its low end: minus the log-log slope of |G|, rounded, in 0..3."""
+    k = max(3, min(10, config.freq_hz.size // 10))
+    logw = np.log(config.omega_rad_s[:k])
+    logg = np.log(np.abs(config.response[:k]))
+    slope = np.polyfit(logw, logg, 1)[0]
+    return int(np.clip(np.round(-slope), 0, 3))
+
+
+def nyquist_unstable_poles(L: np.ndarray, open_loop_unstable: int, integrators: int) -> int:
+    """Closed-loop unstable poles from the Nyquist criterion on a finite positive-frequency grid.
+
+    The argument of 1 + L is followed along the data (and mirrored for negative frequencies); the
+    indentation around the ``integrators`` boundary poles adds the arc whose phase change is the
+    value congruent to 2 arg(1 + L(w_min)) nearest -integrators*pi; past the last frequency the
+    curve is closed assuming |L| has rolled off.
+
+    Parameters
+    ----------
+    L : ndarray (N,) or (N, M), complex
+        Loop gain on increasing frequencies (M loops at once: one column each).
+    open_loop_unstable : int
+        Open-loop poles in the unstable region (not counting integrators).
+    integrators : int
+        Open-loop poles on the stability boundary at s = 0 (or z = 1).
+
+    Returns
+    -------
+    int or ndarray (M,) of int
+        Z = P - N, the number of closed-loop poles in the unstable region.
+    """
+    f = 1.0 + np.asarray(L)
+    phase = np.unwrap(np.angle(f), axis=0)
+    along = phase[-1] - phase[0]
+    low_arc = -integrators * np.pi + _wrap(2 * phase[0] + integrators * np.pi)
+    high_close = _wrap(-2 * phase[-1])
+    winding = np.round((2 * along + low_arc + high_close) / (2 * np.pi)).astype(int)
+    z = open_loop_unstable - winding
+    return int(z) if np.ndim(z) == 0 else z
+
+
+def _crossings(y: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices k and fractions f in [0, 1) where y crosses ``level`` between samples k and k+1."""
+    d = y - level
+    idx = np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0)
+    return idx, d[idx] / (d[idx] - d[idx + 1])
+
+
+def _margins(L: np.ndarray, freq_hz: np.ndarray) -> tuple[float, float, float | None]:
+    """Gain margin, phase margin (deg) and the first gain-crossover frequency, python-control's conventions."""
+    logmag = np.log(np.abs(L))
+    phase = np.unwrap(np.angle(L))
+    logf = np.log(freq_hz)
+    # phase crossings of odd multiples of pi: -180 deg modulo 360
+    turns = np.floor((phase + np.pi) / (2 * np.pi))
+    idx = np.flatnonzero(np.diff(turns) != 0)
+    gm = np.inf
+    if idx.size:
+        level = 2 * np.pi * np.maximum(turns[idx], turns[idx + 1]) - np.pi
+        frac = (level - phase[idx]) / (phase[idx + 1] - phase[idx])
+        logmag_c = logmag[idx] + frac * (logmag[idx + 1] - logmag[idx])
+        gms = np.exp(-logmag_c)
+        gm = float(gms[np.argmin(np.abs(np.log(gms)))])
+    idx, frac = _crossings(logmag, 0.0)
+    pm = np.inf
+    crossover = None
+    if idx.size:
+        phase_c = phase[idx] + frac * (phase[idx + 1] - phase[idx])
+        pms = np.remainder(np.degrees(phase_c), 360.0) - 180.0
+        pm = float(pms[np.argmin(np.abs(pms))])
+        down = np.flatnonzero(logmag[idx] > logmag[idx + 1])
+        if down.size:
+            k = down[0]
+            crossover = float(np.exp(logf[idx[k]] + frac[k] * (logf[idx[k] + 1] - logf[idx[k]])))
+    return gm, pm, crossover
+
+
+def _bandwidth_hz(T: np.ndarray, freq_hz: np.ndarray) -> float | None:
+    """Lowest frequency where |T| falls below -3 dB (log-interpolated)."""
+    level = np.log(1.0 / np.sqrt(2.0))
+    logt = np.log(np.abs(T))
+    below = np.flatnonzero(logt < level)
+    if below.size == 0 or below[0] == 0:
+        return None
+    k = below[0] - 1
+    frac = (level - logt[k]) / (logt[k + 1] - logt[k])
+    logf = np.log(freq_hz)
+    return float(np.exp(logf[k] + frac * (logf[k + 1] - logf[k])))
+
+
+def analyze_config(
+    controller: Controller,
+    config: FRFConfig,
+    spec: Spec | None = None,
+    plant_unstable_poles: int = 0,
+    plant_integrators: int | None = None,
+) -> ConfigAnalysis:
+    """Analyze ``controller`` on one configuration; see :func:`analyze`."""
+    freq = config.freq_hz
+    if controller.ts_s is not None and freq[-1] > 0.5 / controller.ts_s * (1 + 1e-9):
+        raise ValueError(
+            f"configuration '{config.name}': data reaches {freq[-1]:g} Hz, above the Nyquist frequency "
+            f"{0.5 / controller.ts_s:g} Hz of the discrete controller (ts={controller.ts_s} s)"
+        )
+    C = controller.evaluate(config.omega_rad_s)
+    L = config.response * C
+    S = 1.0 / (1.0 + L)
+    T = L * S
+    U = C * S
+    gm, pm, crossover = _margins(L, freq)
+    m_plant = estimate_integrators(config) if plant_integrators is None else plant_integrators
+    z = nyquist_unstable_poles(L, plant_unstable_poles + controller.unstable_poles(), m_plant + controller.boundary_poles())
+    circle = None if spec is None else float(np.min(np.abs(L + spec.sigma)) - spec.r_m)
+    return ConfigAnalysis(
+        name=config.name,
+        theta=config.theta,
+        freq_hz=freq,
+        L=L,
+        S=S,
+        T=T,
+        U=U,
+        gain_margin=gm,
+        phase_margin_deg=pm,
+        modulus_margin=float(np.min(np.abs(1.0 + L))),
+        circle_distance=circle,
+        peak_s=float(np.max(np.abs(S))),
+        peak_t=float(np.max(np.abs(T))),
+        peak_u=float(np.max(np.abs(U))),
+        bandwidth_hz=_bandwidth_hz(T, freq),
+        crossover_hz=crossover,
+        stable=z == 0,
+        closed_loop_unstable_poles=z,
+    )
+
+
+def analyze(
+    controller: Controller,
+    frf: FRFData,
+    spec: Spec | None = None,
+    plant_unstable_poles: int = 0,
+    plant_integrators: int | None = None,
+) -> list[ConfigAnalysis]:
+    """Analyze a controller on every configuration of FRF data.
+
+    Parameters
+    ----------
+    controller : Controller
+        Continuous (evaluated at j w) or discrete (at exp(j w ts)).
+    frf : FRFData
+    spec : Spec, optional
+        For the margin-circle distance.
+    plant_unstable_poles : int
+        Open-loop unstable poles of the plant (default 0).
+    plant_integrators : int, optional
+        Plant integrators; default: read off the low-frequency slope of each configuration's data.
+
+    Returns
+    -------
+    list of ConfigAnalysis
+    """
+    return [analyze_config(controller, c, spec, plant_unstable_poles, plant_integrators) for c in frf.configs]

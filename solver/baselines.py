@@ -1,0 +1,283 @@
+"""The two baselines the paper compares fjrtune against (METHOD.md, "Baselines").
+
+- ``model``: fit METHOD.md eq. 1 to one nominal configuration's FRF and design the same
+  fixed-order controller, with the same spec, on the fitted model's response alone (the paper's
+  case 1, a model-based fixed-order design; it misses the configuration dependence).
+- ``heuristic``: the rule-based loop shaping a careful engineer does by hand (the paper's case 2):
+  a lead (PD with filter, or PID with filter) with crossover below the lowest resonance, gain
+  stepped down until the margins hold on every configuration.
+
+Frequencies in Hz (``*_hz``) or rad/s (``*_rad_s``); controllers in s (rad/s) or z.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .analysis import ConfigAnalysis, analyze
+from .controller import Controller, Structure
+from .frf import FRFConfig, FRFData
+from .model_fit import JointModel, detect_modes, fit_joint_model, rigid_body_estimate
+from .specs import Spec
+
+MODEL_GRID_POINTS = 400
+# Heuristic search, in the order a designer tries things: crossover as a fraction of the lowest
+# resonance (highest first), extra phase over phi_m at crossover, then gain steps down.
+_CROSSOVER_DIVISORS = (3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0)
+_EXTRA_PHASE_DEG = (15.0, 25.0, 35.0, 45.0)
+_GAIN_STEP = 0.9
+_GAIN_STEPS = 30
+_MAX_LEAD_RATIO = 1000.0
+_INTEGRAL_ZERO_FRACTION = 0.1  # PI zero a decade below the crossover
+
+
+@dataclass(frozen=True)
+class BaselineResult:
+    """A baseline controller and how it was obtained.
+
+    Attributes
+    ----------
+    controller : Controller
+        Of the requested structure (in z for a discrete structure: designed in s, then Tustin).
+    method : {"model", "heuristic"}
+    notes : str
+        What was done, in words (fitted model, crossover, gain, ...).
+    model : JointModel or None
+        The fitted nominal model (``model`` only).
+    """
+
+    controller: Controller
+    method: Literal["model", "heuristic"]
+    notes: str
+    model: JointModel | None = None
+
+
+def nominal_config(frf: FRFData) -> FRFConfig:
+    """The configuration with the median scheduling value (the lower middle one for an even
+    count), or the middle configuration when not every configuration has a theta."""
+    configs = list(frf.configs)
+    if all(c.theta is not None for c in configs):
+        configs.sort(key=lambda c: c.theta)
+    return configs[(len(configs) - 1) // 2]
+
+
+def _continuous(structure: Structure) -> Structure:
+    return Structure(structure.qn, structure.qd, structure.integrator, None)
+
+
+def _to_structure(controller: Controller, structure: Structure) -> Controller:
+    """Discretize (Tustin) a continuous design when the structure is discrete."""
+    return controller if structure.ts_s is None else controller.discretize(structure.ts_s)
+
+
+def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), nominal: str | None = None) -> BaselineResult:
+    """Model-based baseline: fixed-order design on a model fitted to one configuration.
+
+    Parameters
+    ----------
+    frf : FRFData
+        Measured FRFs; only the nominal configuration is used.
+    spec : Spec
+        The same spec the data-driven design gets.
+    structure : Structure
+        Controller structure. A discrete structure is designed in continuous time and
+        discretized (Tustin) at its sample time.
+    nominal : str, optional
+        Name of the configuration to fit; default :func:`nominal_config`.
+
+    Returns
+    -------
+    BaselineResult
+        ``method="model"``, with the fitted :class:`JointModel`. Evaluate the controller on all
+        measured configurations with :func:`fjrtune.solver.analysis.analyze`.
+    """
+    from .synthesis import synthesize
+
+    config = nominal_config(frf) if nominal is None else frf.config(nominal)
+    model = fit_joint_model(config)
+    freq = np.geomspace(config.freq_hz[0], config.freq_hz[-1], max(MODEL_GRID_POINTS, config.freq_hz.size))
+    model_frf = FRFData.from_arrays(
+        freq,
+        model.evaluate(2 * np.pi * freq),
+        names=[f"{config.name} (model)"],
+        thetas=[config.theta],
+        metadata=dict(frf.metadata),
+        source=f"model fitted to '{config.name}'",
+    )
+    result = synthesize(model_frf, spec, _continuous(structure))
+    controller = _to_structure(result.controller, structure)
+    notes = (
+        f"model fitted to configuration '{config.name}': {model.describe()}; "
+        f"designed on the model's response ({freq.size} points, {freq[0]:.3g}-{freq[-1]:.3g} Hz): "
+        f"zeta {result.zeta_rad_s:.4g} rad/s, {result.status}"
+    )
+    if not result.feasible and result.diagnosis:
+        notes += f"; {result.diagnosis}"
+    if structure.ts_s is not None:
+        notes += f"; discretized (Tustin) at ts={structure.ts_s:g} s"
+    return BaselineResult(controller, "model", notes, model)
+
+
+def _lead_controller(structure: Structure, nl: int, wc: float, ratio: float, gain: float) -> Controller:
+    """K (s/wz + 1)^nl ((s + wi)/s)^ni / (s/wp + 1)^qd with wz = wc/sqrt(ratio), wp = wc sqrt(ratio).
+
+    nl lead zeros (1 .. qn - ni), ni = 1 with the integrator (PI zero wi), every pole at wp (the
+    poles beyond the lead's are its roll-off filter).
+    """
+    ni = int(structure.integrator)
+    wz, wp, wi = wc / math.sqrt(ratio), wc * math.sqrt(ratio), _INTEGRAL_ZERO_FRACTION * wc
+    num = np.array([gain])
+    den = np.array([1.0])
+    for _ in range(nl):
+        num = np.polymul(num, [1.0 / wz, 1.0])
+    for _ in range(structure.qd):
+        den = np.polymul(den, [1.0 / wp, 1.0])
+    for _ in range(ni):
+        num = np.polymul(num, [1.0, wi])
+        den = np.polymul(den, [1.0, 0.0])
+    return Controller(num, den)
+
+
+def _lead_phase(structure: Structure, nl: int, wc: float, ratio: float) -> float:
+    """Phase (rad) of the unit-gain controller at wc."""
+    return float(np.angle(_lead_controller(structure, nl, wc, ratio, 1.0).evaluate(np.array([wc]))[0]))
+
+
+def _violations(results: list[ConfigAnalysis], spec: Spec) -> tuple[list[str], float]:
+    """Spec violations in words, and a score (the worst normalized slack; >= 0 when all hold)."""
+    words = []
+    slacks = []
+    for a in results:
+        wt_t = float(np.max(np.abs(spec.w_t(2 * np.pi * a.freq_hz) * a.T)))
+        u = spec.alpha * a.peak_u
+        slack = [a.circle_distance / spec.r_m, 1.0 - wt_t] + ([1.0 - u] if spec.alpha > 0 else [])
+        if not a.stable:
+            words.append(f"configuration '{a.name}': closed loop unstable ({a.closed_loop_unstable_poles} poles)")
+            slack.append(-1.0 - a.closed_loop_unstable_poles)
+        if a.circle_distance < 0:
+            words.append(f"configuration '{a.name}': margin circle entered by {-a.circle_distance:.3g}")
+        if wt_t > 1:
+            words.append(f"configuration '{a.name}': |W_T T| peaks at {wt_t:.3g} > 1 (|T| peak {a.peak_t:.3g}, M_t {spec.mt:g})")
+        if spec.alpha > 0 and u > 1:
+            words.append(f"configuration '{a.name}': |alpha U| peaks at {u:.3g} > 1")
+        slacks.append(min(slack))
+    return words, min(slacks)
+
+
+def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> BaselineResult:
+    """Rule-based loop shaping by hand, checked on every configuration.
+
+    The crossover is placed at a fraction of the lowest clear resonance found on any
+    configuration (a third first), for the heaviest configuration (largest low-frequency
+    inertia). A lead of the structure's order is centred at crossover with the ratio that gives
+    phi_m plus some extra phase there (with an integrator, a PI zero a decade below the crossover),
+    the gain is set so that |L| = 1 at crossover on the heaviest configuration, and then stepped
+    down by 10% until the margin circle, |W_T T| <= 1, |alpha U| <= 1 (when alpha > 0) and
+    Nyquist stability hold on every configuration. Less crossover, then more phase, are tried in
+    turn; the first controller that passes is returned.
+
+    Parameters
+    ----------
+    frf : FRFData
+    spec : Spec
+    structure : Structure
+        Needs at least one lead zero: qn >= 1 (qn >= 2 with the integrator). A discrete
+        structure is designed in s and discretized (Tustin); the discrete controller is checked.
+
+    Returns
+    -------
+    BaselineResult
+        ``method="heuristic"``.
+
+    Raises
+    ------
+    ValueError
+        When no tried controller meets the spec on every configuration (with a diagnosis).
+    """
+    n_lead = structure.qn - int(structure.integrator)
+    if n_lead < 1:
+        raise ValueError(
+            f"the heuristic lead design needs a numerator zero for the lead: qn={structure.qn} is too low "
+            f"(use qn >= {1 + int(structure.integrator)}{' with the integrator' if structure.integrator else ''})"
+        )
+    resonances = {}
+    inertia = {}
+    for c in frf.configs:
+        modes = detect_modes(c)
+        if modes:
+            resonances[c.name] = min(m[2] for m in modes)
+        inertia[c.name] = rigid_body_estimate(c, modes)[0]
+    if resonances:
+        lowest_name = min(resonances, key=resonances.get)
+        w_res = resonances[lowest_name]
+        where = f"lowest resonance {w_res / (2 * np.pi):.3g} Hz (configuration '{lowest_name}')"
+    else:
+        w_res = min(c.omega_rad_s[-1] for c in frf.configs)
+        where = f"no clear resonance; top of the band {w_res / (2 * np.pi):.3g} Hz used instead"
+    heavy = frf.config(max(inertia, key=inertia.get))
+    if structure.ts_s is not None:
+        w_res = min(w_res, 0.5 * np.pi / structure.ts_s)
+
+    omegas = [c.omega_rad_s for c in frf.configs]
+    w_t = [np.abs(spec.w_t(w)) for w in omegas]
+    best: tuple[float, Controller, str] | None = None
+    for divisor in _CROSSOVER_DIVISORS:
+        wc = w_res / divisor
+        if wc <= heavy.omega_rad_s[0]:
+            break
+        g_c = np.interp(np.log(wc), np.log(heavy.omega_rad_s), heavy.response.real) + 1j * np.interp(
+            np.log(wc), np.log(heavy.omega_rad_s), heavy.response.imag
+        )
+        for nl, extra in itertools.product(range(1, n_lead + 1), _EXTRA_PHASE_DEG):
+            target = math.radians(min(spec.pm_deg + extra, 85.0)) - math.pi
+            need = float(np.angle(np.exp(1j * (target - np.angle(g_c)))))  # wrapped to (-pi, pi]
+            lo, hi = _lead_phase(structure, nl, wc, 1.0), _lead_phase(structure, nl, wc, _MAX_LEAD_RATIO)
+            if need > hi:
+                continue
+            ratio = 1.0 if need <= lo else brentq(lambda r: _lead_phase(structure, nl, wc, r) - need, 1.0, _MAX_LEAD_RATIO)
+            unit = _lead_controller(structure, nl, wc, ratio, 1.0)
+            gain0 = 1.0 / abs(g_c * unit.evaluate(np.array([wc]))[0])
+            gains = gain0 * _GAIN_STEP ** np.arange(_GAIN_STEPS)
+            # The discretization is linear in the gain: screen every gain step at once on the
+            # margin circle, W_T T and alpha U, then confirm the survivors with analyze (Nyquist).
+            unit_s = _to_structure(unit, structure)
+            scores = np.full(gains.size, np.inf)
+            for c, w, wt in zip(frf.configs, omegas, w_t):
+                cu = unit_s.evaluate(w)
+                L = gains[:, None] * (c.response * cu)[None, :]
+                scores = np.minimum(scores, np.min(np.abs(L + spec.sigma), axis=1) / spec.r_m - 1.0)
+                scores = np.minimum(scores, 1.0 - np.max(wt * np.abs(L / (1.0 + L)), axis=1))
+                if spec.alpha > 0:
+                    scores = np.minimum(scores, 1.0 - spec.alpha * np.max(np.abs(gains[:, None] * cu / (1.0 + L)), axis=1))
+            for step in range(_GAIN_STEPS):
+                if scores[step] < 0 and best is not None and scores[step] <= best[0]:
+                    continue
+                controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
+                design = (
+                    f"crossover {wc / (2 * np.pi):.3g} Hz (1/{divisor:g} of the {where}) on the heaviest "
+                    f"configuration '{heavy.name}', {nl} lead section{'s' if nl > 1 else ''} of ratio {ratio:.3g} "
+                    f"for {math.degrees(target) + 180:.0f} deg at crossover"
+                    f"{', PI zero at ' + format(_INTEGRAL_ZERO_FRACTION * wc / (2 * np.pi), '.3g') + ' Hz' if structure.integrator else ''}, "
+                    f"gain {gains[step]:.4g} ({step} steps of -10% from |L|=1)"
+                )
+                if scores[step] >= 0:
+                    words, score = _violations(analyze(controller, frf, spec), spec)
+                    if not words:
+                        notes = design + (f"; discretized (Tustin) at ts={structure.ts_s:g} s" if structure.ts_s is not None else "")
+                        return BaselineResult(controller, "heuristic", notes)
+                else:
+                    score = float(scores[step])
+                if best is None or score > best[0]:
+                    best = (score, controller, design)
+    if best is None:
+        diagnosis = "no crossover above the lowest data frequency could be placed"
+    else:
+        words, _ = _violations(analyze(best[1], frf, spec), spec)
+        diagnosis = f"closest try: {best[2]}: " + "; ".join(words)
+    raise ValueError(f"heuristic tuning found no controller meeting the spec on every configuration; {diagnosis}")

@@ -1,0 +1,132 @@
+"""FRF data flattened for synthesis: every (configuration, frequency) point as a row of linear maps.
+
+For the coefficient vector x = [h; t] of a :class:`~fjrtune.solver.controller.Structure`, the
+complex values N, D, G N, P = D + G N and X = G N + sigma D at every data point are ``row @ x``.
+Frequencies in rad/s; G is scaled by ``gain_scale`` so that |G N| and |D| are of the same order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import Controller, Structure
+from .frf import FRFData
+from .specs import Spec
+
+
+@dataclass(frozen=True)
+class LoopData:
+    """Row matrices of all data points of all configurations.
+
+    Attributes
+    ----------
+    omega_rad_s : ndarray (K,)
+    config_index : ndarray (K,) of int
+    names : list of str
+    n_row, d_row, gn_row : ndarray (K, n), complex
+        N = n_row @ x, D = d_row @ x, G N = gn_row @ x (G scaled by ``gain_scale``).
+    omega_scale, gain_scale : float
+        The internal scalings of the s-basis and of the plant gain.
+    """
+
+    structure: Structure
+    omega_rad_s: np.ndarray
+    config_index: np.ndarray
+    names: list[str]
+    n_row: np.ndarray
+    d_row: np.ndarray
+    gn_row: np.ndarray
+    omega_scale: float
+    gain_scale: float
+
+    @classmethod
+    def build(cls, frf: FRFData, structure: Structure) -> "LoopData":
+        """Flatten ``frf`` for ``structure``; choose the scalings from the data."""
+        omega = np.concatenate([c.omega_rad_s for c in frf.configs])
+        g = np.concatenate([c.response for c in frf.configs])
+        index = np.concatenate([np.full(c.freq_hz.size, i) for i, c in enumerate(frf.configs)])
+        if structure.ts_s is not None:
+            nyquist = np.pi / structure.ts_s
+            if omega.max() > nyquist * (1 + 1e-9):
+                raise ValueError(
+                    f"FRF data reaches {omega.max() / 2 / np.pi:g} Hz, above the Nyquist frequency "
+                    f"{nyquist / 2 / np.pi:g} Hz of the sample time {structure.ts_s} s; use a shorter --ts"
+                )
+        # The geometric centre of the band keeps (s/omega_scale)^k between 1/r and r over a band of
+        # ratio r^2, instead of spanning omega^k over many decades.
+        omega_scale = float(np.sqrt(omega.min() * omega.max()))
+        near = np.abs(np.log(omega / omega_scale)) <= np.log(3.0)
+        if not np.any(near):
+            near = np.ones_like(omega, dtype=bool)
+        gain_scale = float(np.exp(-np.mean(np.log(np.abs(g[near])))))
+        bn, bd = structure.bases(omega, omega_scale)
+        zn = np.zeros((omega.size, structure.qd + 1))
+        zd = np.zeros((omega.size, structure.qn + 1))
+        n_row = np.hstack([bn, zn])
+        d_row = np.hstack([zd, bd])
+        gn_row = (g * gain_scale)[:, None] * n_row
+        return cls(structure, omega, index, list(frf.names), n_row, d_row, gn_row, omega_scale, gain_scale)
+
+    @property
+    def n_params(self) -> int:
+        """Length of x."""
+        return self.n_row.shape[1]
+
+    def controller(self, x: np.ndarray) -> Controller:
+        """The controller of coefficient vector x."""
+        qn1 = self.structure.qn + 1
+        return self.structure.controller(x[:qn1], x[qn1:], self.omega_scale, self.gain_scale)
+
+    def coefficients(self, controller: Controller) -> np.ndarray:
+        """Coefficient vector x of a controller (must fit the structure)."""
+        h, t = self.structure.coefficients(controller, self.omega_scale, self.gain_scale)
+        return np.concatenate([h, t])
+
+    def band_rows(self, x_start: np.ndarray | None = None) -> np.ndarray:
+        """Rows R (2, n) with R @ x >= 0 keeping the lowest root of N and of D's free part at or above
+        the lowest data frequency (continuous structures with positive coefficients).
+
+        For a positive polynomial a_0 + a_1 s + ..., the smallest root magnitude is at least
+        a_0 / a_1: asking a_0 / a_1 >= w_min keeps every zero and pole where the data can see it, so
+        that a zero cancelling the plant's integrator (the loop silently losing its type below the
+        data) cannot appear. A starting point ``x_start`` already below the band keeps its own ratio
+        as the bound instead, so that it stays admissible.
+        """
+        qn1 = self.structure.qn + 1
+        r = float(self.omega_rad_s.min()) / self.omega_scale
+        rows = np.zeros((2, self.n_params))
+        for row, (k0, k1), order in ((0, (0, 1), self.structure.qn), (1, (qn1, qn1 + 1), self.structure.qd)):
+            if order >= 1:
+                r_row = r
+                if x_start is not None and x_start[k1] > 0:
+                    r_row = min(r, x_start[k0] / x_start[k1])
+                rows[row, k0], rows[row, k1] = 1.0, -r_row
+        return rows
+
+    def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """N, D and G N at every point."""
+        return self.n_row @ x, self.d_row @ x, self.gn_row @ x
+
+    def activities(self, x: np.ndarray, spec: Spec) -> dict[str, np.ndarray]:
+        """Each constraint's left side over right side at x (<= 1 where it holds), at every point.
+
+        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|); zeta(x) = 1 / max of it.
+        """
+        n, d, gn = self.values(x)
+        p = d + gn
+        abs_p = np.abs(p)
+        act = {
+            "margin": spec.r_m * np.abs(d) / np.abs(gn + spec.sigma * d),
+            "T": np.abs(spec.w_t(self.omega_rad_s)) * np.abs(gn) / abs_p,
+            "S": np.abs(d) / (self.omega_rad_s * abs_p),
+        }
+        if spec.alpha > 0:
+            act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
+        return act
+
+    def zeta(self, x: np.ndarray) -> float:
+        """The largest zeta with |zeta/(j w) S| <= 1 at every point: min w |P| / |D|."""
+        n, d, gn = self.values(x)
+        return float(np.min(self.omega_rad_s * np.abs(d + gn) / np.abs(d)))

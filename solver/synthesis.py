@@ -1,0 +1,405 @@
+"""Bandwidth-maximizing FRF synthesis over all configurations: a convex-concave iteration.
+
+Every iteration solves one second-order-cone program (cvxpy + Clarabel) in the controller
+coefficients. Constraints (METHOD.md) at every data point, linearized around the current
+controller x_c so that each is an inner approximation:
+
+- margin circle  r_m |D| <= Re(conj(X_c) X) / |X_c|,     X = G N + sigma D
+- |W_T T| <= 1   |W_T| |G N| <= Re(conj(P_c) P) / |P_c|,  P = D + G N
+- |W_U U| <= 1   alpha |N| <= Re(conj(P_c) P) / |P_c|
+- |W_S S| <= 1   zeta |D| / w <= Re(conj(P_c) P) / |P_c|
+
+zeta multiplies |D|, so instead of the paper's gamma substitution (which caps the growth of zeta at
+sqrt(2) per iteration) each iteration takes one generalized Dinkelbach step: with zeta fixed at the
+current zeta_c it maximizes a uniform relative increase s of the S-constraint,
+zeta_c |D| / w + s zeta_c |D_c| / w <= Re(conj(P_c) P) / |P_c|, under the normalization |x| <= 1
+(the constraints are homogeneous in x). The subproblem is solved on a working set of the points
+nearest to binding; the step is then checked on every data point and shortened (bisection on the
+convex linearized set, which contains the current controller) until it holds everywhere. So every
+iterate meets every constraint at every data frequency and zeta never decreases.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+from .analysis import analyze
+from .controller import Controller, Structure
+from .frf import FRFData
+from .initial import InitialError, check_initial, find_initial
+from .loop_data import LoopData
+from .specs import Spec
+
+CONSTRAINTS = ("margin", "T", "U", "S")
+# The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
+# never leave the exact check below with a violated point.
+_TIGHTEN = 1e-6
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One iteration: zeta reached, wall time, solver status, step length accepted."""
+
+    iteration: int
+    zeta_rad_s: float
+    seconds: float
+    status: str
+    step: float
+    working_points: int
+
+
+@dataclass(frozen=True)
+class Binding:
+    """A constraint at (or nearly at) its bound: activity = left side / right side."""
+
+    constraint: str
+    config: str
+    freq_hz: float
+    activity: float
+
+    def describe(self) -> str:
+        """One line in words."""
+        what = {"margin": "margin circle", "T": "|W_T T| <= 1", "U": "|W_U U| <= 1", "S": "|W_S S| <= 1 (bandwidth)"}[self.constraint]
+        return f"{what} at {self.freq_hz:.3g} Hz on configuration '{self.config}' ({100 * self.activity:.1f}% of bound)"
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """Outcome of :func:`synthesize`.
+
+    Attributes
+    ----------
+    controller : Controller
+        Best feasible controller found (the initial one if no iteration improved it).
+    zeta_rad_s : float
+        Sensitivity crossover zeta reached: |zeta/(j w) S| <= 1 on all data.
+    feasible : bool
+        False when no controller meeting the spec was found (then ``controller`` is None).
+    status : str
+        ``converged``, ``iteration_limit``, ``solver_failed`` or ``infeasible``.
+    diagnosis : str or None
+        In words: why it stopped early or why the spec cannot be met.
+    history : list of IterationRecord
+        Iteration 0 is the initial controller.
+    binding : list of Binding
+        Constraints within 2 % of their bound at the result, worst first.
+    seconds : float
+        Wall time of the whole synthesis.
+    initial : Controller or None
+    """
+
+    controller: Controller | None
+    zeta_rad_s: float
+    feasible: bool
+    status: str
+    diagnosis: str | None
+    history: list[IterationRecord]
+    binding: list[Binding]
+    seconds: float
+    initial: Controller | None = None
+    structure: Structure = field(default_factory=Structure)
+
+
+class _Subproblem:
+    """The parametrized SOCP of one iteration, compiled once per shape and reused."""
+
+    def __init__(self, m: int, n: int, positive: bool, with_u: bool) -> None:
+        self.lock = threading.Lock()
+        self.x = cp.Variable(n)
+        self.s = cp.Variable()
+        self.a_p = cp.Parameter((m, n))  # Re(conj(e_P) P_row) / |P_c|
+        self.a_x = cp.Parameter((m, n))  # Re(conj(e_X) X_row) / |X_c|
+        self.w_s = cp.Parameter(m, nonneg=True)  # weight of s in the S-constraint
+        self.rows = {name: (cp.Parameter((m, n)), cp.Parameter((m, n))) for name in ("margin", "T", "S") + (("U",) if with_u else ())}
+        lin_p = self.a_p @ self.x
+        cons = [cp.norm(self.x, 2) <= 1.0]
+        for name, (re, im) in self.rows.items():
+            lhs = cp.vstack([re @ self.x, im @ self.x])
+            if name == "margin":
+                rhs = self.a_x @ self.x
+            elif name == "S":
+                rhs = lin_p - cp.multiply(self.w_s, self.s)
+            else:
+                rhs = lin_p
+            cons.append(cp.SOC(rhs, lhs, axis=0))
+        self.band = cp.Parameter((2, n))
+        if positive:
+            cons += [self.x >= 0, self.band @ self.x >= 0]
+        self.s_cap = cp.Parameter(nonneg=True)
+        cons.append(self.s <= self.s_cap)
+        self.problem = cp.Problem(cp.Maximize(self.s), cons)
+
+
+_POOL: dict[tuple, list[_Subproblem]] = {}
+_POOL_LOCK = threading.Lock()
+
+
+def _acquire(m: int, n: int, positive: bool, with_u: bool) -> _Subproblem:
+    """A compiled subproblem of this shape not in use by another thread (built on first use)."""
+    key = (m, n, positive, with_u)
+    with _POOL_LOCK:
+        for sub in _POOL.setdefault(key, []):
+            if sub.lock.acquire(blocking=False):
+                return sub
+        sub = _Subproblem(m, n, positive, with_u)
+        sub.lock.acquire()
+        _POOL[key].append(sub)
+        return sub
+
+
+@functools.lru_cache(maxsize=1)
+def _installed_solvers() -> frozenset[str]:
+    return frozenset(cp.installed_solvers())
+
+
+def _solve(sub: _Subproblem) -> str:
+    """Solve with Clarabel; on trouble retry with looser settings, then SCS. Returns a status."""
+    attempts = [
+        ("CLARABEL", {}),
+        ("CLARABEL", {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400}),
+        ("SCS", {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 20000}),
+    ]
+    last = "solver_failed"
+    for solver, opts in attempts:
+        if solver not in _installed_solvers():
+            continue
+        try:
+            sub.problem.solve(solver=solver, warm_start=True, **opts)
+        except cp.error.SolverError as exc:
+            last = f"solver_error ({solver}: {str(exc).splitlines()[0][:80]})"
+            continue
+        status = sub.problem.status
+        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and sub.x.value is not None:
+            return status if solver == "CLARABEL" else f"{status} ({solver})"
+        last = f"{status} ({solver})"
+    return last
+
+
+def _reim(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return rows.real, rows.imag
+
+
+def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray) -> dict[str, np.ndarray]:
+    """Linearization rows at x_c, every point, each row scaled to be O(1) at x_c."""
+    p_row = loop.d_row + loop.gn_row
+    x_row = loop.gn_row + spec.sigma * loop.d_row
+    p_c = p_row @ x_c
+    xm_c = x_row @ x_c
+    abs_p = np.abs(p_c)
+    abs_x = np.abs(xm_c)
+    a_p = (np.conj(p_c)[:, None] * p_row).real / (abs_p**2)[:, None]
+    a_x = (np.conj(xm_c)[:, None] * x_row).real / (abs_x**2)[:, None]
+    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x}
+
+
+def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float) -> dict[str, np.ndarray]:
+    """Complex left-side rows of each cone, scaled like the right sides."""
+    w = loop.omega_rad_s
+    rows = {
+        "margin": spec.r_m * loop.d_row / lin["abs_x"][:, None],
+        "T": (np.abs(spec.w_t(w)) / lin["abs_p"])[:, None] * loop.gn_row,
+        "S": (zeta_c / (w * lin["abs_p"]))[:, None] * loop.d_row,
+    }
+    if spec.alpha > 0:
+        rows["U"] = (spec.alpha * loop.gain_scale / lin["abs_p"])[:, None] * loop.n_row
+    return rows
+
+
+def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None) -> np.ndarray:
+    """Min over cones of (right side - left side) of the linearized constraints at x (s = 0), per
+    point; the band rows and positivity (when given) count for every point."""
+    rp = lin["a_p"] @ x
+    rx = lin["a_x"] @ x
+    slack = np.minimum(rp, rx)  # both right sides must be positive
+    if band is not None:
+        slack = np.minimum(slack, min(np.min(band @ x), np.min(x)))
+    for name, r in rows.items():
+        rhs = rx if name == "margin" else rp
+        slack = np.minimum(slack, rhs - np.abs(r @ x))
+    return slack
+
+
+def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, urgent: np.ndarray) -> np.ndarray:
+    """Per configuration the ``per_config`` points nearest to binding: points violated by the last
+    trial step first, then the local peaks of each constraint's activity, then the largest activities."""
+    score = np.max(np.vstack(list(act.values())), axis=0)
+    chosen = []
+    for i in range(len(loop.names)):
+        idx = np.flatnonzero(loop.config_index == i)
+        take = min(per_config, idx.size)
+        pri = np.zeros(idx.size)
+        for a in act.values():
+            ai = a[idx]
+            peak = np.r_[ai[0] >= ai[1], (ai[1:-1] >= ai[:-2]) & (ai[1:-1] >= ai[2:]), ai[-1] >= ai[-2]]
+            pri = np.maximum(pri, np.where(peak, 1.0 + ai, 0.0))
+        pri = np.maximum(pri, score[idx])  # 0..1 for plain points, 1..2 for peaks
+        pri[urgent[idx]] = 3.0
+        order = np.argsort(-pri, kind="stable")[:take]
+        chosen.append(idx[np.sort(order)])
+    return np.concatenate(chosen)
+
+
+def _max_step(rows: dict, lin: dict, band: np.ndarray | None, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
+    """Largest tau in [0, 1] with x_c + tau (x_new - x_c) in the convex linearized set (all points),
+    and the points violated at tau = 1."""
+    viol = _linear_slack(rows, lin, x_new, band) < 0
+    if not np.any(viol):
+        return 1.0, viol
+    lo, hi = 0.0, 1.0
+    dx = x_new - x_c
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if np.all(_linear_slack(rows, lin, x_c + mid * dx, band) >= 0):
+            lo = mid
+        else:
+            hi = mid
+    return lo, viol
+
+
+def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold: float = 0.98) -> list[Binding]:
+    act = loop.activities(x, spec)
+    act["S"] = act["S"] * zeta
+    freq_hz = loop.omega_rad_s / (2 * np.pi)
+    out = []
+    for name, a in act.items():
+        for i, cfg in enumerate(loop.names):
+            idx = np.flatnonzero(loop.config_index == i)
+            k = idx[np.argmax(a[idx])]
+            if a[k] >= threshold:
+                out.append(Binding(name, cfg, float(freq_hz[k]), float(a[k])))
+    return sorted(out, key=lambda b: -b.activity)
+
+
+def synthesize(
+    frf: FRFData,
+    spec: Spec,
+    structure: Structure = Structure(),
+    initial: Controller | None = None,
+    *,
+    max_iterations: int = 60,
+    rel_tol: float = 1e-3,
+    points_per_config: int = 40,
+    plant_unstable_poles: int = 0,
+    step_cap: float = 0.5,
+) -> SynthesisResult:
+    """Maximize the sensitivity crossover zeta over all configurations at once.
+
+    Parameters
+    ----------
+    frf : FRFData
+        One FRF per configuration (grids may differ).
+    spec : Spec
+        Margin circle and the T, U bounds.
+    structure : Structure
+        Controller orders, integrator, continuous or discrete.
+    initial : Controller, optional
+        A controller of ``structure`` that stabilizes every configuration and meets the spec;
+        found automatically if not given.
+    max_iterations : int
+        Iteration cap.
+    rel_tol : float
+        Stop when an iteration that held on every point raised zeta by less than this fraction.
+    points_per_config : int
+        Size of each configuration's working set in the subproblem (all points are checked).
+    plant_unstable_poles : int
+        Open-loop unstable poles of the plant, for the Nyquist checks.
+
+    Returns
+    -------
+    SynthesisResult
+        Never raises for an infeasible spec: ``feasible`` is False and ``diagnosis`` says why.
+    """
+    t0 = time.perf_counter()
+    loop = LoopData.build(frf, structure)
+    try:
+        if initial is None:
+            initial = find_initial(frf, spec, structure, plant_unstable_poles)
+        else:
+            check_initial(initial, frf, spec, structure, plant_unstable_poles)
+    except InitialError as exc:
+        return SynthesisResult(None, 0.0, False, "infeasible", str(exc), [], [], time.perf_counter() - t0, None, structure)
+
+    x = loop.coefficients(initial)
+    x = x / np.linalg.norm(x)
+    # Positive coefficients (as in the paper) keep a continuous controller's poles and zeros stable.
+    positive = structure.ts_s is None and bool(np.all(x >= 0))
+    band = loop.band_rows(x)
+    zeta = loop.zeta(x)
+    history = [IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0)]
+    status, diagnosis = "iteration_limit", f"stopped at the iteration cap of {max_iterations}"
+    per_config = min(points_per_config, max(int(np.max(np.bincount(loop.config_index))), 1))
+    m = int(sum(min(per_config, n) for n in np.bincount(loop.config_index)))
+    sub = _acquire(m, loop.n_params, positive, spec.alpha > 0)
+    sub.band.value = band
+    sub.s_cap.value = step_cap
+    urgent = np.zeros(loop.omega_rad_s.size, dtype=bool)
+    accepted = [x]
+    try:
+        for it in range(1, max_iterations + 1):
+            ti = time.perf_counter()
+            lin = _linear_rows(loop, spec, x)
+            rows = _cone_rows(loop, spec, lin, zeta)
+            act = loop.activities(x, spec)
+            act["S"] = act["S"] * zeta
+            ws = _working_set(act, loop, per_config, urgent)
+            sub.a_p.value = lin["a_p"][ws] * (1 - _TIGHTEN)
+            sub.a_x.value = lin["a_x"][ws] * (1 - _TIGHTEN)
+            for name in ("margin", "T", "U"):
+                if name in sub.rows:
+                    sub.rows[name][0].value, sub.rows[name][1].value = _reim(rows[name][ws])
+            d_c = np.abs(loop.d_row[ws] @ x)
+            sub.w_s.value = zeta * d_c / (loop.omega_rad_s[ws] * lin["abs_p"][ws])
+            sub.rows["S"][0].value, sub.rows["S"][1].value = _reim(rows["S"][ws])
+            sub.x.value = x
+            solver_status = _solve(sub)
+            if not solver_status.startswith(("optimal", "optimal_inaccurate")):
+                status, diagnosis = "solver_failed", f"iteration {it}: the convex subproblem could not be solved ({solver_status}); kept the best controller so far"
+                history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, 0.0, m))
+                break
+            x_new = np.asarray(sub.x.value, dtype=float)
+            if positive:
+                x_new = np.maximum(x_new, 0.0)
+            tau, viol = _max_step(rows, lin, band if positive else None, x, x_new)
+            urgent = viol
+            x_try = x + tau * (x_new - x)
+            zeta_try = loop.zeta(x_try) if tau > 0 else zeta
+            gain = (zeta_try - zeta) / zeta
+            if np.isfinite(zeta_try) and zeta_try > zeta:
+                x, zeta = x_try / np.linalg.norm(x_try), zeta_try
+                accepted.append(x)
+            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, tau, m))
+            if tau == 1.0 and gain < rel_tol:
+                status, diagnosis = "converged", None
+                break
+    finally:
+        sub.lock.release()
+
+    # The linearization keeps each iterate stabilizing; check on the data all the same and fall
+    # back to the last iterate that passes.
+    controller = None
+    for x_ok in reversed(accepted):
+        candidate = loop.controller(x_ok)
+        if all(a.stable for a in analyze(candidate, frf, spec, plant_unstable_poles)):
+            controller, zeta = candidate, loop.zeta(x_ok)
+            x = x_ok
+            break
+    if controller is None:  # cannot happen for a checked initial controller; say so if it does
+        return SynthesisResult(None, 0.0, False, "infeasible", "no iterate passed the Nyquist check on the data", history, [], time.perf_counter() - t0, initial, structure)
+    return SynthesisResult(
+        controller=controller,
+        zeta_rad_s=zeta,
+        feasible=True,
+        status=status,
+        diagnosis=diagnosis,
+        history=history,
+        binding=_bindings(loop, spec, x, zeta),
+        seconds=time.perf_counter() - t0,
+        initial=initial,
+        structure=structure,
+    )
