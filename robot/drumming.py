@@ -15,7 +15,7 @@ the strike-point error (distance of the first contact point from the drum centre
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -148,7 +148,7 @@ class DrummingResult:
     joints: list[JointReport]
     strikes: list[StrikeReport]
     method: str | None = None
-    extra: dict = field(default_factory=dict)
+    sim_arm: Arm | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -286,7 +286,7 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
     # controllers with an integrator start holding their share of the static torque: none (gravity is fed forward)
     res = sim.run(x0, bank, reference, ff)
     joints, strikes = evaluate(plan, res, drums)
-    return DrummingResult(plan, res, drums, joints, strikes, method)
+    return DrummingResult(plan, res, drums, joints, strikes, method, arm)
 
 
 def format_report(result: DrummingResult) -> str:

@@ -36,8 +36,9 @@ from .params import N_JOINTS, RobotParams
 N = N_JOINTS
 # Contact mode starts when the tip is this close above a head (m) and within radius + margin.
 CONTACT_MARGIN_M = 0.004
-# |state| beyond this (rad, rad/s) is divergence
-DIVERGED = 1e3
+# Angles beyond two turns (far outside the joint limits) or speeds above 100 rad/s: diverged.
+DIVERGED_RAD = 4 * math.pi
+DIVERGED_RAD_S = 100.0
 
 
 @dataclass
@@ -276,10 +277,10 @@ class Simulator:
         t_start = time.perf_counter()
         for k in range(n_steps):
             log_x[k] = x[:4 * N]
-            if k % 50 == 0 and not (np.abs(x).max() < DIVERGED):
+            if k % 50 == 0 and not (np.abs(x[:2 * N]).max() < DIVERGED_RAD and np.abs(x[2 * N:4 * N]).max() < DIVERGED_RAD_S):
                 raise SimulationDiverged(
-                    f"simulation diverged at t = {k * ts:.3f} s (a joint angle or velocity above {DIVERGED:g}): "
-                    "the joint controllers do not stabilize the flexible-joint arm; check the gains")
+                    f"simulation diverged at t = {k * ts:.3f} s (a joint beyond two turns or faster than "
+                    f"{DIVERGED_RAD_S:g} rad/s): the joint controllers do not stabilize the flexible-joint arm; check the gains")
             # encoders, then the controllers: [u; x_next] = G [x; r - m]
             if quantize:
                 np.subtract(reference[k], rint(x[:2 * N] * inv_res) * res, out=z_e)

@@ -1,0 +1,213 @@
+"""The robot subcommands of the ``fjrtune`` command line: measure, estimate, simulate, compare.
+
+``register(subparsers)`` adds them to the main parser; each sets ``func(args) -> exit code``.
+Bad input (files, arguments) is reported on stderr as one clear message with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+METHODS = ("fjrtune", "model", "heuristic")
+
+
+def _guard(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Turn ValueError (bad input) into a message on stderr and exit code 2."""
+
+    def wrapped(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except ValueError as exc:
+            print(f"fjrtune {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+
+    wrapped.__name__ = func.__name__
+    wrapped.__doc__ = func.__doc__
+    return wrapped
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _write_json(path: str, doc: dict) -> None:
+    try:
+        Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot write '{path}' ({exc.strerror})") from None
+
+
+# ------------------------------------------------------------------------------- measure
+@_guard
+def cmd_measure(args: argparse.Namespace) -> int:
+    """Measure one joint's FRFs on the simulated arm and write the FRF CSV."""
+    from fjrtune.robot.measurement import measure_joint
+
+    m = measure_joint(args.joint, n_configs=args.configs, seed=args.seed)
+    try:
+        m.frf.to_csv(args.output)
+    except OSError as exc:
+        raise ValueError(f"cannot write '{args.output}' ({exc.strerror})") from None
+    thetas = [t for t in m.frf.thetas if t is not None]
+    print(f"joint {args.joint}: {len(m.frf.configs)} configurations, reflected link inertia "
+          f"{min(thetas):.4g}-{max(thetas):.4g} kg m^2, {m.simulated_s:.0f} s simulated in {m.wall_s:.1f} s -> {args.output}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ estimate
+@_guard
+def cmd_estimate(args: argparse.Namespace) -> int:
+    """Estimate FRFs from a time-domain log (t, u, y[, config]) by periodic averaging."""
+    from fjrtune.robot.estimate import estimate_log, read_log
+
+    log = read_log(args.log)
+    frf = estimate_log(log, period_s=args.period, discard_periods=args.discard, joint=args.joint,
+                       source=Path(args.log).name)
+    try:
+        frf.to_csv(args.output)
+    except OSError as exc:
+        raise ValueError(f"cannot write '{args.output}' ({exc.strerror})") from None
+    for c in frf.configs:
+        print(f"{c.name}: {c.freq_hz.size} lines {c.freq_hz[0]:.3g}-{c.freq_hz[-1]:.3g} Hz")
+    print(f"-> {args.output}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ simulate
+def _controllers(gains: str | None, method: str, quiet: bool = False) -> dict:
+    from fjrtune.robot.controllers import design_controllers, load_controllers
+
+    progress = None if quiet else (lambda msg: print(msg, file=sys.stderr))
+    controllers = load_controllers(gains) if gains else {}
+    missing = tuple(j for j in range(1, 8) if j not in controllers)
+    if missing:
+        if gains and not quiet:
+            print(f"joints {', '.join(map(str, missing))} not in '{gains}': synthesizing them with method {method}",
+                  file=sys.stderr)
+        controllers.update(design_controllers(method, missing, progress=progress))
+    return controllers
+
+
+@_guard
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run the drumming task with the given or synthesized joint controllers."""
+    from fjrtune.robot.drumming import format_report, run_drumming
+
+    controllers = _controllers(args.gains, args.method)
+    label = "gains" if args.gains else args.method
+    result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label)
+    print(format_report(result))
+    if args.json:
+        _write_json(args.json, result.to_dict())
+        print(f"-> {args.json}")
+    if args.html:
+        from fjrtune.robot.replay import write_replay
+
+        try:
+            write_replay(args.html, result.sim_arm, result.drums, result.t_s, result.q, tip_m=result.sim.tip_m)
+        except OSError as exc:
+            raise ValueError(f"cannot write '{args.html}' ({exc.strerror})") from None
+        print(f"-> {args.html}")
+    return 0
+
+
+# ------------------------------------------------------------------------------- compare
+def compare_table(rows: Sequence[tuple[str, list]]) -> str:
+    """RMS error per joint per method, without and with impact (like the paper's Fig. 11)."""
+    head = "joint  " + "  ".join(f"{m + ' free':>14}  {m + ' impact':>14}" for m, _ in rows)
+    lines = ["RMS tracking error [mrad] outside (free) and inside (impact) the strike windows", head]
+    for j in range(len(rows[0][1])):
+        cells = "  ".join(f"{1e3 * joints[j].rms_no_impact_rad:14.3f}  {1e3 * joints[j].rms_impact_rad:14.3f}"
+                          for _, joints in rows)
+        lines.append(f"{j + 1:5d}  {cells}")
+    return "\n".join(lines)
+
+
+@_guard
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Run the drumming task for every method and tabulate the RMS errors."""
+    from fjrtune.robot.drumming import run_drumming
+
+    rows, docs = [], []
+    for method in METHODS:
+        controllers = _controllers(None, method)
+        result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=method)
+        rows.append((method, result.joints))
+        docs.append({"method": method, "realtime_factor": result.realtime_factor,
+                     "joints": [j.to_dict() for j in result.joints]})
+        missed = sum(s.time_s is None for s in result.strikes)
+        print(f"{method}: {len(result.strikes) - missed}/{len(result.strikes)} strikes, "
+              f"real-time factor {result.realtime_factor:.1f}x", file=sys.stderr)
+    print(compare_table(rows))
+    if args.json:
+        _write_json(args.json, {"format": "fjrtune.drumming-compare/1", "transition_s": args.transition, "methods": docs})
+        print(f"-> {args.json}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ register
+def register(subparsers) -> None:
+    """Add measure, estimate, simulate and compare to an argparse subparsers object."""
+    p = subparsers.add_parser("measure", help="measure one joint's FRFs on the simulated flexible-joint Panda",
+                              description="Multisine FRF measurement (0.1-100 Hz) of one joint at configurations "
+                                          "spanning its reflected link inertia; writes the FRF CSV format.")
+    p.add_argument("--joint", type=int, required=True, choices=range(1, 8), metavar="J", help="joint 1..7")
+    p.add_argument("--configs", type=int, default=8, metavar="N", help="number of configurations (default 8)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of pose sampling and noise (default 0)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.csv")
+    p.set_defaults(func=cmd_measure, command="measure")
+
+    p = subparsers.add_parser("estimate", help="FRFs from your own time-domain log (t,u,y[,config])",
+                              description="Periodic averaging of a multisine log: columns t (s), u (motor torque), "
+                                          "y (link angle) and optionally config; writes the FRF CSV format.")
+    p.add_argument("log", metavar="LOG.csv")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.csv")
+    p.add_argument("--period", type=_positive_float, default=None, metavar="SECONDS",
+                   help="excitation period (default: detected from u)")
+    p.add_argument("--discard", type=int, default=1, metavar="N", help="leading periods to discard (default 1)")
+    p.add_argument("--joint", default=None, metavar="J", help="joint name to store in the file's metadata")
+    p.set_defaults(func=cmd_estimate, command="estimate")
+
+    p = subparsers.add_parser("simulate", help="run the drumming task on the simulated arm",
+                              description="Strike D1 -> D4, two strikes per drum at 120 BPM, with each joint's "
+                                          "discrete controller (from --gains, or synthesized from the bundled FRFs).")
+    p.add_argument("--gains", default=None, metavar="FILE_OR_DIR", help="gains file, gains set, or folder of them")
+    p.add_argument("--method", choices=METHODS, default="fjrtune", help="synthesis method without --gains")
+    p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S",
+                   help="duration of the moves between drums (0.4 fast, 1.0 slow)")
+    p.add_argument("--feedforward", action="store_true", help="add the rigid inverse dynamics of the reference")
+    p.add_argument("--json", default=None, metavar="OUT.json")
+    p.add_argument("--html", default=None, metavar="replay.html", help="standalone 3D replay (meshcat static HTML)")
+    p.set_defaults(func=cmd_simulate, command="simulate")
+
+    p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side")
+    p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S")
+    p.add_argument("--feedforward", action="store_true", help="add the rigid inverse dynamics of the reference")
+    p.add_argument("--json", default=None, metavar="OUT.json")
+    p.set_defaults(func=cmd_compare, command="compare")
+
+
+def run(argv: Sequence[str]) -> int:
+    """Parse ``argv`` with only these subcommands and run it (for tests and scripts)."""
+    parser = argparse.ArgumentParser(prog="fjrtune")
+    register(parser.add_subparsers(dest="command", required=True))
+    try:
+        args = parser.parse_args(list(argv))
+    except SystemExit as exc:  # argparse already printed the usage error
+        return int(exc.code or 0)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(run(sys.argv[1:]))

@@ -1,0 +1,82 @@
+"""Model identities: Pinocchio CRBA, the drumstick, the parameter file."""
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from fjrtune.robot.model import build_arm, gravity_torque, mass_matrix, reflected_inertia, tip_position
+from fjrtune.robot.params import load_params
+from fjrtune.robot.measurement import choose_configurations
+
+
+@pytest.fixture(scope="module")
+def arm_params():
+    p = load_params()
+    return build_arm(p), p
+
+
+def test_mass_matrix_is_crba_and_inverts(arm_params):
+    arm, _ = arm_params
+    data = arm.model.createData()
+    q = np.array([0.3, -0.6, 0.2, -2.0, 0.4, 1.8, -0.5])
+    m = mass_matrix(arm, data, q)
+    np.testing.assert_allclose(m, m.T, atol=0)
+    crba = pin.crba(arm.model, data, q)
+    np.testing.assert_allclose(np.triu(m), np.triu(crba), rtol=1e-12)
+    minv = pin.computeMinverse(arm.model, data, q)
+    minv = np.triu(minv) + np.triu(minv, 1).T
+    np.testing.assert_allclose(m @ minv, np.eye(7), atol=1e-9)
+    assert reflected_inertia(arm, data, q, 3) == pytest.approx(m[2, 2])
+    # g(q) is the RNEA at rest
+    np.testing.assert_allclose(gravity_torque(arm, data, q), pin.rnea(arm.model, data, q, np.zeros(7), np.zeros(7)), atol=1e-12)
+
+
+def test_drumstick_mass_and_tip(arm_params):
+    arm, p = arm_params
+    import example_robot_data
+
+    full = example_robot_data.load("panda").model
+    base = sum(full.inertias[i].mass for i in range(1, full.njoints))
+    got = sum(arm.model.inertias[i].mass for i in range(1, arm.model.njoints))
+    # the reduced model keeps every body (fingers merged into joint 7) and adds the stick
+    assert got == pytest.approx(base + p.stick_mass_kg, rel=1e-12)
+    data = arm.model.createData()
+    q = np.zeros(7)
+    pin.framesForwardKinematics(arm.model, data, q)
+    grip = data.oMf[arm.model.getFrameId("panda_hand_tcp")]
+    tip = tip_position(arm, data, q)
+    np.testing.assert_allclose(tip - grip.translation, p.stick_length_m * grip.rotation[:, 2], atol=1e-12)
+
+
+def test_inertia_ranges_like_the_paper(arm_params):
+    """Joints 1 and 3 vary tens of times over the chosen poses; joint 7's M77 is constant."""
+    arm, _ = arm_params
+    data = arm.model.createData()
+    ratios = {}
+    for joint in (1, 3, 7):
+        poses = choose_configurations(arm, joint, 8, seed=joint)
+        th = [reflected_inertia(arm, data, q, joint) for q in poses]
+        assert th == sorted(th)
+        ratios[joint] = th[-1] / th[0]
+    assert ratios[1] > 20 and ratios[3] > 10
+    assert ratios[7] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_params_file_errors(tmp_path):
+    good = json.loads((load_params.__globals__["default_params_path"]()).read_text())
+    bad = json.loads(json.dumps(good))
+    bad["joints"]["stiffness_nm_per_rad"] = [1.0] * 6
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="stiffness_nm_per_rad.*7 values"):
+        load_params(path)
+    bad = json.loads(json.dumps(good))
+    del bad["encoders"]
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="missing key 'encoders'"):
+        load_params(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="line 1: invalid JSON"):
+        load_params(path)
