@@ -186,14 +186,16 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=METHODS, default="fjrtune", help="synthesis method without --gains")
     p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S",
                    help="duration of the moves between drums (0.4 fast, 1.0 slow)")
-    p.add_argument("--feedforward", action="store_true", help="add the rigid inverse dynamics of the reference")
+    p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
+                   help="feedback only: no inverse-dynamics feedforward of the reference")
     p.add_argument("--json", default=None, metavar="OUT.json")
     p.add_argument("--html", default=None, metavar="replay.html", help="standalone 3D replay (meshcat static HTML)")
     p.set_defaults(func=cmd_simulate, command="simulate")
 
     p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side")
     p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S")
-    p.add_argument("--feedforward", action="store_true", help="add the rigid inverse dynamics of the reference")
+    p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
+                   help="feedback only: no inverse-dynamics feedforward of the reference")
     p.add_argument("--json", default=None, metavar="OUT.json")
     p.set_defaults(func=cmd_compare, command="compare")
 

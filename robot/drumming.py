@@ -5,8 +5,9 @@ drum two strokes 0.5 s apart, each a quintic down to ``STRIKE_DEPTH_M`` below th
 with tip speed ``STRIKE_SPEED_M_S`` and a mirrored quintic back up (the reference rebounds like a
 stick); a rest-to-rest quintic of ``transition_s`` (0.4 s fast, 1.0 s slow) moves between drums.
 
-Each joint runs its discrete controller on the link angle, plus gravity compensation g(q_ref)
-(and, optionally, the rigid inverse dynamics of the reference as feedforward). Reported: per joint
+Each joint runs its discrete controller on the link angle; the drive compensates gravity from the
+measured link angles (as when the FRFs were measured), and the rigid inverse dynamics of the
+reference (without gravity) is fed forward unless ``feedforward=False``. Reported: per joint
 the RMS tracking error outside and inside the strike windows (+-``WINDOW_S`` around the planned
 strikes) and the maximum error; per strike the timing error, the impact speed, the peak force and
 the strike-point error (distance of the first contact point from the drum centre).
@@ -149,6 +150,7 @@ class DrummingResult:
     strikes: list[StrikeReport]
     method: str | None = None
     sim_arm: Arm | None = None
+    feedforward: bool = True
 
     @property
     def realtime_factor(self) -> float:
@@ -179,6 +181,7 @@ class DrummingResult:
             doc["method"] = self.method
         doc.update({
             "transition_s": self.plan.transition_s,
+            "feedforward": self.feedforward,
             "duration_s": self.plan.duration_s,
             "realtime_factor": self.realtime_factor,
             "joints": [j.to_dict() for j in self.joints],
@@ -243,7 +246,7 @@ def link_drives(controllers: Mapping[int, Controller]) -> DriveBank:
     return DriveBank.from_drives([JointDrive(controllers[j], "link") for j in range(1, N_JOINTS + 1)])
 
 
-def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.4, feedforward: bool = False,
+def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.4, feedforward: bool = True,
                  params: RobotParams | None = None, drums: Sequence[Drum] | None = None, seed: int = 0,
                  method: str | None = None, plan: DrumPlan | None = None) -> DrummingResult:
     """Simulate the drumming task with the given joint controllers.
@@ -255,7 +258,7 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
     transition_s : float
         Duration of the moves between drums.
     feedforward : bool
-        Add the rigid inverse dynamics M q''_ref + c + B q''_ref to the gravity compensation.
+        Feed forward the rigid inverse dynamics M q''_ref + c + B q''_ref + fv q'_ref (gravity is the drive's).
     """
     params = params or load_params()
     drums = tuple(drums) if drums is not None else load_drums()
@@ -270,23 +273,20 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
     plan = plan or plan_drumming(arm, drums, transition_s, params.ts_s)
     data = arm.model.createData()
     n = plan.t_s.size
-    ff = np.empty((n, N_JOINTS))
-    for k in range(n):
-        if feedforward:
-            ff[k] = pin.rnea(arm.model, data, plan.q[k], plan.qd[k], plan.qdd[k])
-        else:
-            ff[k] = pin.computeGeneralizedGravity(arm.model, data, plan.q[k])
+    ff = np.zeros((n, N_JOINTS))
     if feedforward:
+        for k in range(n):
+            ff[k] = (pin.rnea(arm.model, data, plan.q[k], plan.qd[k], plan.qdd[k])
+                     - pin.computeGeneralizedGravity(arm.model, data, plan.q[k]))
         ff += params.motor_inertia_kgm2 * plan.qdd + params.viscous_friction_nms_per_rad * plan.qd
     reference = np.zeros((n, 2 * N_JOINTS))
     reference[:, :N_JOINTS] = plan.q
     x0 = equilibrium_state(arm, params, plan.q[0])
     reference[:, N_JOINTS:] = x0[N_JOINTS:2 * N_JOINTS]
     sim = Simulator(arm, params, drums, seed=seed)
-    # controllers with an integrator start holding their share of the static torque: none (gravity is fed forward)
     res = sim.run(x0, bank, reference, ff)
     joints, strikes = evaluate(plan, res, drums)
-    return DrummingResult(plan, res, drums, joints, strikes, method, arm)
+    return DrummingResult(plan, res, drums, joints, strikes, method, arm, feedforward)
 
 
 def format_report(result: DrummingResult) -> str:

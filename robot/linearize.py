@@ -6,7 +6,8 @@ About the equilibrium (q0, theta0 = q0 + K^-1 g(q0)), with small deviations:
     B dtheta'' + K (dtheta - dq) + D (dtheta' - dq') + (fv + fc / v_eps) dtheta' = du
 
 (Coriolis terms vanish at zero velocity; Coulomb friction enters by its slope at rest). The
-continuous model is discretized exactly with a zero-order hold at the drive's sample time and the
+drive's gravity compensation g(q_meas) is a static feedback dg/dq(q0) dq_meas inside the command
+(``gravity_compensation``). The continuous model is discretized exactly with a zero-order hold at the drive's sample time and the
 drive delay is added, so :func:`measured_frf` is what :mod:`.measurement` should measure up to
 nonlinearity and noise.
 """
@@ -61,8 +62,13 @@ def zoh(a: np.ndarray, b: np.ndarray, ts_s: float) -> tuple[np.ndarray, np.ndarr
     return e[:n, :n], e[:n, n:]
 
 
+def _gravity_gain(arm: Arm, q0: np.ndarray) -> np.ndarray:
+    data = arm.model.createData()
+    return pin.computeGeneralizedGravityDerivatives(arm.model, data, np.asarray(q0, dtype=float)).copy()
+
+
 def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank: DriveBank,
-                 freq_hz: np.ndarray, coulomb: bool = True) -> np.ndarray:
+                 freq_hz: np.ndarray, coulomb: bool = True, gravity_compensation: bool = True) -> np.ndarray:
     """Commanded torque -> sampled link angle of ``joint`` with the other joints under ``bank``.
 
     The loop of ``joint`` itself is left open (the indirect estimate removes it); the others'
@@ -77,9 +83,13 @@ def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank
     eye = np.eye(4 * N)
     # controller matrix C(z): 7 x 14 on [link angles; motor angles]
     ctrl = [(d.controller, (i if d.feedback == "link" else N + i)) for i, d in enumerate(bank.drives)]
+    # the drive adds dg/dq dq_meas to every command: as "-C y" that is C = -dg/dq on the link angles
+    c_grav = np.zeros((N, 2 * N))
+    if gravity_compensation:
+        c_grav[:, :N] = -_gravity_gain(arm, q0)
     for i, zi in enumerate(z):
         p = np.linalg.solve(zi * eye - ad, bd)[: 2 * N] * delay[i]  # 14 x 7, sampled [q; theta]
-        c = np.zeros((N, 2 * N), dtype=complex)
+        c = c_grav.astype(complex)
         for r, (cont, colx) in enumerate(ctrl):
             if r != j:
                 c[r, colx] = np.polyval(cont.num, zi) / np.polyval(cont.den, zi)
@@ -89,10 +99,12 @@ def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank
     return out
 
 
-def locked_resonances_hz(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int) -> np.ndarray:
+def locked_resonances_hz(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int,
+                         gravity_compensation: bool = True) -> np.ndarray:
     """Undamped natural frequencies with every motor but ``joint``'s locked (its motor free).
 
-    The link side stays flexible in every joint. Sorted, in Hz.
+    The link side stays flexible in every joint; the free motor receives the drive's gravity
+    compensation dg/dq dq (without delay). Sorted, in Hz.
     """
     j = int(joint) - 1
     data = arm.model.createData()
@@ -107,11 +119,14 @@ def locked_resonances_hz(arm: Arm, params: RobotParams, q0: np.ndarray, joint: i
     stiff[:N, :N] = np.diag(k) + dg
     stiff[N, N] = k[j]
     stiff[j, N] = stiff[N, j] = -k[j]
-    w2 = scipy.linalg.eigh(stiff, mass, eigvals_only=True)
+    if gravity_compensation:
+        stiff[N, :N] -= dg[j]
+    w2 = np.sort(np.real(scipy.linalg.eigvals(stiff, mass)))
     return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
 
 
-def closed_loop_poles(arm: Arm, params: RobotParams, q0: np.ndarray, bank: DriveBank, coulomb: bool = False) -> np.ndarray:
+def closed_loop_poles(arm: Arm, params: RobotParams, q0: np.ndarray, bank: DriveBank, coulomb: bool = False,
+                      gravity_compensation: bool = True) -> np.ndarray:
     """Eigenvalues (z-plane) of the linearized arm under ``bank`` at pose ``q0``, drive delay included.
 
     All magnitudes < 1 means the controllers stabilize the arm at that pose.
@@ -120,7 +135,9 @@ def closed_loop_poles(arm: Arm, params: RobotParams, q0: np.ndarray, bank: Drive
     ad, bd = zoh(a, b, params.ts_s)
     nc = bank.n_states
     g = bank.G
-    cc, dc, ac, bc = g[:N, :nc], g[:N, nc:], g[N:, :nc], g[N:, nc:]
+    cc, dc, ac, bc = g[:N, :nc], g[:N, nc:].copy(), g[N:, :nc], g[N:, nc:]
+    if gravity_compensation:  # u = ... + dg/dq m_q, and the bank's output is D (r - m)
+        dc[:, :N] -= _gravity_gain(arm, q0)
     cm = np.zeros((2 * N, 4 * N))
     cm[:, :2 * N] = np.eye(2 * N)
     nd = N * params.delay_samples

@@ -2,15 +2,17 @@
 
 Protocol (like a measurement on the real robot):
 
-- every joint is under a motor-side PD loop with gravity compensation at the pose: the measured
+- the drive compensates gravity from the measured link angles (like the Panda's torque
+  interface), and every joint is under a motor-side PD loop: the measured
   joint's loop is low-bandwidth (``MEASURED_BANDWIDTH_HZ``), it only keeps the pose; the other
   joints are held by stiff loops (``HOLD_BANDWIDTH_HZ``). Motor-side (collocated) PD loops are
   stable for any gains on a flexible joint;
 - a periodic Schroeder multisine (0.1-100 Hz, 10 s period) is added to the measured joint's
   commanded torque; the first period is discarded, the rest averaged (:mod:`.estimate`);
 - G = link angle / commanded motor torque of that joint. The commanded torque is the one the
-  joint controller outputs, before the drive's one-sample delay and zero-order hold, so G holds
-  both: a discrete controller C(z) closes the loop C G exactly at 1 kHz.
+  joint controller outputs (on top of the drive's gravity compensation), before the drive's
+  one-sample delay and zero-order hold, so G holds both: a discrete controller C(z) closes the
+  loop C G exactly at 1 kHz.
 
 ``theta`` of a configuration is the joint's reflected link inertia M(q)[j, j] (kg m^2): the
 link-side inertia seen by that joint with the other joints locked.
@@ -34,7 +36,7 @@ from .params import N_JOINTS, RobotParams, load_params
 from .simulator import Simulator, equilibrium_state
 
 MEASURED_BANDWIDTH_HZ = 1.0
-HOLD_BANDWIDTH_HZ = 10.0
+HOLD_BANDWIDTH_HZ = 5.0
 # RMS of the multisine torque per joint (Nm): large enough above quantization and noise,
 # small enough for small motions (the linearization holds) and no saturation.
 EXCITATION_RMS_NM = (3.0, 3.0, 2.0, 2.0, 0.4, 0.4, 0.15)
@@ -129,9 +131,8 @@ def measure_pose(sim: Simulator, q0: np.ndarray, joint: int, excitation: Multisi
     n = excitation.period_samples * options.n_periods
     reference = np.zeros((n, 2 * N_JOINTS))
     reference[:, N_JOINTS:] = x0[N_JOINTS:2 * N_JOINTS]
-    g0 = pin.computeGeneralizedGravity(arm.model, arm.model.createData(), q0)
-    feedforward = np.tile(g0, (n, 1))
-    feedforward[:, j] += excitation.signal(options.n_periods)
+    feedforward = np.zeros((n, N_JOINTS))
+    feedforward[:, j] = excitation.signal(options.n_periods)
     res = sim.run(x0, bank, reference, feedforward)
     est = periodic_frf(res.tau_cmd[:, j], res.q_meas[:, j], excitation.period_samples, params.ts_s,
                        lines=excitation.lines, discard_periods=options.discard_periods,
@@ -187,7 +188,7 @@ def measure_joint(joint: int, n_configs: int = 8, seed: int = 0, options: Measur
         "units": "rad/Nm",
         "ts_s": repr(params.ts_s),
         "source": "fjrtune simulated flexible-joint Panda, multisine measurement",
-        "input": "commanded motor torque (before the 1-sample delay and zero-order hold)",
+        "input": "commanded motor torque on top of the drive's gravity compensation (before the 1-sample delay and zero-order hold)",
         "output": "link encoder angle",
         "theta": "reflected link inertia M(q)[j,j] in kg m^2 (other joints locked)",
         "excitation": f"Schroeder multisine, {excitation.lines.size} lines {options.f_min_hz}-{options.f_max_hz} Hz, "

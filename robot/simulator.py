@@ -13,9 +13,11 @@ tanh) is evaluated once per control period at the sampled motor velocity and hel
 torque; its smoothing velocity keeps that explicit update stable.
 
 Drive realism: every sample k the encoders are read (link and motor angles, quantized), the
-seven discrete controllers compute a torque, and that torque (plus the feedforward of sample k,
-saturated at the torque limit, plus torque noise) is applied, zero-order held, during sample
-k + ``delay_samples`` (1: during the next sample).
+seven discrete controllers compute a torque; the command ``tau_cmd`` is that torque plus the
+feedforward of sample k. Like the Panda's torque interface, the drive adds gravity compensation
+g(q_meas) from the measured link angles (``gravity_compensation``); the sum, saturated at the
+torque limit, plus torque noise, is applied, zero-order held, during sample k + ``delay_samples``
+(1: during the next sample).
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ class SimResult:
     theta_dot: np.ndarray
     q_meas: np.ndarray
     theta_meas: np.ndarray
-    tau_cmd: np.ndarray
+    tau_cmd: np.ndarray  # controller output + feedforward (without the drive's gravity compensation)
     tau_applied: np.ndarray
     tip_m: np.ndarray
     force_n: np.ndarray
@@ -122,10 +124,12 @@ class Simulator:
         RK4 steps per control period while the tip is at a drum head.
     seed : int or None
         Seed of the torque noise.
+    gravity_compensation : bool
+        The drive adds g(q_meas) to every command (True, like the Panda), or not.
     """
 
     def __init__(self, arm: Arm, params: RobotParams, drums: Sequence[Drum] = (), substeps: int = 1,
-                 contact_substeps: int = 4, seed: int | None = 0) -> None:
+                 contact_substeps: int = 4, seed: int | None = 0, gravity_compensation: bool = True) -> None:
         if int(substeps) < 1 or int(contact_substeps) < 1:
             raise ValueError("substeps and contact_substeps must be >= 1")
         self.arm = arm
@@ -134,6 +138,7 @@ class Simulator:
         self.substeps = int(substeps)
         self.contact_substeps = int(contact_substeps)
         self.seed = seed
+        self.gravity_compensation = bool(gravity_compensation)
         k, d = params.stiffness_nm_per_rad, params.damping_nms_per_rad
         b, fv = params.motor_inertia_kgm2, params.viscous_friction_nms_per_rad
         # x = [q, theta, q', theta', 1]; dx = a_lin @ x except rows 2N:3N (spring torque -> ABA).
@@ -165,12 +170,13 @@ class Simulator:
             Per sample: link-angle references (columns 0-6) and motor-angle references (7-13);
             each drive uses the half its ``feedback`` names.
         feedforward : ndarray (n, 7)
-            Torque added to the controller output at each sample (gravity compensation,
-            feedforward, excitation).
+            Torque added to the controller output at each sample (feedforward, excitation);
+            gravity compensation is the drive's (see ``gravity_compensation``).
         controller_state : ndarray, optional
             Initial controller state (default zeros).
         initial_torque : ndarray (7,), optional
-            The torque applied before the first computed one arrives (default: feedforward[0]).
+            The torque applied before the first computed one arrives (default: feedforward[0]
+            plus the gravity compensation at x0).
 
         Returns
         -------
@@ -223,7 +229,14 @@ class Simulator:
             z[:nc] = controller_state
         z_e = z[nc:]
         delay = p.delay_samples
-        first = np.array(initial_torque if initial_torque is not None else feedforward[0], dtype=float)
+        gcomp = self.gravity_compensation
+        gravity = pin.computeGeneralizedGravity
+        if initial_torque is not None:
+            first = np.array(initial_torque, dtype=float)
+        else:
+            first = np.array(feedforward[0], dtype=float)
+            if gcomp:
+                first = first + gravity(model, data, x0[:N])
         pending = [first] * delay
 
         drum_f = [(tuple(d.centre_m), tuple(d.normal), d.radius_m, d.stiffness_n_per_m, d.damping_ns_per_m)
@@ -234,6 +247,7 @@ class Simulator:
 
         log_x = np.empty((n_steps, 4 * N))
         log_cmd = np.empty((n_steps, N))
+        log_drive = np.empty((n_steps, N))
         log_tip = np.full((n_steps, 3), np.nan)
         log_f = np.zeros(n_steps)
         contacts: list[Contact] = []
@@ -283,13 +297,17 @@ class Simulator:
                     f"{DIVERGED_RAD_S:g} rad/s): the joint controllers do not stabilize the flexible-joint arm; check the gains")
             # encoders, then the controllers: [u; x_next] = G [x; r - m]
             if quantize:
-                np.subtract(reference[k], rint(x[:2 * N] * inv_res) * res, out=z_e)
+                m = rint(x[:2 * N] * inv_res) * res
             else:
-                np.subtract(reference[k], x[:2 * N], out=z_e)
+                m = x[:2 * N]
+            np.subtract(reference[k], m, out=z_e)
             w = g_mat @ z
             z[:nc] = w[N:]
             cmd = w[:N] + feedforward[k]
             log_cmd[k] = cmd
+            if gcomp:
+                cmd = cmd + gravity(model, data, m[:N])
+            log_drive[k] = cmd
             if delay:
                 pending.append(cmd)
                 cmd = pending.pop(0)
@@ -366,7 +384,7 @@ class Simulator:
             meas = rint(log_x[:, :2 * N] * inv_res) * res
         else:
             meas = log_x[:, :2 * N].copy()
-        delayed = np.vstack([np.tile(first, (delay, 1)), log_cmd])[:n_steps] if delay else log_cmd
+        delayed = np.vstack([np.tile(first, (delay, 1)), log_drive])[:n_steps] if delay else log_drive
         applied_log = np.minimum(np.maximum(delayed, neg_lim), lim) + noise
         return SimResult(
             t_s=np.arange(n_steps) * ts,

@@ -32,7 +32,7 @@ def test_energy_conserved_without_damping_friction_control(setup):
     x0[:7] = Q0
     x0[7:14] = Q0 + 0.02  # motor ahead of link: the springs are loaded, the arm also falls
     n = 500
-    sim = Simulator(arm, ideal, substeps=1)
+    sim = Simulator(arm, ideal, substeps=1, gravity_compensation=False)
     res = sim.run(x0, zero_bank(), np.zeros((n, 14)), np.zeros((n, 7)))
     data = arm.model.createData()
     e = np.array([energy(arm, ideal, x, data) for x in np.c_[res.q, res.theta, res.v, res.theta_dot][::10]])
@@ -42,7 +42,7 @@ def test_energy_conserved_without_damping_friction_control(setup):
     # RK4 damps a mode by ~(w h)^6 / 72 of its energy per step: ~1e-3 of the spring energy over
     # 0.5 s for the fastest (~40 Hz) modes at h = 1 ms
     assert drift1 < 2e-3 * kin_scale
-    res2 = Simulator(arm, ideal, substeps=2).run(x0, zero_bank(), np.zeros((n, 14)), np.zeros((n, 7)))
+    res2 = Simulator(arm, ideal, substeps=2, gravity_compensation=False).run(x0, zero_bank(), np.zeros((n, 14)), np.zeros((n, 7)))
     e2 = np.array([energy(arm, ideal, x, data) for x in np.c_[res2.q, res2.theta, res2.v, res2.theta_dot][::10]])
     # the drift rate scales as h^5 for RK4: halving h divides it by ~32
     assert np.max(np.abs(e2 - e2[0])) < drift1 / 20
@@ -61,10 +61,8 @@ def test_static_link_deflection_is_gravity_over_stiffness(setup):
     n = 3000
     ref = np.zeros((n, 14))
     ref[:, 7:] = theta0
-    # gravity compensation at the *deflected* equilibrium the motors end in is not known in advance:
-    # feed g(Q0) and let the motor loops hold theta; the link settles where K(theta - q) = g(q)
-    g0 = pin.computeGeneralizedGravity(arm.model, data, Q0)
-    res = Simulator(arm, quiet).run(x0, bank, ref, np.tile(g0, (n, 1)))
+    # the drive compensates gravity, the motor loops hold theta; the link settles where K(theta - q) = g(q)
+    res = Simulator(arm, quiet).run(x0, bank, ref, np.zeros((n, 7)))
     q, th = res.q[-1], res.theta[-1]
     assert np.max(np.abs(res.v[-1])) < 1e-4
     g = pin.computeGeneralizedGravity(arm.model, data, q)
@@ -80,8 +78,8 @@ def test_one_sample_delay_zero_order_hold(setup):
     n = 20
     ff = np.zeros((n, 7))
     ff[5:, 4] = 1.0
-    res = Simulator(arm, quiet).run(equilibrium_state(arm, quiet, Q0), zero_bank(), np.zeros((n, 14)), ff,
-                                    initial_torque=np.zeros(7))
+    res = Simulator(arm, quiet, gravity_compensation=False).run(
+        equilibrium_state(arm, quiet, Q0), zero_bank(), np.zeros((n, 14)), ff, initial_torque=np.zeros(7))
     assert res.tau_cmd[5, 4] == 1.0 and res.tau_applied[5, 4] == 0.0 and res.tau_applied[6, 4] == 1.0
 
 
@@ -89,7 +87,7 @@ def test_encoder_quantization_and_saturation(setup):
     arm, p = setup
     n = 50
     ff = np.zeros((n, 7))
-    ff[:, 0] = 500.0  # far above the 87 Nm limit
+    ff[:, 0] = 500.0  # far above the 87 Nm limit (with the drive's gravity compensation too)
     res = Simulator(arm, p).run(equilibrium_state(arm, p, Q0), zero_bank(), np.zeros((n, 14)), ff)
     steps = res.q_meas / p.link_resolution_rad
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
