@@ -10,17 +10,22 @@ drumstick as a cylinder, the drums as cylinders with their heads at the contact 
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Sequence
 
-import meshcat
-import meshcat.geometry as mg
 import numpy as np
 import pinocchio as pin
 import umsgpack
-from meshcat.animation import Animation
-from meshcat.servers.tree import SceneTree, find_node, walk
-from meshcat.servers.zmqserver import VIEWER_ROOT, create_command
+
+with warnings.catch_warnings():
+    # meshcat imports pyzmq's deprecated zmq.eventloop.ioloop for its server, which is not used here
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import meshcat
+    import meshcat.geometry as mg
+    from meshcat.animation import Animation
+    from meshcat.servers.tree import SceneTree, find_node, walk
+    from meshcat.servers.zmqserver import VIEWER_ROOT, create_command
 
 from .drums import Drum
 from .model import GRIP_FRAME, Arm
