@@ -11,23 +11,30 @@ import numpy as np
 from .analysis import estimate_integrators, nyquist_unstable_poles
 from .controller import Controller, Structure
 from .frf import FRFData
-from .loop_data import LoopData
+from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 
 # Lead widths and gain factors around |L(j omega_c)| = 1 tried at each candidate crossover.
 _SPREADS = (3.0, 6.0, 12.0, 30.0)
 _GAIN_FACTORS = (1.4, 1.0, 0.7, 0.5, 0.35, 0.25)
-_NAMES = {"margin": "the margin circle |L + sigma| >= r_m", "T": "|W_T T| <= 1", "U": "|W_U U| <= 1"}
+# A strong and a weak integral action (PI zero 4 or 25 times below the crossover).
+_PI_RATIOS = (4.0, 25.0)
+_NAMES = {
+    "margin": "the margin circle |L + sigma| >= r_m",
+    "T": "|W_T T| <= 1",
+    "U": "|W_U U| <= 1",
+    "rolloff": f"the roll-off |L| <= {TOP_LOOP_GAIN} at the highest measured frequency",
+}
 
 
 class InitialError(ValueError):
     """No admissible initial controller; the message says which constraint fails where."""
 
 
-def _candidate(structure: Structure, omega_c: float, gain: float, spread: float) -> Controller:
+def _candidate(structure: Structure, omega_c: float, gain: float, spread: float, pi_ratio: float = 4.0) -> Controller:
     """A lead (or PI-lead with the integrator) centred at ``omega_c``, zero and poles ``spread``
-    below and above it."""
-    wz, wp, wi = omega_c / spread, spread * omega_c, omega_c / (2 * spread)
+    below and above it; the PI zero ``pi_ratio`` below it."""
+    wz, wp, wi = omega_c / spread, spread * omega_c, omega_c / pi_ratio
     num = np.array([gain])
     if structure.integrator:
         zeros = [wi, wz][: min(structure.qn, 2)]
@@ -57,6 +64,10 @@ def _evaluate(loop: LoopData, spec: Spec, xs: np.ndarray, integrators: list[int]
     }
     if spec.alpha > 0:
         acts["U"] = spec.alpha * loop.gain_scale * np.abs(n) / np.abs(p)
+    top = np.zeros_like(acts["T"])
+    k = loop.top_index
+    top[k] = np.abs(gn[k]) / (TOP_LOOP_GAIN * np.abs(d[k]))
+    acts["rolloff"] = top
     ok = np.ones(xs.shape[1], dtype=bool)
     worst: list[tuple[str, int, float]] = [("", -1, 0.0)] * xs.shape[1]
     for name, a in acts.items():
@@ -116,29 +127,39 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
     """
     loop = LoopData.build(frf, structure)
     f_lo, f_hi = frf.freq_range_hz
+    # Below the bandwidth T -> 1 (the plant's rigid-body mode integrates): |W_T| must allow it.
+    wt_low = float(np.abs(spec.w_t(np.array([2 * np.pi * f_lo])))[0])
+    if wt_low > 1.0:
+        raise InitialError(
+            f"|W_T T| <= 1 cannot hold at low frequencies, where |T| -> 1: |W_T| = {wt_low:.3g} at {f_lo:.3g} Hz "
+            f"(M_t = {spec.mt} must be >= 1, tau small enough)"
+        )
     if structure.ts_s is not None:
         f_hi = min(f_hi, 0.5 / structure.ts_s)
     omega_cs = 2 * np.pi * np.geomspace(3 * f_lo, f_hi / 5, 12)
     band = loop.band_rows()
     candidates: list[tuple[Controller, float]] = []
     xs = []
+    shapes = [(sp, r) for sp in _SPREADS for r in (_PI_RATIOS if structure.integrator else (4.0,))]
     for omega_c in omega_cs:
-        for spread in _SPREADS:
-            unit = _candidate(structure, omega_c, 1.0, spread)
+        for spread, pi_ratio in shapes:
+            unit = _candidate(structure, omega_c, 1.0, spread, pi_ratio)
             try:
                 x_unit = loop.coefficients(unit)
             except ValueError as exc:
                 raise InitialError(f"no initial controller of this structure can be built automatically ({exc}); give one") from None
             if structure.ts_s is None and np.any(band @ x_unit < 0):
                 continue  # a zero or pole below the data band: the data could not vouch for it
-            # Gain that puts |L(j omega_c)| = 1 on the configuration with the largest |G| there.
-            g_at = max(np.exp(np.interp(np.log(omega_c), np.log(c.omega_rad_s), np.log(np.abs(c.response)))) for c in frf.configs)
-            k0 = 1.0 / (g_at * abs(unit.evaluate(np.array([omega_c]))[0]))
-            for f in _GAIN_FACTORS:
-                candidates.append((unit, k0 * f))
-                x = x_unit.copy()
-                x[: structure.qn + 1] *= k0 * f
-                xs.append(x)
+            # Gains that put |L(j omega_c)| = 1 on the configuration with the largest |G| there, or
+            # on the one with the smallest: the crossover of the others moves with the inertia.
+            g_at = [np.exp(np.interp(np.log(omega_c), np.log(c.omega_rad_s), np.log(np.abs(c.response)))) for c in frf.configs]
+            c_at = abs(unit.evaluate(np.array([omega_c]))[0])
+            for k0 in {1.0 / (max(g_at) * c_at), 1.0 / (min(g_at) * c_at)}:
+                for f in _GAIN_FACTORS:
+                    candidates.append((unit, k0 * f))
+                    x = x_unit.copy()
+                    x[: structure.qn + 1] *= k0 * f
+                    xs.append(x)
     if not xs:
         raise InitialError("the data band is too narrow to place an initial lead controller inside it; give an initial controller")
     xs = np.array(xs).T
@@ -147,9 +168,11 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
     unst = [candidates[0][0].unstable_poles()] * len(frf.configs)
     ok, zetas, worst = _evaluate(loop, spec, xs, integ, unst, plant_unstable_poles)
     if not np.any(ok):
-        # Report the most common failure of the lowest-gain candidates: the reason even caution fails.
-        lowest = [worst[j] for j in range(len(_GAIN_FACTORS) - 1, len(candidates), len(_GAIN_FACTORS))]
-        reasons = sorted({_describe(loop, w) for w in lowest if w[1] >= 0})
+        # Report the failures of the candidates that came closest (smallest worst activity).
+        closest = sorted((w for w in worst if w[1] >= 0 and w[0] != "unstable"), key=lambda w: w[2])[:3]
+        if not closest:
+            closest = [w for w in worst if w[1] >= 0][:1]
+        reasons = list(dict.fromkeys(_describe(loop, w) for w in closest))
         raise InitialError(
             "no stabilizing controller meeting the spec was found among low-gain lead controllers: "
             + "; ".join(reasons[:3])

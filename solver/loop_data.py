@@ -15,6 +15,10 @@ from .controller import Controller, Structure
 from .frf import FRFData
 from .specs import Spec
 
+# |L| at each configuration's highest measured frequency is held at or below this: the data say
+# nothing above it, and the Nyquist test on the data assumes the loop has rolled off there.
+TOP_LOOP_GAIN = 0.5
+
 
 @dataclass(frozen=True)
 class LoopData:
@@ -40,6 +44,11 @@ class LoopData:
     gn_row: np.ndarray
     omega_scale: float
     gain_scale: float
+
+    @property
+    def top_index(self) -> np.ndarray:
+        """Index of each configuration's highest frequency."""
+        return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])
 
     @classmethod
     def build(cls, frf: FRFData, structure: Structure) -> "LoopData":
@@ -124,6 +133,10 @@ class LoopData:
         }
         if spec.alpha > 0:
             act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
+        top = np.zeros_like(abs_p)
+        k = self.top_index
+        top[k] = np.abs(gn[k]) / (TOP_LOOP_GAIN * np.abs(d[k]))
+        act["rolloff"] = top
         return act
 
     def zeta(self, x: np.ndarray) -> float:

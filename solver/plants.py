@@ -74,3 +74,27 @@ def benchmark_family(n_freq: int = 300, f_lo_hz: float = 0.1, f_hi_hz: float = 1
     names = [f"J{p.inertia_kgm2:.2f}" for p in plants]
     frf = FRFData.from_arrays(freq, resp, names=names, thetas=[p.inertia_kgm2 for p in plants], metadata={"units": "rad/Nm", "source": "benchmark_family"})
     return plants, frf
+
+
+def sample_frf(seed: int = 0, noise: float = 0.01) -> FRFData:
+    """The bundled sample (``static_data/sample_frf.csv``): :func:`benchmark_family` on 200 lines,
+    with 1 % complex measurement noise, as a small stand-in for a measured joint.
+
+    Regenerate with ``python -m fjrtune.solver.plants``.
+    """
+    _, frf = benchmark_family(n_freq=200)
+    rng = np.random.default_rng(seed)
+    noisy = []
+    for c in frf.configs:
+        e = noise * (rng.standard_normal(c.freq_hz.size) + 1j * rng.standard_normal(c.freq_hz.size)) / np.sqrt(2)
+        noisy.append(c.response * (1 + e))
+    meta = {"joint": "sample", "units": "rad/Nm", "source": "fjrtune.solver.plants.sample_frf (parametric, 1% noise)"}
+    return FRFData.from_arrays([c.freq_hz for c in frf.configs], noisy, names=frf.names, thetas=frf.thetas, metadata=meta)
+
+
+if __name__ == "__main__":
+    import importlib.resources
+
+    target = importlib.resources.files("fjrtune.static_data").joinpath("sample_frf.csv")
+    sample_frf().to_csv(str(target))
+    print(f"wrote {target}")

@@ -33,10 +33,10 @@ from .analysis import analyze
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, check_initial, find_initial
-from .loop_data import LoopData
+from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 
-CONSTRAINTS = ("margin", "T", "U", "S")
+CONSTRAINTS = ("margin", "T", "U", "S", "rolloff")
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
@@ -65,7 +65,13 @@ class Binding:
 
     def describe(self) -> str:
         """One line in words."""
-        what = {"margin": "margin circle", "T": "|W_T T| <= 1", "U": "|W_U U| <= 1", "S": "|W_S S| <= 1 (bandwidth)"}[self.constraint]
+        what = {
+            "margin": "margin circle",
+            "T": "|W_T T| <= 1",
+            "U": "|W_U U| <= 1",
+            "S": "|W_S S| <= 1 (bandwidth)",
+            "rolloff": f"roll-off |L| <= {TOP_LOOP_GAIN} at the top of the data",
+        }[self.constraint]
         return f"{what} at {self.freq_hz:.3g} Hz on configuration '{self.config}' ({100 * self.activity:.1f}% of bound)"
 
 
@@ -109,7 +115,7 @@ class SynthesisResult:
 class _Subproblem:
     """The parametrized SOCP of one iteration, compiled once per shape and reused."""
 
-    def __init__(self, m: int, n: int, positive: bool, with_u: bool) -> None:
+    def __init__(self, m: int, n: int, n_top: int, positive: bool, with_u: bool) -> None:
         self.lock = threading.Lock()
         self.x = cp.Variable(n)
         self.s = cp.Variable()
@@ -128,6 +134,10 @@ class _Subproblem:
             else:
                 rhs = lin_p
             cons.append(cp.SOC(rhs, lhs, axis=0))
+        # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency
+        self.top_a = cp.Parameter((n_top, n))
+        self.top_re, self.top_im = cp.Parameter((n_top, n)), cp.Parameter((n_top, n))
+        cons.append(cp.SOC(self.top_a @ self.x, cp.vstack([self.top_re @ self.x, self.top_im @ self.x]), axis=0))
         self.band = cp.Parameter((2, n))
         if positive:
             cons += [self.x >= 0, self.band @ self.x >= 0]
@@ -140,14 +150,14 @@ _POOL: dict[tuple, list[_Subproblem]] = {}
 _POOL_LOCK = threading.Lock()
 
 
-def _acquire(m: int, n: int, positive: bool, with_u: bool) -> _Subproblem:
+def _acquire(m: int, n: int, n_top: int, positive: bool, with_u: bool) -> _Subproblem:
     """A compiled subproblem of this shape not in use by another thread (built on first use)."""
-    key = (m, n, positive, with_u)
+    key = (m, n, n_top, positive, with_u)
     with _POOL_LOCK:
         for sub in _POOL.setdefault(key, []):
             if sub.lock.acquire(blocking=False):
                 return sub
-        sub = _Subproblem(m, n, positive, with_u)
+        sub = _Subproblem(m, n, n_top, positive, with_u)
         sub.lock.acquire()
         _POOL[key].append(sub)
         return sub
@@ -170,7 +180,7 @@ def _solve(sub: _Subproblem) -> str:
         if solver not in _installed_solvers():
             continue
         try:
-            sub.problem.solve(solver=solver, warm_start=True, **opts)
+            sub.problem.solve(solver=solver, **opts)
         except cp.error.SolverError as exc:
             last = f"solver_error ({solver}: {str(exc).splitlines()[0][:80]})"
             continue
@@ -195,7 +205,11 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray) -> dict[str, np.nd
     abs_x = np.abs(xm_c)
     a_p = (np.conj(p_c)[:, None] * p_row).real / (abs_p**2)[:, None]
     a_x = (np.conj(xm_c)[:, None] * x_row).real / (abs_x**2)[:, None]
-    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x}
+    top = loop.top_index
+    d_c = loop.d_row[top] @ x_c
+    abs_d = np.abs(d_c)
+    a_d = (np.conj(d_c)[:, None] * loop.d_row[top]).real / (abs_d**2)[:, None]
+    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d}
 
 
 def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float) -> dict[str, np.ndarray]:
@@ -208,10 +222,11 @@ def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float) -> dict[str
     }
     if spec.alpha > 0:
         rows["U"] = (spec.alpha * loop.gain_scale / lin["abs_p"])[:, None] * loop.n_row
+    rows["rolloff"] = loop.gn_row[loop.top_index] / (TOP_LOOP_GAIN * lin["abs_d"])[:, None]
     return rows
 
 
-def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None) -> np.ndarray:
+def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None, top_index: np.ndarray) -> np.ndarray:
     """Min over cones of (right side - left side) of the linearized constraints at x (s = 0), per
     point; the band rows and positivity (when given) count for every point."""
     rp = lin["a_p"] @ x
@@ -220,8 +235,12 @@ def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None)
     if band is not None:
         slack = np.minimum(slack, min(np.min(band @ x), np.min(x)))
     for name, r in rows.items():
+        if name == "rolloff":
+            continue
         rhs = rx if name == "margin" else rp
         slack = np.minimum(slack, rhs - np.abs(r @ x))
+    top = lin["a_d"] @ x - np.abs(rows["rolloff"] @ x)
+    slack[top_index] = np.minimum(slack[top_index], top)
     return slack
 
 
@@ -245,17 +264,17 @@ def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, ur
     return np.concatenate(chosen)
 
 
-def _max_step(rows: dict, lin: dict, band: np.ndarray | None, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
+def _max_step(rows: dict, lin: dict, band: np.ndarray | None, top_index: np.ndarray, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
     """Largest tau in [0, 1] with x_c + tau (x_new - x_c) in the convex linearized set (all points),
     and the points violated at tau = 1."""
-    viol = _linear_slack(rows, lin, x_new, band) < 0
+    viol = _linear_slack(rows, lin, x_new, band, top_index) < 0
     if not np.any(viol):
         return 1.0, viol
     lo, hi = 0.0, 1.0
     dx = x_new - x_c
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        if np.all(_linear_slack(rows, lin, x_c + mid * dx, band) >= 0):
+        if np.all(_linear_slack(rows, lin, x_c + mid * dx, band, top_index) >= 0):
             lo = mid
         else:
             hi = mid
@@ -335,11 +354,12 @@ def synthesize(
     status, diagnosis = "iteration_limit", f"stopped at the iteration cap of {max_iterations}"
     per_config = min(points_per_config, max(int(np.max(np.bincount(loop.config_index))), 1))
     m = int(sum(min(per_config, n) for n in np.bincount(loop.config_index)))
-    sub = _acquire(m, loop.n_params, positive, spec.alpha > 0)
+    sub = _acquire(m, loop.n_params, loop.top_index.size, positive, spec.alpha > 0)
     sub.band.value = band
     sub.s_cap.value = step_cap
     urgent = np.zeros(loop.omega_rad_s.size, dtype=bool)
     accepted = [x]
+    small = 0
     try:
         for it in range(1, max_iterations + 1):
             ti = time.perf_counter()
@@ -353,6 +373,8 @@ def synthesize(
             for name in ("margin", "T", "U"):
                 if name in sub.rows:
                     sub.rows[name][0].value, sub.rows[name][1].value = _reim(rows[name][ws])
+            sub.top_a.value = lin["a_d"] * (1 - _TIGHTEN)
+            sub.top_re.value, sub.top_im.value = _reim(rows["rolloff"])
             d_c = np.abs(loop.d_row[ws] @ x)
             sub.w_s.value = zeta * d_c / (loop.omega_rad_s[ws] * lin["abs_p"][ws])
             sub.rows["S"][0].value, sub.rows["S"][1].value = _reim(rows["S"][ws])
@@ -365,7 +387,7 @@ def synthesize(
             x_new = np.asarray(sub.x.value, dtype=float)
             if positive:
                 x_new = np.maximum(x_new, 0.0)
-            tau, viol = _max_step(rows, lin, band if positive else None, x, x_new)
+            tau, viol = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
             urgent = viol
             x_try = x + tau * (x_new - x)
             zeta_try = loop.zeta(x_try) if tau > 0 else zeta
@@ -374,7 +396,9 @@ def synthesize(
                 x, zeta = x_try / np.linalg.norm(x_try), zeta_try
                 accepted.append(x)
             history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, tau, m))
-            if tau == 1.0 and gain < rel_tol:
+            # Converged when a full step gains little, or two shortened steps in a row do.
+            small = small + 1 if gain < rel_tol else 0
+            if gain < rel_tol and (tau == 1.0 or small >= 2):
                 status, diagnosis = "converged", None
                 break
     finally:

@@ -1,0 +1,302 @@
+"""One design from FRF data and options: synthesis (or a baseline), discretization, verification.
+
+This is what the command line, the robot and the dashboard call. Times in s, frequencies in Hz.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .analysis import ConfigAnalysis, analyze
+from .controller import Controller, Structure
+from .frf import FRFData
+from .gains import Gains
+from .specs import Spec
+from .initial import InitialError, check_initial
+from .synthesis import SynthesisResult, synthesize
+
+Method = Literal["fjrtune", "model", "heuristic"]
+METHODS: tuple[str, ...] = ("fjrtune", "model", "heuristic")
+# Tolerance on the spec checks of a finished design (relative): solver accuracy, not slack.
+_SPEC_TOL = 1e-6
+
+
+class DesignError(ValueError):
+    """The spec cannot be met; the message is the diagnosis in words."""
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Everything a design needs besides the data.
+
+    Parameters
+    ----------
+    spec : Spec
+    order : int
+        Controller order: numerator and denominator of order ``order`` (plus the integrator; a
+        discrete design with the integrator gets one more numerator coefficient, as Tustin gives).
+    integrator : bool
+        Fix an integrator in the controller.
+    discrete : bool
+        Synthesize in z directly at ``ts_s`` (on the sampled FRF); otherwise design in s and
+        discretize with Tustin.
+    ts_s : float
+        Sample time of the drive (s).
+    method : {"fjrtune", "model", "heuristic"}
+    prewarp_hz : float, optional
+        Tustin prewarping frequency for continuous designs.
+    """
+
+    spec: Spec = field(default_factory=Spec)
+    order: int = 2
+    integrator: bool = False
+    discrete: bool = False
+    ts_s: float = 0.001
+    method: Method = "fjrtune"
+    prewarp_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        if int(self.order) != self.order or not 0 <= self.order <= 6:
+            raise ValueError(f"controller order {self.order} must be an integer from 0 to 6")
+        if not (np.isfinite(self.ts_s) and self.ts_s > 0):
+            raise ValueError(f"sample time ts={self.ts_s} s must be positive")
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+
+    @property
+    def structure(self) -> Structure:
+        """The controller structure these options ask for."""
+        qn = self.order + (1 if (self.discrete and self.integrator) else 0)
+        return Structure(qn=qn, qd=self.order, integrator=self.integrator, ts_s=self.ts_s if self.discrete else None)
+
+    def to_dict(self) -> dict:
+        """The gains file's ``spec`` block."""
+        return {**self.spec.to_dict(), "order": self.order, "integrator": self.integrator, "discrete": self.discrete, "ts_s": self.ts_s}
+
+
+@dataclass(frozen=True)
+class Design:
+    """A finished design.
+
+    Attributes
+    ----------
+    controller : Controller
+        As designed (in s, or in z for a discrete design).
+    discrete : Controller
+        The controller for the drive at ``options.ts_s``.
+    discrete_method : str
+        ``direct`` (synthesized in z), ``tustin`` or ``tustin-prewarp``.
+    analysis : list of ConfigAnalysis
+        ``controller`` on every configuration.
+    discrete_analysis : list of ConfigAnalysis
+        ``discrete`` on every configuration (data up to the Nyquist frequency).
+    zeta_rad_s : float
+        Sensitivity crossover achieved on all data.
+    synthesis : SynthesisResult or None
+        The iteration record (None for the heuristic baseline).
+    violations : list of str
+        Spec or stability violations of the design on the data, in words (empty when all hold).
+    discrete_violations : list of str
+        The same for the discrete controller.
+    seconds : float
+    notes : str
+    """
+
+    options: DesignOptions
+    frf: FRFData
+    controller: Controller
+    discrete: Controller
+    discrete_method: str
+    analysis: list[ConfigAnalysis]
+    discrete_analysis: list[ConfigAnalysis]
+    zeta_rad_s: float
+    synthesis: SynthesisResult | None
+    violations: list[str]
+    discrete_violations: list[str]
+    seconds: float
+    notes: str = ""
+
+    @property
+    def bandwidth_hz(self) -> float | None:
+        """The lowest -3 dB bandwidth of T over the configurations."""
+        values = [a.bandwidth_hz for a in self.analysis if a.bandwidth_hz is not None]
+        return min(values) if values else None
+
+    @property
+    def iterations(self) -> int:
+        """Synthesis iterations (0 for a heuristic design)."""
+        return 0 if self.synthesis is None else len(self.synthesis.history) - 1
+
+    def gains(self, source_name: str | None = None) -> Gains:
+        """The design as a ``fjrtune.gains/1`` document."""
+        frf_block = {
+            "source": source_name or self.frf.source,
+            "sha256": frf_digest(self.frf),
+            "configs": self.frf.names,
+        }
+        if self.frf.joint is not None:
+            frf_block["joint"] = self.frf.joint
+        return Gains(
+            controller=self.controller,
+            discrete=self.discrete,
+            discrete_method=self.discrete_method,
+            method=self.options.method,
+            spec=self.options.to_dict(),
+            achieved={
+                "zeta_rad_s": self.zeta_rad_s,
+                "bandwidth_hz": self.bandwidth_hz,
+                "synthesis_s": self.seconds,
+                "iterations": self.iterations,
+                "status": None if self.synthesis is None else self.synthesis.status,
+                "violations": self.violations,
+                "discrete_violations": self.discrete_violations,
+                "configs": [a.summary() for a in self.analysis],
+            },
+            frf=frf_block,
+        )
+
+
+def frf_digest(frf: FRFData) -> str:
+    """SHA-256 of the data in canonical CSV form (``FRFData.to_text``)."""
+    return hashlib.sha256(frf.to_text().encode("utf-8")).hexdigest()
+
+
+def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
+    """Spec and stability violations on the data, in words, one per configuration and kind."""
+    out = []
+    for a in analysis:
+        w = 2 * np.pi * a.freq_hz
+        if not a.stable:
+            out.append(f"configuration '{a.name}': closed loop unstable ({a.closed_loop_unstable_poles} unstable poles by the Nyquist criterion)")
+            continue
+        if a.circle_distance is not None and a.circle_distance < -_SPEC_TOL * spec.r_m:
+            k = int(np.argmin(np.abs(a.L + spec.sigma)))
+            out.append(f"configuration '{a.name}': L enters the margin circle at {a.freq_hz[k]:.3g} Hz (distance {a.circle_distance:.3g})")
+        wt = np.abs(spec.w_t(w) * a.T)
+        if wt.max() > 1 + _SPEC_TOL:
+            k = int(np.argmax(wt))
+            out.append(f"configuration '{a.name}': |W_T T| = {wt[k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
+        if spec.alpha > 0:
+            wu = spec.alpha * np.abs(a.U)
+            if wu.max() > 1 + _SPEC_TOL:
+                k = int(np.argmax(wu))
+                out.append(f"configuration '{a.name}': |alpha U| = {wu[k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
+    return out
+
+
+def _band_limited(frf: FRFData, ts_s: float) -> FRFData:
+    """The data up to the Nyquist frequency of ``ts_s`` (a discrete controller is defined up to it)."""
+    f_nyq = 0.5 / ts_s
+    if frf.freq_range_hz[1] <= f_nyq:
+        return frf
+    keep = [c for c in frf.configs if np.sum(c.freq_hz <= f_nyq) >= 5]
+    if not keep:
+        raise ValueError(f"FRF data has fewer than 5 points below the Nyquist frequency {f_nyq:g} Hz of ts={ts_s} s")
+    return FRFData.from_arrays(
+        [c.freq_hz[c.freq_hz <= f_nyq] for c in keep],
+        [c.response[c.freq_hz <= f_nyq] for c in keep],
+        names=[c.name for c in keep],
+        thetas=[c.theta for c in keep],
+        metadata=frf.metadata,
+        source=frf.source,
+    )
+
+
+def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:
+    """A start for a synthesis in z: the continuous optimum, Tustin-discretized, its gain lowered
+    until it is admissible on the data. None when that fails (the synthesis then searches itself).
+
+    The z-parameterization has no sign constraints to lean on, and from a cautious start it stops
+    at a poorer local optimum than the s-design reaches; starting next to the s-design avoids that.
+    """
+    continuous = DesignOptions(options.spec, options.order, options.integrator, False, options.ts_s, "fjrtune")
+    result = synthesize(frf, options.spec, continuous.structure)
+    if not result.feasible:
+        return None
+    c = result.controller.discretize(options.ts_s)
+    band_frf = _band_limited(frf, options.ts_s)
+    for factor in 0.97 ** np.arange(25):
+        candidate = Controller(c.num * factor, c.den, c.ts_s)
+        try:
+            check_initial(candidate, band_frf, options.spec, options.structure)
+        except InitialError:
+            continue
+        return candidate
+    return None
+
+
+def design(frf: FRFData, options: DesignOptions, initial: Controller | None = None) -> Design:
+    """Design a controller for every configuration of ``frf`` at once.
+
+    Parameters
+    ----------
+    frf : FRFData
+    options : DesignOptions
+    initial : Controller, optional
+        Initial controller for the ``fjrtune`` synthesis.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        When the spec cannot be met; the message says which constraint fails where.
+    ValueError
+        For inconsistent inputs (e.g. data above the Nyquist frequency of a discrete design).
+    """
+    t0 = time.perf_counter()
+    structure = options.structure
+    spec = options.spec
+    synthesis = None
+    notes = ""
+    if options.method == "fjrtune":
+        if options.discrete and initial is None:
+            initial = _discrete_start(frf, options)
+        synthesis = synthesize(frf, spec, structure, initial)
+        if not synthesis.feasible:
+            raise DesignError(synthesis.diagnosis or "the spec cannot be met")
+        controller = synthesis.controller
+        if synthesis.binding:
+            notes = "binding: " + "; ".join(b.describe() for b in synthesis.binding[:4])
+    else:
+        from . import baselines
+
+        make = baselines.model_based if options.method == "model" else baselines.heuristic
+        try:
+            result = make(frf, spec, structure)
+        except ValueError as exc:
+            raise DesignError(f"{options.method} baseline: {exc}") from None
+        controller = result.controller
+        synthesis = getattr(result, "synthesis", None)
+        notes = result.notes
+    analysis = analyze(controller, frf, spec)
+    if options.discrete:
+        discrete, discrete_method = controller, "direct"
+    else:
+        discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
+        discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
+    discrete_analysis = analysis if options.discrete else analyze(discrete, _band_limited(frf, options.ts_s), spec)
+    # |zeta/(j w) S| <= 1 everywhere: zeta = min w |1 + L| over all configurations.
+    zeta = float(min(np.min(2 * np.pi * a.freq_hz * np.abs(1.0 + a.L)) for a in analysis))
+    return Design(
+        options=options,
+        frf=frf,
+        controller=controller,
+        discrete=discrete,
+        discrete_method=discrete_method,
+        analysis=analysis,
+        discrete_analysis=discrete_analysis,
+        zeta_rad_s=zeta,
+        synthesis=synthesis,
+        violations=violations(analysis, spec),
+        discrete_violations=violations(discrete_analysis, spec),
+        seconds=time.perf_counter() - t0,
+        notes=notes,
+    )
