@@ -45,10 +45,16 @@ class Dashboard:
         Draw the Panda in 3D (loading its meshes takes a few seconds once).
     verbose : bool
         Let viser print its banner.
+    joint : int, optional
+        The joint a new tab shows first (default joint 3, the paper's example).
     """
 
-    def __init__(self, datasets: dict, host: str = "127.0.0.1", port: int = 8080, show_robot: bool = True, verbose: bool = False) -> None:
+    def __init__(
+        self, datasets: dict, host: str = "127.0.0.1", port: int = 8080, show_robot: bool = True,
+        verbose: bool = False, joint: int | None = None,
+    ) -> None:
         self.datasets = dict(datasets)
+        self.joint = joint
         self.show_robot = show_robot
         self.server = viser.ViserServer(host=host, port=port, label="fjrtune", verbose=verbose)
         self.sessions: dict[int, ClientSession] = {}
@@ -121,7 +127,7 @@ class ClientSession:
         self.app = app
         self.client = client
         self.gui = client.gui
-        self.state = SessionState(app.datasets)
+        self.state = SessionState(app.datasets, app.joint)
         self.scene: RobotScene | None = None
         self.draws = 0  # number of finished redraws (tests and the benchmark watch it)
         self.last_draw_s = 0.0
@@ -290,6 +296,15 @@ class ClientSession:
             f"**Design failed** for joint {request.joint}; " + ("showing the last good design." if kept else "no design yet.")
         )
         self.notify_error(f"Design failed (joint {request.joint})", exc)
+        if kept is None and request.joint == self.state.joint:
+            self.draw_data_only()
+
+    @_guarded("Drawing")
+    def draw_data_only(self) -> None:
+        """Before any design: the data's own Bode plot, empty margins."""
+        frf = self.state.frf
+        self.fig_loop.figure = plots.draw_frf_bode(frf, f"FRF data G · joint {self.state.joint}, {frf.source} (no design yet)")
+        self.table.content = "<div id='fjrtune-margins'><p>No design yet for joint " + str(self.state.joint) + ": relax the spec.</p></div>"
 
     # --- drawing ----------------------------------------------------------------------------
 
@@ -352,6 +367,8 @@ class ClientSession:
         self._show_pose()
         if self.state.outcome is not None and self.state.outcome.request.frf is self.state.frf:
             self.draw()
+        else:
+            self.draw_data_only()
         self.request_design()
 
     @_guarded("Configuration")

@@ -25,7 +25,7 @@ METHOD_STYLE: dict[str, tuple[str, str]] = {
     "model": ("Oranges", "dash"),
     "heuristic": ("Greens", "dot"),
 }
-_FALLBACK_STYLE = ("Purples", "dashdot")
+_FALLBACK_STYLE = ("Greys", "solid")
 _BOUND = dict(color="crimson", width=2, dash="longdash")
 _LAYOUT = dict(
     template="plotly_white",
@@ -89,6 +89,17 @@ def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "") -> go.F
     fig.update_yaxes(title_text="|L| [dB]", row=1, col=1)
     fig.update_yaxes(title_text="∠L [deg]", row=2, col=1)
     fig.update_layout(**_LAYOUT, title=dict(text=title or "Open loop L = G C", x=0.01, y=0.995, font=dict(size=13)))
+    return fig
+
+
+def draw_frf_bode(frf: Any, title: str = "") -> go.Figure:
+    """Bode plot of the measured FRFs G themselves (shown before there is any design)."""
+    from types import SimpleNamespace
+
+    configs = [SimpleNamespace(name=c.name, theta=c.theta, freq_hz=c.freq_hz, L=c.response) for c in frf.configs]
+    fig = draw_loop_bode({"data": configs}, title or "FRF data G")
+    fig.update_yaxes(title_text="|G| [dB]", row=1, col=1)
+    fig.update_yaxes(title_text="∠G [deg]", row=2, col=1)
     return fig
 
 

@@ -62,18 +62,6 @@ class PreviewRun:
         return self.q[k]
 
 
-def rms_split(t_s: np.ndarray, error: np.ndarray, windows: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """RMS of ``error`` (T, J) per joint outside and inside the windows (nan where empty)."""
-    inside = np.zeros(t_s.size, dtype=bool)
-    for a, b in windows:
-        inside |= (t_s >= a) & (t_s <= b)
-
-    def rms(mask: np.ndarray) -> np.ndarray:
-        return np.sqrt(np.mean(error[mask] ** 2, axis=0)) if mask.any() else np.full(error.shape[1], np.nan)
-
-    return rms(~inside), rms(inside)
-
-
 @dataclass(frozen=True)
 class PreviewJob:
     """What the preview worker needs: every joint's request, and the baseline method."""
@@ -84,43 +72,59 @@ class PreviewJob:
 
 @dataclass
 class PreviewResult:
+    """The runs (active method first, then the baseline), wall time, and notes on fallbacks."""
+
     runs: list[PreviewRun] = field(default_factory=list)
     seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
 
 
 def run_drumming(controllers: dict[int, Any], label: str) -> PreviewRun:
     """Run the robot package's drumming task with discrete joint controllers (joint -> Controller)."""
-    from fjrtune.robot import drumming  # the robot package's task runner
+    from fjrtune.robot import drumming
 
-    result = drumming.run(controllers)
+    result = drumming.run(controllers, method=label)
     t = np.asarray(result.t_s, dtype=float)
     q = np.asarray(result.q, dtype=float)
     q_ref = np.asarray(result.q_ref, dtype=float)
     windows = [(float(a), float(b)) for a, b in result.strike_windows]
-    free, impact = rms_split(t, q - q_ref, windows)
+    free = np.array([j.rms_no_impact_rad for j in result.joints])
+    impact = np.array([j.rms_impact_rad for j in result.joints])
     return PreviewRun(label, t, q, q_ref, windows, free, impact)
 
 
-def run_preview(job: PreviewJob, progress=None) -> PreviewResult:
-    """Design what is missing (cached), then run the task for the active method and the baseline."""
-    t0 = time.perf_counter()
-    runs = []
-    methods = []
-    any_req = next(iter(job.requests.values()))
-    methods.append(any_req.settings.method)
-    if job.baseline and job.baseline != any_req.settings.method:
-        methods.append(job.baseline)
-    for method in methods:
-        controllers = {}
-        for joint, req in job.requests.items():
-            if progress is not None:
-                progress(f"{method}: designing joint {joint}…")
-            d = design_one(req.frf, req.settings, method)
-            controllers[joint] = d.discrete
+def preview_controllers(job: PreviewJob, method: str, progress=None) -> tuple[dict[int, Any], list[str]]:
+    """Every joint's discrete controller with ``method`` at the joint's settings (cached).
+
+    A joint whose design fails there gets the heuristic baseline instead; the notes say so.
+    """
+    controllers, notes = {}, []
+    for joint, req in sorted(job.requests.items()):
         if progress is not None:
-            progress(f"{method}: simulating the drumming task…")
-        runs.append(run_drumming(controllers, method))
-    return PreviewResult(runs, time.perf_counter() - t0)
+            progress(f"{method}: designing joint {joint}…")
+        try:
+            controllers[joint] = design_one(req.frf, req.settings, method).discrete
+        except Exception as exc:  # noqa: BLE001 - a failed joint falls back, and the notes say why
+            if method == "heuristic":
+                raise ValueError(f"joint {joint}: {exc}") from None
+            controllers[joint] = design_one(req.frf, req.settings, "heuristic").discrete
+            notes.append(f"joint {joint}: {method} failed ({str(exc)[:120]}…), heuristic used")
+    return controllers, notes
+
+
+def run_preview(job: PreviewJob, progress=None) -> PreviewResult:
+    """The drumming task with the active method's controllers and with the baseline's."""
+    t0 = time.perf_counter()
+    method = next(iter(job.requests.values())).settings.method
+    methods = [method] + ([job.baseline] if job.baseline and job.baseline != method else [])
+    runs, notes = [], []
+    for m in methods:
+        controllers, why = preview_controllers(job, m, progress)
+        notes += why
+        if progress is not None:
+            progress(f"{m}: simulating the drumming task…")
+        runs.append(run_drumming(controllers, m))
+    return PreviewResult(runs, time.perf_counter() - t0, notes)
 
 
 # --- figures ------------------------------------------------------------------------------
@@ -289,7 +293,8 @@ class PreviewControls:
                 self.time.value = 0.0
             finally:
                 self._loading = False
-            self.status.content = f"Done in {result.seconds:.1f} s: {', '.join(r.label for r in runs)}. Press Play or drag t."
+            notes = "".join(f"\n- {html.escape(n)}" for n in result.notes)
+            self.status.content = f"Done in {result.seconds:.1f} s: {', '.join(r.label for r in runs)}. Press Play or drag t.{notes}"
         self._show_current()
 
     def _failed(self, job: PreviewJob, exc: BaseException) -> None:

@@ -65,10 +65,18 @@ def _mesh_scene(path: str) -> Any:
     return trimesh.load_scene(path)
 
 
+@functools.lru_cache(maxsize=1)
 def _cached_visualizer() -> type:
     """Pinocchio's ViserVisualizer, reading each mesh file once per process."""
+    import warnings
+
     import trimesh
-    from pinocchio.visualize import ViserVisualizer
+
+    with warnings.catch_warnings():
+        # pinocchio.visualize imports meshcat, which imports zmq.eventloop.ioloop: pyzmq warns
+        # that it is deprecated. Nothing here uses meshcat.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from pinocchio.visualize import ViserVisualizer
 
     class CachedViserVisualizer(ViserVisualizer):
         def _add_mesh_from_path(self, name, mesh_path, color, scale):

@@ -1,0 +1,93 @@
+"""Dashboard state without a browser: settings, real designs, stale outcomes, cache, data loading."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fjrtune.app.state import DesignCache, SessionState, TuneSettings, load_datasets, run_design
+from fjrtune.solver.frf import FRFData
+from fjrtune.solver.plants import benchmark_family
+
+
+@pytest.fixture(scope="module")
+def joint1() -> FRFData:
+    """The bundled joint 1 (the quickest to design), or the generated benchmark joint before it is bundled."""
+    data = load_datasets()
+    return data.get(1) or next(iter(data.values()))
+
+
+def test_impossible_spec_is_refused_and_the_previous_settings_stay(joint1):
+    state = SessionState({1: joint1})
+    before = state.settings[1]
+    with pytest.raises(ValueError, match="no valid margin circle"):
+        state.update_settings(dataclasses.replace(before, gm=1.2, pm_deg=60.0))
+    assert state.settings[1] == before
+    with pytest.raises(ValueError, match="method 'magic'"):
+        TuneSettings(method="magic")
+
+
+def test_real_design_with_compare_overlay(joint1):
+    cache = DesignCache()
+    state = SessionState({1: joint1}, joint=1)
+    request = state.update_settings(TuneSettings(compare=True))
+    outcome = run_design(request, cache)
+    assert state.accept(outcome)
+    curves = outcome.curves
+    assert list(curves)[0] == "fjrtune"
+    assert set(curves) | {n.split("'")[1] for n in outcome.notes} == {"fjrtune", "model", "heuristic"}
+    for analyses in curves.values():
+        assert [a.name for a in analyses] == joint1.names
+    assert outcome.zetas["fjrtune"] > 0
+    assert len(outcome.history) >= 1
+    # the synthesized controller meets the margin circle on every configuration
+    assert all(a.circle_distance >= -1e-6 for a in curves["fjrtune"])
+    gains = outcome.gains().to_dict()
+    assert gains["frf"]["source"] == joint1.source and gains["frf"]["joint"] == 1
+    assert gains["discrete"]["ts"] == 0.001
+    # the same request again comes from the cache: the very same design objects
+    again = run_design(request, cache)
+    assert again.design is outcome.design
+    assert all(again.baselines[m] is outcome.baselines[m] for m in outcome.baselines)
+
+
+def test_outcomes_for_stale_settings_or_replaced_data_are_not_kept(joint1):
+    state = SessionState({1: joint1}, joint=1)
+    old = run_design(state.update_settings(TuneSettings(mt=1.5)))
+    state.update_settings(TuneSettings(mt=1.6))  # the user moved on before it finished
+    assert not state.accept(old)
+    assert state.outcome is None
+    current = run_design(state.request())
+    assert state.accept(current)
+    _, other = benchmark_family(n_freq=60)
+    state.replace_data(1, other.with_source("upload.csv"))
+    assert not state.accept(current)  # designed on the data that was replaced
+    assert state.frf.source == "upload.csv" and state.config == other.names[0]
+    assert state.missing_joints() == [1]
+
+
+def test_cache_is_keyed_by_data_identity_and_settings():
+    cache = DesignCache(size=2)
+    _, a = benchmark_family(n_freq=20)
+    b = FRFData(a.configs, a.metadata, a.source)  # equal content, another object
+    key = TuneSettings().design_key("heuristic")
+    cache.put(a, key, "design-a")
+    assert cache.get(a, key) == "design-a"
+    assert cache.get(b, key) is None
+    assert cache.get(a, TuneSettings(mt=2.0).design_key("heuristic")) is None
+    cache.put(b, key, "design-b")
+    cache.put(b, TuneSettings(mt=2.0).design_key("heuristic"), "design-c")
+    assert cache.get(a, key) is None  # least recently used went out
+
+
+def test_load_datasets_takes_a_file_for_its_joint(tmp_path):
+    _, frf = benchmark_family(n_freq=30)
+    path = tmp_path / "my_joint2.csv"
+    FRFData(frf.configs, {"joint": "2"}, None).to_csv(path)
+    data = load_datasets([path])
+    assert data[2].source == "my_joint2.csv"
+    np.testing.assert_array_equal(data[2].configs[0].response, frf.configs[0].response)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("config,freq_hz,re,im\nc,1.0,1.0\n")
+    with pytest.raises(ValueError, match="bad.csv"):
+        load_datasets([bad])
