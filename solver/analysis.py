@@ -99,6 +99,30 @@ def estimate_integrators(config: FRFConfig) -> int:
     return int(np.clip(np.round(-slope), 0, 3))
 
 
+# The Nyquist test extends each configuration below its lowest frequency by this many decades,
+# with the plant's low-frequency asymptote and the controller's exact response.
+LOW_EXTENSION_DECADES = 3.0
+LOW_EXTENSION_POINTS = 40
+
+
+def low_frequency_extension(config: FRFConfig, integrators: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies below the data and the plant's asymptote there.
+
+    G(j w) ~ G(j w_0) (w_0 / w)^m (j^-m phase included) with m = ``integrators``: what the data's low
+    end says, extended so that controller dynamics below the data (a PI zero, a crossover at the
+    band edge) are followed by the Nyquist test instead of being assumed away.
+
+    Returns
+    -------
+    omega_rad_s : ndarray (LOW_EXTENSION_POINTS,)
+        Increasing, all below the lowest data frequency.
+    response : ndarray, complex
+    """
+    w0 = config.omega_rad_s[0]
+    omega = w0 * np.logspace(-LOW_EXTENSION_DECADES, 0, LOW_EXTENSION_POINTS + 1)[:-1]
+    return omega, config.response[0] * (w0 / omega) ** integrators
+
+
 def nyquist_unstable_poles(L: np.ndarray, open_loop_unstable: int, integrators: int) -> int:
     """Closed-loop unstable poles from the Nyquist criterion on a finite positive-frequency grid.
 
@@ -201,7 +225,9 @@ def analyze_config(
     U = C * S
     gm, pm, crossover = _margins(L, freq)
     m_plant = estimate_integrators(config) if plant_integrators is None else plant_integrators
-    z = nyquist_unstable_poles(L, plant_unstable_poles + controller.unstable_poles(), m_plant + controller.boundary_poles())
+    omega_ext, g_ext = low_frequency_extension(config, m_plant)
+    L_ext = g_ext * controller.evaluate(omega_ext)
+    z = nyquist_unstable_poles(np.concatenate([L_ext, L]), plant_unstable_poles + controller.unstable_poles(), m_plant + controller.boundary_poles())
     circle = None if spec is None else float(np.min(np.abs(L + spec.sigma)) - spec.r_m)
     return ConfigAnalysis(
         name=config.name,

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .analysis import estimate_integrators, nyquist_unstable_poles
+from .analysis import nyquist_unstable_poles
 from .controller import Controller, Structure
 from .frf import FRFData
 from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
+from .threads import single_blas_thread
 
 # Lead widths and gain factors around |L(j omega_c)| = 1 tried at each candidate crossover.
 _SPREADS = (3.0, 6.0, 12.0, 30.0)
@@ -28,7 +29,16 @@ _NAMES = {
 
 
 class InitialError(ValueError):
-    """No admissible initial controller; the message says which constraint fails where."""
+    """No admissible initial controller; the message says which constraint fails where.
+
+    ``closest`` is the stabilizing candidate that came nearest to the spec (None if none
+    stabilizes), ``closest_activity`` the factor by which it misses it (its largest activity).
+    """
+
+    def __init__(self, message: str, closest: Controller | None = None, closest_activity: float = np.inf) -> None:
+        super().__init__(message)
+        self.closest = closest
+        self.closest_activity = closest_activity
 
 
 def _candidate(structure: Structure, omega_c: float, gain: float, spread: float, pi_ratio: float = 4.0) -> Controller:
@@ -52,41 +62,27 @@ def _candidate(structure: Structure, omega_c: float, gain: float, spread: float,
     return c if structure.ts_s is None else c.discretize(structure.ts_s)
 
 
-def _evaluate(loop: LoopData, spec: Spec, xs: np.ndarray, integrators: list[int], unstable: list[int], plant_unstable: int) -> tuple[np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
-    """For candidate coefficient vectors xs (n, M): feasible flags, zetas, and each candidate's worst
-    violated constraint (name, point, activity)."""
-    n, d, gn = loop.n_row @ xs, loop.d_row @ xs, loop.gn_row @ xs
-    p = d + gn
-    w = loop.omega_rad_s[:, None]
-    acts = {
-        "margin": spec.r_m * np.abs(d) / np.abs(gn + spec.sigma * d),
-        "T": np.abs(spec.w_t(loop.omega_rad_s))[:, None] * np.abs(gn) / np.abs(p),
-    }
-    if spec.alpha > 0:
-        acts["U"] = spec.alpha * loop.gain_scale * np.abs(n) / np.abs(p)
-    top = np.zeros_like(acts["T"])
-    k = loop.top_index
-    top[k] = np.abs(gn[k]) / (TOP_LOOP_GAIN * np.abs(d[k]))
-    acts["rolloff"] = top
-    ok = np.ones(xs.shape[1], dtype=bool)
-    worst: list[tuple[str, int, float]] = [("", -1, 0.0)] * xs.shape[1]
+def _evaluate(loop: LoopData, spec: Spec, xs: np.ndarray, integrators: list[int], unstable: list[int], plant_unstable: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
+    """For candidate coefficient vectors xs (M, n): admissible flags, stable flags, zetas, the
+    largest spec activity, and each candidate's worst violated constraint (name, point, activity)."""
+    acts = loop.activities(xs, spec)
+    zetas = 1.0 / np.max(acts.pop("S"), axis=1)
+    worst: list[tuple[str, int, float]] = [("", -1, 0.0)] * xs.shape[0]
+    peak_all = np.zeros(xs.shape[0])
     for name, a in acts.items():
-        k = np.argmax(a, axis=0)
-        peak = a[k, np.arange(a.shape[1])]
+        peak = np.max(a, axis=1)
         for j in np.flatnonzero(peak > 1.0):
             if peak[j] > worst[j][2]:
-                worst[j] = (name, int(k[j]), float(peak[j]))
-        ok &= peak <= 1.0
-    L = gn / d
-    for i in range(len(loop.names)):
-        rows = loop.config_index == i
-        z = nyquist_unstable_poles(L[rows], plant_unstable + unstable[i], integrators[i])
-        ok &= z == 0
+                worst[j] = (name, int(np.argmax(a[j])), float(peak[j]))
+        peak_all = np.maximum(peak_all, peak)
+    z_all = np.zeros(xs.shape[0], dtype=int)
+    for i, L in enumerate(loop.nyquist_loops(xs)):
+        z = np.atleast_1d(nyquist_unstable_poles(L, plant_unstable + unstable[i], integrators[i]))
         for j in np.flatnonzero(z != 0):
-            if worst[j][1] < 0:
-                worst[j] = ("unstable", int(np.flatnonzero(rows)[0]), float(z[j]))
-    zetas = np.min(w * np.abs(p) / np.abs(d), axis=0)
-    return ok, zetas, worst
+            z_all[j] = z[j]
+            worst[j] = ("unstable", int(np.flatnonzero(loop.config_index == i)[0]), float(z[j]))
+    stable = z_all == 0
+    return stable & (peak_all <= 1.0), stable, zetas, peak_all, worst
 
 
 def _describe(loop: LoopData, worst: tuple[str, int, float]) -> str:
@@ -97,10 +93,6 @@ def _describe(loop: LoopData, worst: tuple[str, int, float]) -> str:
     return f"{_NAMES[name]} fails at {loop.omega_rad_s[k] / 2 / np.pi:.3g} Hz on configuration '{cfg}' ({100 * value:.0f}% of the bound)"
 
 
-def _plant_counts(frf: FRFData, controller_unstable: int) -> tuple[list[int], list[int]]:
-    return [estimate_integrators(c) for c in frf.configs], [controller_unstable] * len(frf.configs)
-
-
 def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0) -> None:
     """Raise InitialError unless ``controller`` fits ``structure``, stabilizes every configuration and
     meets the spec at every data point."""
@@ -109,13 +101,13 @@ def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: S
         x = loop.coefficients(controller)
     except ValueError as exc:
         raise InitialError(f"initial controller: {exc}") from None
-    integ, _ = _plant_counts(frf, 0)
-    integ = [m + controller.boundary_poles() for m in integ]
-    ok, _, worst = _evaluate(loop, spec, x[:, None], integ, [controller.unstable_poles()] * len(frf.configs), plant_unstable_poles)
+    integ = [m + controller.boundary_poles() for m in loop.integrators]
+    ok, stable, _, peak, worst = _evaluate(loop, spec, x[None, :], integ, [controller.unstable_poles()] * len(frf.configs), plant_unstable_poles)
     if not ok[0]:
-        raise InitialError(f"the initial controller is not admissible: {_describe(loop, worst[0])}")
+        raise InitialError(f"the initial controller is not admissible: {_describe(loop, worst[0])}", controller if stable[0] else None, float(peak[0]))
 
 
+@single_blas_thread
 def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0) -> Controller:
     """Search low-gain lead controllers over crossover frequencies and gains; return the admissible
     one (stabilizing, spec met on all data) with the largest zeta.
@@ -162,22 +154,26 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
                     xs.append(x)
     if not xs:
         raise InitialError("the data band is too narrow to place an initial lead controller inside it; give an initial controller")
-    xs = np.array(xs).T
-    integ, unst = _plant_counts(frf, 0)
-    integ = [m + candidates[0][0].boundary_poles() for m in integ]
+    xs = np.array(xs)
+    integ = [m + candidates[0][0].boundary_poles() for m in loop.integrators]
     unst = [candidates[0][0].unstable_poles()] * len(frf.configs)
-    ok, zetas, worst = _evaluate(loop, spec, xs, integ, unst, plant_unstable_poles)
+    ok, stable, zetas, peak, worst = _evaluate(loop, spec, xs, integ, unst, plant_unstable_poles)
     if not np.any(ok):
         # Report the failures of the candidates that came closest (smallest worst activity).
         closest = sorted((w for w in worst if w[1] >= 0 and w[0] != "unstable"), key=lambda w: w[2])[:3]
         if not closest:
             closest = [w for w in worst if w[1] >= 0][:1]
         reasons = list(dict.fromkeys(_describe(loop, w) for w in closest))
-        raise InitialError(
+        message = (
             "no stabilizing controller meeting the spec was found among low-gain lead controllers: "
-            + "; ".join(reasons[:3])
+            + "; ".join(reasons)
             + ". Relax the spec (lower g_m or phi_m, raise M_t or lower alpha) or give an initial controller."
         )
+        if not np.any(stable):
+            raise InitialError(message)
+        j = int(np.argmin(np.where(stable, peak, np.inf)))
+        unit, gain = candidates[j]
+        raise InitialError(message, Controller(unit.num * gain, unit.den, unit.ts_s), float(peak[j]))
     best = int(np.argmax(np.where(ok, zetas, -np.inf)))
     unit, gain = candidates[best]
     return Controller(unit.num * gain, unit.den, unit.ts_s)

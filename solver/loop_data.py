@@ -13,6 +13,7 @@ import numpy as np
 
 from .controller import Controller, Structure
 from .frf import FRFData
+from .analysis import LOW_EXTENSION_POINTS, estimate_integrators, low_frequency_extension
 from .specs import Spec
 
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
@@ -44,6 +45,10 @@ class LoopData:
     gn_row: np.ndarray
     omega_scale: float
     gain_scale: float
+    low_n_row: np.ndarray
+    low_d_row: np.ndarray
+    low_g: np.ndarray
+    integrators: list[int]
 
     @property
     def top_index(self) -> np.ndarray:
@@ -76,7 +81,27 @@ class LoopData:
         n_row = np.hstack([bn, zn])
         d_row = np.hstack([zd, bd])
         gn_row = (g * gain_scale)[:, None] * n_row
-        return cls(structure, omega, index, list(frf.names), n_row, d_row, gn_row, omega_scale, gain_scale)
+        # Rows of the Nyquist test's extension below each configuration's data (analysis module).
+        integrators = [estimate_integrators(c) for c in frf.configs]
+        ext = [low_frequency_extension(c, m) for c, m in zip(frf.configs, integrators)]
+        low_bn, low_bd = structure.bases(np.concatenate([w for w, _ in ext]), omega_scale)
+        low_n_row = np.hstack([low_bn, np.zeros((low_bn.shape[0], structure.qd + 1))])
+        low_d_row = np.hstack([np.zeros((low_bd.shape[0], structure.qn + 1)), low_bd])
+        low_g = np.concatenate([gx for _, gx in ext]) * gain_scale
+        return cls(structure, omega, index, list(frf.names), n_row, d_row, gn_row, omega_scale, gain_scale, low_n_row, low_d_row, low_g, integrators)
+
+    def nyquist_loops(self, x: np.ndarray) -> list[np.ndarray]:
+        """Per configuration, L on the low-frequency extension then on the data, frequency on the
+        first axis; x (n,) or (M, n) -> arrays (K_i,) or (K_i, M)."""
+        low = (x @ self.low_n_row.T) * self.low_g / (x @ self.low_d_row.T)
+        _, d, gn = self.values(x)
+        data = gn / d
+        out = []
+        for i in range(len(self.names)):
+            rows = self.config_index == i
+            ext = slice(i * LOW_EXTENSION_POINTS, (i + 1) * LOW_EXTENSION_POINTS)
+            out.append(np.concatenate([low[..., ext], data[..., rows]], axis=-1).T)
+        return out
 
     @property
     def n_params(self) -> int:
@@ -115,27 +140,30 @@ class LoopData:
         return rows
 
     def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """N, D and G N at every point."""
-        return self.n_row @ x, self.d_row @ x, self.gn_row @ x
+        """N, D and G N at every point, for x of shape (n,) -> (K,), or (M, n) -> (M, K)."""
+        return x @ self.n_row.T, x @ self.d_row.T, x @ self.gn_row.T
 
     def activities(self, x: np.ndarray, spec: Spec) -> dict[str, np.ndarray]:
-        """Each constraint's left side over right side at x (<= 1 where it holds), at every point.
+        """Each constraint's left side over right side at x (<= 1 where it holds), at every point;
+        x of shape (n,) gives arrays (K,), x of shape (M, n) arrays (M, K).
 
-        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|); zeta(x) = 1 / max of it.
+        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|); zeta(x) = 1 / max of it. ``rolloff`` is
+        zero but at each configuration's top frequency.
         """
         n, d, gn = self.values(x)
-        p = d + gn
-        abs_p = np.abs(p)
+        abs_d = np.abs(d)
+        abs_p = np.abs(d + gn)
+        abs_gn = np.abs(gn)
         act = {
-            "margin": spec.r_m * np.abs(d) / np.abs(gn + spec.sigma * d),
-            "T": np.abs(spec.w_t(self.omega_rad_s)) * np.abs(gn) / abs_p,
-            "S": np.abs(d) / (self.omega_rad_s * abs_p),
+            "margin": spec.r_m * abs_d / np.abs(gn + spec.sigma * d),
+            "T": np.abs(spec.w_t(self.omega_rad_s)) * abs_gn / abs_p,
+            "S": abs_d / (self.omega_rad_s * abs_p),
         }
         if spec.alpha > 0:
             act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
         top = np.zeros_like(abs_p)
         k = self.top_index
-        top[k] = np.abs(gn[k]) / (TOP_LOOP_GAIN * np.abs(d[k]))
+        top[..., k] = abs_gn[..., k] / (TOP_LOOP_GAIN * abs_d[..., k])
         act["rolloff"] = top
         return act
 

@@ -17,8 +17,9 @@ import numpy as np
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import find_initial
-from .loop_data import LoopData
+from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
+from .threads import single_blas_thread
 from .synthesis import IterationRecord
 
 
@@ -27,6 +28,7 @@ def _squared_le(vec_re, vec_im, phi):
     return cp.SOC(1 + phi, cp.vstack([2 * vec_re, 2 * vec_im, 1 - phi]), axis=0)
 
 
+@single_blas_thread
 def synthesize_reference(
     frf: FRFData,
     spec: Spec,
@@ -77,6 +79,14 @@ def synthesize_reference(
             # zeta^2 <= 2 zeta_c^2 - gamma zeta_c^4
             cp.SOC(1 + 2 * zeta_c**2 - gamma * zeta_c**4, cp.hstack([2 * zeta, 1 - 2 * zeta_c**2 + gamma * zeta_c**4])),
         ]
+        # fjrtune's roll-off at each configuration's top frequency, in the paper's style:
+        # |G N / l|^2 <= 2 Re(conj(D_c) D) - |D_c|^2 (scaled by |D_c|^2)
+        top = loop.top_index
+        d_c = loop.d_row[top] @ x_c
+        sd = 1.0 / np.abs(d_c)
+        phi_d = 2 * ((np.conj(d_c) * sd**2)[:, None] * loop.d_row[top]).real @ x - 1.0
+        g_top = (sd / TOP_LOOP_GAIN)[:, None] * loop.gn_row[top]
+        cons.append(_squared_le(g_top.real @ x, g_top.imag @ x, phi_d))
         if spec.alpha > 0:
             u = (spec.alpha * loop.gain_scale * sp)[:, None] * loop.n_row
             cons.append(_squared_le(u.real @ x, u.imag @ x, phi))

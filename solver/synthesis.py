@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import threading
+import warnings
 import time
 from dataclasses import dataclass, field
 
@@ -35,6 +36,7 @@ from .frf import FRFData
 from .initial import InitialError, check_initial, find_initial
 from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
+from .threads import single_blas_thread
 
 CONSTRAINTS = ("margin", "T", "U", "S", "rolloff")
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
@@ -44,7 +46,8 @@ _TIGHTEN = 1e-6
 
 @dataclass(frozen=True)
 class IterationRecord:
-    """One iteration: zeta reached, wall time, solver status, step length accepted."""
+    """One iteration: zeta reached, wall time, solver status, step length accepted, the controller
+    after the iteration."""
 
     iteration: int
     zeta_rad_s: float
@@ -52,6 +55,7 @@ class IterationRecord:
     status: str
     step: float
     working_points: int
+    controller: Controller | None = None
 
 
 @dataclass(frozen=True)
@@ -121,23 +125,20 @@ class _Subproblem:
         self.s = cp.Variable()
         self.a_p = cp.Parameter((m, n))  # Re(conj(e_P) P_row) / |P_c|
         self.a_x = cp.Parameter((m, n))  # Re(conj(e_X) X_row) / |X_c|
-        self.w_s = cp.Parameter(m, nonneg=True)  # weight of s in the S-constraint
         self.rows = {name: (cp.Parameter((m, n)), cp.Parameter((m, n))) for name in ("margin", "T", "S") + (("U",) if with_u else ())}
+        # weight of s in each cone: only S when maximizing zeta, all but S when restoring feasibility
+        self.weights = {name: cp.Parameter(m, nonneg=True) for name in self.rows}
         lin_p = self.a_p @ self.x
         cons = [cp.norm(self.x, 2) <= 1.0]
         for name, (re, im) in self.rows.items():
             lhs = cp.vstack([re @ self.x, im @ self.x])
-            if name == "margin":
-                rhs = self.a_x @ self.x
-            elif name == "S":
-                rhs = lin_p - cp.multiply(self.w_s, self.s)
-            else:
-                rhs = lin_p
+            rhs = (self.a_x @ self.x if name == "margin" else lin_p) - cp.multiply(self.weights[name], self.s)
             cons.append(cp.SOC(rhs, lhs, axis=0))
         # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency
         self.top_a = cp.Parameter((n_top, n))
         self.top_re, self.top_im = cp.Parameter((n_top, n)), cp.Parameter((n_top, n))
-        cons.append(cp.SOC(self.top_a @ self.x, cp.vstack([self.top_re @ self.x, self.top_im @ self.x]), axis=0))
+        self.top_w = cp.Parameter(n_top, nonneg=True)
+        cons.append(cp.SOC(self.top_a @ self.x - cp.multiply(self.top_w, self.s), cp.vstack([self.top_re @ self.x, self.top_im @ self.x]), axis=0))
         self.band = cp.Parameter((2, n))
         if positive:
             cons += [self.x >= 0, self.band @ self.x >= 0]
@@ -180,8 +181,11 @@ def _solve(sub: _Subproblem) -> str:
         if solver not in _installed_solvers():
             continue
         try:
-            sub.problem.solve(solver=solver, **opts)
-        except cp.error.SolverError as exc:
+            with warnings.catch_warnings():
+                # "Solution may be inaccurate": the status says so and the exact check below decides.
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                sub.problem.solve(solver=solver, **opts)
+        except (cp.error.SolverError, ValueError) as exc:
             last = f"solver_error ({solver}: {str(exc).splitlines()[0][:80]})"
             continue
         status = sub.problem.status
@@ -212,17 +216,18 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray) -> dict[str, np.nd
     return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d}
 
 
-def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float) -> dict[str, np.ndarray]:
-    """Complex left-side rows of each cone, scaled like the right sides."""
+def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: float = 1.0) -> dict[str, np.ndarray]:
+    """Complex left-side rows of each cone, scaled like the right sides; the spec's cones divided
+    by ``relax`` (>= 1 while feasibility is being restored), the S rows for zeta = ``zeta_c``."""
     w = loop.omega_rad_s
     rows = {
-        "margin": spec.r_m * loop.d_row / lin["abs_x"][:, None],
-        "T": (np.abs(spec.w_t(w)) / lin["abs_p"])[:, None] * loop.gn_row,
+        "margin": (spec.r_m / relax) * loop.d_row / lin["abs_x"][:, None],
+        "T": (np.abs(spec.w_t(w)) / (relax * lin["abs_p"]))[:, None] * loop.gn_row,
         "S": (zeta_c / (w * lin["abs_p"]))[:, None] * loop.d_row,
     }
     if spec.alpha > 0:
-        rows["U"] = (spec.alpha * loop.gain_scale / lin["abs_p"])[:, None] * loop.n_row
-    rows["rolloff"] = loop.gn_row[loop.top_index] / (TOP_LOOP_GAIN * lin["abs_d"])[:, None]
+        rows["U"] = (spec.alpha * loop.gain_scale / (relax * lin["abs_p"]))[:, None] * loop.n_row
+    rows["rolloff"] = loop.gn_row[loop.top_index] / (relax * TOP_LOOP_GAIN * lin["abs_d"])[:, None]
     return rows
 
 
@@ -242,6 +247,61 @@ def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None,
     top = lin["a_d"] @ x - np.abs(rows["rolloff"] @ x)
     slack[top_index] = np.minimum(slack[top_index], top)
     return slack
+
+
+def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: np.ndarray, weights: dict, top_weights: np.ndarray, x: np.ndarray) -> tuple[str, np.ndarray | None]:
+    """Load one iteration's data on the working set ``ws`` into the subproblem and solve it."""
+    sub.a_p.value = lin["a_p"][ws] * (1 - _TIGHTEN)
+    sub.a_x.value = lin["a_x"][ws] * (1 - _TIGHTEN)
+    for name, (re, im) in sub.rows.items():
+        re.value, im.value = _reim(rows[name][ws])
+        sub.weights[name].value = weights[name]
+    sub.top_a.value = lin["a_d"] * (1 - _TIGHTEN)
+    sub.top_re.value, sub.top_im.value = _reim(rows["rolloff"])
+    sub.top_w.value = top_weights
+    sub.x.value = x
+    status = _solve(sub)
+    if not status.startswith("optimal"):
+        return status, None
+    return status, np.asarray(sub.x.value, dtype=float)
+
+
+def _spec_activity(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
+    """The largest activity of the spec's constraints (margin, T, U, roll-off) over all points."""
+    act = loop.activities(x, spec)
+    act.pop("S")
+    return float(max(np.max(a) for a in act.values()))
+
+
+def _restore_feasibility(sub, loop, spec, x, relax, positive, band, per_config, m, max_iterations) -> tuple[np.ndarray, float, str]:
+    """From a stabilizing x that misses the spec by the factor ``relax`` (its largest activity),
+    shrink the factor to 1 with the same inner convex steps: each iteration asks a uniform relative
+    margin s on every spec cone at the current factor; the S cone keeps Re(conj(P_c) P) >= 0, so
+    the loop stays stabilizing. Returns (x, factor reached, message)."""
+    urgent = np.zeros(loop.omega_rad_s.size, dtype=bool)
+    for it in range(1, max_iterations + 1):
+        lin = _linear_rows(loop, spec, x)
+        rows = _cone_rows(loop, spec, lin, 0.0, relax)
+        act = loop.activities(x, spec)
+        act.pop("S")
+        ws = _working_set(act, loop, per_config, urgent)
+        weights = {name: (act[name][ws] / relax if name in act else np.zeros(m)) for name in sub.weights}
+        status, x_new = _solve_step(sub, lin, rows, ws, weights, act["rolloff"][loop.top_index] / relax, x)
+        if x_new is None:
+            return x, relax, f"the convex subproblem could not be solved ({status})"
+        if positive:
+            x_new = np.maximum(x_new, 0.0)
+        tau, urgent = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
+        x_try = x + tau * (x_new - x)
+        relax_try = _spec_activity(loop, spec, x_try)
+        if not relax_try < relax * (1 - 1e-4):
+            if tau == 1.0:
+                return x, relax, f"it stalls {100 * (relax - 1):.1f}% short of the spec"
+            continue
+        x, relax = x_try / np.linalg.norm(x_try), relax_try
+        if relax <= 1.0:
+            return x, relax, ""
+    return x, relax, f"the iteration cap was reached {100 * (relax - 1):.1f}% short of the spec"
 
 
 def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, urgent: np.ndarray) -> np.ndarray:
@@ -295,6 +355,8 @@ def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold:
     return sorted(out, key=lambda b: -b.activity)
 
 
+@single_blas_thread
+@np.errstate(divide="ignore", invalid="ignore")  # a degenerate trial step gives inf/nan, rejected below
 def synthesize(
     frf: FRFData,
     spec: Spec,
@@ -336,31 +398,41 @@ def synthesize(
     """
     t0 = time.perf_counter()
     loop = LoopData.build(frf, structure)
+    relax, restore_reason = 1.0, ""
     try:
         if initial is None:
             initial = find_initial(frf, spec, structure, plant_unstable_poles)
         else:
             check_initial(initial, frf, spec, structure, plant_unstable_poles)
     except InitialError as exc:
-        return SynthesisResult(None, 0.0, False, "infeasible", str(exc), [], [], time.perf_counter() - t0, None, structure)
+        if exc.closest is None:
+            return SynthesisResult(None, 0.0, False, "infeasible", str(exc), [], [], time.perf_counter() - t0, None, structure)
+        # A stabilizing candidate that misses the spec by a factor: restore feasibility from it.
+        initial, relax, restore_reason = exc.closest, exc.closest_activity, str(exc)
 
     x = loop.coefficients(initial)
     x = x / np.linalg.norm(x)
     # Positive coefficients (as in the paper) keep a continuous controller's poles and zeros stable.
     positive = structure.ts_s is None and bool(np.all(x >= 0))
     band = loop.band_rows(x)
-    zeta = loop.zeta(x)
-    history = [IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0)]
-    status, diagnosis = "iteration_limit", f"stopped at the iteration cap of {max_iterations}"
     per_config = min(points_per_config, max(int(np.max(np.bincount(loop.config_index))), 1))
     m = int(sum(min(per_config, n) for n in np.bincount(loop.config_index)))
     sub = _acquire(m, loop.n_params, loop.top_index.size, positive, spec.alpha > 0)
     sub.band.value = band
     sub.s_cap.value = step_cap
-    urgent = np.zeros(loop.omega_rad_s.size, dtype=bool)
-    accepted = [x]
-    small = 0
+    history: list[IterationRecord] = []
+    status, diagnosis = "iteration_limit", f"stopped at the iteration cap of {max_iterations}"
     try:
+        if relax > 1.0:
+            x, relax, message = _restore_feasibility(sub, loop, spec, x, relax, positive, band, per_config, m, max_iterations)
+            if relax > 1.0:
+                return SynthesisResult(None, 0.0, False, "infeasible", f"{restore_reason}; restoring feasibility from the closest candidate failed: {message}", [], [], time.perf_counter() - t0, None, structure)
+            initial = loop.controller(x)
+        zeta = loop.zeta(x)
+        history.append(IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0, initial))
+        accepted = [x]
+        urgent = np.zeros(loop.omega_rad_s.size, dtype=bool)
+        small = 0
         for it in range(1, max_iterations + 1):
             ti = time.perf_counter()
             lin = _linear_rows(loop, spec, x)
@@ -368,34 +440,23 @@ def synthesize(
             act = loop.activities(x, spec)
             act["S"] = act["S"] * zeta
             ws = _working_set(act, loop, per_config, urgent)
-            sub.a_p.value = lin["a_p"][ws] * (1 - _TIGHTEN)
-            sub.a_x.value = lin["a_x"][ws] * (1 - _TIGHTEN)
-            for name in ("margin", "T", "U"):
-                if name in sub.rows:
-                    sub.rows[name][0].value, sub.rows[name][1].value = _reim(rows[name][ws])
-            sub.top_a.value = lin["a_d"] * (1 - _TIGHTEN)
-            sub.top_re.value, sub.top_im.value = _reim(rows["rolloff"])
-            d_c = np.abs(loop.d_row[ws] @ x)
-            sub.w_s.value = zeta * d_c / (loop.omega_rad_s[ws] * lin["abs_p"][ws])
-            sub.rows["S"][0].value, sub.rows["S"][1].value = _reim(rows["S"][ws])
-            sub.x.value = x
-            solver_status = _solve(sub)
-            if not solver_status.startswith(("optimal", "optimal_inaccurate")):
+            weights = {name: np.zeros(m) for name in sub.weights}
+            weights["S"] = act["S"][ws]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
+            solver_status, x_new = _solve_step(sub, lin, rows, ws, weights, np.zeros(loop.top_index.size), x)
+            if x_new is None:
                 status, diagnosis = "solver_failed", f"iteration {it}: the convex subproblem could not be solved ({solver_status}); kept the best controller so far"
-                history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, 0.0, m))
+                history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, 0.0, m, loop.controller(x)))
                 break
-            x_new = np.asarray(sub.x.value, dtype=float)
             if positive:
                 x_new = np.maximum(x_new, 0.0)
-            tau, viol = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
-            urgent = viol
+            tau, urgent = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
             x_try = x + tau * (x_new - x)
             zeta_try = loop.zeta(x_try) if tau > 0 else zeta
             gain = (zeta_try - zeta) / zeta
             if np.isfinite(zeta_try) and zeta_try > zeta:
                 x, zeta = x_try / np.linalg.norm(x_try), zeta_try
                 accepted.append(x)
-            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, tau, m))
+            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status, tau, m, loop.controller(x)))
             # Converged when a full step gains little, or two shortened steps in a row do.
             small = small + 1 if gain < rel_tol else 0
             if gain < rel_tol and (tau == 1.0 or small >= 2):
