@@ -1,0 +1,109 @@
+"""Spec: the margin circle (METHOD.md eqs. 8-10), the weights, and one test per invalid value class."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fjrtune.solver.specs import Spec
+
+
+def test_paper_margin_circle():
+    # The paper's experiment (METHOD.md, issue 2 section 8): g_m = 2, phi_m = 28.955 deg gives
+    # sigma = 1, r_m = 0.5. 28.955 deg is a rounded value (the exact one is acos(7/8) = 28.955 deg),
+    # hence the 1e-4 tolerance.
+    spec = Spec(gm=2.0, pm_deg=28.955)
+    assert spec.sigma == pytest.approx(1.0, abs=1e-4)
+    assert spec.r_m == pytest.approx(0.5, abs=1e-4)
+
+
+def test_paper_margin_circle_exact_angle():
+    # Closed form: with cos(phi_m) = 7/8 and g_m = 2, g_m cos(phi_m) - 1 = 3/4, so
+    # sigma = 3 / (2*2*3/4) = 1 and r_m = (1 + 4 * 1/8) / 3 = 0.5 exactly.
+    spec = Spec(gm=2.0, pm_deg=math.degrees(math.acos(7.0 / 8.0)))
+    assert spec.sigma == pytest.approx(1.0, rel=1e-12)
+    assert spec.r_m == pytest.approx(0.5, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("gm", "sigma", "r_m"),
+    [
+        # Closed form with phi_m = 60 deg (cos = 1/2): denominator 2 g_m (g_m/2 - 1).
+        # g_m = 4: sigma = 15/8, r_m = (9 + 8*(1/2))/8 = 13/8.
+        (4.0, 15.0 / 8.0, 13.0 / 8.0),
+        # g_m = 3: sigma = 8/3, r_m = (4 + 6*(1/2))/3 = 7/3.
+        (3.0, 8.0 / 3.0, 7.0 / 3.0),
+    ],
+)
+def test_margin_circle_closed_form(gm, sigma, r_m):
+    spec = Spec(gm=gm, pm_deg=60.0)
+    assert spec.sigma == pytest.approx(sigma, rel=1e-12)
+    assert spec.r_m == pytest.approx(r_m, rel=1e-12)
+
+
+@pytest.mark.parametrize(("gm", "pm_deg"), [(2.0, 28.955), (1.5, 20.0), (3.0, 45.0), (6.0, 70.0), (1.05, 5.0)])
+def test_margin_circle_geometry(gm, pm_deg):
+    # Geometric identity behind eqs. 9-10: the circle (centre -sigma, radius r_m) passes through
+    # the gain-margin point -1/g_m and the phase-margin point e^{j(pi + phi_m)} on the unit circle,
+    # contains -1 and excludes 0.
+    spec = Spec(gm=gm, pm_deg=pm_deg)
+    centre = -spec.sigma
+    assert abs(-1.0 / gm - centre) == pytest.approx(spec.r_m, rel=1e-12)
+    assert abs(np.exp(1j * (np.pi + math.radians(pm_deg))) - centre) == pytest.approx(spec.r_m, rel=1e-12)
+    assert abs(-1.0 - centre) < spec.r_m < abs(centre)
+
+
+def test_weights_known_values():
+    # W_T = (tau j w + 1)^n / M_t: at tau w = 1, n = 2, (1 + j)^2 = 2j. W_S = zeta/(j w). W_U = alpha.
+    spec = Spec(mt=1.25, alpha=0.3, n=2, tau_s=0.01)
+    np.testing.assert_allclose(spec.w_t(np.array([100.0])), [2j / 1.25], rtol=1e-14)
+    np.testing.assert_allclose(spec.w_s(20.0, np.array([10.0])), [-2j], rtol=1e-14)
+    np.testing.assert_allclose(spec.w_u(np.array([1.0, 2.0])), [0.3, 0.3], rtol=0)
+    # n = 0 or tau = 0: W_T = 1/M_t at every frequency.
+    np.testing.assert_allclose(Spec(mt=2.0, n=0, tau_s=0.5).w_t(np.array([1.0, 1e3])), [0.5, 0.5], rtol=1e-14)
+
+
+def test_defaults_and_to_dict():
+    spec = Spec(n=3.0)
+    assert isinstance(spec.n, int) and spec.n == 3
+    assert spec.to_dict() == {"gm": 2.0, "pm_deg": 30.0, "mt": 1.3, "alpha": 0.0, "n": 3, "tau_s": 0.0}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"gm": 1.0}, "must be > 1"),
+        ({"gm": 0.5}, "must be > 1"),
+        ({"pm_deg": 0.0}, "(0, 90)"),
+        ({"pm_deg": -10.0}, "(0, 90)"),
+        ({"pm_deg": 90.0}, "(0, 90)"),
+        ({"pm_deg": 95.0}, "(0, 90)"),
+        # g_m cos(phi_m) <= 1: 1.2 cos(40 deg) = 0.92; the message gives the largest phi_m allowed.
+        ({"gm": 1.2, "pm_deg": 40.0}, "g_m cos(phi_m) > 1"),
+        ({"gm": 2.0, "pm_deg": 60.0}, "g_m cos(phi_m) > 1"),
+        ({"mt": 0.0}, "must be > 0"),
+        ({"mt": -1.0}, "must be > 0"),
+        ({"alpha": -0.1}, "must be >= 0"),
+        ({"n": -1}, "integer >= 0"),
+        ({"n": 1.5}, "integer >= 0"),
+        ({"tau_s": -0.01}, "must be >= 0"),
+        ({"gm": float("nan")}, "finite number"),
+        ({"pm_deg": float("nan")}, "finite number"),
+        ({"mt": float("inf")}, "finite number"),
+        ({"alpha": float("nan")}, "finite number"),
+        ({"tau_s": float("nan")}, "finite number"),
+        ({"gm": "2"}, "finite number"),
+    ],
+)
+def test_invalid_values_raise_with_range(kwargs, words):
+    with pytest.raises(ValueError) as info:
+        Spec(**kwargs)
+    assert words in str(info.value)
+
+
+def test_invalid_phase_for_gain_margin_names_limit():
+    # For g_m = 2 the circle exists only for phi_m < acos(1/2) = 60 deg.
+    with pytest.raises(ValueError, match=r"phi_m < 60\.00 deg"):
+        Spec(gm=2.0, pm_deg=65.0)
