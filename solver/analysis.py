@@ -91,12 +91,15 @@ def _wrap(angle_rad: np.ndarray | float) -> np.ndarray | float:
 
 
 def estimate_integrators(config: FRFConfig) -> int:
-    """Integrators the data shows at its low end: minus the log-log slope of |G|, rounded, in 0..3."""
-    k = max(3, min(10, config.freq_hz.size // 10))
-    logw = np.log(config.omega_rad_s[:k])
-    logg = np.log(np.abs(config.response[:k]))
-    slope = np.polyfit(logw, logg, 1)[0]
-    return int(np.clip(np.round(-slope), 0, 3))
+    """Integrators the data shows at its low end, read off the phase of the lowest line
+    (-90 deg per integrator), in 0..3.
+
+    The phase rather than the slope: a rigid body with friction, 1/(s (J s + B)), has slope -2 above
+    B/J but phase -90 deg below it, and the low-frequency extension of the Nyquist test must continue
+    the data's phase consistently.
+    """
+    # modulo 4 quarter turns: -180 deg read as +179 deg is still 2, -270 deg read as +90 deg is 3
+    return int(np.round(-np.angle(config.response[0]) / (np.pi / 2))) % 4
 
 
 # The Nyquist test extends each configuration below its lowest frequency by this many decades,

@@ -85,12 +85,16 @@ class Controller:
         return self._deflate_boundary()[0]
 
     def unstable_poles(self) -> int:
-        """Number of poles strictly in the unstable region (integrators not counted)."""
+        """Number of poles not strictly stable, the integrators (exact factors s, z - 1) excepted.
+
+        A pole on the stability boundary elsewhere (z = -1, s = +-j w) counts: the Nyquist contour
+        would pass through it, and the loop cannot be vouched for.
+        """
         den = self._deflate_boundary()[1]
         p = np.roots(den) if den.size > 1 else np.zeros(0, dtype=complex)
         if self.ts_s is None:
-            return int(np.sum(p.real > 0))
-        return int(np.sum(np.abs(p) > 1.0))
+            return int(np.sum(p.real >= 0))
+        return int(np.sum(np.abs(p) >= 1.0 - 1e-12))
 
     def to_tf(self):
         """The controller as a python-control ``TransferFunction``."""

@@ -207,6 +207,12 @@ def _band_limited(frf: FRFData, ts_s: float) -> FRFData:
     )
 
 
+def _max_pole_rad_s(ts_s: float) -> float:
+    """Poles of a continuous design stay below half the drive's Nyquist frequency, so that Tustin
+    maps them well inside the unit circle (not next to z = -1)."""
+    return 0.5 * np.pi / ts_s
+
+
 def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:
     """A start for a synthesis in z: the continuous optimum, Tustin-discretized, its gain lowered
     until it is admissible on the data. None when that fails (the synthesis then searches itself).
@@ -215,7 +221,7 @@ def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:
     at a poorer local optimum than the s-design reaches; starting next to the s-design avoids that.
     """
     continuous = DesignOptions(options.spec, options.order, options.integrator, False, options.ts_s, "fjrtune")
-    result = synthesize(frf, options.spec, continuous.structure)
+    result = synthesize(frf, options.spec, continuous.structure, max_pole_rad_s=_max_pole_rad_s(options.ts_s))
     if not result.feasible:
         return None
     c = result.controller.discretize(options.ts_s)
@@ -259,7 +265,7 @@ def design(frf: FRFData, options: DesignOptions, initial: Controller | None = No
     if options.method == "fjrtune":
         if options.discrete and initial is None:
             initial = _discrete_start(frf, options)
-        synthesis = synthesize(frf, spec, structure, initial)
+        synthesis = synthesize(frf, spec, structure, initial, max_pole_rad_s=_max_pole_rad_s(options.ts_s))
         if not synthesis.feasible:
             raise DesignError(synthesis.diagnosis or "the spec cannot be met")
         controller = synthesis.controller

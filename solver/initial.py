@@ -108,7 +108,7 @@ def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: S
 
 
 @single_blas_thread
-def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0) -> Controller:
+def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None) -> Controller:
     """Search low-gain lead controllers over crossover frequencies and gains; return the admissible
     one (stabilizing, spec met on all data) with the largest zeta.
 
@@ -129,7 +129,7 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
     if structure.ts_s is not None:
         f_hi = min(f_hi, 0.5 / structure.ts_s)
     omega_cs = 2 * np.pi * np.geomspace(3 * f_lo, f_hi / 5, 12)
-    band = loop.band_rows()
+    roots = loop.root_rows(max_pole_rad_s=max_pole_rad_s)
     candidates: list[tuple[Controller, float]] = []
     xs = []
     shapes = [(sp, r) for sp in _SPREADS for r in (_PI_RATIOS if structure.integrator else (4.0,))]
@@ -140,8 +140,8 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
                 x_unit = loop.coefficients(unit)
             except ValueError as exc:
                 raise InitialError(f"no initial controller of this structure can be built automatically ({exc}); give one") from None
-            if structure.ts_s is None and np.any(band @ x_unit < 0):
-                continue  # a zero or pole below the data band: the data could not vouch for it
+            if np.any(roots @ x_unit < 0):
+                continue  # a zero or pole where the data cannot vouch for it
             # Gains that put |L(j omega_c)| = 1 on the configuration with the largest |G| there, or
             # on the one with the smallest: the crossover of the others moves with the inertia.
             g_at = [np.exp(np.interp(np.log(omega_c), np.log(c.omega_rad_s), np.log(np.abs(c.response)))) for c in frf.configs]

@@ -19,6 +19,8 @@ from .specs import Spec
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
 # nothing above it, and the Nyquist test on the data assumes the loop has rolled off there.
 TOP_LOOP_GAIN = 0.5
+# Number of rows of :meth:`LoopData.root_rows` (padded with zero rows), fixed so problems compile once.
+ROOT_ROWS = 8
 
 
 @dataclass(frozen=True)
@@ -118,25 +120,47 @@ class LoopData:
         h, t = self.structure.coefficients(controller, self.omega_scale, self.gain_scale)
         return np.concatenate([h, t])
 
-    def band_rows(self, x_start: np.ndarray | None = None) -> np.ndarray:
-        """Rows R (2, n) with R @ x >= 0 keeping the lowest root of N and of D's free part at or above
-        the lowest data frequency (continuous structures with positive coefficients).
+    def root_rows(self, x_start: np.ndarray | None = None, max_pole_rad_s: float | None = None) -> np.ndarray:
+        """Rows R (ROOT_ROWS, n) with R @ x >= 0 that keep the controller's roots where the data can
+        vouch for them.
 
-        For a positive polynomial a_0 + a_1 s + ..., the smallest root magnitude is at least
-        a_0 / a_1: asking a_0 / a_1 >= w_min keeps every zero and pole where the data can see it, so
-        that a zero cancelling the plant's integrator (the loop silently losing its type below the
-        data) cannot appear. A starting point ``x_start`` already below the band keeps its own ratio
-        as the bound instead, so that it stays admissible.
+        Continuous (positive coefficients): the lowest root of N and of D's free part at or above
+        the lowest data frequency (for a positive polynomial a_0 + a_1 s + ..., every root has
+        magnitude >= a_0 / a_1), so that no zero cancels the plant's integrator below the data; and
+        every pole of D below ``max_pole_rad_s`` (default 10 x the top data frequency) by Fujiwara's
+        bound |p| <= 2 max_k (a_(q-k) / a_q)^(1/k), so that D keeps its degree and Tustin puts no
+        pole near z = -1. Discrete, order 1 or 2: every pole of D's free part inside the radius
+        exp(-w_min ts) (the stability triangle of z^2 + a_1 z + a_0 scaled to that radius), so that
+        no undamped resonance hides between grid points.
+
+        A starting point ``x_start`` that violates a low-band row keeps its own ratio as the bound;
+        one that violates another row drops that row, so that it stays admissible.
         """
-        qn1 = self.structure.qn + 1
-        r = float(self.omega_rad_s.min()) / self.omega_scale
-        rows = np.zeros((2, self.n_params))
-        for row, (k0, k1), order in ((0, (0, 1), self.structure.qn), (1, (qn1, qn1 + 1), self.structure.qd)):
-            if order >= 1:
-                r_row = r
-                if x_start is not None and x_start[k1] > 0:
-                    r_row = min(r, x_start[k0] / x_start[k1])
-                rows[row, k0], rows[row, k1] = 1.0, -r_row
+        st = self.structure
+        qn1 = st.qn + 1
+        rows = np.zeros((ROOT_ROWS, self.n_params))
+        if st.ts_s is None:
+            r = float(self.omega_rad_s.min()) / self.omega_scale
+            for row, (k0, k1), order in ((0, (0, 1), st.qn), (1, (qn1, qn1 + 1), st.qd)):
+                if order >= 1:
+                    r_row = r
+                    if x_start is not None and x_start[k1] > 0:
+                        r_row = min(r, x_start[k0] / x_start[k1])
+                    rows[row, k0], rows[row, k1] = 1.0, -r_row
+            omega_max = 10 * float(self.omega_rad_s.max()) if max_pole_rad_s is None else max_pole_rad_s
+            c = omega_max / (2 * self.omega_scale)
+            for k in range(1, min(st.qd, ROOT_ROWS - 2) + 1):  # c^k t_qd - t_(qd-k) >= 0
+                rows[1 + k, qn1 + st.qd] = c**k
+                rows[1 + k, qn1 + st.qd - k] = -1.0
+        elif st.qd in (1, 2):
+            rho = float(np.exp(-self.omega_rad_s.min() * st.ts_s))
+            if st.qd == 1:  # |t_0| <= rho t_1
+                tt = [[-1.0, rho], [1.0, rho]]
+            else:  # |t_0| <= rho^2 t_2 and |rho t_1| <= rho^2 t_2 + t_0
+                tt = [[-1.0, 0.0, rho**2], [1.0, 0.0, rho**2], [1.0, -rho, rho**2], [1.0, rho, rho**2]]
+            rows[: len(tt), qn1:] = tt
+        if x_start is not None:
+            rows[rows @ x_start < 0] = 0.0
         return rows
 
     def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -91,7 +91,7 @@ def synthesize_reference(
             u = (spec.alpha * loop.gain_scale * sp)[:, None] * loop.n_row
             cons.append(_squared_le(u.real @ x, u.imag @ x, phi))
         if positive:
-            cons += [x >= 0, loop.band_rows() @ x >= 0]
+            cons += [x >= 0, loop.root_rows() @ x >= 0]
         prob = cp.Problem(cp.Maximize(zeta), cons)
         try:
             prob.solve(solver="CLARABEL")

@@ -58,7 +58,7 @@ class Spec:
         object.__setattr__(self, "n", int(self.n))
         denom = self.gm * math.cos(math.radians(self.pm_deg)) - 1.0
         need(
-            denom > 0.0,
+            denom > 1e-9,
             f"g_m={self.gm} and phi_m={self.pm_deg} deg give no valid margin circle: need g_m cos(phi_m) > 1 "
             f"(for g_m={self.gm}, phi_m < {math.degrees(math.acos(1.0 / self.gm)):.2f} deg)",
         )

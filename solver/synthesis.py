@@ -34,7 +34,7 @@ from .analysis import analyze
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, check_initial, find_initial
-from .loop_data import TOP_LOOP_GAIN, LoopData
+from .loop_data import ROOT_ROWS, TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
 
@@ -119,7 +119,7 @@ class SynthesisResult:
 class _Subproblem:
     """The parametrized SOCP of one iteration, compiled once per shape and reused."""
 
-    def __init__(self, m: int, n: int, n_top: int, positive: bool, with_u: bool) -> None:
+    def __init__(self, m: int, n: int, n_top: int, with_u: bool) -> None:
         self.lock = threading.Lock()
         self.x = cp.Variable(n)
         self.s = cp.Variable()
@@ -139,9 +139,9 @@ class _Subproblem:
         self.top_re, self.top_im = cp.Parameter((n_top, n)), cp.Parameter((n_top, n))
         self.top_w = cp.Parameter(n_top, nonneg=True)
         cons.append(cp.SOC(self.top_a @ self.x - cp.multiply(self.top_w, self.s), cp.vstack([self.top_re @ self.x, self.top_im @ self.x]), axis=0))
-        self.band = cp.Parameter((2, n))
-        if positive:
-            cons += [self.x >= 0, self.band @ self.x >= 0]
+        # root placement (LoopData.root_rows) and, for positive structures, x >= 0
+        self.linear = cp.Parameter((ROOT_ROWS + n, n))
+        cons.append(self.linear @ self.x >= 0)
         self.s_cap = cp.Parameter(nonneg=True)
         cons.append(self.s <= self.s_cap)
         self.problem = cp.Problem(cp.Maximize(self.s), cons)
@@ -151,14 +151,14 @@ _POOL: dict[tuple, list[_Subproblem]] = {}
 _POOL_LOCK = threading.Lock()
 
 
-def _acquire(m: int, n: int, n_top: int, positive: bool, with_u: bool) -> _Subproblem:
+def _acquire(m: int, n: int, n_top: int, with_u: bool) -> _Subproblem:
     """A compiled subproblem of this shape not in use by another thread (built on first use)."""
-    key = (m, n, n_top, positive, with_u)
+    key = (m, n, n_top, with_u)
     with _POOL_LOCK:
         for sub in _POOL.setdefault(key, []):
             if sub.lock.acquire(blocking=False):
                 return sub
-        sub = _Subproblem(m, n, n_top, positive, with_u)
+        sub = _Subproblem(m, n, n_top, with_u)
         sub.lock.acquire()
         _POOL[key].append(sub)
         return sub
@@ -231,14 +231,12 @@ def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: floa
     return rows
 
 
-def _linear_slack(rows: dict, lin: dict, x: np.ndarray, band: np.ndarray | None, top_index: np.ndarray) -> np.ndarray:
+def _linear_slack(rows: dict, lin: dict, x: np.ndarray, linear: np.ndarray, top_index: np.ndarray) -> np.ndarray:
     """Min over cones of (right side - left side) of the linearized constraints at x (s = 0), per
-    point; the band rows and positivity (when given) count for every point."""
+    point; the linear rows (root placement, positivity) count for every point."""
     rp = lin["a_p"] @ x
     rx = lin["a_x"] @ x
-    slack = np.minimum(rp, rx)  # both right sides must be positive
-    if band is not None:
-        slack = np.minimum(slack, min(np.min(band @ x), np.min(x)))
+    slack = np.minimum(np.minimum(rp, rx), np.min(linear @ x))  # both right sides must be positive
     for name, r in rows.items():
         if name == "rolloff":
             continue
@@ -273,7 +271,7 @@ def _spec_activity(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
     return float(max(np.max(a) for a in act.values()))
 
 
-def _restore_feasibility(sub, loop, spec, x, relax, positive, band, per_config, m, max_iterations) -> tuple[np.ndarray, float, str]:
+def _restore_feasibility(sub, loop, spec, x, relax, positive, linear, per_config, m, max_iterations) -> tuple[np.ndarray, float, str]:
     """From a stabilizing x that misses the spec by the factor ``relax`` (its largest activity),
     shrink the factor to 1 with the same inner convex steps: each iteration asks a uniform relative
     margin s on every spec cone at the current factor; the S cone keeps Re(conj(P_c) P) >= 0, so
@@ -291,7 +289,7 @@ def _restore_feasibility(sub, loop, spec, x, relax, positive, band, per_config, 
             return x, relax, f"the convex subproblem could not be solved ({status})"
         if positive:
             x_new = np.maximum(x_new, 0.0)
-        tau, urgent = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
+        tau, urgent = _max_step(rows, lin, linear, loop.top_index, x, x_new)
         x_try = x + tau * (x_new - x)
         relax_try = _spec_activity(loop, spec, x_try)
         if not relax_try < relax * (1 - 1e-4):
@@ -324,17 +322,17 @@ def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, ur
     return np.concatenate(chosen)
 
 
-def _max_step(rows: dict, lin: dict, band: np.ndarray | None, top_index: np.ndarray, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
+def _max_step(rows: dict, lin: dict, linear: np.ndarray, top_index: np.ndarray, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
     """Largest tau in [0, 1] with x_c + tau (x_new - x_c) in the convex linearized set (all points),
     and the points violated at tau = 1."""
-    viol = _linear_slack(rows, lin, x_new, band, top_index) < 0
+    viol = _linear_slack(rows, lin, x_new, linear, top_index) < 0
     if not np.any(viol):
         return 1.0, viol
     lo, hi = 0.0, 1.0
     dx = x_new - x_c
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        if np.all(_linear_slack(rows, lin, x_c + mid * dx, band, top_index) >= 0):
+        if np.all(_linear_slack(rows, lin, x_c + mid * dx, linear, top_index) >= 0):
             lo = mid
         else:
             hi = mid
@@ -368,6 +366,7 @@ def synthesize(
     points_per_config: int = 40,
     plant_unstable_poles: int = 0,
     step_cap: float = 0.5,
+    max_pole_rad_s: float | None = None,
 ) -> SynthesisResult:
     """Maximize the sensitivity crossover zeta over all configurations at once.
 
@@ -390,6 +389,11 @@ def synthesize(
         Size of each configuration's working set in the subproblem (all points are checked).
     plant_unstable_poles : int
         Open-loop unstable poles of the plant, for the Nyquist checks.
+    step_cap : float
+        Largest relative rise of zeta asked of one iteration.
+    max_pole_rad_s : float, optional
+        Bound on the poles of a continuous controller (default 10 x the top data frequency);
+        :func:`fjrtune.solver.design.design` sets it below the drive's Nyquist frequency.
 
     Returns
     -------
@@ -401,7 +405,7 @@ def synthesize(
     relax, restore_reason = 1.0, ""
     try:
         if initial is None:
-            initial = find_initial(frf, spec, structure, plant_unstable_poles)
+            initial = find_initial(frf, spec, structure, plant_unstable_poles, max_pole_rad_s)
         else:
             check_initial(initial, frf, spec, structure, plant_unstable_poles)
     except InitialError as exc:
@@ -414,17 +418,17 @@ def synthesize(
     x = x / np.linalg.norm(x)
     # Positive coefficients (as in the paper) keep a continuous controller's poles and zeros stable.
     positive = structure.ts_s is None and bool(np.all(x >= 0))
-    band = loop.band_rows(x)
+    linear = np.vstack([loop.root_rows(x, max_pole_rad_s), np.eye(loop.n_params) if positive else np.zeros((loop.n_params, loop.n_params))])
     per_config = min(points_per_config, max(int(np.max(np.bincount(loop.config_index))), 1))
     m = int(sum(min(per_config, n) for n in np.bincount(loop.config_index)))
-    sub = _acquire(m, loop.n_params, loop.top_index.size, positive, spec.alpha > 0)
-    sub.band.value = band
+    sub = _acquire(m, loop.n_params, loop.top_index.size, spec.alpha > 0)
+    sub.linear.value = linear
     sub.s_cap.value = step_cap
     history: list[IterationRecord] = []
     status, diagnosis = "iteration_limit", f"stopped at the iteration cap of {max_iterations}"
     try:
         if relax > 1.0:
-            x, relax, message = _restore_feasibility(sub, loop, spec, x, relax, positive, band, per_config, m, max_iterations)
+            x, relax, message = _restore_feasibility(sub, loop, spec, x, relax, positive, linear, per_config, m, max_iterations)
             if relax > 1.0:
                 return SynthesisResult(None, 0.0, False, "infeasible", f"{restore_reason}; restoring feasibility from the closest candidate failed: {message}", [], [], time.perf_counter() - t0, None, structure)
             initial = loop.controller(x)
@@ -449,7 +453,7 @@ def synthesize(
                 break
             if positive:
                 x_new = np.maximum(x_new, 0.0)
-            tau, urgent = _max_step(rows, lin, band if positive else None, loop.top_index, x, x_new)
+            tau, urgent = _max_step(rows, lin, linear, loop.top_index, x, x_new)
             x_try = x + tau * (x_new - x)
             zeta_try = loop.zeta(x_try) if tau > 0 else zeta
             gain = (zeta_try - zeta) / zeta

@@ -216,16 +216,15 @@ def test_heuristic_discrete_structure() -> None:
 
 
 def test_heuristic_with_integrator() -> None:
-    # a PID with filter on a double integrator overshoots: |T| <= 1.3 is not reachable by the rules,
-    # |T| <= 1.8 is
+    # A PID with filter, its PI zero a decade below crossover (0.1 Hz, the band edge): the Nyquist
+    # test on the data follows it below the band with the plant's asymptote, so the rules find one
+    # for |T| <= 1.3 as well as for 1.8; both checked on the true plants.
     plants, frf = family()
     structure = Structure(integrator=True)
-    with pytest.raises(ValueError, match="closest try"):
-        heuristic(frf, PAPER_SPEC, structure)
-    spec = Spec(gm=2.0, pm_deg=28.955, mt=1.8)
-    c = heuristic(frf, spec, structure).controller
-    assert c.boundary_poles() == 1
-    check_on_true_plants(plants, c, spec)
+    for spec in (PAPER_SPEC, Spec(gm=2.0, pm_deg=28.955, mt=1.8)):
+        c = heuristic(frf, spec, structure).controller
+        assert c.boundary_poles() == 1
+        check_on_true_plants(plants, c, spec)
 
 
 def test_heuristic_impossible_cases_raise() -> None:
