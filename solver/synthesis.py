@@ -17,14 +17,19 @@ zeta_c |D| / w + s zeta_c |D_c| / w <= Re(conj(P_c) P) / |P_c|, under the normal
 nearest to binding; the step is then checked on every data point and shortened (bisection on the
 convex linearized set, which contains the current controller) until it holds everywhere. So every
 iterate meets every constraint at every data frequency and zeta never decreases.
+
+Also held at every iteration: |L| <= TOP_LOOP_GAIN at each configuration's top frequency, and the
+linear root-placement rows of :meth:`LoopData.root_rows`. When no simple initial controller meets
+the spec, the stabilizing candidate closest to it is first brought inside the spec by the same
+steps with a uniform margin s on every spec cone (:func:`_restore_feasibility`).
 """
 
 from __future__ import annotations
 
 import functools
 import threading
-import warnings
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -38,7 +43,6 @@ from .loop_data import ROOT_ROWS, TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
 
-CONSTRAINTS = ("margin", "T", "U", "S", "rolloff")
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
@@ -117,28 +121,27 @@ class SynthesisResult:
 
 
 class _Subproblem:
-    """The parametrized SOCP of one iteration, compiled once per shape and reused."""
+    """The parametrized SOCP of one iteration, compiled once per shape and reused.
+
+    Each cone kind (margin, T, U, S) has its own working set of ``m`` points: right-side rows
+    ``rhs`` (Re(conj(e_c) row) / |c|), left-side rows ``re``/``im``, and the weight of s.
+    """
 
     def __init__(self, m: int, n: int, n_top: int, with_u: bool) -> None:
         self.lock = threading.Lock()
         self.x = cp.Variable(n)
         self.s = cp.Variable()
-        self.a_p = cp.Parameter((m, n))  # Re(conj(e_P) P_row) / |P_c|
-        self.a_x = cp.Parameter((m, n))  # Re(conj(e_X) X_row) / |X_c|
-        self.rows = {name: (cp.Parameter((m, n)), cp.Parameter((m, n))) for name in ("margin", "T", "S") + (("U",) if with_u else ())}
+        names = ("margin", "T", "S") + (("U",) if with_u else ())
         # weight of s in each cone: only S when maximizing zeta, all but S when restoring feasibility
-        self.weights = {name: cp.Parameter(m, nonneg=True) for name in self.rows}
-        lin_p = self.a_p @ self.x
+        self.cones = {name: {k: cp.Parameter((m, n)) for k in ("rhs", "re", "im")} | {"w": cp.Parameter(m, nonneg=True)} for name in names}
         cons = [cp.norm(self.x, 2) <= 1.0]
-        for name, (re, im) in self.rows.items():
-            lhs = cp.vstack([re @ self.x, im @ self.x])
-            rhs = (self.a_x @ self.x if name == "margin" else lin_p) - cp.multiply(self.weights[name], self.s)
-            cons.append(cp.SOC(rhs, lhs, axis=0))
+        for c in self.cones.values():
+            rhs = c["rhs"] @ self.x - cp.multiply(c["w"], self.s)
+            cons.append(cp.SOC(rhs, cp.vstack([c["re"] @ self.x, c["im"] @ self.x]), axis=0))
         # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency
-        self.top_a = cp.Parameter((n_top, n))
-        self.top_re, self.top_im = cp.Parameter((n_top, n)), cp.Parameter((n_top, n))
-        self.top_w = cp.Parameter(n_top, nonneg=True)
-        cons.append(cp.SOC(self.top_a @ self.x - cp.multiply(self.top_w, self.s), cp.vstack([self.top_re @ self.x, self.top_im @ self.x]), axis=0))
+        self.top = {k: cp.Parameter((n_top, n)) for k in ("rhs", "re", "im")} | {"w": cp.Parameter(n_top, nonneg=True)}
+        t = self.top
+        cons.append(cp.SOC(t["rhs"] @ self.x - cp.multiply(t["w"], self.s), cp.vstack([t["re"] @ self.x, t["im"] @ self.x]), axis=0))
         # root placement (LoopData.root_rows) and, for positive structures, x >= 0
         self.linear = cp.Parameter((ROOT_ROWS + n, n))
         cons.append(self.linear @ self.x >= 0)
@@ -247,16 +250,17 @@ def _linear_slack(rows: dict, lin: dict, x: np.ndarray, linear: np.ndarray, top_
     return slack
 
 
-def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: np.ndarray, weights: dict, top_weights: np.ndarray, x: np.ndarray) -> tuple[str, np.ndarray | None]:
-    """Load one iteration's data on the working set ``ws`` into the subproblem and solve it."""
-    sub.a_p.value = lin["a_p"][ws] * (1 - _TIGHTEN)
-    sub.a_x.value = lin["a_x"][ws] * (1 - _TIGHTEN)
-    for name, (re, im) in sub.rows.items():
-        re.value, im.value = _reim(rows[name][ws])
-        sub.weights[name].value = weights[name]
-    sub.top_a.value = lin["a_d"] * (1 - _TIGHTEN)
-    sub.top_re.value, sub.top_im.value = _reim(rows["rolloff"])
-    sub.top_w.value = top_weights
+def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, x: np.ndarray) -> tuple[str, np.ndarray | None]:
+    """Load one iteration's data into the subproblem (each cone kind on its working set ``ws``;
+    ``weights`` on every point) and solve it."""
+    for name, c in sub.cones.items():
+        k = ws[name]
+        c["rhs"].value = (lin["a_x"] if name == "margin" else lin["a_p"])[k] * (1 - _TIGHTEN)
+        c["re"].value, c["im"].value = _reim(rows[name][k])
+        c["w"].value = weights[name][k]
+    sub.top["rhs"].value = lin["a_d"] * (1 - _TIGHTEN)
+    sub.top["re"].value, sub.top["im"].value = _reim(rows["rolloff"])
+    sub.top["w"].value = top_weights
     sub.x.value = x
     status = _solve(sub)
     if not status.startswith("optimal"):
@@ -282,9 +286,10 @@ def _restore_feasibility(sub, loop, spec, x, relax, positive, linear, per_config
         rows = _cone_rows(loop, spec, lin, 0.0, relax)
         act = loop.activities(x, spec)
         act.pop("S")
-        ws = _working_set(act, loop, per_config, urgent)
-        weights = {name: (act[name][ws] / relax if name in act else np.zeros(m)) for name in sub.weights}
-        status, x_new = _solve_step(sub, lin, rows, ws, weights, act["rolloff"][loop.top_index] / relax, x)
+        top_weights = act.pop("rolloff")[loop.top_index] / relax
+        ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in sub.cones}, loop, per_config, urgent)
+        weights = {name: (act[name] / relax if name in act else np.zeros_like(act["T"])) for name in sub.cones}
+        status, x_new = _solve_step(sub, lin, rows, ws, weights, top_weights, x)
         if x_new is None:
             return x, relax, f"the convex subproblem could not be solved ({status})"
         if positive:
@@ -302,24 +307,21 @@ def _restore_feasibility(sub, loop, spec, x, relax, positive, linear, per_config
     return x, relax, f"the iteration cap was reached {100 * (relax - 1):.1f}% short of the spec"
 
 
-def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, urgent: np.ndarray) -> np.ndarray:
-    """Per configuration the ``per_config`` points nearest to binding: points violated by the last
-    trial step first, then the local peaks of each constraint's activity, then the largest activities."""
-    score = np.max(np.vstack(list(act.values())), axis=0)
-    chosen = []
+def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, urgent: np.ndarray) -> dict[str, np.ndarray]:
+    """For each cone kind, per configuration the ``per_config`` points nearest to binding: points
+    violated by the last trial step first, then the local peaks of the activity, then the largest."""
+    chosen: dict[str, list[np.ndarray]] = {name: [] for name in act}
     for i in range(len(loop.names)):
         idx = np.flatnonzero(loop.config_index == i)
         take = min(per_config, idx.size)
-        pri = np.zeros(idx.size)
-        for a in act.values():
+        for name, a in act.items():
             ai = a[idx]
             peak = np.r_[ai[0] >= ai[1], (ai[1:-1] >= ai[:-2]) & (ai[1:-1] >= ai[2:]), ai[-1] >= ai[-2]]
-            pri = np.maximum(pri, np.where(peak, 1.0 + ai, 0.0))
-        pri = np.maximum(pri, score[idx])  # 0..1 for plain points, 1..2 for peaks
-        pri[urgent[idx]] = 3.0
-        order = np.argsort(-pri, kind="stable")[:take]
-        chosen.append(idx[np.sort(order)])
-    return np.concatenate(chosen)
+            pri = np.where(peak, 1.0 + ai, ai)  # 0..1 for plain points, 1..2 for peaks
+            pri[urgent[idx]] = 3.0
+            order = np.argsort(-pri, kind="stable")[:take]
+            chosen[name].append(idx[np.sort(order)])
+    return {name: np.concatenate(v) for name, v in chosen.items()}
 
 
 def _max_step(rows: dict, lin: dict, linear: np.ndarray, top_index: np.ndarray, x_c: np.ndarray, x_new: np.ndarray, iterations: int = 30) -> tuple[float, np.ndarray]:
@@ -363,7 +365,7 @@ def synthesize(
     *,
     max_iterations: int = 60,
     rel_tol: float = 1e-3,
-    points_per_config: int = 40,
+    points_per_config: int = 20,
     plant_unstable_poles: int = 0,
     step_cap: float = 0.5,
     max_pole_rad_s: float | None = None,
@@ -386,7 +388,8 @@ def synthesize(
     rel_tol : float
         Stop when an iteration that held on every point raised zeta by less than this fraction.
     points_per_config : int
-        Size of each configuration's working set in the subproblem (all points are checked).
+        Size of each configuration's working set per cone kind in the subproblem (all points are
+        checked).
     plant_unstable_poles : int
         Open-loop unstable poles of the plant, for the Nyquist checks.
     step_cap : float
@@ -443,9 +446,9 @@ def synthesize(
             rows = _cone_rows(loop, spec, lin, zeta)
             act = loop.activities(x, spec)
             act["S"] = act["S"] * zeta
-            ws = _working_set(act, loop, per_config, urgent)
-            weights = {name: np.zeros(m) for name in sub.weights}
-            weights["S"] = act["S"][ws]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
+            ws = _working_set({name: act[name] for name in sub.cones}, loop, per_config, urgent)
+            weights = {name: np.zeros_like(act["S"]) for name in sub.cones}
+            weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
             solver_status, x_new = _solve_step(sub, lin, rows, ws, weights, np.zeros(loop.top_index.size), x)
             if x_new is None:
                 status, diagnosis = "solver_failed", f"iteration {it}: the convex subproblem could not be solved ({solver_status}); kept the best controller so far"
