@@ -62,9 +62,9 @@ def _candidate(structure: Structure, omega_c: float, gain: float, spread: float,
     return c if structure.ts_s is None else c.discretize(structure.ts_s)
 
 
-def _evaluate(loop: LoopData, spec: Spec, xs: np.ndarray, integrators: list[int], unstable: list[int], plant_unstable: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
-    """For candidate coefficient vectors xs (M, n): admissible flags, stable flags, zetas, the
-    largest spec activity, and each candidate's worst violated constraint (name, point, activity)."""
+def _screen(loop: LoopData, spec: Spec, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
+    """For candidate coefficient vectors xs (M, n): zetas, the largest spec activity, and each
+    candidate's worst violated constraint (name, point, activity)."""
     acts = loop.activities(xs, spec)
     zetas = 1.0 / np.max(acts.pop("S"), axis=1)
     worst: list[tuple[str, int, float]] = [("", -1, 0.0)] * xs.shape[0]
@@ -75,22 +75,26 @@ def _evaluate(loop: LoopData, spec: Spec, xs: np.ndarray, integrators: list[int]
             if peak[j] > worst[j][2]:
                 worst[j] = (name, int(np.argmax(a[j])), float(peak[j]))
         peak_all = np.maximum(peak_all, peak)
-    z_all = np.zeros(xs.shape[0], dtype=int)
+    return zetas, peak_all, worst
+
+
+def _unstable_config(loop: LoopData, xs: np.ndarray, integrators: list[int], unstable: int, plant_unstable: int) -> np.ndarray:
+    """Per candidate the first configuration whose closed loop the Nyquist test rejects (-1: none)."""
+    first = np.full(xs.shape[0], -1)
     for i, L in enumerate(loop.nyquist_loops(xs)):
-        z = np.atleast_1d(nyquist_unstable_poles(L, plant_unstable + unstable[i], integrators[i]))
-        for j in np.flatnonzero(z != 0):
-            z_all[j] = z[j]
-            worst[j] = ("unstable", int(np.flatnonzero(loop.config_index == i)[0]), float(z[j]))
-    stable = z_all == 0
-    return stable & (peak_all <= 1.0), stable, zetas, peak_all, worst
+        z = np.atleast_1d(nyquist_unstable_poles(L, plant_unstable + unstable, integrators[i]))
+        first[(first < 0) & (z != 0)] = i
+    return first
 
 
 def _describe(loop: LoopData, worst: tuple[str, int, float]) -> str:
     name, k, value = worst
     cfg = loop.names[loop.config_index[k]]
-    if name == "unstable":
-        return f"the closed loop of configuration '{cfg}' is unstable ({int(value)} unstable poles by the Nyquist criterion)"
     return f"{_NAMES[name]} fails at {loop.omega_rad_s[k] / 2 / np.pi:.3g} Hz on configuration '{cfg}' ({100 * value:.0f}% of the bound)"
+
+
+def _describe_unstable(loop: LoopData, config: int) -> str:
+    return f"the closed loop of configuration '{loop.names[config]}' is unstable by the Nyquist criterion on the data"
 
 
 def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0) -> None:
@@ -102,12 +106,14 @@ def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: S
     except ValueError as exc:
         raise InitialError(f"initial controller: {exc}") from None
     integ = [m + controller.boundary_poles() for m in loop.integrators]
-    ok, stable, _, peak, worst = _evaluate(loop, spec, x[None, :], integ, [controller.unstable_poles()] * len(frf.configs), plant_unstable_poles)
-    if not ok[0]:
-        raise InitialError(f"the initial controller is not admissible: {_describe(loop, worst[0])}", controller if stable[0] else None, float(peak[0]))
+    _, peak, worst = _screen(loop, spec, x[None, :])
+    bad = _unstable_config(loop, x[None, :], integ, controller.unstable_poles(), plant_unstable_poles)[0]
+    if bad >= 0:
+        raise InitialError(f"the initial controller is not admissible: {_describe_unstable(loop, bad)}")
+    if peak[0] > 1.0:
+        raise InitialError(f"the initial controller is not admissible: {_describe(loop, worst[0])}", controller, float(peak[0]))
 
 
-@single_blas_thread
 def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None) -> Controller:
     """Search low-gain lead controllers over crossover frequencies and gains; return the admissible
     one (stabilizing, spec met on all data) with the largest zeta.
@@ -156,24 +162,28 @@ def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_
         raise InitialError("the data band is too narrow to place an initial lead controller inside it; give an initial controller")
     xs = np.array(xs)
     integ = [m + candidates[0][0].boundary_poles() for m in loop.integrators]
-    unst = [candidates[0][0].unstable_poles()] * len(frf.configs)
-    ok, stable, zetas, peak, worst = _evaluate(loop, spec, xs, integ, unst, plant_unstable_poles)
-    if not np.any(ok):
-        # Report the failures of the candidates that came closest (smallest worst activity).
-        closest = sorted((w for w in worst if w[1] >= 0 and w[0] != "unstable"), key=lambda w: w[2])[:3]
-        if not closest:
-            closest = [w for w in worst if w[1] >= 0][:1]
-        reasons = list(dict.fromkeys(_describe(loop, w) for w in closest))
-        message = (
-            "no stabilizing controller meeting the spec was found among low-gain lead controllers: "
-            + "; ".join(reasons)
-            + ". Relax the spec (lower g_m or phi_m, raise M_t or lower alpha) or give an initial controller."
-        )
-        if not np.any(stable):
-            raise InitialError(message)
-        j = int(np.argmin(np.where(stable, peak, np.inf)))
-        unit, gain = candidates[j]
-        raise InitialError(message, Controller(unit.num * gain, unit.den, unit.ts_s), float(peak[j]))
-    best = int(np.argmax(np.where(ok, zetas, -np.inf)))
-    unit, gain = candidates[best]
-    return Controller(unit.num * gain, unit.den, unit.ts_s)
+    unstable = candidates[0][0].unstable_poles()
+    zetas, peak, worst = _screen(loop, spec, xs)
+    admissible = np.flatnonzero(peak <= 1.0)
+    if admissible.size:
+        stable = admissible[_unstable_config(loop, xs[admissible], integ, unstable, plant_unstable_poles) < 0]
+        if stable.size:
+            unit, gain = candidates[int(stable[np.argmax(zetas[stable])])]
+            return Controller(unit.num * gain, unit.den, unit.ts_s)
+    # None meets the spec: report the failures of those that came closest, and hand the closest
+    # stabilizing one to the synthesis, which can restore feasibility from it.
+    order = np.argsort(peak, kind="stable")
+    reasons = list(dict.fromkeys(_describe(loop, worst[j]) for j in order[:3] if worst[j][1] >= 0))
+    message = (
+        "no stabilizing controller meeting the spec was found among low-gain lead controllers: "
+        + "; ".join(reasons)
+        + ". Relax the spec (lower g_m or phi_m, raise M_t or lower alpha) or give an initial controller."
+    )
+    for start in range(0, order.size, 32):  # the Nyquist test costs most: closest candidates first
+        chunk = order[start:start + 32]
+        stable = chunk[_unstable_config(loop, xs[chunk], integ, unstable, plant_unstable_poles) < 0]
+        if stable.size:
+            j = int(stable[0])
+            unit, gain = candidates[j]
+            raise InitialError(message, Controller(unit.num * gain, unit.den, unit.ts_s), float(peak[j]))
+    raise InitialError(message.replace("low-gain lead controllers: ", "low-gain lead controllers (none stabilizes every configuration): "))
