@@ -60,6 +60,16 @@ def _label(method: str, a: Any) -> str:
     return f"{method}: {a.name}{theta}"
 
 
+def _on_row(trace: dict, row: int) -> dict:
+    """A trace dict placed on subplot ``row`` of a one-column ``make_subplots`` figure.
+
+    Adding plain dicts in one ``add_traces`` call is several times faster than ``add_trace``
+    with ``row=`` per trace, which matters for a redraw on every slider step.
+    """
+    suffix = "" if row == 1 else str(row)
+    return {"type": "scatter", **trace, "xaxis": "x" + suffix, "yaxis": "y" + suffix}
+
+
 def _db(x: np.ndarray) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
@@ -67,21 +77,15 @@ def _db(x: np.ndarray) -> np.ndarray:
 def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "") -> go.Figure:
     """Bode plot (magnitude in dB, phase in deg) of L for every configuration and method."""
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.06, row_heights=[0.6, 0.4])
+    traces = []
     for method, analyses in curves.items():
         scale, dash = _style(method)
         colors = shades([a.theta for a in analyses], scale)
         for a, color in zip(analyses, colors):
-            line = dict(color=color, dash=dash, width=1.6)
-            group = f"{method}/{a.name}"
-            fig.add_trace(
-                go.Scatter(x=a.freq_hz, y=_db(a.L), mode="lines", line=line, name=_label(method, a), legendgroup=group),
-                row=1, col=1,
-            )
-            phase = np.degrees(np.unwrap(np.angle(a.L)))
-            fig.add_trace(
-                go.Scatter(x=a.freq_hz, y=phase, mode="lines", line=line, name=_label(method, a), legendgroup=group, showlegend=False),
-                row=2, col=1,
-            )
+            common = dict(x=a.freq_hz, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
+            traces.append(_on_row(dict(common, y=_db(a.L)), 1))
+            traces.append(_on_row(dict(common, y=np.degrees(np.unwrap(np.angle(a.L))), showlegend=False), 2))
+    fig.add_traces(traces)
     fig.add_hline(y=0.0, line=dict(color="gray", width=1), row=1, col=1)
     fig.add_hline(y=-180.0, line=dict(color="gray", width=1), row=2, col=1)
     fig.update_xaxes(type="log", row=1, col=1)
@@ -109,25 +113,20 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
     f_all = [a.freq_hz for analyses in curves.values() for a in analyses]
     f = np.logspace(math.log10(min(x[0] for x in f_all)), math.log10(max(x[-1] for x in f_all)), 200) if f_all else np.logspace(-1, 2, 200)
     w = 2 * np.pi * f
+    traces = []
     for method, analyses in curves.items():
         scale, dash = _style(method)
         colors = shades([a.theta for a in analyses], scale)
         for a, color in zip(analyses, colors):
-            line = dict(color=color, dash=dash, width=1.6)
-            group = f"{method}/{a.name}"
-            for row, (key, values) in enumerate((("S", a.S), ("T", a.T), ("U", a.U)), start=1):
-                fig.add_trace(
-                    go.Scatter(
-                        x=a.freq_hz, y=_db(values), mode="lines", line=line, name=_label(method, a),
-                        legendgroup=group, showlegend=row == 1,
-                    ),
-                    row=row, col=1,
-                )
+            common = dict(x=a.freq_hz, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
+            for row, values in enumerate((a.S, a.T, a.U), start=1):
+                traces.append(_on_row(dict(common, y=_db(values), showlegend=row == 1), row))
     if zeta_rad_s is not None and zeta_rad_s > 0:
-        fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), row=1, col=1)
-    fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), row=2, col=1)
+        traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), 1))
+    traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), 2))
     if spec.alpha > 0:
-        fig.add_trace(go.Scatter(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND, name="1/|W_U|"), row=3, col=1)
+        traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND, name="1/|W_U|"), 3))
+    fig.add_traces(traces)
     for row in (1, 2, 3):
         fig.update_xaxes(type="log", row=row, col=1)
     fig.update_xaxes(title_text="frequency [Hz]", row=3, col=1)
@@ -149,13 +148,13 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
             name=f"margin circle (σ={spec.sigma:.3g}, r_m={spec.r_m:.3g})",
         )
     )
+    traces = []
     for method, analyses in curves.items():
         scale, dash = _style(method)
         colors = shades([a.theta for a in analyses], scale)
         for a, color in zip(analyses, colors):
-            fig.add_trace(
-                go.Scatter(x=a.L.real, y=a.L.imag, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a))
-            )
+            traces.append(dict(type="scatter", x=a.L.real, y=a.L.imag, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a)))
+    fig.add_traces(traces)
     fig.add_trace(go.Scatter(x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
     reach = spec.sigma + spec.r_m
     fig.update_xaxes(range=[-reach - 1.0, 1.5], title_text="Re L", zeroline=True)

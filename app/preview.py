@@ -96,19 +96,25 @@ def run_drumming(controllers: dict[int, Any], label: str) -> PreviewRun:
 def preview_controllers(job: PreviewJob, method: str, progress=None) -> tuple[dict[int, Any], list[str]]:
     """Every joint's discrete controller with ``method`` at the joint's settings (cached).
 
-    A joint whose design fails there gets the heuristic baseline instead; the notes say so.
+    A joint whose design fails there gets the first of the other methods that succeeds
+    (heuristic, model, fjrtune); the notes say so.
     """
     controllers, notes = {}, []
     for joint, req in sorted(job.requests.items()):
         if progress is not None:
             progress(f"{method}: designing joint {joint}…")
-        try:
-            controllers[joint] = design_one(req.frf, req.settings, method).discrete
-        except Exception as exc:  # noqa: BLE001 - a failed joint falls back, and the notes say why
-            if method == "heuristic":
-                raise ValueError(f"joint {joint}: {exc}") from None
-            controllers[joint] = design_one(req.frf, req.settings, "heuristic").discrete
-            notes.append(f"joint {joint}: {method} failed ({str(exc)[:120]}…), heuristic used")
+        errors = []
+        for m in [method] + [x for x in ("heuristic", "model", "fjrtune") if x != method]:
+            try:
+                controllers[joint] = design_one(req.frf, req.settings, m).discrete
+            except Exception as exc:  # noqa: BLE001 - a failed joint falls back, and the notes say why
+                errors.append(f"{m}: {exc}")
+                continue
+            if m != method:
+                notes.append(f"joint {joint}: {method} failed ({errors[0][:100]}…); {m} used")
+            break
+        else:
+            raise ValueError(f"joint {joint}: no method gives a controller at its settings ({'; '.join(errors)})")
     return controllers, notes
 
 

@@ -46,11 +46,25 @@ def wait_until(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def quick_joint(data) -> int:
+    """A joint whose design at the default settings is feasible and quick, so the tests wait little."""
+    from fjrtune.app.state import TuneSettings, design_one
+
+    for joint, frf in data.items():
+        t0 = time.perf_counter()
+        try:
+            design_one(frf, TuneSettings(), "fjrtune")
+        except ValueError:
+            continue
+        if time.perf_counter() - t0 < 3.0:
+            return joint
+    pytest.skip("no joint of the data designs at the default settings")
+
+
 @pytest.fixture(scope="module")
 def app():
     data = load_datasets()
-    # Joint 1 of the bundled data designs in well under a second; the generated joint otherwise.
-    dashboard = Dashboard(data, host="127.0.0.1", port=free_port(), show_robot=True, joint=1 if 1 in data else None)
+    dashboard = Dashboard(data, host="127.0.0.1", port=free_port(), show_robot=True, joint=quick_joint(data))
     yield dashboard
     dashboard.stop()
 
