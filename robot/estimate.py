@@ -9,6 +9,11 @@ remaining periods are averaged. At the excited lines
 which is the closed-loop indirect estimate: the loop's noise, uncorrelated with r, averages out
 of both spectra, so the feedback does not bias G. The spread of the per-period spectra gives the
 noise level of G at every line (``std``), and a coherence-like SNR.
+
+A nonlinearity in the loop (Coulomb friction) adds distortions that are periodic too: period
+averaging keeps them. :func:`realizations_frf` averages Y/R and U/R over several random-phase
+realizations instead, which converges to the best linear approximation, and its spread across
+realizations measures noise and nonlinear distortion together.
 """
 
 from __future__ import annotations
@@ -18,10 +23,13 @@ import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from fjrtune.solver.frf import FRFData
+
+from .multisine import Multisine
 
 MAX_LOG_BYTES = 200_000_000
 
@@ -39,12 +47,15 @@ class PeriodicFRF:
         a single period).
     n_periods : int
         Periods averaged.
+    n_realizations : int
+        Random-phase realizations the periods belong to.
     """
 
     freq_hz: np.ndarray
     response: np.ndarray
     std: np.ndarray
     n_periods: int
+    n_realizations: int = 1
 
     @property
     def rel_std(self) -> np.ndarray:
@@ -87,19 +98,13 @@ def periodic_frf(u: np.ndarray, y: np.ndarray, period_samples: int, ts_s: float,
     seg = slice(int(discard_periods) * n_per, total * n_per)
     up = np.fft.rfft(u[seg].reshape(usable, n_per), axis=1)
     yp = np.fft.rfft(y[seg].reshape(usable, n_per), axis=1)
-    um, ym = up.mean(axis=0), yp.mean(axis=0)
-    if usable > 1:
-        var_u = np.sum(np.abs(up - um) ** 2, axis=0) / (usable - 1)
-        var_y = np.sum(np.abs(yp - ym) ** 2, axis=0) / (usable - 1)
-        cov = np.sum((yp - ym) * np.conj(up - um), axis=0) / (usable - 1)
-    else:
-        var_u = var_y = np.full(um.shape, np.nan)
-        cov = np.full(um.shape, np.nan, dtype=complex)
     if lines is None:
+        um = up.mean(axis=0)
         mag = np.abs(um)
         mag[0] = 0.0
         floor = 1e-3 * mag.max()
         if usable > 1:
+            var_u = np.sum(np.abs(up - um) ** 2, axis=0) / (usable - 1)
             snr_ok = mag > 10.0 * np.sqrt(var_u / usable)
         else:
             snr_ok = mag > 1e-2 * mag.max()
@@ -113,13 +118,76 @@ def periodic_frf(u: np.ndarray, y: np.ndarray, period_samples: int, ts_s: float,
     if lines.size == 0:
         raise ValueError(f"{where}: no excited frequency lines found in the input u; is u a periodic excitation "
                          f"with period {n_per * ts_s:g} s?")
-    uk = um[lines]
-    if np.any(np.abs(uk) == 0):
-        raise ValueError(f"{where}: input has no energy at some excited line")
-    g = ym[lines] / uk
-    var_g = (var_y[lines] + np.abs(g) ** 2 * var_u[lines] - 2 * np.real(np.conj(g) * cov[lines])) / (usable * np.abs(uk) ** 2)
-    std = np.sqrt(np.maximum(var_g, 0.0))
+    g, std = _ratio_of_means(up[:, lines], yp[:, lines], where)
     return PeriodicFRF(freq, g, std, usable)
+
+
+def realizations_frf(u: np.ndarray, y: np.ndarray, excitations: Sequence[Multisine], n_periods: int,
+                     lead_samples: int, where: str = "record") -> PeriodicFRF:
+    """Best linear approximation G from random-phase realizations recorded back to back.
+
+    The record holds, for each excitation in turn, ``lead_samples`` of cyclic prefix (dropped:
+    transient) and ``n_periods`` periods. Per realization m the period-averaged spectra are
+    normalized by the excitation's own spectrum R_m, and
+
+        G = mean_m(Y_m / R_m) / mean_m(U_m / R_m),
+
+    the closed-loop indirect estimate of the best linear approximation. ``std`` comes from the
+    spread across realizations (noise and nonlinear distortion), or across periods with a single
+    realization.
+
+    Parameters
+    ----------
+    u, y : ndarray (n,)
+        Input (motor torque) and output (link angle) samples.
+    excitations : sequence of Multisine
+        The realizations, in recording order; same lines and period.
+    n_periods : int
+        Whole periods per realization after its lead-in.
+    lead_samples : int
+    where : str
+        Name of the record for error messages.
+    """
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    first = excitations[0]
+    n_per, lines = first.period_samples, first.lines
+    if any(e.period_samples != n_per or not np.array_equal(e.lines, lines) for e in excitations):
+        raise ValueError(f"{where}: realizations must share the period and the excited lines")
+    block = int(lead_samples) + int(n_periods) * n_per
+    if u.size != len(excitations) * block or y.size != u.size:
+        raise ValueError(f"{where}: {u.size} input and {y.size} output samples; {len(excitations)} realizations of "
+                         f"{lead_samples} + {n_periods} x {n_per} samples need {len(excitations) * block}")
+    rows_u, rows_y = [], []
+    for m, exc in enumerate(excitations):
+        seg = slice(m * block + int(lead_samples), (m + 1) * block)
+        up = np.fft.rfft(u[seg].reshape(n_periods, n_per), axis=1)[:, lines]
+        yp = np.fft.rfft(y[seg].reshape(n_periods, n_per), axis=1)[:, lines]
+        r = exc.line_spectrum
+        if len(excitations) == 1:
+            rows_u.extend(up / r)
+            rows_y.extend(yp / r)
+        else:
+            rows_u.append(up.mean(axis=0) / r)
+            rows_y.append(yp.mean(axis=0) / r)
+    g, std = _ratio_of_means(np.array(rows_u), np.array(rows_y), where)
+    return PeriodicFRF(first.freq_hz, g, std, len(excitations) * int(n_periods), len(excitations))
+
+
+def _ratio_of_means(up: np.ndarray, yp: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """G = mean(Y) / mean(U) over the rows (blocks) and its standard deviation (delta method)."""
+    n = up.shape[0]
+    um, ym = up.mean(axis=0), yp.mean(axis=0)
+    if np.any(np.abs(um) == 0):
+        raise ValueError(f"{where}: input has no energy at some excited line")
+    g = ym / um
+    if n < 2:
+        return g, np.full(g.shape, np.nan)
+    var_u = np.sum(np.abs(up - um) ** 2, axis=0) / (n - 1)
+    var_y = np.sum(np.abs(yp - ym) ** 2, axis=0) / (n - 1)
+    cov = np.sum((yp - ym) * np.conj(up - um), axis=0) / (n - 1)
+    var_g = (var_y + np.abs(g) ** 2 * var_u - 2 * np.real(np.conj(g) * cov)) / (n * np.abs(um) ** 2)
+    return g, np.sqrt(np.maximum(var_g, 0.0))
 
 
 # ----------------------------------------------------------------------------- user logs

@@ -5,8 +5,11 @@ About the equilibrium (q0, theta0 = q0 + K^-1 g(q0)), with small deviations:
     M(q0) dq'' + dg/dq(q0) dq = K (dtheta - dq) + D (dtheta' - dq')
     B dtheta'' + K (dtheta - dq) + D (dtheta' - dq') + (fv + fc / v_eps) dtheta' = du
 
-(Coriolis terms vanish at zero velocity; Coulomb friction enters by its slope at rest). The
-drive's gravity compensation g(q_meas) is a static feedback dg/dq(q0) dq_meas inside the command
+(Coriolis terms vanish at zero velocity). Coulomb friction fc tanh(theta' / v_eps) enters as an
+equivalent viscous friction (:func:`coulomb_equivalent_damping`): its slope at rest fc / v_eps
+for vanishing motion, or, for a motor velocity of Gaussian distribution (a random-phase
+multisine), E[d friction / d theta'] (Bussgang): the best linear approximation of the friction,
+which is what a multisine FRF measurement converges to. The drive's gravity compensation g(q_meas) is a static feedback dg/dq(q0) dq_meas inside the command
 (``gravity_compensation``). The continuous model is discretized exactly with a zero-order hold at the drive's sample time and the
 drive delay is added, so :func:`measured_frf` is what :mod:`.measurement` should measure up to
 nonlinearity and noise.
@@ -25,15 +28,37 @@ from .params import N_JOINTS, RobotParams
 N = N_JOINTS
 
 
-def linear_model(arm: Arm, params: RobotParams, q0: np.ndarray, coulomb: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous (A, B): state [dq, dtheta, dq', dtheta'], input the motor torques."""
+def coulomb_equivalent_damping(params: RobotParams, motor_velocity_rms_rad_s: float | np.ndarray = 0.0) -> np.ndarray:
+    """Equivalent viscous friction (Nm s/rad, per joint) of the smoothed Coulomb friction.
+
+    fc E[sech^2(v / v_eps)] / v_eps for a motor velocity v ~ N(0, rms^2): by Bussgang's theorem
+    the best linear approximation of fc tanh(v / v_eps) under Gaussian motion; rms 0 gives the
+    slope at rest fc / v_eps.
+    """
+    rms = np.broadcast_to(np.asarray(motor_velocity_rms_rad_s, dtype=float), (N,))
+    if np.any(~np.isfinite(rms)) or np.any(rms < 0):
+        raise ValueError(f"motor velocity rms {rms.tolist()} rad/s must be finite and >= 0")
+    x = np.linspace(-8.0, 8.0, 4001)  # standard normal variable; the step resolves sech^2 up to rms ~ 100 v_eps
+    pdf = np.exp(-0.5 * x**2) / np.sqrt(2 * np.pi)
+    e = np.exp(-2.0 * np.abs(np.outer(rms / params.coulomb_velocity_rad_s, x)))
+    slope_share = np.trapezoid(pdf * 4.0 * e / (1.0 + e) ** 2, x, axis=1)  # sech^2, overflow-free
+    return params.coulomb_friction_nm / params.coulomb_velocity_rad_s * slope_share
+
+
+def linear_model(arm: Arm, params: RobotParams, q0: np.ndarray, coulomb: bool = True,
+                 motor_velocity_rms_rad_s: float | np.ndarray = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous (A, B): state [dq, dtheta, dq', dtheta'], input the motor torques.
+
+    ``coulomb`` False drops the Coulomb friction; otherwise it enters by
+    :func:`coulomb_equivalent_damping` at ``motor_velocity_rms_rad_s`` (scalar or per joint).
+    """
     data = arm.model.createData()
     q0 = np.asarray(q0, dtype=float)
     m = mass_matrix(arm, data, q0)
     dg = pin.computeGeneralizedGravityDerivatives(arm.model, data, q0).copy()
     k = np.diag(params.stiffness_nm_per_rad)
     d = np.diag(params.damping_nms_per_rad)
-    fric = params.viscous_friction_nms_per_rad + (params.coulomb_friction_nm / params.coulomb_velocity_rad_s if coulomb else 0.0)
+    fric = params.viscous_friction_nms_per_rad + (coulomb_equivalent_damping(params, motor_velocity_rms_rad_s) if coulomb else 0.0)
     binv = np.diag(1.0 / params.motor_inertia_kgm2)
     minv = np.linalg.inv(m)
     a = np.zeros((4 * N, 4 * N))
@@ -68,14 +93,17 @@ def _gravity_gain(arm: Arm, q0: np.ndarray) -> np.ndarray:
 
 
 def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank: DriveBank,
-                 freq_hz: np.ndarray, coulomb: bool = True, gravity_compensation: bool = True) -> np.ndarray:
+                 freq_hz: np.ndarray, coulomb: bool = True, gravity_compensation: bool = True,
+                 motor_velocity_rms_rad_s: float | np.ndarray = 0.0) -> np.ndarray:
     """Commanded torque -> sampled link angle of ``joint`` with the other joints under ``bank``.
 
     The loop of ``joint`` itself is left open (the indirect estimate removes it); the others'
     discrete controllers act on their measured angles with the drive delay, as in the simulator.
+    Coulomb friction as in :func:`linear_model`; pass the measurement's motor velocity rms to
+    compare with a multisine measurement.
     """
     j = int(joint) - 1
-    a, b = linear_model(arm, params, q0, coulomb)
+    a, b = linear_model(arm, params, q0, coulomb, motor_velocity_rms_rad_s)
     ad, bd = zoh(a, b, params.ts_s)
     z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * params.ts_s)
     delay = z ** (-params.delay_samples)

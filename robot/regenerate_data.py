@@ -32,14 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or default_out_dir()
     out.mkdir(parents=True, exist_ok=True)
     for joint in args.joints:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         m = measure_joint(joint, n_configs=args.configs, seed=joint)
         path = out / f"joint{joint}.csv"
         m.frf.to_csv(path)
         thetas = [t for t in m.frf.thetas if t is not None]
         print(f"joint {joint}: {len(m.frf.configs)} configurations, theta {min(thetas):.4g}-{max(thetas):.4g} kg m^2 "
-              f"({max(thetas) / min(thetas):.1f}x), {m.simulated_s:.0f} s simulated in {time.perf_counter() - t0:.1f} s "
-              f"-> {path} ({path.stat().st_size} bytes)", flush=True)
+              f"({max(thetas) / min(thetas):.1f}x), {m.simulated_s:.0f} s simulated in {time.perf_counter() - t0:.1f} s wall "
+              f"({time.process_time() - c0:.1f} s CPU) -> {path} ({path.stat().st_size} bytes)", flush=True)
     return 0
 
 
