@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -105,6 +105,8 @@ class Design:
         The same for the discrete controller.
     seconds : float
     notes : str
+    discrete_gain_factor : float
+        Gain factor applied to the Tustin controller so that it meets the spec on the data (1: none).
     """
 
     options: DesignOptions
@@ -120,6 +122,7 @@ class Design:
     discrete_violations: list[str]
     seconds: float
     notes: str = ""
+    discrete_gain_factor: float = 1.0
 
     @property
     def bandwidth_hz(self) -> float | None:
@@ -155,6 +158,7 @@ class Design:
                 "status": None if self.synthesis is None else self.synthesis.status,
                 "violations": self.violations,
                 "discrete_violations": self.discrete_violations,
+                "discrete_gain_factor": self.discrete_gain_factor,
                 "configs": [a.summary() for a in self.analysis],
             },
             frf=frf_block,
@@ -213,6 +217,21 @@ def _max_pole_rad_s(ts_s: float) -> float:
     return 0.5 * np.pi / ts_s
 
 
+def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> tuple[Controller, float] | None:
+    """Lower the gain of a discrete controller in 3 % steps (at most 25) until it is stabilizing
+    and meets the spec on the data up to the Nyquist frequency; (controller, gain factor) or None."""
+    band_frf = _band_limited(frf, options.ts_s)
+    structure = replace(options, discrete=True).structure
+    for factor in 0.97 ** np.arange(25):
+        candidate = Controller(c.num * factor, c.den, c.ts_s)
+        try:
+            check_initial(candidate, band_frf, options.spec, structure)
+        except InitialError:
+            continue
+        return candidate, float(factor)
+    return None
+
+
 def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:
     """A start for a synthesis in z: the continuous optimum, Tustin-discretized, its gain lowered
     until it is admissible on the data. None when that fails (the synthesis then searches itself).
@@ -220,20 +239,12 @@ def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:
     The z-parameterization has no sign constraints to lean on, and from a cautious start it stops
     at a poorer local optimum than the s-design reaches; starting next to the s-design avoids that.
     """
-    continuous = DesignOptions(options.spec, options.order, options.integrator, False, options.ts_s, "fjrtune")
+    continuous = replace(options, discrete=False, method="fjrtune")
     result = synthesize(frf, options.spec, continuous.structure, max_pole_rad_s=_max_pole_rad_s(options.ts_s))
     if not result.feasible:
         return None
-    c = result.controller.discretize(options.ts_s)
-    band_frf = _band_limited(frf, options.ts_s)
-    for factor in 0.97 ** np.arange(25):
-        candidate = Controller(c.num * factor, c.den, c.ts_s)
-        try:
-            check_initial(candidate, band_frf, options.spec, options.structure)
-        except InitialError:
-            continue
-        return candidate
-    return None
+    met = _meet_spec_by_gain(result.controller.discretize(options.ts_s), frf, options)
+    return None if met is None else met[0]
 
 
 def design(frf: FRFData, options: DesignOptions, initial: Controller | None = None) -> Design:
@@ -289,6 +300,15 @@ def design(frf: FRFData, options: DesignOptions, initial: Controller | None = No
         discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
         discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
     discrete_analysis = analysis if options.discrete else analyze(discrete, _band_limited(frf, options.ts_s), spec)
+    discrete_gain_factor = 1.0
+    if violations(discrete_analysis, spec) and not violations(analysis, spec):
+        # Tustin warps the response near the Nyquist frequency: a slightly lower gain usually
+        # brings the drive's controller back inside the spec on the data.
+        met = _meet_spec_by_gain(discrete, frf, options)
+        if met is not None:
+            discrete, discrete_gain_factor = met
+            discrete_analysis = analyze(discrete, _band_limited(frf, options.ts_s), spec)
+            notes += f"{'; ' if notes else ''}discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
     # |zeta/(j w) S| <= 1 everywhere: zeta = min w |1 + L| over all configurations.
     zeta = float(min(np.min(2 * np.pi * a.freq_hz * np.abs(1.0 + a.L)) for a in analysis))
     return Design(
@@ -305,4 +325,5 @@ def design(frf: FRFData, options: DesignOptions, initial: Controller | None = No
         discrete_violations=violations(discrete_analysis, spec),
         seconds=time.perf_counter() - t0,
         notes=notes,
+        discrete_gain_factor=discrete_gain_factor,
     )

@@ -70,8 +70,12 @@ def test_gains_consistent_with_design(continuous, family80, tmp_path):
     # The discrete block is the Tustin discretization of the designed controller at ts = 1 ms.
     assert doc["discrete"]["ts"] == TS and doc["discrete"]["method"] == "tustin" == d.discrete_method
     tustin = d.controller.discretize(TS)
-    np.testing.assert_allclose(doc["discrete"]["num"], tustin.num, rtol=1e-12)
+    # ... with its gain lowered (3 % steps) where Tustin's warping near Nyquist broke the spec
+    factor = doc["achieved"]["discrete_gain_factor"]
+    assert factor == d.discrete_gain_factor and 0.97**24 <= factor <= 1.0
+    np.testing.assert_allclose(doc["discrete"]["num"], tustin.num * factor, rtol=1e-12)
     np.testing.assert_allclose(doc["discrete"]["den"], tustin.den, rtol=1e-12)
+    assert doc["achieved"]["discrete_violations"] == [] or factor == 1.0
     assert doc["spec"] == {**Spec().to_dict(), "order": 2, "integrator": False, "discrete": False, "ts_s": TS}
     # Achieved figures agree with an independent analysis of the controller on the data.
     ach = doc["achieved"]
