@@ -111,7 +111,7 @@ def preview_controllers(job: PreviewJob, method: str, progress=None) -> tuple[di
                 errors.append(f"{m}: {exc}")
                 continue
             if m != method:
-                notes.append(f"joint {joint}: {method} failed ({errors[0][:100]}…); {m} used")
+                notes.append(f"joint {joint}: {method} failed at its settings, {m} used")
             break
         else:
             raise ValueError(f"joint {joint}: no method gives a controller at its settings ({'; '.join(errors)})")

@@ -150,6 +150,16 @@ def test_page_shows_data_plots_and_table(page):
     assert all(v > 0 for values in shown.values() for v in values)
 
 
+def test_screenshot_for_the_readme(page):
+    session = page.session
+    page.get_by_role("tab", name="Bode L").click()
+    wait_until(lambda: not session.worker.busy, 120, "the last design")
+    time.sleep(2.0)
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT))
+    assert SCREENSHOT.stat().st_size > 50_000
+
+
 def test_moving_a_slider_updates_plots_and_table(page):
     session = page.session
     before_table = table_text(page)
@@ -212,6 +222,8 @@ def test_two_tabs_tune_independently(app, browser, page):
         other.goto(app.url)
         other.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
         second = wait_until(lambda: next((s for cid, s in app.sessions.items() if cid not in known), None), 30, "a second session")
+        wait_until(lambda: second.draws > 0 and not second.worker.busy, 180, "the second tab's first design")
+        other.bring_to_front()
         first = page.session
         gm_first = first.state.settings[first.state.joint].gm
         move_slider(other, "g_m", 2, "ArrowLeft")
@@ -244,10 +256,10 @@ def test_drumming_preview_runs_in_a_worker_and_replays(page, tmp_path):
     wait_until(lambda: session.preview.time.value >= 0.5, 10, "the scrubbed time")
     assert session.scene is not None
     np.testing.assert_allclose(session.scene.q, runs[0].pose_at(session.preview.time.value))
-    page.get_by_role("button", name="Play").click()
+    page.get_by_role("button", name="Play", exact=True).click()
     t0 = session.preview.time.value
     wait_until(lambda: session.preview.time.value > t0 + 0.2, 10, "playback to advance")
-    page.get_by_role("button", name="Pause").click()
+    page.get_by_role("button", name="Pause", exact=True).click()
     time.sleep(0.5)
     paused = session.preview.time.value
     time.sleep(0.5)
@@ -258,13 +270,3 @@ def test_drumming_preview_runs_in_a_worker_and_replays(page, tmp_path):
     info.value.save_as(path)
     text = path.read_text()
     assert text.startswith("<!DOCTYPE html>") and "fjrtune drumming replay" in text and "heuristic" in text
-
-
-def test_screenshot_for_the_readme(page):
-    session = page.session
-    page.get_by_role("tab", name="S T U").click()
-    wait_until(lambda: not session.worker.busy, 120, "the last design")
-    time.sleep(2.0)
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
-    assert SCREENSHOT.stat().st_size > 50_000
