@@ -79,11 +79,13 @@ class TuneSettings:
 
 @dataclass(frozen=True)
 class DesignRequest:
-    """One design job for the worker: a joint's data and settings."""
+    """One design job for the worker: a joint's data and settings, and the controller to start the
+    fjrtune synthesis from (the joint's last good fjrtune design of the same structure, if any)."""
 
     joint: int
     frf: FRFData
     settings: TuneSettings
+    initial: Any = None
 
 
 @dataclass(frozen=True)
@@ -174,15 +176,27 @@ class DesignCache:
 CACHE = DesignCache()
 
 
-def design_one(frf: FRFData, settings: TuneSettings, method: Method, cache: DesignCache = CACHE) -> Any:
-    """One design (cached). Raises the solver's DesignError, or ValueError, with the reason."""
-    from fjrtune.solver.design import design
+def design_one(frf: FRFData, settings: TuneSettings, method: Method, cache: DesignCache = CACHE, initial: Any = None) -> Any:
+    """One design (cached). Raises the solver's DesignError, or ValueError, with the reason.
+
+    ``initial`` (fjrtune only) starts the synthesis next to the previous design: a slider step
+    then takes a few iterations instead of a search from scratch. If that start fails, the design
+    is made from scratch.
+    """
+    from fjrtune.solver.design import DesignError, design
 
     key = settings.design_key(method)
     found = cache.get(frf, key)
     if found is not None:
         return found
-    result = design(frf, settings.options(method))
+    result = None
+    if initial is not None and method == "fjrtune":
+        try:
+            result = design(frf, settings.options(method), initial=initial)
+        except DesignError:
+            result = None
+    if result is None:
+        result = design(frf, settings.options(method))
     cache.put(frf, key, result)
     return result
 
@@ -198,7 +212,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE) -> DesignOutc
     """
     t0 = time.perf_counter()
     settings = request.settings
-    main = design_one(request.frf, settings, settings.method, cache)
+    main = design_one(request.frf, settings, settings.method, cache, request.initial)
     baselines: dict[str, Any] = {}
     notes: list[str] = []
     if settings.compare:
@@ -270,7 +284,14 @@ class SessionState:
     def request(self, joint: int | None = None) -> DesignRequest:
         with self._lock:
             j = self.joint if joint is None else joint
-            return DesignRequest(j, self.datasets[j], self.settings[j])
+            settings = self.settings[j]
+            last = self.outcomes.get(j)
+            initial = None
+            if last is not None and last.request.frf is self.datasets[j] and settings.method == "fjrtune":
+                prev = last.request.settings
+                if prev.method == "fjrtune" and (prev.order, prev.integrator) == (settings.order, settings.integrator):
+                    initial = last.design.controller
+            return DesignRequest(j, self.datasets[j], settings, initial)
 
     def replace_data(self, joint: int, frf: FRFData) -> DesignRequest:
         """Make ``frf`` the active data of ``joint`` (added if new) and select that joint."""

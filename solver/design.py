@@ -17,7 +17,7 @@ from .controller import Controller, Structure
 from .frf import FRFData
 from .gains import Gains
 from .specs import Spec
-from .initial import InitialError, check_initial
+from .initial import largest_admissible_gain
 from .synthesis import SynthesisResult, synthesize
 
 Method = Literal["fjrtune", "model", "heuristic"]
@@ -220,16 +220,8 @@ def _max_pole_rad_s(ts_s: float) -> float:
 def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> tuple[Controller, float] | None:
     """Lower the gain of a discrete controller in 3 % steps (at most 25) until it is stabilizing
     and meets the spec on the data up to the Nyquist frequency; (controller, gain factor) or None."""
-    band_frf = _band_limited(frf, options.ts_s)
-    structure = replace(options, discrete=True).structure
-    for factor in 0.97 ** np.arange(25):
-        candidate = Controller(c.num * factor, c.den, c.ts_s)
-        try:
-            check_initial(candidate, band_frf, options.spec, structure)
-        except InitialError:
-            continue
-        return candidate, float(factor)
-    return None
+    factor = largest_admissible_gain(c, _band_limited(frf, options.ts_s), options.spec, replace(options, discrete=True).structure, 0.97 ** np.arange(25))
+    return None if factor is None else (Controller(c.num * factor, c.den, c.ts_s), factor)
 
 
 def _discrete_start(frf: FRFData, options: DesignOptions) -> Controller | None:

@@ -114,6 +114,22 @@ def check_initial(controller: Controller, frf: FRFData, spec: Spec, structure: S
         raise InitialError(f"the initial controller is not admissible: {_describe(loop, worst[0])}", controller, float(peak[0]))
 
 
+def largest_admissible_gain(controller: Controller, frf: FRFData, spec: Spec, structure: Structure, factors: np.ndarray, plant_unstable_poles: int = 0) -> float | None:
+    """The first of ``factors`` (in their order) by which the controller's gain can be scaled so
+    that it stabilizes every configuration and meets the spec on every data point; None if none."""
+    loop = LoopData.build(frf, structure)
+    x = loop.coefficients(controller)
+    xs = np.tile(x, (len(factors), 1))
+    xs[:, : structure.qn + 1] *= np.asarray(factors)[:, None]
+    _, peak, _ = _screen(loop, spec, xs)
+    ok = np.flatnonzero(peak <= 1.0)
+    if ok.size == 0:
+        return None
+    integ = [m + controller.boundary_poles() for m in loop.integrators]
+    stable = ok[_unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0]
+    return float(factors[stable[0]]) if stable.size else None
+
+
 def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None) -> Controller:
     """Search low-gain lead controllers over crossover frequencies and gains; return the admissible
     one (stabilizing, spec met on all data) with the largest zeta.
