@@ -110,6 +110,12 @@ def energy(arm: Arm, params: RobotParams, x: np.ndarray, data: pin.Data | None =
     return float(kin + pot + spring + motor)
 
 
+def _unit_axis(normal: Sequence[float]) -> int:
+    """i if ``normal`` is exactly the unit vector e_i, else -1."""
+    n = [float(c) for c in normal]
+    return next((i for i in range(3) if n[i] == 1.0 and n[i - 1] == 0.0 and n[i - 2] == 0.0), -1)
+
+
 class Simulator:
     """The flexible-joint arm with drives, encoders and (optionally) drums.
 
@@ -203,17 +209,19 @@ class Simulator:
         frame_velocity = pin.getFrameVelocity
         frame_jacobian = pin.computeFrameJacobian
         world = pin.LOCAL_WORLD_ALIGNED
-        oMf = data.oMf
-        tanh = np.tanh
-        rint = np.rint
-        minimum, maximum = np.minimum, np.maximum
+        pos = data.oMf[tip_id].translation  # a view: follows every updateFramePlacement
+        # ufuncs writing into preallocated buffers: the loop allocates (almost) no arrays; bound
+        # ndarray.dot(v, out) and 0-d array scalars are the cheapest calls for these small sizes
+        mul, add, sub = np.multiply, np.add, np.subtract
+        tanh, rint, minimum, maximum = np.tanh, np.rint, np.minimum, np.maximum
 
         a_lin = self.a_lin.copy()
+        lin = a_lin.dot
         col = a_lin[3 * N:4 * N, 4 * N]  # view: B^-1 (tau - Coulomb friction), set every sample
         binv = 1.0 / p.motor_inertia_kgm2
-        fcb = p.coulomb_friction_nm * binv
-        inv_eps = 1.0 / p.coulomb_velocity_rad_s
-        use_coulomb = bool(np.any(fcb > 0))
+        fc = p.coulomb_friction_nm
+        inv_eps = np.array(1.0 / p.coulomb_velocity_rad_s)
+        use_coulomb = bool(np.any(fc * binv > 0))
         lim = p.torque_limit_nm
         neg_lim = -lim
         rng = np.random.default_rng(self.seed)
@@ -227,7 +235,10 @@ class Simulator:
         z = np.zeros(nc + 2 * N)
         if controller_state is not None:
             z[:nc] = controller_state
-        z_e = z[nc:]
+        z_x, z_e = z[:nc], z[nc:]
+        w = np.empty(N + nc)
+        controllers = g_mat.dot
+        w_u, w_x = w[:N], w[N:]
         delay = p.delay_samples
         gcomp = self.gravity_compensation
         gravity = pin.computeGeneralizedGravity
@@ -237,136 +248,171 @@ class Simulator:
             first = np.array(feedforward[0], dtype=float)
             if gcomp:
                 first = first + gravity(model, data, x0[:N])
-        pending = [first] * delay
+        # drive torques by the sample they are applied in: row k + delay is computed at sample k
+        drive = np.empty((n_steps + delay, N))
+        drive[:delay] = first
+        applied = np.empty(N)
+        fric = np.empty(N)
 
-        drum_f = [(tuple(d.centre_m), tuple(d.normal), d.radius_m, d.stiffness_n_per_m, d.damping_ns_per_m)
-                  for d in self.drums]
+        # per drum: centre, normal, radius, stiffness, damping, and the axis the normal is (or -1)
+        drum_f = [(tuple(d.centre_m), tuple(d.normal), d.radius_m, d.stiffness_n_per_m, d.damping_ns_per_m,
+                   _unit_axis(d.normal)) for d in self.drums]
+        drum_gate = [(c, n, (r + CONTACT_MARGIN_M) ** 2) for c, n, r, *_ in drum_f]
         # the tip can only touch a head below this height (horizontal-ish heads)
         z_gate = max((c[2] + r * math.sqrt(max(0.0, 1 - n[2] ** 2)) + CONTACT_MARGIN_M
-                      for c, n, r, _, _ in drum_f), default=-math.inf)
+                      for c, n, r, *_ in drum_f), default=-math.inf)
 
         log_x = np.empty((n_steps, 4 * N))
         log_cmd = np.empty((n_steps, N))
-        log_drive = np.empty((n_steps, N))
         log_tip = np.full((n_steps, 3), np.nan)
         log_f = np.zeros(n_steps)
         contacts: list[Contact] = []
 
+        v_ = slice(2 * N, 3 * N)
+        # state x = [q, theta, q', theta', 1], updated in place; xs the RK4 stage state, k1..k4
+        # the stage derivatives; *_q, *_v views of their link angles and velocities
         x = np.append(x0, 1.0)
-        h_free = ts / self.substeps
-        h_contact = ts / self.contact_substeps
+        x_q, x_v, x_m, x_w, x_log = x[:N], x[v_], x[:2 * N], x[3 * N:4 * N], x[:4 * N]
+        xs = np.empty_like(x)
+        xs_q, xs_v = xs[:N], xs[v_]
+        k1, k2, k3, k4, tmp = (np.empty_like(x) for _ in range(5))
+        k1_v, k2_v, k3_v, k4_v = k1[v_], k2[v_], k3[v_], k4[v_]
+        m = np.empty(2 * N) if quantize else x_m  # encoder readings
+        m_q = m[:N]
+        free_h, contact_h = ((np.array(h), np.array(0.5 * h), np.array(h / 6.0))
+                             for h in (ts / self.substeps, ts / self.contact_substeps))
+        two = np.array(2.0)
         n_free, n_contact = self.substeps, self.contact_substeps
         active = -1
         current: Contact | None = None
         peak = [0.0]
-        v_ = slice(2 * N, 3 * N)
 
-        def f_free(xs: np.ndarray) -> np.ndarray:
-            y = a_lin @ xs
-            y[v_] = aba(model, data, xs[:N], xs[v_], y[v_])
-            return y
-
-        def f_contact(xs: np.ndarray) -> np.ndarray:
-            y = a_lin @ xs
-            q, v = xs[:N], xs[v_]
-            fk(model, data, q, v)
+        def f_contact(src: np.ndarray, src_q: np.ndarray, src_v: np.ndarray, dst: np.ndarray, dst_v: np.ndarray) -> None:
+            """dst = dx/dt at src with the contact force of drum ``active``."""
+            lin(src, dst)
+            fk(model, data, src_q, src_v)
             ufp(model, data, tip_id)
-            pos = oMf[tip_id].translation
-            (cx, cy, cz), (nx, ny, nz), radius, stiff, damp = drum_f[active]
-            dx, dy, dz = pos[0] - cx, pos[1] - cy, pos[2] - cz
+            px, py, pz = pos.tolist()
+            (cx, cy, cz), (nx, ny, nz), radius, stiff, damp, axis = drum_f[active]
+            dx, dy, dz = px - cx, py - cy, pz - cz
             depth = -(dx * nx + dy * ny + dz * nz)
-            tau_link = y[v_]
+            tau_link = dst_v
             if depth > 0.0 and dx * dx + dy * dy + dz * dz - depth * depth < radius * radius:
-                vel = frame_velocity(model, data, tip_id, world).linear
-                force = stiff * depth - damp * (vel[0] * nx + vel[1] * ny + vel[2] * nz)
+                vx, vy, vz = frame_velocity(model, data, tip_id, world).linear.tolist()
+                force = stiff * depth - damp * (vx * nx + vy * ny + vz * nz)
                 if force > 0.0:
-                    jac = frame_jacobian(model, data, q, tip_id, world)
-                    tau_link = tau_link + force * (nx * jac[0] + ny * jac[1] + nz * jac[2])
+                    jac = frame_jacobian(model, data, src_q, tip_id, world)
+                    # J_lin^T n: for a head normal along an axis exactly that row (0 J + 1 J = J)
+                    tau_link = tau_link + force * (jac[axis] if axis >= 0 else nx * jac[0] + ny * jac[1] + nz * jac[2])
                     if force > peak[0]:
                         peak[0] = force
-            y[v_] = aba(model, data, q, v, tau_link)
-            return y
+            dst_v[:] = aba(model, data, src_q, src_v, tau_link)
 
         n_in_contact = 0
         t_start = time.perf_counter()
         for k in range(n_steps):
-            log_x[k] = x[:4 * N]
+            log_x[k] = x_log
             if k % 50 == 0 and not (np.abs(x[:2 * N]).max() < DIVERGED_RAD and np.abs(x[2 * N:4 * N]).max() < DIVERGED_RAD_S):
                 raise SimulationDiverged(
                     f"simulation diverged at t = {k * ts:.3f} s (a joint beyond two turns or faster than "
                     f"{DIVERGED_RAD_S:g} rad/s): the joint controllers do not stabilize the flexible-joint arm; check the gains")
             # encoders, then the controllers: [u; x_next] = G [x; r - m]
             if quantize:
-                m = rint(x[:2 * N] * inv_res) * res
-            else:
-                m = x[:2 * N]
-            np.subtract(reference[k], m, out=z_e)
-            w = g_mat @ z
-            z[:nc] = w[N:]
-            cmd = w[:N] + feedforward[k]
-            log_cmd[k] = cmd
+                mul(x_m, inv_res, out=m)
+                rint(m, out=m)
+                mul(m, res, out=m)
+            sub(reference[k], m, out=z_e)
+            controllers(z, w)
+            z_x[:] = w_x
+            cmd = log_cmd[k]
+            add(w_u, feedforward[k], out=cmd)
             if gcomp:
-                cmd = cmd + gravity(model, data, m[:N])
-            log_drive[k] = cmd
-            if delay:
-                pending.append(cmd)
-                cmd = pending.pop(0)
-            applied = minimum(maximum(cmd, neg_lim), lim) + noise[k]
-            if use_coulomb:
-                col[:] = (applied - p.coulomb_friction_nm * tanh(x[3 * N:4 * N] * inv_eps)) * binv
+                add(cmd, gravity(model, data, m_q), out=drive[k + delay])
             else:
-                col[:] = applied * binv
+                drive[k + delay] = cmd
+            maximum(drive[k], neg_lim, out=applied)
+            minimum(applied, lim, out=applied)
+            add(applied, noise[k], out=applied)
+            if use_coulomb:
+                mul(x_w, inv_eps, out=fric)
+                tanh(fric, out=fric)
+                mul(fc, fric, out=fric)
+                sub(applied, fric, out=fric)
+                mul(fric, binv, out=col)
+            else:
+                mul(applied, binv, out=col)
 
             # tip position and contact mode
             active = -1
             if drum_f:
-                fk(model, data, x[:N])
+                fk(model, data, x_q)
                 ufp(model, data, tip_id)
-                pos = oMf[tip_id].translation
                 log_tip[k] = pos
-                pz = pos[2]
+                px, py, pz = pos.tolist()
                 if pz < z_gate:
-                    px, py = pos[0], pos[1]
-                    for i, ((cx, cy, cz), (nx, ny, nz), radius, _, _) in enumerate(drum_f):
+                    for i, ((cx, cy, cz), (nx, ny, nz), r2) in enumerate(drum_gate):
                         dx, dy, dz = px - cx, py - cy, pz - cz
                         hgt = dx * nx + dy * ny + dz * nz
-                        if -0.1 < hgt < CONTACT_MARGIN_M and \
-                                dx * dx + dy * dy + dz * dz - hgt * hgt < (radius + CONTACT_MARGIN_M) ** 2:
+                        if -0.1 < hgt < CONTACT_MARGIN_M and dx * dx + dy * dy + dz * dz - hgt * hgt < r2:
                             active = i
                             break
 
             if active < 0:
-                h = h_free
-                h2, h6 = 0.5 * h, h / 6.0
+                h, h2, h6 = free_h
                 for _ in range(n_free):
-                    k1 = f_free(x)
-                    k2 = f_free(x + h2 * k1)
-                    k3 = f_free(x + h2 * k2)
-                    k4 = f_free(x + h * k3)
-                    x = x + h6 * (k1 + k4 + 2.0 * (k2 + k3))
+                    # classical RK4, x <- x + h/6 (k1 + k4 + 2 (k2 + k3)), link side by ABA
+                    lin(x, k1)
+                    k1_v[:] = aba(model, data, x_q, x_v, k1_v)
+                    mul(k1, h2, out=xs)
+                    add(x, xs, out=xs)
+                    lin(xs, k2)
+                    k2_v[:] = aba(model, data, xs_q, xs_v, k2_v)
+                    mul(k2, h2, out=xs)
+                    add(x, xs, out=xs)
+                    lin(xs, k3)
+                    k3_v[:] = aba(model, data, xs_q, xs_v, k3_v)
+                    mul(k3, h, out=xs)
+                    add(x, xs, out=xs)
+                    lin(xs, k4)
+                    k4_v[:] = aba(model, data, xs_q, xs_v, k4_v)
+                    add(k2, k3, out=tmp)
+                    mul(tmp, two, out=tmp)
+                    add(k1, k4, out=k1)
+                    add(k1, tmp, out=k1)
+                    mul(k1, h6, out=k1)
+                    add(x, k1, out=x)
                 if current is not None:
                     current.end_s = k * ts
                     contacts.append(current)
                     current = None
             else:
                 n_in_contact += 1
-                h = h_contact
-                h2, h6 = 0.5 * h, h / 6.0
+                h, h2, h6 = contact_h
                 peak[0] = 0.0
-                for sub in range(n_contact):
-                    k1 = f_contact(x)
-                    k2 = f_contact(x + h2 * k1)
-                    k3 = f_contact(x + h2 * k2)
-                    k4 = f_contact(x + h * k3)
+                for sub_k in range(n_contact):
+                    f_contact(x, x_q, x_v, k1, k1_v)
+                    mul(k1, h2, out=xs)
+                    add(x, xs, out=xs)
+                    f_contact(xs, xs_q, xs_v, k2, k2_v)
+                    mul(k2, h2, out=xs)
+                    add(x, xs, out=xs)
+                    f_contact(xs, xs_q, xs_v, k3, k3_v)
+                    mul(k3, h, out=xs)
+                    add(x, xs, out=xs)
+                    f_contact(xs, xs_q, xs_v, k4, k4_v)
                     if peak[0] > 0.0 and current is None:
                         # contact starts in this substep: impact velocity and point at its start
-                        fk(model, data, x[:N], x[v_])
+                        fk(model, data, x_q, x_v)
                         ufp(model, data, tip_id)
                         vel = frame_velocity(model, data, tip_id, world).linear
-                        current = Contact(active, (k + sub / n_contact) * ts, k * ts,
-                                          float(-np.dot(vel, self.drums[active].normal)), 0.0,
-                                          oMf[tip_id].translation.copy())
-                    x = x + h6 * (k1 + k4 + 2.0 * (k2 + k3))
+                        current = Contact(active, (k + sub_k / n_contact) * ts, k * ts,
+                                          float(-np.dot(vel, self.drums[active].normal)), 0.0, pos.copy())
+                    add(k2, k3, out=tmp)
+                    mul(tmp, two, out=tmp)
+                    add(k1, k4, out=k1)
+                    add(k1, tmp, out=k1)
+                    mul(k1, h6, out=k1)
+                    add(x, k1, out=x)
                 log_f[k] = peak[0]
                 if current is not None:
                     current.peak_force_n = max(current.peak_force_n, peak[0])
@@ -384,8 +430,7 @@ class Simulator:
             meas = rint(log_x[:, :2 * N] * inv_res) * res
         else:
             meas = log_x[:, :2 * N].copy()
-        delayed = np.vstack([np.tile(first, (delay, 1)), log_drive])[:n_steps] if delay else log_drive
-        applied_log = np.minimum(np.maximum(delayed, neg_lim), lim) + noise
+        applied_log = np.minimum(np.maximum(drive[:n_steps], neg_lim), lim) + noise
         return SimResult(
             t_s=np.arange(n_steps) * ts,
             q=log_x[:, :N], theta=log_x[:, N:2 * N], v=log_x[:, 2 * N:3 * N], theta_dot=log_x[:, 3 * N:],
