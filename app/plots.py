@@ -8,12 +8,15 @@ the configurations are shaded light to dark by their inertia ``theta``, as in th
 
 from __future__ import annotations
 
+import functools
 import html
+import json
 import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import plotly.graph_objects as go
+import plotly.io as pio
 from plotly.colors import sample_colorscale
 from plotly.subplots import make_subplots
 
@@ -28,12 +31,43 @@ METHOD_STYLE: dict[str, tuple[str, str]] = {
 _FALLBACK_STYLE = ("Greys", "solid")
 _BOUND = dict(color="crimson", width=2, dash="longdash")
 _LAYOUT = dict(
-    template="plotly_white",
     margin=dict(l=60, r=20, t=34, b=50),
     legend=dict(orientation="h", yanchor="top", y=-0.08, x=0, font=dict(size=10)),
     font=dict(size=12),
     uirevision="keep",  # keep the user's zoom across updates
 )
+
+
+@functools.lru_cache(maxsize=8)
+def _subplot_layout_json(rows: int, row_heights: tuple[float, ...] | None, spacing: float) -> str:
+    """The axes layout of a one-column subplot grid (plotly's own make_subplots), as JSON."""
+    fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=spacing, row_heights=list(row_heights) if row_heights else None)
+    return json.dumps(fig.to_dict()["layout"])
+
+
+def _axis(kind: str, row: int) -> str:
+    return kind + ("" if row == 1 else str(row))
+
+
+@functools.lru_cache(maxsize=1)
+def _template() -> dict:
+    """The plotly_white template as a plain dict (plotly.js takes templates as objects)."""
+    return pio.templates["plotly_white"].to_plotly_json()
+
+
+def _figure(traces: list[dict], layout: dict) -> go.Figure:
+    """A figure from plain trace and layout dicts without plotly's per-property validation, which
+    costs several times more than the figure itself on every slider step."""
+    full = {**_LAYOUT, **layout, "template": _template()}
+    return go.Figure({"data": traces, "layout": full}, _validate=False)
+
+
+def _title(text: str) -> dict:
+    return dict(text=text, x=0.01, y=0.995, font=dict(size=13))
+
+
+def _hline(y: float, row: int) -> dict:
+    return dict(type="line", xref=f"{_axis('x', row)} domain", x0=0, x1=1, yref=_axis("y", row), y0=y, y1=y, line=dict(color="gray", width=1))
 
 
 def shades(thetas: Sequence[float | None], scale: str) -> list[str]:
@@ -74,9 +108,9 @@ def _db(x: np.ndarray) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
 
-def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "") -> go.Figure:
+def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantity: str = "L") -> go.Figure:
     """Bode plot (magnitude in dB, phase in deg) of L for every configuration and method."""
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.06, row_heights=[0.6, 0.4])
+    layout = json.loads(_subplot_layout_json(2, (0.6, 0.4), 0.06))
     traces = []
     for method, analyses in curves.items():
         scale, dash = _style(method)
@@ -85,15 +119,13 @@ def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "") -> go.F
             common = dict(x=a.freq_hz, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
             traces.append(_on_row(dict(common, y=_db(a.L)), 1))
             traces.append(_on_row(dict(common, y=np.degrees(np.unwrap(np.angle(a.L))), showlegend=False), 2))
-    fig.add_traces(traces)
-    fig.add_hline(y=0.0, line=dict(color="gray", width=1), row=1, col=1)
-    fig.add_hline(y=-180.0, line=dict(color="gray", width=1), row=2, col=1)
-    fig.update_xaxes(type="log", row=1, col=1)
-    fig.update_xaxes(type="log", title_text="frequency [Hz]", row=2, col=1)
-    fig.update_yaxes(title_text="|L| [dB]", row=1, col=1)
-    fig.update_yaxes(title_text="∠L [deg]", row=2, col=1)
-    fig.update_layout(**_LAYOUT, title=dict(text=title or "Open loop L = G C", x=0.01, y=0.995, font=dict(size=13)))
-    return fig
+    layout["shapes"] = [_hline(0.0, 1), _hline(-180.0, 2)]
+    layout["xaxis"].update(type="log")
+    layout["xaxis2"].update(type="log", title=dict(text="frequency [Hz]"))
+    layout["yaxis"].update(title=dict(text=f"|{quantity}| [dB]"))
+    layout["yaxis2"].update(title=dict(text=f"∠{quantity} [deg]"))
+    layout["title"] = _title(title or "Open loop L = G C")
+    return _figure(traces, layout)
 
 
 def draw_frf_bode(frf: Any, title: str = "") -> go.Figure:
@@ -101,15 +133,12 @@ def draw_frf_bode(frf: Any, title: str = "") -> go.Figure:
     from types import SimpleNamespace
 
     configs = [SimpleNamespace(name=c.name, theta=c.theta, freq_hz=c.freq_hz, L=c.response) for c in frf.configs]
-    fig = draw_loop_bode({"data": configs}, title or "FRF data G")
-    fig.update_yaxes(title_text="|G| [dB]", row=1, col=1)
-    fig.update_yaxes(title_text="∠G [deg]", row=2, col=1)
-    return fig
+    return draw_loop_bode({"data": configs}, title or "FRF data G", quantity="G")
 
 
 def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s: float | None, title: str = "") -> go.Figure:
     """|S|, |T| and |U| for every configuration with the bounds 1/|W_S|, 1/|W_T|, 1/|W_U|."""
-    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.05)
+    layout = json.loads(_subplot_layout_json(3, None, 0.05))
     f_all = [a.freq_hz for analyses in curves.values() for a in analyses]
     f = np.logspace(math.log10(min(x[0] for x in f_all)), math.log10(max(x[-1] for x in f_all)), 200) if f_all else np.logspace(-1, 2, 200)
     w = 2 * np.pi * f
@@ -126,57 +155,53 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
     traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), 2))
     if spec.alpha > 0:
         traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND, name="1/|W_U|"), 3))
-    fig.add_traces(traces)
-    for row in (1, 2, 3):
-        fig.update_xaxes(type="log", row=row, col=1)
-    fig.update_xaxes(title_text="frequency [Hz]", row=3, col=1)
-    fig.update_yaxes(title_text="|S| [dB]", row=1, col=1)
-    fig.update_yaxes(title_text="|T| [dB]", row=2, col=1)
-    fig.update_yaxes(title_text="|U| [dB]", row=3, col=1)
-    fig.update_layout(**_LAYOUT, title=dict(text=title or "Closed loop S, T, U and their bounds", x=0.01, y=0.995, font=dict(size=13)))
-    return fig
+    for row, label in ((1, "|S| [dB]"), (2, "|T| [dB]"), (3, "|U| [dB]")):
+        layout[_axis("xaxis", row)].update(type="log")
+        layout[_axis("yaxis", row)].update(title=dict(text=label))
+    layout["xaxis3"].update(title=dict(text="frequency [Hz]"))
+    layout["title"] = _title(title or "Closed loop S, T, U and their bounds")
+    return _figure(traces, layout)
 
 
 def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "") -> go.Figure:
     """Nyquist curves of L with the margin circle (centre -sigma, radius r_m) and -1 marked."""
-    fig = go.Figure()
     phi = np.linspace(0, 2 * np.pi, 181)
-    fig.add_trace(
-        go.Scatter(
-            x=-spec.sigma + spec.r_m * np.cos(phi), y=spec.r_m * np.sin(phi), mode="lines", line=_BOUND,
-            fill="toself", fillcolor="rgba(220,20,60,0.08)",
-            name=f"margin circle (σ={spec.sigma:.3g}, r_m={spec.r_m:.3g})",
+    traces = [
+        dict(
+            type="scatter", x=-spec.sigma + spec.r_m * np.cos(phi), y=spec.r_m * np.sin(phi), mode="lines", line=_BOUND,
+            fill="toself", fillcolor="rgba(220,20,60,0.08)", name=f"margin circle (σ={spec.sigma:.3g}, r_m={spec.r_m:.3g})",
         )
-    )
-    traces = []
+    ]
     for method, analyses in curves.items():
         scale, dash = _style(method)
         colors = shades([a.theta for a in analyses], scale)
         for a, color in zip(analyses, colors):
             traces.append(dict(type="scatter", x=a.L.real, y=a.L.imag, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a)))
-    fig.add_traces(traces)
-    fig.add_trace(go.Scatter(x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
+    traces.append(dict(type="scatter", x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
     reach = spec.sigma + spec.r_m
-    fig.update_xaxes(range=[-reach - 1.0, 1.5], title_text="Re L", zeroline=True)
-    fig.update_yaxes(range=[-reach - 0.5, reach + 0.5], title_text="Im L", zeroline=True, scaleanchor="x", scaleratio=1)
-    fig.update_layout(**_LAYOUT, title=dict(text=title or "Nyquist of L", x=0.01, y=0.995, font=dict(size=13)))
-    return fig
+    layout = dict(
+        xaxis=dict(range=[-reach - 1.0, 1.5], title=dict(text="Re L"), zeroline=True),
+        yaxis=dict(range=[-reach - 0.5, reach + 0.5], title=dict(text="Im L"), zeroline=True, scaleanchor="x", scaleratio=1),
+        title=_title(title or "Nyquist of L"),
+    )
+    return _figure(traces, layout)
 
 
 def draw_zeta_history(history: Sequence[Any], title: str = "") -> go.Figure:
     """The sensitivity crossover zeta (rad/s) after every convex iteration."""
     zetas = [r.zeta_rad_s for r in history]
     status = [str(getattr(r, "status", "")) for r in history]
-    fig = go.Figure(
-        go.Scatter(
-            x=list(range(len(zetas))), y=zetas, mode="lines+markers", text=status,
-            hovertemplate="iteration %{x}<br>ζ = %{y:.4g} rad/s<br>%{text}<extra></extra>", name="ζ",
-        )
+    trace = dict(
+        type="scatter", x=list(range(len(zetas))), y=zetas, mode="lines+markers", text=status,
+        hovertemplate="iteration %{x}<br>ζ = %{y:.4g} rad/s<br>%{text}<extra></extra>", name="ζ",
     )
-    fig.update_xaxes(title_text="iteration", dtick=1 if len(zetas) <= 20 else None)
-    fig.update_yaxes(title_text="ζ [rad/s]")
-    fig.update_layout(**_LAYOUT, showlegend=False, title=dict(text=title or "ζ per iteration", x=0.01, y=0.995, font=dict(size=13)))
-    return fig
+    layout = dict(
+        xaxis=dict(title=dict(text="iteration"), dtick=1 if len(zetas) <= 20 else None),
+        yaxis=dict(title=dict(text="ζ [rad/s]")),
+        showlegend=False,
+        title=_title(title or "ζ per iteration"),
+    )
+    return _figure([trace], layout)
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
