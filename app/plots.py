@@ -104,6 +104,15 @@ def _on_row(trace: dict, row: int) -> dict:
     return {"type": "scatter", **trace, "xaxis": "x" + suffix, "yaxis": "y" + suffix}
 
 
+def _config_lines(curves: Mapping[str, Sequence[Any]]):
+    """(analysis, line properties) for every configuration of every method: the method's colour
+    scale shaded by theta and its dash, the legend label and group."""
+    for method, analyses in curves.items():
+        scale, dash = _style(method)
+        for a, color in zip(analyses, shades([a.theta for a in analyses], scale)):
+            yield a, dict(mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
+
+
 def _db(x: np.ndarray) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
@@ -112,13 +121,9 @@ def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantit
     """Bode plot (magnitude in dB, phase in deg) of L for every configuration and method."""
     layout = json.loads(_subplot_layout_json(2, (0.6, 0.4), 0.06))
     traces = []
-    for method, analyses in curves.items():
-        scale, dash = _style(method)
-        colors = shades([a.theta for a in analyses], scale)
-        for a, color in zip(analyses, colors):
-            common = dict(x=a.freq_hz, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
-            traces.append(_on_row(dict(common, y=_db(a.L)), 1))
-            traces.append(_on_row(dict(common, y=np.degrees(np.unwrap(np.angle(a.L))), showlegend=False), 2))
+    for a, common in _config_lines(curves):
+        traces.append(_on_row(dict(common, x=a.freq_hz, y=_db(a.L)), 1))
+        traces.append(_on_row(dict(common, x=a.freq_hz, y=np.degrees(np.unwrap(np.angle(a.L))), showlegend=False), 2))
     layout["shapes"] = [_hline(0.0, 1), _hline(-180.0, 2)]
     layout["xaxis"].update(type="log")
     layout["xaxis2"].update(type="log", title=dict(text="frequency [Hz]"))
@@ -143,13 +148,9 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
     f = np.logspace(math.log10(min(x[0] for x in f_all)), math.log10(max(x[-1] for x in f_all)), 200) if f_all else np.logspace(-1, 2, 200)
     w = 2 * np.pi * f
     traces = []
-    for method, analyses in curves.items():
-        scale, dash = _style(method)
-        colors = shades([a.theta for a in analyses], scale)
-        for a, color in zip(analyses, colors):
-            common = dict(x=a.freq_hz, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a), legendgroup=f"{method}/{a.name}")
-            for row, values in enumerate((a.S, a.T, a.U), start=1):
-                traces.append(_on_row(dict(common, y=_db(values), showlegend=row == 1), row))
+    for a, common in _config_lines(curves):
+        for row, values in enumerate((a.S, a.T, a.U), start=1):
+            traces.append(_on_row(dict(common, x=a.freq_hz, y=_db(values), showlegend=row == 1), row))
     if zeta_rad_s is not None and zeta_rad_s > 0:
         traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), 1))
     traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), 2))
@@ -172,11 +173,8 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
             fill="toself", fillcolor="rgba(220,20,60,0.08)", name=f"margin circle (σ={spec.sigma:.3g}, r_m={spec.r_m:.3g})",
         )
     ]
-    for method, analyses in curves.items():
-        scale, dash = _style(method)
-        colors = shades([a.theta for a in analyses], scale)
-        for a, color in zip(analyses, colors):
-            traces.append(dict(type="scatter", x=a.L.real, y=a.L.imag, mode="lines", line=dict(color=color, dash=dash, width=1.6), name=_label(method, a)))
+    for a, common in _config_lines(curves):
+        traces.append(dict(common, type="scatter", x=a.L.real, y=a.L.imag))
     traces.append(dict(type="scatter", x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
     reach = spec.sigma + spec.r_m
     layout = dict(
