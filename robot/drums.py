@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from .json_file import load_json
 
 DRUMS_FORMAT = "fjrtune.drums/1"
 
@@ -78,12 +79,7 @@ def load_drums(path: str | Path | None = None) -> tuple[Drum, ...]:
     """Read the drum layout (default: the bundled ``drums.json``)."""
     path = Path(path) if path is not None else default_drums_path()
     where = f"drum layout '{path}'"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot be read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{where}, line {exc.lineno}: invalid JSON ({exc.msg})") from None
+    doc = load_json(path, where)
     if not isinstance(doc, dict) or doc.get("format") != DRUMS_FORMAT or not isinstance(doc.get("drums"), list):
         raise ValueError(f"{where}: expected {{'format': {DRUMS_FORMAT!r}, 'drums': [...]}}")
     drums = []

@@ -5,7 +5,6 @@ All motor-side quantities are referred to the link side (after the gear). Units 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, replace
 from importlib import resources
@@ -13,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .json_file import load_json
 
 N_JOINTS = 7
 PARAMS_FORMAT = "fjrtune.robot-params/1"
@@ -140,12 +141,7 @@ def load_params(path: str | Path | None = None) -> RobotParams:
     """
     path = Path(path) if path is not None else default_params_path()
     where = f"robot parameters '{path}'"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot be read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{where}, line {exc.lineno}: invalid JSON ({exc.msg})") from None
+    doc = load_json(path, where)
     if not isinstance(doc, dict) or doc.get("format") != PARAMS_FORMAT:
         raise ValueError(f"{where}: 'format' must be {PARAMS_FORMAT!r}")
     try:
