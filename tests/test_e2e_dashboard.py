@@ -7,6 +7,7 @@ websocket like a user's. Real synthesis throughout.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 from pathlib import Path
@@ -25,7 +26,6 @@ CHROMIUM_ARGS = [
     "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
     "--disable-sync", "--no-first-run", "--disable-quic",
 ]
-SCREENSHOT = Path(__file__).resolve().parents[1] / "docs" / "screenshot.png"
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
 
@@ -150,14 +150,18 @@ def test_page_shows_data_plots_and_table(page):
     assert all(v > 0 for values in shown.values() for v in values)
 
 
-def test_screenshot_for_the_readme(page):
+def test_screenshot_for_the_readme(page, tmp_path):
+    # The README's docs/screenshot.png is this picture; refresh it with
+    # FJRTUNE_SCREENSHOT=docs/screenshot.png python -m pytest tests/test_e2e_dashboard.py -k screenshot
+    # (a plain test run writes to a temporary folder and leaves the checkout untouched).
     session = page.session
     page.get_by_role("tab", name="Bode L").click()
     wait_until(lambda: not session.worker.busy, 120, "the last design")
     time.sleep(2.0)
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
-    assert SCREENSHOT.stat().st_size > 50_000
+    target = Path(os.environ.get("FJRTUNE_SCREENSHOT", tmp_path / "screenshot.png"))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(target))
+    assert target.stat().st_size > 50_000
 
 
 def test_moving_a_slider_updates_plots_and_table(page):
