@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.resources
-import json
 import sys
 from pathlib import Path
 from typing import Sequence

@@ -10,9 +10,12 @@ from __future__ import annotations
 import functools
 import threading
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from fjrtune.robot.drums import Drum
 
 
 @dataclass(frozen=True)

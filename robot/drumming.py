@@ -84,7 +84,6 @@ def plan_drumming(arm: Arm, drums: Sequence[Drum], transition_s: float = 0.4, ts
     t = LEAD_IN_S
     prev_approach = None
     zero = np.zeros(N_JOINTS)
-    stroke_up = BEAT_S - STROKE_DOWN_S
     for i, drum in enumerate(drums):
         seed = NOMINAL_POSE_RAD.copy()
         seed[0] = math.atan2(drum.centre_m[1], drum.centre_m[0])

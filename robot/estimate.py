@@ -260,7 +260,6 @@ def parse_log(text: str, where: str = "log") -> TimeLog:
     records = []
     seen: set[str] = set()
     ts_all = []
-    start = 0
     cfg_a = np.array(cfg, dtype=object)
     bounds = np.flatnonzero(cfg_a[1:] != cfg_a[:-1]) + 1
     for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(cfg)]):
@@ -287,7 +286,6 @@ def parse_log(text: str, where: str = "log") -> TimeLog:
                              f"the median {ts:.6g} s; the log must be uniformly sampled (resample it first)")
         ts_all.append(ts)
         records.append((str(name), u_a[lo:hi], y_a[lo:hi]))
-        start = hi
     if max(ts_all) - min(ts_all) > 1e-6 * max(ts_all):
         raise ValueError(f"{where}: configurations have different sample times {sorted(set(ts_all))} s")
     return TimeLog(float(np.mean(ts_all)), tuple(records))

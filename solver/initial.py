@@ -130,6 +130,7 @@ def largest_admissible_gain(controller: Controller, frf: FRFData, spec: Spec, st
     return float(factors[stable[0]]) if stable.size else None
 
 
+@single_blas_thread
 def find_initial(frf: FRFData, spec: Spec, structure: Structure, plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None) -> Controller:
     """Search low-gain lead controllers over crossover frequencies and gains; return the admissible
     one (stabilizing, spec met on all data) with the largest zeta.

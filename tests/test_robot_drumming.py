@@ -8,7 +8,7 @@ import pytest
 from fjrtune.app import robot_commands
 from fjrtune.robot.controllers import load_controllers
 from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, pd_gains
-from fjrtune.robot.drumming import BEAT_S, DRUMMING_FORMAT, plan_drumming, run_drumming
+from fjrtune.robot.drumming import BEAT_S, DRUMMING_FORMAT, plan_drumming
 from fjrtune.robot.drums import Drum, load_drums
 from fjrtune.robot.model import build_arm, mass_matrix, tip_position
 from fjrtune.robot.params import load_params

@@ -6,7 +6,7 @@ import pytest
 
 from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, state_space
 from fjrtune.robot.measurement import measurement_drives
-from fjrtune.robot.model import build_arm, mass_matrix
+from fjrtune.robot.model import build_arm
 from fjrtune.robot.params import load_params
 from fjrtune.robot.simulator import SimulationDiverged, Simulator, energy, equilibrium_state
 from fjrtune.solver.controller import Controller
