@@ -292,14 +292,17 @@ def design(frf: FRFData, options: DesignOptions, initial: Controller | None = No
         discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
         discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
     discrete_analysis = analysis if options.discrete else analyze(discrete, _band_limited(frf, options.ts_s), spec)
+    design_violations = violations(analysis, spec)
+    discrete_violations = violations(discrete_analysis, spec)
     discrete_gain_factor = 1.0
-    if violations(discrete_analysis, spec) and not violations(analysis, spec):
+    if discrete_violations and not design_violations:
         # Tustin warps the response near the Nyquist frequency: a slightly lower gain usually
         # brings the drive's controller back inside the spec on the data.
         met = _meet_spec_by_gain(discrete, frf, options)
         if met is not None:
             discrete, discrete_gain_factor = met
             discrete_analysis = analyze(discrete, _band_limited(frf, options.ts_s), spec)
+            discrete_violations = violations(discrete_analysis, spec)
             notes += f"{'; ' if notes else ''}discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
     # |zeta/(j w) S| <= 1 everywhere: zeta = min w |1 + L| over all configurations.
     zeta = float(min(np.min(2 * np.pi * a.freq_hz * np.abs(1.0 + a.L)) for a in analysis))
@@ -313,8 +316,8 @@ def design(frf: FRFData, options: DesignOptions, initial: Controller | None = No
         discrete_analysis=discrete_analysis,
         zeta_rad_s=zeta,
         synthesis=synthesis,
-        violations=violations(analysis, spec),
-        discrete_violations=violations(discrete_analysis, spec),
+        violations=design_violations,
+        discrete_violations=discrete_violations,
         seconds=time.perf_counter() - t0,
         notes=notes,
         discrete_gain_factor=discrete_gain_factor,
