@@ -38,7 +38,7 @@ import numpy as np
 from .analysis import analyze
 from .controller import Controller, Structure
 from .frf import FRFData
-from .initial import InitialError, check_initial, find_initial
+from .initial import InitialError, check_initial, find_initial, largest_admissible_gain
 from .loop_data import ROOT_ROWS, TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
@@ -46,6 +46,8 @@ from .threads import single_blas_thread
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
+# Gain factors tried on an initial controller that misses the spec, before the convex restore.
+_GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
 
 
 @dataclass(frozen=True)
@@ -416,6 +418,11 @@ def synthesize(
             return SynthesisResult(None, 0.0, False, "infeasible", str(exc), [], [], time.perf_counter() - t0, None, structure)
         # A stabilizing candidate that misses the spec by a factor: restore feasibility from it.
         initial, relax, restore_reason = exc.closest, exc.closest_activity, str(exc)
+        # A lower gain often meets a slightly tighter spec at once (a slider step away from the
+        # last design) and keeps most of its zeta; the convex restore below ignores zeta.
+        factor = largest_admissible_gain(initial, frf, spec, structure, _GAIN_BACKOFF, plant_unstable_poles)
+        if factor is not None:
+            initial, relax = Controller(initial.num * factor, initial.den, initial.ts_s), 1.0
 
     x = loop.coefficients(initial)
     x = x / np.linalg.norm(x)

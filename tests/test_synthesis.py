@@ -137,3 +137,50 @@ def test_user_initial_controller_is_improved(family, result):
     _, frf = family
     r = synthesize(frf, PAPER_SPEC, initial=result.history[1].controller)
     assert r.feasible and r.zeta_rad_s >= result.history[1].zeta_rad_s
+
+
+def test_start_missing_a_tighter_spec_is_backed_off_in_gain(family, result):
+    # A slider step from the last design: the optimum for M_t = 1.3 misses M_t = 1.25. Lowering its
+    # gain in 3 % steps (solver.synthesis._GAIN_BACKOFF) keeps most of its zeta; the start must be
+    # the first such factor that is admissible, found here independently from the analysis.
+    from fjrtune.solver.loop_data import TOP_LOOP_GAIN
+
+    _, frf = family
+    tight = Spec(gm=2.0, pm_deg=28.955, mt=1.25)
+    prev = result.controller
+    assert _spec_activity(prev, frf, tight) > 1.0
+
+    def admissible(c: Controller) -> bool:
+        an = analyze(c, frf, tight)
+        top_ok = all(abs(a.L[-1]) <= TOP_LOOP_GAIN for a in an)
+        return all(a.stable for a in an) and top_ok and _spec_activity(c, frf, tight) <= 1.0
+
+    k = next(k for k in range(1, 31) if admissible(Controller(prev.num * 0.97**k, prev.den)))
+    r = synthesize(frf, tight, initial=prev)
+    assert r.feasible
+    np.testing.assert_allclose(r.initial.num, prev.num * 0.97**k, rtol=1e-12)
+    np.testing.assert_allclose(r.initial.den, prev.den, rtol=1e-12)
+    assert r.history[0].zeta_rad_s > 0.8 * result.zeta_rad_s
+    zetas = [h.zeta_rad_s for h in r.history]
+    assert np.all(np.diff(zetas) >= 0)
+    for h in r.history:
+        assert _spec_activity(h.controller, frf, tight) <= 1 + 1e-9
+
+
+def test_start_outside_the_spec_is_restored_by_convex_steps(family, result, monkeypatch):
+    # Without the gain back-off, a start at twice the optimum's gain (stabilizing, the T bound
+    # missed by a factor ~3) must be brought inside the spec by the convex restore steps.
+    from fjrtune.solver import synthesis
+
+    _, frf = family
+    start = Controller(result.controller.num * 2.0, result.controller.den)
+    assert all(a.stable for a in analyze(start, frf, PAPER_SPEC))
+    assert _spec_activity(start, frf, PAPER_SPEC) > 2.0
+    monkeypatch.setattr(synthesis, "_GAIN_BACKOFF", np.array([]))
+    r = synthesize(frf, PAPER_SPEC, initial=start)
+    assert r.feasible
+    assert _spec_activity(r.initial, frf, PAPER_SPEC) <= 1 + 1e-9
+    ratio = r.initial.num / start.num * start.den[0] / r.initial.den[0]
+    assert np.ptp(ratio) > 1e-3 * np.max(np.abs(ratio)), "the restore changes the shape, not only the gain"
+    zetas = [h.zeta_rad_s for h in r.history]
+    assert np.all(np.diff(zetas) >= 0)
