@@ -332,7 +332,7 @@ class ClientSession:
             z = outcome.zetas.get(req.settings.method)
             self.status_md.content = (
                 f"**{req.settings.method}** on joint {req.joint}: ζ = {z:.4g} rad/s, "
-                f"designed in {outcome.seconds:.2f} s" if z is not None else f"**{req.settings.method}** on joint {req.joint}"
+                f"{outcome.timing()}" if z is not None else f"**{req.settings.method}** on joint {req.joint}"
             )
         self.draws += 1
         self.last_draw_s = time.perf_counter()

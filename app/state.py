@@ -102,7 +102,9 @@ class DesignOutcome:
     notes : list of str
         Why a baseline is missing, in words.
     seconds : float
-        Wall time of the request (cached designs count as zero).
+        Wall time of the request.
+    cached : bool
+        The active design came from the design cache (``design.seconds`` is its original time).
     """
 
     request: DesignRequest
@@ -110,6 +112,13 @@ class DesignOutcome:
     baselines: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    cached: bool = False
+
+    def timing(self) -> str:
+        """How long the active design took, in words (a cached one says so)."""
+        if self.cached:
+            return f"from the cache (designed in {self.design.seconds:.2f} s)"
+        return f"designed in {self.seconds:.2f} s"
 
     @property
     def curves(self) -> dict[str, list]:
@@ -212,6 +221,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE) -> DesignOutc
     """
     t0 = time.perf_counter()
     settings = request.settings
+    cached = cache.get(request.frf, settings.design_key(settings.method)) is not None
     main = design_one(request.frf, settings, settings.method, cache, request.initial)
     baselines: dict[str, Any] = {}
     notes: list[str] = []
@@ -223,7 +233,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE) -> DesignOutc
                 baselines[method] = design_one(request.frf, settings, method, cache)
             except ValueError as exc:
                 notes.append(f"baseline '{method}': {exc}")
-    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0)
+    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached)
 
 
 class SessionState:

@@ -48,6 +48,8 @@ def test_real_design_with_compare_overlay(joint1):
     # the same request again comes from the cache: the very same design objects
     again = run_design(request, cache)
     assert again.design is outcome.design
+    assert not outcome.cached and outcome.timing() == f"designed in {outcome.seconds:.2f} s"
+    assert again.cached and again.timing() == f"from the cache (designed in {outcome.design.seconds:.2f} s)"
     assert all(again.baselines[m] is outcome.baselines[m] for m in outcome.baselines)
 
 
