@@ -159,6 +159,7 @@ class ClientSession:
             self.alpha = gui.add_slider("α", min=0.0, max=0.1, step=0.001, initial_value=s.alpha, hint="|α U| <= 1; 0 switches the bound off")
             self.n = gui.add_slider("n", min=0, max=4, step=1, initial_value=s.n, hint="roll-off order of W_T")
             self.tau = gui.add_slider("τ", min=0.0, max=0.02, step=0.0005, initial_value=s.tau_s, hint="W_T time constant (s)")
+            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the default g_m, φ_m, M_t, α, n, τ")
         with gui.add_folder("Controller"):
             self.order = gui.add_slider("order", min=1, max=4, step=1, initial_value=s.order, hint="numerator and denominator order")
             self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
@@ -188,6 +189,7 @@ class ClientSession:
 
         for handle in (self.gm, self.pm, self.mt, self.alpha, self.n, self.tau, self.order, self.integrator, self.method, self.compare):
             handle.on_update(self._on_control)
+        self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
         self.joint_dd.on_update(self._on_joint)
         self.config_dd.on_update(self._on_config)
         self.upload_btn.on_upload(self._on_upload)
@@ -262,6 +264,16 @@ class ClientSession:
             self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
         finally:
             self._loading = False
+
+    def _default_spec(self) -> TuneSettings:
+        """The current controller structure and method with the default spec."""
+        s, d = self.settings_from_controls(), TuneSettings()
+        return dataclasses.replace(s, gm=d.gm, pm_deg=d.pm_deg, mt=d.mt, alpha=d.alpha, n=d.n, tau_s=d.tau_s)
+
+    def load_settings(self, settings: TuneSettings) -> None:
+        """Set every control to ``settings`` and design with them (one request, not one per control)."""
+        self._load_controls(settings)
+        self.request_design()
 
     def _on_control(self, _event: Any) -> None:
         if not self._loading:

@@ -1,14 +1,17 @@
 """Time from a slider move in the browser to updated plots, on a bundled joint.
 
 Starts the dashboard on a free loopback port, opens it in headless Chromium (Debian's package,
-via Playwright), moves the ``g_m`` slider one step at a time with the keyboard and measures
+via Playwright), moves each spec slider (g_m, phi_m, M_t, alpha, n, tau) a few steps with the
+keyboard, one step at a time, and measures
 
+- design: the worker's design time,
 - server: key press -> the tab's plots and table redrawn on the server (design included),
 - browser: key press -> the open-loop Bode plot in the page showing new data.
 
-Each step is a new spec, so nothing comes from the design cache. Target: <= 0.5 s.
+Every step is a new spec, so nothing comes from the design cache; every slider starts from the
+default settings. Target: <= 0.5 s.
 
-Run: python benchmarks/bench_app.py [--joint 3] [--steps 8]
+Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t]
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import socket
 import statistics
 import time
 
+import numpy as np
+
 from playwright.sync_api import sync_playwright
 
 from fjrtune.app.dashboard import Dashboard
@@ -26,6 +31,9 @@ from fjrtune.app.state import TuneSettings, design_one, load_datasets
 CHROMIUM = "/usr/lib/chromium/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run", "--disable-quic"]
+# Key and number of steps per slider, from the default settings (each step a new spec).
+SLIDER_STEPS = {"g_m": ("ArrowRight", 99), "φ_m": ("ArrowRight", 99), "M_t": ("ArrowRight", 99),
+                "α": ("ArrowRight", 99), "n": ("ArrowRight", 2), "τ": ("ArrowRight", 99)}
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
 
@@ -49,8 +57,13 @@ def wait(predicate, timeout: float = 120.0):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--joint", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=6, help="steps per slider (n has room for 2)")
+    parser.add_argument("--sliders", default=",".join(SLIDER_STEPS), help="comma-separated slider labels")
     args = parser.parse_args()
+    sliders = [x.strip() for x in args.sliders.split(",") if x.strip()]
+    unknown = [x for x in sliders if x not in SLIDER_STEPS]
+    if unknown:
+        parser.error(f"unknown slider {', '.join(unknown)}; choose from {', '.join(SLIDER_STEPS)}")
     data = load_datasets()
     joint = args.joint
     try:
@@ -78,33 +91,54 @@ def main() -> None:
             page.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
             session = wait(lambda: next(iter(app.sessions.values()), None))
             wait(lambda: session.draws > 0 and not session.worker.busy)
-            fid = page.locator("label", has_text="g_m").first.get_attribute("for")
-            thumb = page.locator(f"[id='{fid}'] [role=slider]")
-            server, browser_s, design_s = [], [], []
-            for _ in range(args.steps):
-                wait(lambda: page.evaluate(SIGNATURE))
-                before_sig = page.evaluate(SIGNATURE)
-                before = session.draws
-                thumb.focus()
-                t0 = time.perf_counter()
-                thumb.press("ArrowRight")
-                wait(lambda: session.draws > before and not session.worker.busy)
-                server.append(session.last_draw_s - t0)
-                design_s.append(session.state.outcome.seconds)
-                wait(lambda: page.evaluate(SIGNATURE) != before_sig)
-                browser_s.append(time.perf_counter() - t0)
+            rows: dict[str, tuple[list[float], list[float], list[float]]] = {}
+            for label in sliders:
+                reset_settings(app, session)
+                fid = page.locator("label", has_text=label).first.get_attribute("for")
+                thumb = page.locator(f"[id='{fid}'] [role=slider]")
+                server, browser_s, design_s = rows.setdefault(label, ([], [], []))
+                key, count = SLIDER_STEPS[label]
+                for _ in range(min(count, args.steps)):
+                    wait(lambda: page.evaluate(SIGNATURE))
+                    before_sig = page.evaluate(SIGNATURE)
+                    before = session.draws
+                    thumb.focus()
+                    t0 = time.perf_counter()
+                    thumb.press(key)
+                    wait(lambda: session.draws > before and not session.worker.busy)
+                    server.append(session.last_draw_s - t0)
+                    design_s.append(session.state.outcome.seconds)
+                    wait(lambda: page.evaluate(SIGNATURE) != before_sig)
+                    browser_s.append(time.perf_counter() - t0)
             browser.close()
     finally:
         app.stop()
 
     def line(name: str, xs: list[float]) -> str:
-        return f"{name:<36} median {statistics.median(xs):6.3f} s   max {max(xs):6.3f} s   " + " ".join(f"{x:.3f}" for x in xs)
+        return f"{name:<10} n={len(xs):<3} median {statistics.median(xs):6.3f} s   90% {quantile(xs, 0.9):6.3f} s   max {max(xs):6.3f} s"
 
-    print(f"{args.steps} slider steps of g_m (0.05 each), fjrtune method, compare off:")
-    print(line("design (worker)", design_s))
-    print(line("slider -> plots redrawn (server)", server))
-    print(line("slider -> plot updated in browser", browser_s))
-    print(f"target 0.5 s: {'met' if statistics.median(browser_s) <= 0.5 else 'NOT met'} (median, browser)")
+    print(f"fjrtune method, compare off, joint {joint}; seconds from key press:")
+    for label, (server, browser_s, design_s) in rows.items():
+        print(f"{label:<4} design {statistics.median(design_s):.3f}  server {statistics.median(server):.3f}  "
+              f"browser {statistics.median(browser_s):.3f} (medians)   browser steps: " + " ".join(f"{x:.3f}" for x in browser_s))
+    every = {k: [x for r in rows.values() for x in r[i]] for i, k in enumerate(("server", "browser", "design"))}
+    print("all sliders:")
+    for name in ("design", "server", "browser"):
+        print("  " + line(name, every[name]))
+    met = statistics.median(every["browser"]) <= 0.5
+    print(f"target 0.5 s (median slider move -> plot updated in the browser): {'met' if met else 'NOT met'}")
+
+
+def quantile(xs: list[float], q: float) -> float:
+    return float(np.quantile(np.asarray(xs), q))
+
+
+def reset_settings(app: Dashboard, session) -> None:
+    """Back to the default spec, through the controls (as a user would), and wait for its design."""
+    before = session.draws
+    session.load_settings(TuneSettings())
+    wait(lambda: session.draws > before and not session.worker.busy)
+    time.sleep(0.5)  # let the page settle
 
 
 if __name__ == "__main__":

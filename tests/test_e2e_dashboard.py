@@ -177,6 +177,14 @@ def test_moving_a_slider_updates_plots_and_table(page):
     for tab in ("Bode L", "S T U", "Nyquist"):
         assert after_plots[tab] != before_plots[tab], tab
     assert "2.2" in page.locator("#fjrtune-margins").inner_text() or session.state.outcome.request.settings.gm == pytest.approx(2.2)
+    # Reset spec puts the sliders back to the defaults and shows that design again (from the cache).
+    before_draws = session.draws
+    page.get_by_role("button", name="Reset spec").click()
+    wait_until(lambda: session.draws > before_draws and not session.worker.busy, 60, "the reset design")
+    assert session.state.outcome.request.settings.gm == pytest.approx(2.0)
+    assert session.gm.value == pytest.approx(2.0)
+    page.get_by_text("from the cache").first.wait_for(timeout=20_000)
+    assert plot_signature(page)["Bode L"] == before_plots["Bode L"]
 
 
 def test_upload_good_then_bad_csv(page, tmp_path):
