@@ -80,3 +80,66 @@ def test_params_file_errors(tmp_path):
     path.write_text("{not json")
     with pytest.raises(ValueError, match="line 1: invalid JSON"):
         load_params(path)
+
+
+def _stick(geometry):
+    from fjrtune.robot.model import STICK_GEOMETRY
+
+    names = [g.name for g in geometry.geometryObjects]
+    assert names.count(STICK_GEOMETRY) == 1, names
+    return geometry.getGeometryId(STICK_GEOMETRY)
+
+
+@pytest.mark.parametrize("which", ["visual_model", "collision_model"])
+def test_drumstick_geometry_spans_grip_to_tip(arm_params, which):
+    """The drawn stick is the simulated one: a cylinder of the stick's radius whose two end
+    faces sit at panda_hand_tcp and at the stick_tip frame, at any pose (forward kinematics)."""
+    arm, p = arm_params
+    geometry = getattr(arm, which)
+    gid = _stick(geometry)
+    cylinder = geometry.geometryObjects[gid].geometry
+    assert cylinder.radius == pytest.approx(p.stick_radius_m, rel=1e-12)
+    assert 2 * cylinder.halfLength == pytest.approx(p.stick_length_m, rel=1e-12)
+    data, gdata = arm.model.createData(), pin.GeometryData(geometry)
+    grip_id = arm.model.getFrameId("panda_hand_tcp")
+    for q in (np.zeros(7), np.array([0.3, -0.6, 0.2, -2.0, 0.4, 1.8, -0.5])):
+        pin.framesForwardKinematics(arm.model, data, q)
+        pin.updateGeometryPlacements(arm.model, data, geometry, gdata)
+        pose = gdata.oMg[gid]
+        half = np.array([0.0, 0.0, p.stick_length_m / 2])  # coal's cylinder: centred, axis z
+        np.testing.assert_allclose(pose.act(-half), data.oMf[grip_id].translation, atol=1e-12)
+        np.testing.assert_allclose(pose.act(half), tip_position(arm, data, q), atol=1e-12)
+
+
+def test_drumstick_inertia_sits_where_it_is_drawn(arm_params):
+    """Joint 7's body = the reduced Panda's + a solid cylinder (Pinocchio's own FromCylinder, axis z)
+    placed at the drawn stick's placement."""
+    arm, p = arm_params
+    import example_robot_data
+
+    full = example_robot_data.load("panda").model
+    lock = [full.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
+    base = pin.buildReducedModel(full, lock, pin.neutral(full))
+    stick = arm.visual_model.geometryObjects[_stick(arm.visual_model)]
+    assert stick.parentJoint == 7 == arm.model.frames[arm.tip_frame_id].parentJoint
+    rod = pin.Inertia.FromCylinder(p.stick_mass_kg, p.stick_radius_m, p.stick_length_m)
+    expected = base.inertias[7] + stick.placement.act(rod)
+    np.testing.assert_allclose(arm.model.inertias[7].matrix(), expected.matrix(), rtol=1e-12, atol=1e-15)
+
+
+def test_build_arm_copies_the_geometry(arm_params):
+    """Every Panda mesh plus one stick, and a second build does not add a second stick."""
+    arm, p = arm_params
+    import example_robot_data
+
+    robot = example_robot_data.load("panda")
+    for geometry, panda in ((arm.visual_model, robot.visual_model), (arm.collision_model, robot.collision_model)):
+        names = [g.name for g in geometry.geometryObjects]
+        assert names[:-1] == [g.name for g in panda.geometryObjects]
+    short = build_arm(p.with_values(stick_length_m=0.2))
+    again = build_arm(p)
+    assert again.visual_model.ngeoms == arm.visual_model.ngeoms == short.visual_model.ngeoms
+    assert again.model == arm.model
+    gid = _stick(short.collision_model)
+    assert 2 * short.collision_model.geometryObjects[gid].geometry.halfLength == pytest.approx(0.2)
+    assert 2 * arm.collision_model.geometryObjects[gid].geometry.halfLength == pytest.approx(p.stick_length_m)
