@@ -3,7 +3,8 @@
 The task runs in the tab's preview worker (the UI stays live): the active method's controllers
 for all joints, and the same with a baseline method. The result drives a 3D timeline (play,
 pause, scrub), tracking-error plots with the strike windows marked, an RMS table (outside and
-inside the strike windows) side by side, and a standalone HTML replay to download.
+inside the strike windows) side by side, and a standalone HTML replay to download (the robot
+package's meshcat replay of every run, with these plots).
 """
 
 from __future__ import annotations
@@ -184,47 +185,46 @@ def rms_table_html(runs: Sequence[PreviewRun]) -> str:
     )
 
 
-def replay_html(runs: Sequence[PreviewRun], robot: Any, title: str = "fjrtune drumming replay") -> str:
-    """A standalone HTML page (plotly.js inlined): the arm as a stick figure per run, animated
-    with play/pause and a time slider, and the tracking errors."""
-    from .scene import link_points
+def replay_html(runs: Sequence[PreviewRun], robot: Any, drums: Sequence[Any], title: str = "fjrtune drumming replay") -> str:
+    """A standalone HTML page: the runs animated in 3D, and their tracking errors.
+
+    The 3D part is the robot package's meshcat replay (:mod:`fjrtune.robot.replay`) of the
+    simulator's own arm (meshes and drumstick) with the drums: one arm per run side by side,
+    the design run on the left, each in its colour from the plots, all on one timeline. Below
+    it, the RMS table and the tracking-error figure (plotly.js inlined), so the page works
+    offline.
+
+    Parameters
+    ----------
+    runs : sequence of PreviewRun
+        Sharing their sample times (the same drumming plan).
+    robot : PandaModels
+        From :func:`fjrtune.app.scene.load_panda` (its ``arm`` is drawn).
+    drums : sequence of fjrtune.robot.drums.Drum
+    title : str
+
+    Raises
+    ------
+    ValueError
+        If there is no run or the runs' sample times differ.
+    """
+    from fjrtune.robot.replay import ReplayRun, legend_html, replay_page, replay_scene
 
     if not runs:
         raise ValueError("no drumming run to replay")
     t = runs[0].t_s
-    step = max(1, int(round(1.0 / (REPLAY_FPS * (t[1] - t[0]))))) if t.size > 1 else 1
-    idx = np.arange(0, t.size, step)
-    pts = [link_points(robot, r.q[idx]) for r in runs]
-    fig = go.Figure()
-    for i, (run, p) in enumerate(zip(runs, pts)):
-        fig.add_trace(go.Scatter3d(x=p[0, :, 0], y=p[0, :, 1], z=p[0, :, 2], mode="lines+markers",
-                                   line=dict(color=_RUN_COLORS[i % 3], width=8), marker=dict(size=3), name=run.label))
-    frames = [
-        go.Frame(data=[go.Scatter3d(x=p[k, :, 0], y=p[k, :, 1], z=p[k, :, 2]) for p in pts], name=f"{t[i]:.2f}")
-        for k, i in enumerate(idx)
-    ]
-    fig.frames = frames
-    delay = int(1000 / REPLAY_FPS)
-    fig.update_layout(
-        title=title, template="plotly_white", height=700,
-        scene=dict(aspectmode="data", xaxis=dict(range=[-0.3, 0.9]), yaxis=dict(range=[-0.7, 0.7]), zaxis=dict(range=[0, 1.2])),
-        updatemenus=[dict(type="buttons", x=0.05, y=0.05, buttons=[
-            dict(label="Play", method="animate", args=[None, dict(frame=dict(duration=delay, redraw=True), fromcurrent=True)]),
-            dict(label="Pause", method="animate", args=[[None], dict(frame=dict(duration=0, redraw=False), mode="immediate")]),
-        ])],
-        sliders=[dict(currentvalue=dict(prefix="t = ", suffix=" s"), steps=[
-            dict(method="animate", label=f.name, args=[[f.name], dict(mode="immediate", frame=dict(duration=0, redraw=True))])
-            for f in frames
-        ])],
-    )
-    body = fig.to_html(include_plotlyjs=True, full_html=False, auto_play=False)
+    for r in runs[1:]:
+        if r.t_s.shape != t.shape or not np.allclose(r.t_s, t):
+            raise ValueError(f"drumming runs '{runs[0].label}' and '{r.label}' have different sample times")
+    replay_runs = [ReplayRun(r.label, r.q, int(_RUN_COLORS[i % 3][1:], 16)) for i, r in enumerate(runs)]
+    scene_js = replay_scene(robot.arm, drums, t, replay_runs, fps=REPLAY_FPS)
     errors = draw_tracking(runs)
     errors.update_layout(height=900)
-    body2 = errors.to_html(include_plotlyjs=False, full_html=False)
-    return (
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head>"
-        f"<body style='font-family:sans-serif'><h2>{html.escape(title)}</h2>{body}{rms_table_html(runs)}{body2}</body></html>"
+    footer = (
+        f"<div style='padding:0 12px'>{rms_table_html(runs)}"
+        f"{errors.to_html(include_plotlyjs=True, full_html=False)}</div>"
     )
+    return replay_page(scene_js, legend_html(replay_runs), footer, title)
 
 
 class PreviewControls:
@@ -346,8 +346,8 @@ class PreviewControls:
         try:
             if self.result is None:
                 raise ValueError("run the drumming preview first")
-            robot, _ = self.session.app.robot()
-            page = replay_html(self.result.runs, robot)
+            robot, drums = self.session.app.robot()
+            page = replay_html(self.result.runs, robot, drums)
             self.session.client.send_file_download("fjrtune_drumming_replay.html", page.encode("utf-8"), save_immediately=True)
         except Exception as exc:  # noqa: BLE001
             self.session.notify_error("HTML replay", exc)

@@ -1,8 +1,9 @@
-"""The 3D view: the Panda through Pinocchio's own viser visualizer, and the drums.
+"""The 3D view: the simulator's Panda through Pinocchio's own viser visualizer, and the drums.
 
 One :class:`RobotScene` per browser client draws into that client's scene, so every tab shows
-its own pose. The Pinocchio model (7 arm joints, fingers locked) is loaded once and shared
-read-only; each scene has its own ``pinocchio.Data``.
+its own pose. The arm is the one the simulator builds (``fjrtune.robot.model.build_arm`` with the
+bundled robot parameters: 7 arm joints, fingers locked, the drumstick), with its visual geometry;
+it is built once and shared read-only, and each scene has its own ``pinocchio.Data``.
 """
 
 from __future__ import annotations
@@ -16,34 +17,52 @@ import numpy as np
 
 if TYPE_CHECKING:
     from fjrtune.robot.drums import Drum
+    from fjrtune.robot.model import Arm
 
 
 @dataclass(frozen=True)
 class PandaModels:
-    """The reduced Panda: kinematic model, visual and collision geometry, and a neutral pose."""
+    """The simulator's arm as the 3D view draws it, and the pose shown before any run.
 
-    model: Any
-    visual_model: Any
-    collision_model: Any
+    Attributes
+    ----------
+    arm : fjrtune.robot.model.Arm
+        Kinematic model with the drumstick, and its visual and collision geometry.
+    q_neutral : ndarray (7,)
+        Link angles (rad) shown when the view opens.
+    """
+
+    arm: Arm
     q_neutral: np.ndarray
+
+    @property
+    def model(self) -> Any:
+        """The ``pinocchio.Model`` (the same object as ``arm.model``)."""
+        return self.arm.model
+
+    @property
+    def visual_model(self) -> Any:
+        return self.arm.visual_model
+
+    @property
+    def collision_model(self) -> Any:
+        return self.arm.collision_model
 
 
 @functools.lru_cache(maxsize=1)
 def load_panda() -> PandaModels:
-    """The Panda of ``example_robot_data`` reduced to its 7 arm joints (fingers locked).
+    """The arm the drumming simulation uses: ``build_arm`` with the bundled robot parameters.
 
-    The same reduction as the simulator's arm (``fjrtune.robot.model``), here with the visual
-    and collision geometry, which the simulator does not need.
+    Returns
+    -------
+    PandaModels
+        Loaded once per process (the Panda's meshes are parsed on first use).
     """
-    import pinocchio as pin
+    from fjrtune.robot.model import build_arm
+    from fjrtune.robot.params import load_params
 
-    import example_robot_data
-
-    robot = example_robot_data.load("panda")
-    lock = [robot.model.getJointId(n) for n in robot.model.names if "finger" in n]
-    model, (visual, collision) = pin.buildReducedModel(robot.model, [robot.visual_model, robot.collision_model], lock, robot.q0)
     q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
-    return PandaModels(model, visual, collision, q0)
+    return PandaModels(build_arm(load_params()), q0)
 
 
 def load_drums() -> tuple:
@@ -151,21 +170,3 @@ def _wxyz_z_to(normal: np.ndarray) -> tuple[float, float, float, float]:
     half = np.arctan2(s, c) / 2
     a = axis / s * np.sin(half)
     return (float(np.cos(half)), float(a[0]), float(a[1]), float(a[2]))
-
-
-def link_points(robot: PandaModels, qs: np.ndarray) -> np.ndarray:
-    """Positions of the joint frames along the arm for each pose (for a stick-figure replay).
-
-    Returns
-    -------
-    ndarray (T, njoints, 3)
-    """
-    import pinocchio as pin
-
-    data = robot.model.createData()
-    out = np.empty((len(qs), robot.model.njoints, 3))
-    for k, q in enumerate(qs):
-        pin.forwardKinematics(robot.model, data, np.asarray(q, float))
-        for j in range(robot.model.njoints):
-            out[k, j] = data.oMi[j].translation
-    return out
