@@ -106,6 +106,10 @@ def _add_serve(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--frf", nargs="*", default=None, help="FRF CSV files to load instead of the bundled 7-joint data")
+    p.add_argument(
+        "--no-robot", dest="robot", action="store_false",
+        help="no 3D arm: for a browser without WebGL hardware acceleration, where drawing the Panda's meshes takes the CPU",
+    )
     p.set_defaults(func=run_serve)
 
 
@@ -114,7 +118,7 @@ def run_serve(args: argparse.Namespace) -> int:
     from fjrtune.app import dashboard
 
     try:
-        dashboard.serve(args.host, args.port, args.frf)
+        dashboard.serve(args.host, args.port, args.frf, show_robot=args.robot)
     except ValueError as exc:
         print(f"fjrtune serve: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

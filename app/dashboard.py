@@ -490,7 +490,7 @@ def config_pose(frf: Any, name: str) -> np.ndarray | None:
     return None
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, frf_paths: Sequence[str | Path] = ()) -> None:
+def serve(host: str = "127.0.0.1", port: int = 8080, frf_paths: Sequence[str | Path] = (), show_robot: bool = True) -> None:
     """Run the dashboard until interrupted (``fjrtune serve``).
 
     Parameters
@@ -500,9 +500,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, frf_paths: Sequence[str | P
     port : int
     frf_paths : sequence of path
         FRF CSV files replacing the bundled data of their joints.
+    show_robot : bool
+        Draw the Panda in 3D (``--no-robot`` turns it off).
     """
     datasets = load_datasets(list(frf_paths or ()))
-    app = Dashboard(datasets, host=host, port=port)
+    app = Dashboard(datasets, host=host, port=port, show_robot=show_robot)
     joints = ", ".join(f"{j} ({d.source})" for j, d in datasets.items())
     print(f"fjrtune dashboard on {app.url}  (joints: {joints}; Ctrl-C to stop)", flush=True)
     try:

@@ -9,14 +9,19 @@ keyboard, one step at a time, and measures
 - browser: key press -> the open-loop Bode plot in the page showing new data.
 
 Every step is a new spec, so nothing comes from the design cache; every slider starts from the
-default settings. Target: <= 0.5 s.
+default settings. A step that leaves the controller unchanged (the spec not binding) cannot change
+the plot and is timed on the server only. Target: <= 0.5 s.
 
-Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t]
+The 3D arm is left out (as ``fjrtune serve --no-robot``) unless ``--robot``: headless Chromium
+renders it in software, which takes about two cores of this machine, not a browser with a GPU.
+
+Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t] [--robot]
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import socket
 import statistics
 import time
@@ -58,6 +63,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--joint", type=int, default=3)
     parser.add_argument("--steps", type=int, default=6, help="steps per slider (n has room for 2)")
+    parser.add_argument("--robot", action="store_true", help="also draw the 3D Panda (software-rendered in headless Chromium: it takes ~2 cores here)")
     parser.add_argument("--sliders", default=",".join(SLIDER_STEPS), help="comma-separated slider labels")
     args = parser.parse_args()
     sliders = [x.strip() for x in args.sliders.split(",") if x.strip()]
@@ -82,7 +88,7 @@ def main() -> None:
         joint = feasible[0]
     print(f"joint {joint}: {data[joint].source}, {len(data[joint].names)} configurations, "
           f"{sum(c.freq_hz.size for c in data[joint].configs)} frequency points")
-    app = Dashboard(data, port=free_port(), show_robot=False, joint=joint)
+    app = Dashboard(data, port=free_port(), show_robot=args.robot, joint=joint)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -92,9 +98,10 @@ def main() -> None:
             session = wait(lambda: next(iter(app.sessions.values()), None))
             wait(lambda: session.draws > 0 and not session.worker.busy)
             rows: dict[str, tuple[list[float], list[float], list[float]]] = {}
+            unchanged: dict[str, int] = {}
             for label in sliders:
                 reset_settings(app, session)
-                fid = page.locator("label", has_text=label).first.get_attribute("for")
+                fid = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
                 thumb = page.locator(f"[id='{fid}'] [role=slider]")
                 server, browser_s, design_s = rows.setdefault(label, ([], [], []))
                 key, count = SLIDER_STEPS[label]
@@ -102,12 +109,18 @@ def main() -> None:
                     wait(lambda: page.evaluate(SIGNATURE))
                     before_sig = page.evaluate(SIGNATURE)
                     before = session.draws
+                    before_c = session.state.outcome.design.controller
                     thumb.focus()
                     t0 = time.perf_counter()
                     thumb.press(key)
                     wait(lambda: session.draws > before and not session.worker.busy)
                     server.append(session.last_draw_s - t0)
                     design_s.append(session.state.outcome.seconds)
+                    after_c = session.state.outcome.design.controller
+                    if np.allclose(after_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(after_c.den, before_c.den, rtol=1e-9, atol=0):
+                        # the spec is not binding: the same controller, so L's plot does not change
+                        unchanged[label] = unchanged.get(label, 0) + 1
+                        continue
                     wait(lambda: page.evaluate(SIGNATURE) != before_sig)
                     browser_s.append(time.perf_counter() - t0)
             browser.close()
@@ -119,8 +132,11 @@ def main() -> None:
 
     print(f"fjrtune method, compare off, joint {joint}; seconds from key press:")
     for label, (server, browser_s, design_s) in rows.items():
+        b = f"{statistics.median(browser_s):.3f}" if browser_s else "  -  "
         print(f"{label:<4} design {statistics.median(design_s):.3f}  server {statistics.median(server):.3f}  "
-              f"browser {statistics.median(browser_s):.3f} (medians)   browser steps: " + " ".join(f"{x:.3f}" for x in browser_s))
+              f"browser {b} (medians)   browser steps: " + " ".join(f"{x:.3f}" for x in browser_s))
+    for label, k in unchanged.items():
+        print(f"{label}: {k} step(s) left the controller unchanged (spec not binding), timed on the server only")
     every = {k: [x for r in rows.values() for x in r[i]] for i, k in enumerate(("server", "browser", "design"))}
     print("all sliders:")
     for name in ("design", "server", "browser"):

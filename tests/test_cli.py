@@ -128,3 +128,31 @@ def test_real_subprocess(tmp_path):
     assert read_gains(out_path).discrete.ts_s == 0.001
     proc = subprocess.run([*cmd, "synth", "--pm", "95"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
+@pytest.mark.parametrize("extra", [[], ["--no-robot"]])
+def test_serve_prints_its_url_and_serves_the_page(extra):
+    # The README's main command, as a user starts it: it binds loopback, prints the URL and answers.
+    import socket
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fjrtune.app.cli", "serve", "--port", str(port), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        line = ""
+        for _ in range(40):  # viser's own banner comes first
+            line = proc.stdout.readline()
+            if not line or line.startswith("fjrtune dashboard"):
+                break
+        assert f"fjrtune dashboard on http://127.0.0.1:{port}" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        assert "joints: 1 (joint1.csv)" in line and "7 (joint7.csv)" in line
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as resp:
+            assert resp.status == 200 and b"<html" in resp.read(2000).lower()
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)  # also closes the pipes
