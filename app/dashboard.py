@@ -218,7 +218,7 @@ class ClientSession:
     def _build_scene(self) -> None:
         robot, drums = self.app.robot()
         self.scene = RobotScene(self.client.scene, robot, drums)
-        self.client.camera.position = (2.0, -0.4, 1.3)
+        self.client.camera.position = (2.5, -0.5, 1.6)
         self.client.camera.look_at = (0.2, 0.15, 0.35)
         self._show_pose()
 

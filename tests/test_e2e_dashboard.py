@@ -158,6 +158,11 @@ def test_screenshot_for_the_readme(page, tmp_path):
     page.get_by_role("tab", name="Bode L").click()
     wait_until(lambda: not session.worker.busy, 120, "the last design")
     time.sleep(2.0)
+    # viser's own notice about software WebGL (headless Chromium has no GPU) would cover the view
+    notice = page.get_by_text("Software WebGL rendering detected")
+    if notice.count():
+        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.click()
+        notice.wait_for(state="detached", timeout=10_000)
     target = Path(os.environ.get("FJRTUNE_SCREENSHOT", tmp_path / "screenshot.png"))
     target.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(target))
