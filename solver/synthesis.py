@@ -19,9 +19,10 @@ convex linearized set, which contains the current controller) until it holds eve
 iterate meets every constraint at every data frequency and zeta never decreases.
 
 Also held at every iteration: |L| <= TOP_LOOP_GAIN at each configuration's top frequency, and the
-linear root-placement rows of :meth:`LoopData.root_rows`. When no simple initial controller meets
-the spec, the stabilizing candidate closest to it is first brought inside the spec by the same
-steps with a uniform margin s on every spec cone (:func:`_restore_feasibility`).
+linear root-placement rows of :meth:`LoopData.root_rows`. A start that misses the spec (a given
+one, or, when no simple initial controller meets the spec, the stabilizing candidate closest to
+it) is first lowered in gain in 3 % steps; if no such gain meets the spec, it is brought inside
+the spec by the same steps with a uniform margin s on every spec cone (:func:`_restore_feasibility`).
 """
 
 from __future__ import annotations
@@ -383,8 +384,9 @@ def synthesize(
     structure : Structure
         Controller orders, integrator, continuous or discrete.
     initial : Controller, optional
-        A controller of ``structure`` that stabilizes every configuration and meets the spec;
-        found automatically if not given.
+        A controller of ``structure`` that stabilizes every configuration (found automatically if
+        not given). If it misses the spec, the synthesis first brings it inside (gain back-off,
+        then convex restore steps), so the last design is a good start after a spec change.
     max_iterations : int
         Iteration cap.
     rel_tol : float
