@@ -100,7 +100,7 @@ def main() -> None:
             rows: dict[str, tuple[list[float], list[float], list[float]]] = {}
             unchanged: dict[str, int] = {}
             for label in sliders:
-                reset_settings(app, session)
+                reset_settings(session)
                 fid = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
                 thumb = page.locator(f"[id='{fid}'] [role=slider]")
                 server, browser_s, design_s = rows.setdefault(label, ([], [], []))
@@ -149,8 +149,8 @@ def quantile(xs: list[float], q: float) -> float:
     return float(np.quantile(np.asarray(xs), q))
 
 
-def reset_settings(app: Dashboard, session) -> None:
-    """Back to the default spec, through the controls (as a user would), and wait for its design."""
+def reset_settings(session) -> None:
+    """Back to the default settings (the tab's controls set from the server) and wait for that design."""
     before = session.draws
     session.load_settings(TuneSettings())
     wait(lambda: session.draws > before and not session.worker.busy)
