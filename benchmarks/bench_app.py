@@ -1,19 +1,24 @@
 """Time from a slider move in the browser to updated plots, on a bundled joint.
 
 Starts the dashboard on a free loopback port, opens it in headless Chromium (Debian's package,
-via Playwright), moves each spec slider (g_m, phi_m, M_t, alpha, n, tau) a few steps with the
-keyboard, one step at a time, and measures
+via Playwright), moves each spec slider (g_m, phi_m, M_t, alpha, n, tau) a few times to the right with mouse
+clicks on the slider's track (each click aims the fewest whole steps that span 2.5 px ahead, as
+the track is ~120 px for up to 100 steps; the value only ever rises, so every click is a new
+spec), and measures
 
 - design: the worker's design time,
-- server: key press -> the tab's plots and table redrawn on the server (design included),
-- browser: key press -> the open-loop Bode plot in the page showing new data.
+- server: click -> the tab's plots and table redrawn on the server (design included),
+- browser: click -> the open-loop Bode plot in the page showing new data.
 
 Every step is a new spec, so nothing comes from the design cache; every slider starts from the
 default settings. A step that leaves the controller unchanged (the spec not binding) cannot change
 the plot and is timed on the server only. Target: <= 0.5 s.
 
-The 3D arm is left out (as ``fjrtune serve --no-robot``) unless ``--robot``: headless Chromium
-renders it in software, which takes about two cores of this machine, not a browser with a GPU.
+The mouse, not the arrow keys: viser's camera also takes the arrow keys pressed on a slider, and
+each press then re-renders the 3D view, in software here (about 0.8 s of CPU per press), which a
+mouse user never causes. The 3D arm is left out (as ``fjrtune serve --no-robot``) unless
+``--robot``: headless Chromium renders it in software too, which takes about two cores of this
+machine, not a browser with a GPU.
 
 Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t] [--robot]
 """
@@ -21,6 +26,7 @@ Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t] 
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import socket
 import statistics
@@ -36,9 +42,8 @@ from fjrtune.app.state import TuneSettings, design_one, load_datasets
 CHROMIUM = "/usr/lib/chromium/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run", "--disable-quic"]
-# Key and number of steps per slider, from the default settings (each step a new spec).
-SLIDER_STEPS = {"g_m": ("ArrowRight", 99), "φ_m": ("ArrowRight", 99), "M_t": ("ArrowRight", 99),
-                "α": ("ArrowRight", 99), "n": ("ArrowRight", 2), "τ": ("ArrowRight", 99)}
+# Clicks to the right per slider from the default settings, at most (each a new spec).
+SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "α": 99, "n": 2, "τ": 99}
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
 
@@ -62,7 +67,7 @@ def wait(predicate, timeout: float = 120.0):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--joint", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=6, help="steps per slider (n has room for 2)")
+    parser.add_argument("--steps", type=int, default=6, help="clicks per slider (n has room for 2)")
     parser.add_argument("--robot", action="store_true", help="also draw the 3D Panda (software-rendered in headless Chromium: it takes ~2 cores here)")
     parser.add_argument("--sliders", default=",".join(SLIDER_STEPS), help="comma-separated slider labels")
     args = parser.parse_args()
@@ -102,18 +107,25 @@ def main() -> None:
             for label in sliders:
                 reset_settings(session)
                 fid = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
-                thumb = page.locator(f"[id='{fid}'] [role=slider]")
+                track = page.locator(f"[id='{fid}'] .mantine-Slider-track")
+                handle = slider_handle(session, label)
                 server, browser_s, design_s = rows.setdefault(label, ([], [], []))
-                key, count = SLIDER_STEPS[label]
-                for _ in range(min(count, args.steps)):
+                for _ in range(min(SLIDER_STEPS[label], args.steps)):
                     wait(lambda: page.evaluate(SIGNATURE))
                     before_sig = page.evaluate(SIGNATURE)
                     before = session.draws
                     before_c = session.state.outcome.design.controller
-                    thumb.focus()
+                    box = track.bounding_box()
+                    # one click moves by whole steps of at least 2.5 px, so it lands on its value
+                    px_per_step = box["width"] * handle.step / (handle.max - handle.min)
+                    start = float(handle.value)
+                    target = start + math.ceil(2.5 / px_per_step) * float(handle.step)
+                    x = box["x"] + box["width"] * (target - handle.min) / (handle.max - handle.min)
                     t0 = time.perf_counter()
-                    thumb.press(key)
+                    page.mouse.click(x, box["y"] + box["height"] / 2)
                     wait(lambda: session.draws > before and not session.worker.busy)
+                    if not float(handle.value) > start:  # only rightwards: every click a new spec
+                        raise SystemExit(f"{label}: the click set {handle.value}, aiming at {target} from {start}")
                     server.append(session.last_draw_s - t0)
                     design_s.append(session.state.outcome.seconds)
                     after_c = session.state.outcome.design.controller
@@ -130,7 +142,7 @@ def main() -> None:
     def line(name: str, xs: list[float]) -> str:
         return f"{name:<10} n={len(xs):<3} median {statistics.median(xs):6.3f} s   90% {quantile(xs, 0.9):6.3f} s   max {max(xs):6.3f} s"
 
-    print(f"fjrtune method, compare off, joint {joint}; seconds from key press:")
+    print(f"fjrtune method, compare off, joint {joint}; seconds from the click:")
     for label, (server, browser_s, design_s) in rows.items():
         b = f"{statistics.median(browser_s):.3f}" if browser_s else "  -  "
         print(f"{label:<4} design {statistics.median(design_s):.3f}  server {statistics.median(server):.3f}  "
@@ -142,11 +154,16 @@ def main() -> None:
     for name in ("design", "server", "browser"):
         print("  " + line(name, every[name]))
     met = statistics.median(every["browser"]) <= 0.5
-    print(f"target 0.5 s (median slider move -> plot updated in the browser): {'met' if met else 'NOT met'}")
+    print(f"target 0.5 s (median slider click -> plot updated in the browser): {'met' if met else 'NOT met'}")
 
 
 def quantile(xs: list[float], q: float) -> float:
     return float(np.quantile(np.asarray(xs), q))
+
+
+def slider_handle(session, label: str):
+    """The tab's viser slider handle with this label."""
+    return {"g_m": session.gm, "φ_m": session.pm, "M_t": session.mt, "α": session.alpha, "n": session.n, "τ": session.tau}[label]
 
 
 def reset_settings(session) -> None:
