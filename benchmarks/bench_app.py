@@ -116,7 +116,7 @@ def main() -> None:
                     before = session.draws
                     before_c = session.state.outcome.design.controller
                     box = track.bounding_box()
-                    # one click moves by whole steps of at least 2.5 px, so it lands on its value
+                    # aim whole steps spanning at least 2.5 px ahead, so that the click moves the value
                     px_per_step = box["width"] * handle.step / (handle.max - handle.min)
                     start = float(handle.value)
                     target = start + math.ceil(2.5 / px_per_step) * float(handle.step)
