@@ -32,6 +32,10 @@ from .state import METHODS, DesignOutcome, DesignRequest, SessionState, TuneSett
 from .worker import LatestWorker
 
 PLOT_PANEL_WIDTH_PX = 780
+# After the last control message the server received, it sends every control's value back this
+# much later (several of the client's 50 ms send windows): a move the client dropped is then undone
+# on the page even when no design follows it (ClientSession.confirm_controls).
+CONFIRM_QUIET_S = 0.3
 
 
 class Dashboard:
@@ -137,6 +141,8 @@ class ClientSession:
         self._closed = False
         self.closing = threading.Event()  # set when the tab closes: cancels its designs and exports
         self._request_lock = threading.Lock()
+        self._confirm_timer: threading.Timer | None = None
+        self._confirm_lock = threading.Lock()
         self.worker: LatestWorker[DesignRequest, DesignOutcome] = LatestWorker(
             self._run_design, self._design_done, self._design_failed, self._design_busy, name=f"fjrtune-design-{client.client_id}"
         )
@@ -193,6 +199,8 @@ class ClientSession:
 
         for handle in (self.gm, self.pm, self.mt, self.alpha, self.n, self.tau, self.order, self.integrator, self.method, self.compare):
             handle.on_update(self._on_control)
+        for handle in self.controls:
+            handle.on_update(self._schedule_confirm)
         self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
         self.joint_dd.on_update(self._on_joint)
         self.config_dd.on_update(self._on_config)
@@ -231,6 +239,9 @@ class ClientSession:
         its threads."""
         self._closed = True
         self.closing.set()
+        with self._confirm_lock:
+            if self._confirm_timer is not None:
+                self._confirm_timer.cancel()
         self.worker.stop(timeout=0.1)
         if self.preview is not None:
             self.preview.close()
@@ -325,6 +336,28 @@ class ClientSession:
             for handle in self.controls:
                 # `handle.value = v` sends nothing when the server's value is already v
                 handle._queue_update("value", handle.value)
+
+    def _schedule_confirm(self, _event: Any = None) -> None:
+        """Confirm the controls CONFIRM_QUIET_S after the newest control message (one timer, reset
+        by each message): the case that a design's confirmation cannot cover is the last move of a
+        burst dropped by the client, after which nothing new reaches the server."""
+        if self._closed:
+            return
+        with self._confirm_lock:
+            if self._confirm_timer is not None:
+                self._confirm_timer.cancel()
+            timer = threading.Timer(CONFIRM_QUIET_S, self._confirm_when_quiet)
+            timer.daemon = True
+            timer.name = f"fjrtune-confirm-{self.client.client_id}"
+            self._confirm_timer = timer
+            timer.start()
+
+    def _confirm_when_quiet(self) -> None:
+        try:
+            self.confirm_controls()
+        except Exception:  # noqa: BLE001 - the tab may have gone while the timer ran
+            if not self._closed:
+                traceback.print_exc()
 
     def _design_busy(self, busy: bool) -> None:
         if self._closed:

@@ -277,14 +277,11 @@ def test_moving_a_slider_updates_plots_and_table(page):
 SPEC_SLIDERS = {"g_m": ("gm", (2.0, 2.1)), "φ_m": ("pm_deg", (30.0, 31.0)), "M_t": ("mt", (1.6, 1.7))}
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open (issue 10, item 3): seen once in six fresh-clone runs: when the very last of the rapid moves "
-    "is the one viser's client drops, no design follows, so nothing pushes the designed values back "
-    "and the page keeps showing the dropped value (phi_m 30.5 against 30.0 designed and exported)"))
 def test_rapid_clicks_across_sliders_end_where_page_design_and_export_agree(page, tmp_path):
     # viser's client sends all controls through one 50 ms throttle that keeps only the newest
     # message, so a move followed within 50 ms by another slider's is never sent; the server then
-    # sends back the values it designed for. 50 clicks without waiting, alternating sliders.
+    # sends back the values it designed for, and 0.3 s after the last control message it received
+    # (a dropped last move has no design after it). 50 clicks without waiting, alternating sliders.
     session = page.session
     joint = session.state.joint
     aims = {label: slider_aim(page, label) for label in SPEC_SLIDERS}
