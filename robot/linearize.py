@@ -120,7 +120,8 @@ def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank
         c = c_grav.astype(complex)
         for r, (cont, colx) in enumerate(ctrl):
             if r != j:
-                c[r, colx] = np.polyval(cont.num, zi) / np.polyval(cont.den, zi)
+                # += : the gravity feedback on the same link angle stays (the drive adds both)
+                c[r, colx] += np.polyval(cont.num, zi) / np.polyval(cont.den, zi)
         # y = P (w e_j - C y)  ->  y = (I + P C)^-1 P e_j w
         y = np.linalg.solve(np.eye(2 * N) + p @ c, p[:, j])
         out[i] = y[j]

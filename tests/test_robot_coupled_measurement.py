@@ -12,7 +12,7 @@ from fjrtune.app import robot_commands
 from fjrtune.robot import coupled_measurement as cm
 from fjrtune.robot.bundled import load_frf
 from fjrtune.robot.configurations import pose
-from fjrtune.robot.drives import pd_controller, pd_gains
+from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, pd_gains
 from fjrtune.robot.linearize import measured_frf
 from fjrtune.robot.measurement import MeasurementOptions, measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm, mass_matrix
@@ -72,6 +72,21 @@ def test_closing_the_loops_on_the_model_matrix_gives_linearize_measured_frf():
         np.testing.assert_allclose(eff, measured_frf(arm, p, q0, joint, bank, f), rtol=1e-9)
     with pytest.raises(ValueError, match="motor-angle matrix"):
         cm.closed_loop_plant(model[:, :7], None, bank, f, 1)
+
+
+def test_the_identity_holds_with_link_side_loops_too():
+    """The same identity with the other joints' loops on the link angles, where the drive's gravity
+    feedback and the controller act on the same measured angle (both must be kept: the controller
+    adds to the gravity term)."""
+    p = load_params()
+    arm = build_arm(p)
+    q0 = cm.choose_coupled_configurations(arm, 3, seed=2)[1]
+    f = np.geomspace(0.1, 100.0, 40)
+    model = cm.model_frf_matrix(arm, p, q0, f)
+    motor_side = measurement_drives(arm, p, q0, 2)
+    bank = DriveBank.from_drives([JointDrive(d.controller, "link") for d in motor_side.drives])
+    eff = cm.closed_loop_plant(model[:, :7], model[:, 7:], bank, f, 2)
+    np.testing.assert_allclose(eff, measured_frf(arm, p, q0, 2, bank, f), rtol=1e-9)
 
 
 def test_configurations_spread_the_inertias_of_joints_1_to_3_inside_the_drumming_workspace():
