@@ -89,8 +89,38 @@ class FRFConfig:
         return 2.0 * np.pi * self.freq_hz
 
 
+class ConfigSet:
+    """What FRF data and FRF matrix data share: named configurations (``configs``, each with
+    ``name`` and ``freq_hz``) and string ``metadata``."""
+
+    _WHAT = "FRF data"  # how messages name the data
+
+    @property
+    def names(self) -> list[str]:
+        """Configuration names in order."""
+        return [c.name for c in self.configs]
+
+    @property
+    def ts_s(self) -> float | None:
+        """The sample time from the metadata, if known."""
+        value = self.metadata.get("ts_s")
+        return float(value) if value is not None else None
+
+    @property
+    def freq_range_hz(self) -> tuple[float, float]:
+        """Lowest and highest frequency over all configurations."""
+        return (min(c.freq_hz[0] for c in self.configs), max(c.freq_hz[-1] for c in self.configs))
+
+    def config(self, name: str):
+        """The configuration called ``name`` (KeyError listing the names there are)."""
+        for c in self.configs:
+            if c.name == name:
+                return c
+        raise KeyError(f"no configuration '{name}' in {self._WHAT}, have: {', '.join(self.names)}")
+
+
 @dataclass(frozen=True)
-class FRFData:
+class FRFData(ConfigSet):
     """A set of FRFs, one per configuration, of one joint.
 
     Parameters
@@ -168,11 +198,6 @@ class FRFData:
         return cls(configs, metadata or {}, source)
 
     @property
-    def names(self) -> list[str]:
-        """Configuration names in order."""
-        return [c.name for c in self.configs]
-
-    @property
     def thetas(self) -> list[float | None]:
         """Scheduling values in order (None where not given)."""
         return [c.theta for c in self.configs]
@@ -181,24 +206,6 @@ class FRFData:
     def joint(self) -> str | None:
         """The joint named in the metadata, if any."""
         return self.metadata.get("joint")
-
-    @property
-    def ts_s(self) -> float | None:
-        """The sample time from the metadata, if known."""
-        value = self.metadata.get("ts_s")
-        return float(value) if value is not None else None
-
-    @property
-    def freq_range_hz(self) -> tuple[float, float]:
-        """Lowest and highest frequency over all configurations."""
-        return (min(c.freq_hz[0] for c in self.configs), max(c.freq_hz[-1] for c in self.configs))
-
-    def config(self, name: str) -> FRFConfig:
-        """The configuration called ``name``."""
-        for c in self.configs:
-            if c.name == name:
-                return c
-        raise KeyError(f"no configuration '{name}' in FRF data, have: {', '.join(self.names)}")
 
     def with_source(self, source: str) -> "FRFData":
         """A copy naming another source."""
@@ -226,18 +233,7 @@ class FRFData:
             names the file, the line and the problem.
         """
         path = Path(path)
-        source = path.name
-        try:
-            size = path.stat().st_size
-            if size > max_bytes:
-                raise ValueError(too_large_message(source, size, max_bytes))
-            with open(path, "rb") as f:
-                data = f.read(max_bytes + 1)
-        except OSError as err:
-            raise ValueError(f"FRF file '{source}': cannot read it ({err.strerror or err})") from err
-        if len(data) > max_bytes:  # the file grew after stat
-            raise ValueError(too_large_message(source, len(data), max_bytes))
-        return _parse(data, source, default_name=path.stem)
+        return _parse(read_limited(path, max_bytes), path.name, default_name=path.stem)
 
     @classmethod
     def from_text(
@@ -264,17 +260,8 @@ class FRFData:
         ValueError
             If the contents are not a valid FRF file.
         """
-        if isinstance(text_or_bytes, str):
-            size = len(text_or_bytes.encode("utf-8", "surrogatepass"))
-        elif isinstance(text_or_bytes, (bytes, bytearray, memoryview)):
-            text_or_bytes = bytes(text_or_bytes)
-            size = len(text_or_bytes)
-        else:
-            raise ValueError(f"FRF file '{source}': expected str or bytes, got {type(text_or_bytes).__name__}")
-        if size > max_bytes:
-            raise ValueError(too_large_message(source, size, max_bytes))
-        stem = Path(source).stem if not source.startswith("<") else ""
-        return _parse(text_or_bytes, source, default_name=stem or "c0")
+        data, stem = limited_contents(text_or_bytes, source, max_bytes)
+        return _parse(data, source, default_name=stem)
 
     def to_text(self) -> str:
         """The data as CSV text, ``config,freq_hz,re,im[,theta]``, exact on reading back.
@@ -330,13 +317,45 @@ def size_text(n_bytes: int) -> str:
     return f"{n_bytes / 2**10:.3g} KiB" if n_bytes >= 2**10 else f"{n_bytes} bytes"
 
 
-def too_large_message(source: str, size: int, max_bytes: int = MAX_FRF_BYTES) -> str:
+def too_large_message(source: str, size: int, max_bytes: int = MAX_FRF_BYTES, what: str = "FRF file") -> str:
     """The one message for an FRF file over the size limit (files and dashboard uploads alike)."""
     exact = f" ({max_bytes} bytes)" if max_bytes >= 2**10 else ""
     return (
-        f"FRF file '{source}' is {size} bytes, over the {size_text(max_bytes)} limit{exact}; "
+        f"{what} '{source}' is {size} bytes, over the {size_text(max_bytes)} limit{exact}; "
         "thin out the frequency grid or split the file (not read)"
     )
+
+
+def limited_contents(text_or_bytes, source: str, max_bytes: int, what: str = "FRF file") -> tuple[str | bytes, str]:
+    """Contents given as text (an upload), refused when over ``max_bytes``, and the configuration
+    name a file without a ``config`` column gets (the source's stem, or ``c0``)."""
+    if isinstance(text_or_bytes, str):
+        size = len(text_or_bytes.encode("utf-8", "surrogatepass"))
+    elif isinstance(text_or_bytes, (bytes, bytearray, memoryview)):
+        text_or_bytes = bytes(text_or_bytes)
+        size = len(text_or_bytes)
+    else:
+        raise ValueError(f"{what} '{source}': expected str or bytes, got {type(text_or_bytes).__name__}")
+    if size > max_bytes:
+        raise ValueError(too_large_message(source, size, max_bytes, what))
+    stem = Path(source).stem if not source.startswith("<") else ""
+    return text_or_bytes, stem or "c0"
+
+
+def read_limited(path: Path, max_bytes: int, what: str = "FRF file") -> bytes:
+    """The bytes of ``path``, refused (ValueError naming the file) when over ``max_bytes`` or unreadable."""
+    source = path.name
+    try:
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise ValueError(too_large_message(source, size, max_bytes, what))
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as err:
+        raise ValueError(f"{what} '{source}': cannot read it ({err.strerror or err})") from err
+    if len(data) > max_bytes:  # the file grew after stat
+        raise ValueError(too_large_message(source, len(data), max_bytes, what))
+    return data
 
 
 def _check_writable(text: str, what: str, allow_empty: bool = False) -> None:

@@ -44,7 +44,9 @@ from .frf import (
     _read_preamble,
     _read_rows,
     _to_floats,
-    too_large_message,
+    ConfigSet,
+    limited_contents,
+    read_limited,
 )
 
 # metadata keys that hold per-configuration fields, not free metadata
@@ -137,7 +139,7 @@ class FRFMatrixConfig:
 
 
 @dataclass(frozen=True)
-class FRFMatrixData:
+class FRFMatrixData(ConfigSet):
     """FRF matrices, one per configuration, of one robot.
 
     Parameters
@@ -153,6 +155,8 @@ class FRFMatrixData:
     source : str or None
         Where the data came from (file name), for messages.
     """
+
+    _WHAT = "FRF matrix data"
 
     configs: tuple[FRFMatrixConfig, ...]
     labels: tuple[str, ...]
@@ -261,32 +265,9 @@ class FRFMatrixData:
     # --- access -------------------------------------------------------------------------------
 
     @property
-    def names(self) -> list[str]:
-        """Configuration names in order."""
-        return [c.name for c in self.configs]
-
-    @property
     def size(self) -> int:
         """n, the number of labels (outputs = inputs)."""
         return len(self.labels)
-
-    @property
-    def ts_s(self) -> float | None:
-        """The sample time from the metadata, if known."""
-        value = self.metadata.get("ts_s")
-        return float(value) if value is not None else None
-
-    @property
-    def freq_range_hz(self) -> tuple[float, float]:
-        """Lowest and highest frequency over all configurations."""
-        return (min(c.freq_hz[0] for c in self.configs), max(c.freq_hz[-1] for c in self.configs))
-
-    def config(self, name: str) -> FRFMatrixConfig:
-        """The configuration called ``name``."""
-        for c in self.configs:
-            if c.name == name:
-                return c
-        raise KeyError(f"no configuration '{name}' in FRF matrix data, have: {', '.join(self.names)}")
 
     def index(self, label: str | int) -> int:
         """Position of a row/column: ``label`` is a label (str) or a 0-based position (int)."""
@@ -377,18 +358,7 @@ class FRFMatrixData:
             message names the file, the line and the problem.
         """
         path = Path(path)
-        source = path.name
-        try:
-            size = path.stat().st_size
-            if size > max_bytes:
-                raise ValueError(_too_large(source, size, max_bytes))
-            with open(path, "rb") as f:
-                data = f.read(max_bytes + 1)
-        except OSError as err:
-            raise ValueError(f"FRF matrix file '{source}': cannot read it ({err.strerror or err})") from err
-        if len(data) > max_bytes:
-            raise ValueError(_too_large(source, len(data), max_bytes))
-        return _parse(data, source, default_name=path.stem)
+        return _parse(read_limited(path, max_bytes, _WHAT_FILE), path.name, default_name=path.stem)
 
     @classmethod
     def from_text(
@@ -415,19 +385,8 @@ class FRFMatrixData:
         ValueError
             If the contents are not a valid FRF matrix file.
         """
-        if isinstance(text_or_bytes, str):
-            size = len(text_or_bytes.encode("utf-8", "surrogatepass"))
-        elif isinstance(text_or_bytes, (bytes, bytearray, memoryview)):
-            text_or_bytes = bytes(text_or_bytes)
-            size = len(text_or_bytes)
-        else:
-            raise ValueError(
-                f"FRF matrix file '{source}': expected str or bytes, got {type(text_or_bytes).__name__}"
-            )
-        if size > max_bytes:
-            raise ValueError(_too_large(source, size, max_bytes))
-        stem = Path(source).stem if not source.startswith("<") else ""
-        return _parse(text_or_bytes, source, default_name=stem or "c0")
+        data, stem = limited_contents(text_or_bytes, source, max_bytes, _WHAT_FILE)
+        return _parse(data, source, default_name=stem)
 
     def to_text(self) -> str:
         """The data as CSV text, ``config,freq_hz,output,input,re,im``, exact on reading back.
@@ -482,9 +441,7 @@ _ACCEPTED = " or ".join(f"'config,freq_hz,output,input,{a},{b}'" for a, b in _RE
 )
 
 
-def _too_large(source: str, size: int, max_bytes: int) -> str:
-    """The size message of :mod:`.frf` (one wording for every FRF file), for a matrix file."""
-    return "FRF matrix file" + too_large_message(source, size, max_bytes).removeprefix("FRF file")
+_WHAT_FILE = "FRF matrix file"  # how messages name a file of this format
 
 
 def _check_key(key: str, what: str) -> None:
