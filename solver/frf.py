@@ -393,6 +393,31 @@ def _line_count(text: str) -> int:
 Fail = Callable[[int, str], ValueError]
 
 
+def _response(values: dict[str, np.ndarray], response_set: tuple[str, str], lines: list[int], fail: Fail) -> np.ndarray:
+    """Complex responses from the re/im or magnitude/phase columns."""
+    if response_set == ("re", "im"):
+        response = np.empty(values["re"].size, dtype=complex)
+        response.real, response.imag = values["re"], values["im"]  # keeps the sign of a zero part
+        return response
+    if response_set == ("mag", "phase_deg"):
+        mag = values["mag"]
+        if np.any(mag < 0):
+            k = int(np.argmax(mag < 0))
+            raise fail(lines[k], f"magnitude {float(mag[k])!r} must not be negative; put the sign into phase_deg")
+    else:
+        with np.errstate(over="ignore", under="ignore"):
+            mag = 10.0 ** (values["mag_db"] / 20.0)
+        if not np.all(np.isfinite(mag)):
+            k = int(np.argmax(~np.isfinite(mag)))
+            raise fail(lines[k], f"magnitude {float(values['mag_db'][k])!r} dB is too large")
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        response = mag * np.exp(1j * np.deg2rad(values["phase_deg"]))
+    if not np.all(np.isfinite(response)):
+        k = int(np.argmax(~np.isfinite(response)))
+        raise fail(lines[k], "the response is not a finite number")
+    return response
+
+
 def _parse(data: str | bytes, source: str, default_name: str) -> FRFData:
     """Parse and validate a whole FRF file; any problem raises one ValueError naming file and line."""
 
@@ -445,25 +470,7 @@ def _parse(data: str | bytes, source: str, default_name: str) -> FRFData:
     if np.any(freq <= 0):
         k = int(np.argmax(freq <= 0))
         raise fail(lines[k], f"frequency {float(freq[k])!r} Hz must be positive")
-    if response_set == ("re", "im"):
-        response = values["re"] + 1j * values["im"]
-    else:
-        if response_set == ("mag", "phase_deg"):
-            mag = values["mag"]
-            if np.any(mag < 0):
-                k = int(np.argmax(mag < 0))
-                raise fail(lines[k], f"magnitude {float(mag[k])!r} must not be negative; put the sign into phase_deg")
-        else:
-            with np.errstate(over="ignore", under="ignore"):
-                mag = 10.0 ** (values["mag_db"] / 20.0)
-            if not np.all(np.isfinite(mag)):
-                k = int(np.argmax(~np.isfinite(mag)))
-                raise fail(lines[k], f"magnitude {float(values['mag_db'][k])!r} dB is too large")
-        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-            response = mag * np.exp(1j * np.deg2rad(values["phase_deg"]))
-        if not np.all(np.isfinite(response)):
-            k = int(np.argmax(~np.isfinite(response)))
-            raise fail(lines[k], "the response is not a finite number")
+    response = _response(values, response_set, lines, fail)
     if np.any(response == 0):
         k = int(np.argmax(response == 0))
         raise fail(lines[k], "the response is exactly zero; a measured FRF cannot be zero")

@@ -43,6 +43,7 @@ from .frf import (
     _is_number,
     _read_preamble,
     _read_rows,
+    _response,
     _to_floats,
     ConfigSet,
     limited_contents,
@@ -590,31 +591,6 @@ def _codes(names: list[str]) -> tuple[np.ndarray, list[str], np.ndarray]:
     rank[by_first] = np.arange(by_first.size)
     first = first_u[by_first]
     return rank[inverse.reshape(-1)], [names[k] for k in first], first
-
-
-def _response(values: dict[str, np.ndarray], response_set: tuple[str, str], lines: list[int], fail: Fail) -> np.ndarray:
-    """Complex responses from the re/im or magnitude/phase columns."""
-    if response_set == ("re", "im"):
-        response = np.empty(values["re"].size, dtype=complex)
-        response.real, response.imag = values["re"], values["im"]  # keeps the sign of a zero part
-        return response
-    if response_set == ("mag", "phase_deg"):
-        mag = values["mag"]
-        if np.any(mag < 0):
-            k = int(np.argmax(mag < 0))
-            raise fail(lines[k], f"magnitude {float(mag[k])!r} must not be negative; put the sign into phase_deg")
-    else:
-        with np.errstate(over="ignore", under="ignore"):
-            mag = 10.0 ** (values["mag_db"] / 20.0)
-        if not np.all(np.isfinite(mag)):
-            k = int(np.argmax(~np.isfinite(mag)))
-            raise fail(lines[k], f"magnitude {float(values['mag_db'][k])!r} dB is too large")
-    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-        response = mag * np.exp(1j * np.deg2rad(values["phase_deg"]))
-    if not np.all(np.isfinite(response)):
-        k = int(np.argmax(~np.isfinite(response)))
-        raise fail(lines[k], "the response is not a finite number")
-    return response
 
 
 def _read_header(header_line: str, header_no: int, fail: Fail) -> tuple[list[str], tuple[str, str]]:
