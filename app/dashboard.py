@@ -9,6 +9,12 @@ Each control change builds a :class:`~fjrtune.app.state.TuneSettings` and hands 
 to the tab's :class:`~fjrtune.app.worker.LatestWorker` (one thread; the newest request wins).
 Callbacks never raise into viser: a failure becomes a notification and the last good design
 stays on screen.
+
+After every accepted design (and on a joint change or a matrix upload) a second worker of the tab
+checks the whole arm (:mod:`.coupled`): the tab's designs with the other joints at the active
+method's coupled-aware defaults, all closed together on the tab's matrix data. Its verdict goes
+under the status line and into the "Coupled" tab (the current joint's effective loop over its
+SISO loop).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import viser
 
-from . import export, plots
+from . import coupled, export, plots
 from .markup import literal
 from .origin import viser_server
 from .scene import RobotScene, load_drums, load_panda
@@ -147,6 +153,13 @@ class ClientSession:
             self._run_design, self._design_done, self._design_failed, self._design_busy, name=f"fjrtune-design-{client.client_id}"
         )
         self.preview = None
+        self.matrix: coupled.ArmMatrix | None = None  # an uploaded FRF matrix; None: the bundled one
+        self.coupled: coupled.CoupledVerdict | None = None  # the last whole-arm verdict shown
+        self.coupled_note: str | None = None  # why nothing coupled is shown (no matrix data), if so
+        self.coupled_worker: LatestWorker[coupled.CoupledRequest, coupled.CoupledVerdict] = LatestWorker(
+            coupled.run_coupled, self._coupled_done, self._coupled_failed, self._coupled_busy,
+            name=f"fjrtune-coupled-{client.client_id}",
+        )
         self._build_gui()
 
     # --- layout ---------------------------------------------------------------------------
@@ -161,7 +174,10 @@ class ClientSession:
             self.data_md = gui.add_markdown("")
             self.joint_dd = gui.add_dropdown("Joint", [str(j) for j in self.state.joints], initial_value=str(self.state.joint))
             self.config_dd = gui.add_dropdown("Configuration", self.state.frf.names, initial_value=self.state.config)
-            self.upload_btn = gui.add_upload_button("Upload FRF CSV", icon=viser.Icon.UPLOAD, hint="FRF CSV file (README format), at most 20 MB")
+            self.upload_btn = gui.add_upload_button(
+                "Upload FRF CSV", icon=viser.Icon.UPLOAD,
+                hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); README formats, at most 20 MB",
+            )
         with gui.add_folder("Specification"):
             self.gm = gui.add_slider("g_m", min=1.1, max=4.0, step=0.05, initial_value=s.gm, hint="gain margin (linear)")
             self.pm = gui.add_slider("φ_m", min=5.0, max=60.0, step=0.5, initial_value=s.pm_deg, hint="phase margin (deg)")
@@ -177,6 +193,7 @@ class ClientSession:
             self.compare = gui.add_checkbox("compare baselines", initial_value=s.compare, hint="overlay the model and heuristic designs")
             self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
             self.status_md = gui.add_markdown("Designing…")
+            self.coupled_md = gui.add_markdown("**Whole arm:** checked after the first design")
         with gui.add_folder("Export"):
             self.dl_gains = gui.add_button("Download gains", icon=viser.Icon.DOWNLOAD, hint="fjrtune.gains/1 JSON of this joint")
             self.dl_all = gui.add_button("Download all joints", icon=viser.Icon.DOWNLOAD, hint="every joint in one gains-set file")
@@ -190,6 +207,10 @@ class ClientSession:
             self.fig_closed = gui.add_plotly(plots.draw_closed_loop({}, self.state.settings[self.state.joint].spec(), None), aspect=0.85)
         with self.panel.add_tab("Nyquist", viser.Icon.CHART_DOTS):
             self.fig_nyquist = gui.add_plotly(plots.draw_nyquist({}, self.state.settings[self.state.joint].spec()), aspect=1.1)
+        with self.panel.add_tab("Coupled", viser.Icon.CHART_DOTS):
+            self.coupled_html = gui.add_html("<div id='fjrtune-coupled'>Checked after the first design.</div>")
+            self.fig_coupled = gui.add_plotly(plots.draw_coupled_nyquist([], [], self.state.settings[self.state.joint].spec()), aspect=1.1)
+            self.coupled_table = gui.add_html(plots.margins_table_html({}, element_id="fjrtune-coupled-margins"))
         with self.panel.add_tab("Margins", viser.Icon.TABLE):
             self.table = gui.add_html(plots.margins_table_html({}))
             self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=2.2)
@@ -243,6 +264,7 @@ class ClientSession:
             if self._confirm_timer is not None:
                 self._confirm_timer.cancel()
         self.worker.stop(timeout=0.1)
+        self.coupled_worker.stop(timeout=0.1)
         if self.preview is not None:
             self.preview.close()
 
@@ -382,6 +404,7 @@ class ClientSession:
             self.confirm_controls()
             for note in outcome.notes:
                 self.notify_error("Baseline", note)
+            self.request_coupled()
 
     def _design_failed(self, request: DesignRequest, exc: BaseException) -> None:
         kept = self.state.outcomes.get(request.joint)
@@ -392,6 +415,7 @@ class ClientSession:
         self.confirm_controls()
         if kept is None and request.joint == self.state.joint:
             self.draw_data_only()
+        self.request_coupled()
 
     @_guarded("Drawing")
     def draw_data_only(self) -> None:
@@ -465,6 +489,7 @@ class ClientSession:
         else:
             self.draw_data_only()
         self.request_design()
+        self.request_coupled()
 
     @_guarded("Configuration")
     def _on_config(self, _event: Any) -> None:
@@ -483,6 +508,9 @@ class ClientSession:
     @_guarded("Upload FRF CSV")
     def _on_upload(self, _event: Any) -> None:
         file = self.upload_btn.value
+        if coupled.is_matrix_csv(file.content):
+            self._on_matrix_upload(file.name, file.content)
+            return
         try:
             frf = export.read_frf_upload(file.name, file.content)
             joint = export.upload_joint(frf, list(range(1, 8)), fallback=self.state.joint)
@@ -492,6 +520,99 @@ class ClientSession:
         self.state.replace_data(joint, frf)
         self.notify("FRF data loaded", f"'{file.name}': {len(frf.names)} configurations for joint {joint}")
         self._after_data_change()
+
+    def _on_matrix_upload(self, name: str, content: bytes) -> None:
+        """An FRF matrix CSV becomes the tab's matrix data for the whole-arm check."""
+        try:
+            matrix = coupled.read_matrix_upload(name, content)
+        except ValueError as exc:
+            self.notify_error(f"Upload refused: {name}", f"{exc}. The previous matrix data stays active.")
+            return
+        self.matrix = matrix
+        self.notify("FRF matrix data loaded", f"'{name}': {len(matrix.configs)} configurations of the 7 x 7 matrix; "
+                    "the whole-arm check uses it")
+        self.request_coupled()
+
+    # --- the whole arm ----------------------------------------------------------------------
+
+    @_guarded("Whole arm")
+    def request_coupled(self) -> None:
+        """Hand the tab's current set of designs to the coupled worker (newest wins)."""
+        if self._closed:
+            return
+        state = self.state
+        outcomes = dict(state.outcomes)  # the design worker may add one meanwhile
+        datasets = dict(state.datasets)
+        # a design for data the joint no longer has is not the tab's design any more
+        current = {j: o for j, o in outcomes.items() if datasets.get(j) is o.request.frf}
+        sources = {j: o.request.frf.source or "uploaded data" for j, o in current.items()
+                   if self.app.datasets.get(j) is not o.request.frf}
+        self.coupled_worker.submit(coupled.CoupledRequest(
+            self.matrix, state.joint, state.settings[state.joint].method,
+            {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
+            sources,
+        ))
+
+    def _coupled_busy(self, busy: bool) -> None:
+        if busy and not self._closed:
+            method = self.state.settings[self.state.joint].method
+            wait = "" if coupled.defaults_ready(method) else (
+                f" (designing the {literal(method)} coupled-aware defaults of the other joints, once per server: 10-40 s)")
+            self.coupled_md.content = f"**Whole arm:** computing…{wait}"
+
+    def _coupled_done(self, request: coupled.CoupledRequest, verdict: coupled.CoupledVerdict) -> None:
+        if self._closed:
+            return
+        self.draw_coupled(verdict)
+        self.coupled_note = None
+        # published after the page has it queued: whoever sees the verdict finds it on the page
+        self.coupled = verdict
+
+    def _coupled_failed(self, request: coupled.CoupledRequest, exc: BaseException) -> None:
+        if self._closed:
+            return
+        if isinstance(exc, coupled.NoMatrixData):
+            text = coupled.no_matrix_html(str(exc))
+            with self.client.atomic():
+                self.coupled_md.content = text
+                self.coupled_html.content = f"<div id='fjrtune-coupled' style='font-size:12px'><p>{text}</p></div>"
+                self.fig_coupled.figure = plots.draw_coupled_nyquist([], [], self.state.settings[self.state.joint].spec())
+                self.coupled_table.content = plots.margins_table_html({}, element_id="fjrtune-coupled-margins")
+            self.coupled_note = str(exc)
+            self.coupled = None
+            return
+        self.coupled_md.content = f"**Whole arm:** check failed ({literal(exc)}); see the notification"
+        self.notify_error("Whole-arm check failed", exc)
+
+    @_guarded("Drawing")
+    def draw_coupled(self, verdict: coupled.CoupledVerdict) -> None:
+        """The verdict line, the configurations' table, and the request's joint's effective loop
+        over its SISO loop (the same discrete controller) with that loop's margins."""
+        req = verdict.request
+        joint = req.joint
+        line = coupled.verdict_html(verdict)
+        effective = verdict.loops(joint)
+        design = req.designs.get(joint)
+        siso = list(design.discrete_analysis) if design is not None else []
+        spec = req.specs.get(joint)
+        if spec is None:
+            from fjrtune.robot.controllers import robot_spec
+
+            spec = robot_spec(joint)
+        whose = (f"as designed here, SISO on {literal(design.frf.source or 'its FRF')}" if design is not None
+                 else f"{literal(req.method)} default (not designed in this tab)")
+        title = f"joint {joint} ({whose}): effective loop on {literal(verdict.matrix.source)}, other loops closed"
+        note = ("<p style='margin:4px 0'>Effective loop L_eff = g_eff C: the joint's controller on its plant with the "
+                "six other loops closed, per configuration of the matrix data (their own poses, not the SISO file's). "
+                f"Checked in {verdict.seconds:.2f} s.</p>")
+        with self.client.atomic():
+            self.coupled_md.content = line
+            self.coupled_html.content = (f"<div id='fjrtune-coupled' style='font-size:12px'><p style='margin:4px 0'>{line}</p>"
+                                         f"{coupled.configs_table_html(verdict)}{note}</div>")
+            self.fig_coupled.figure = plots.draw_coupled_nyquist(effective, siso, spec, title)
+            self.coupled_table.content = plots.margins_table_html(
+                {plots.EFFECTIVE_LOOP: effective, **({plots.SISO_LOOP: siso} if siso else {})},
+                element_id="fjrtune-coupled-margins")
 
     # --- export -----------------------------------------------------------------------------
 
@@ -589,6 +710,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, frf_paths: Sequence[str | P
     """
     datasets = load_datasets(list(frf_paths or ()))
     app = Dashboard(datasets, host=host, port=port, show_robot=show_robot)
+    # the whole-arm check needs the default method's coupled-aware designs (~10 s, once per
+    # process): make them while the user opens the page
+    threading.Thread(target=coupled.warm_up, args=("fjrtune",), name="fjrtune-coupled-warm-up", daemon=True).start()
     joints = ", ".join(f"{j} ({d.source})" for j, d in datasets.items())
     print(f"fjrtune dashboard on {app.url}  (joints: {joints}; Ctrl-C to stop)", flush=True)
     try:

@@ -23,11 +23,16 @@ from fjrtune.solver.specs import Spec
 
 from .markup import literal
 
+EFFECTIVE_LOOP = "effective loop"
+SISO_LOOP = "SISO loop"
 # Colour scale and line style per design method.
 METHOD_STYLE: dict[str, tuple[str, str]] = {
     "fjrtune": ("Blues", "solid"),
     "model": ("Oranges", "dash"),
     "heuristic": ("Greens", "dot"),
+    # the Coupled tab's two loops of one controller (draw_coupled_nyquist)
+    EFFECTIVE_LOOP: ("Purples", "solid"),
+    SISO_LOOP: ("Greys", "dot"),
 }
 _FALLBACK_STYLE = ("Greys", "solid")
 _BOUND = dict(color="crimson", width=2, dash="longdash")
@@ -186,6 +191,23 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
     return _figure(traces, layout)
 
 
+def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Spec, title: str = "") -> go.Figure:
+    """One joint's controller on its effective plant (the other loops closed, per configuration of
+    the matrix data) over the same controller on its own FRF, with the margin circle.
+
+    Parameters
+    ----------
+    effective : sequence of ConfigAnalysis
+        L_eff = g_eff C per configuration of the matrix data (``CoupledCheck.configs[i].loops[j]``).
+    siso : sequence of ConfigAnalysis
+        L = G C on the joint's own FRF (empty when the joint has no design in the tab).
+    """
+    curves = {EFFECTIVE_LOOP: list(effective)}
+    if siso:
+        curves[SISO_LOOP] = list(siso)
+    return draw_nyquist(curves, spec, title or "Nyquist of the effective loop")
+
+
 def draw_zeta_history(history: Sequence[Any], title: str = "") -> go.Figure:
     """The sensitivity crossover zeta (rad/s) after every convex iteration."""
     zetas = [r.zeta_rad_s for r in history]
@@ -231,8 +253,10 @@ TABLE_COLUMNS = (
 )
 
 
-def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, float | None] | None = None) -> str:
-    """An HTML table of achieved margins, peaks and bandwidth per configuration and method."""
+def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, float | None] | None = None,
+                       element_id: str = "fjrtune-margins") -> str:
+    """An HTML table of achieved margins, peaks and bandwidth per configuration and method
+    (``element_id``: the id of its ``div``, one per page)."""
     head = "".join(f"<th style='padding:2px 6px;text-align:right'>{literal(c)}</th>" for c, _ in TABLE_COLUMNS)
     rows = []
     for method, analyses in curves.items():
@@ -246,7 +270,7 @@ def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, 
         parts = [f"{literal(m)}: ζ = {_fmt(z, 4)} rad/s" for m, z in zetas.items() if z is not None]
         zeta_line = "<p style='margin:4px 0'>" + " · ".join(parts) + "</p>"
     return (
-        "<div id='fjrtune-margins' style='font-size:12px;overflow-x:auto'>" + zeta_line
+        f"<div id='{element_id}' style='font-size:12px;overflow-x:auto'>" + zeta_line
         + "<table style='border-collapse:collapse;width:100%'><thead><tr style='border-bottom:1px solid #999'>" + head
         + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
     )

@@ -1,7 +1,12 @@
 """Drumming preview: run the robot's drumming task with the tab's controllers, replay it.
 
-The task runs in the tab's preview worker (the UI stays live): the active method's controllers
-for all joints, and the same with a baseline method. The result drives a 3D timeline (play,
+The task runs in the tab's preview worker (the UI stays live): the tab's current set of designs,
+and the same with a baseline method. The set is the one the whole-arm check judges
+(:mod:`.coupled`): the joints the tab has designed at their settings, the other joints at the
+method's coupled-aware defaults (:func:`fjrtune.robot.controllers.design_arm`); the baseline run
+designs the same joints with the baseline at the same settings and takes the baseline's defaults
+for the others. The notes say which joints are which and give the set's whole-arm verdict on the
+bundled matrix data (the simulator is the bundled Panda). The result drives a 3D timeline (play,
 pause, scrub), tracking-error plots with the strike windows marked, an RMS table (outside and
 inside the strike windows) side by side, and a standalone HTML replay to download (the robot
 package's meshcat replay of every run, with these plots).
@@ -68,10 +73,29 @@ class PreviewRun:
 
 @dataclass(frozen=True)
 class PreviewJob:
-    """What the preview worker needs: every joint's request, and the baseline method."""
+    """What the preview worker needs.
+
+    Attributes
+    ----------
+    requests : dict joint -> DesignRequest
+        The joints the tab has designed (at their current settings); the others run defaults.
+    baseline : str
+        The method the run is compared with.
+    method : str or None
+        The active method (its defaults close the other joints); default: the first request's.
+    """
 
     requests: dict[int, DesignRequest]
     baseline: str
+    method: str | None = None
+
+    @property
+    def active_method(self) -> str:
+        if self.method is not None:
+            return self.method
+        if not self.requests:
+            raise ValueError("a preview needs the active method or at least one joint's request")
+        return next(iter(self.requests.values())).settings.method
 
 
 @dataclass
@@ -99,12 +123,16 @@ def run_drumming(controllers: dict[int, Any], label: str, cancel: Any = None) ->
 
 
 def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None) -> tuple[dict[int, Any], list[str]]:
-    """Every joint's discrete controller with ``method`` at the joint's settings (cached).
+    """The arm's discrete controllers with ``method``: the job's joints at their settings (cached
+    designs), the other joints at ``method``'s coupled-aware defaults.
 
-    A joint whose design fails there gets the first of the other methods that succeeds
-    (heuristic, model, fjrtune); the notes say so. ``cancel`` (a ``threading.Event``) stops the
+    A joint whose design fails at its settings gets the first of the other methods that succeeds
+    (heuristic, model, fjrtune); the notes say so, which joints run defaults, and the set's
+    whole-arm verdict on the bundled matrix data. ``cancel`` (a ``threading.Event``) stops the
     designs with :class:`~fjrtune.solver.cancel.Cancelled`.
     """
+    from .coupled import ARM_JOINTS, default_controllers
+
     controllers, notes = {}, []
     for joint, req in sorted(job.requests.items()):
         if progress is not None:
@@ -123,7 +151,35 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
             break
         else:
             raise ValueError(f"joint {joint}: no method gives a controller at its settings ({'; '.join(errors)})")
+    others = [j for j in ARM_JOINTS if j not in controllers]
+    if others:
+        if progress is not None:
+            progress(f"{method}: coupled-aware defaults of joints {', '.join(map(str, others))}…")
+        defaults = default_controllers(method, cancel)
+        controllers.update({j: defaults[j] for j in others})
+        tab = ", ".join(map(str, sorted(job.requests))) or "none"
+        notes.append(f"{method}: joints {', '.join(map(str, others))} at the coupled-aware defaults, "
+                     f"joint(s) {tab} as designed in this tab")
+    notes.append(_set_verdict(controllers, method))
     return controllers, notes
+
+
+def _set_verdict(controllers: dict[int, Any], method: str) -> str:
+    """The whole-arm verdict of a set of controllers on the bundled matrix data, as plain text."""
+    from fjrtune.solver.coupled import check_decentralized
+
+    from .coupled import ARM_JOINTS, NoMatrixData, bundled_matrix
+
+    try:
+        matrix = bundled_matrix()
+    except NoMatrixData as exc:
+        return f"{method}: no whole-arm check ({exc})"
+    check = check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], labels=[str(j) for j in ARM_JOINTS],
+                                source=matrix.source)
+    worst = check.least_damped
+    mode = ("no lightly damped mode resolved" if worst is None else
+            f"least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s")
+    return f"{method}: whole arm on {matrix.source} {'stable' if check.stable else 'UNSTABLE'}, {mode}"
 
 
 def run_preview(job: PreviewJob, progress=None, cancel=None) -> PreviewResult:
@@ -134,7 +190,7 @@ def run_preview(job: PreviewJob, progress=None, cancel=None) -> PreviewResult:
     runs to its end).
     """
     t0 = time.perf_counter()
-    method = next(iter(job.requests.values())).settings.method
+    method = job.active_method
     methods = [method] + ([job.baseline] if job.baseline and job.baseline != method else [])
     runs, notes = [], []
     for m in methods:
@@ -285,12 +341,15 @@ class PreviewControls:
     def _on_run(self, _event: Any) -> None:
         try:
             s = self.session
-            requests = {j: s.state.request(j) for j in s.state.joints}
+            # the joints this tab has designed (for their current data) and the one on screen;
+            # the others run the method's coupled-aware defaults, as in the whole-arm check
+            designed = {j for j, o in dict(s.state.outcomes).items() if s.state.datasets.get(j) is o.request.frf}
+            requests = {j: s.state.request(j) for j in sorted(designed | {s.state.joint})}
             requests = {j: DesignRequest(j, r.frf, replace(r.settings, compare=False)) for j, r in requests.items()}
             baseline = self.baseline.value
             if baseline not in BASELINES:  # the value comes from the page
                 raise ValueError(f"baseline {baseline!r} must be one of {', '.join(BASELINES)}")
-            self.worker.submit(PreviewJob(requests, baseline))
+            self.worker.submit(PreviewJob(requests, baseline, s.state.settings[s.state.joint].method))
         except Exception as exc:  # noqa: BLE001
             self.session.notify_error("Drumming preview", exc)
 

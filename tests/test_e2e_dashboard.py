@@ -314,6 +314,65 @@ def test_rapid_clicks_across_sliders_end_where_page_design_and_export_agree(page
     wait_until(lambda: session.state.settings[joint].mt == pytest.approx(1.3) and not session.worker.busy, 60, "the reset")
 
 
+def test_whole_arm_verdict_follows_the_design_and_the_matrix_upload(page):
+    # After a design the tab's coupled worker checks the tab's designs closed together with the
+    # other joints' coupled-aware defaults on the matrix data; the page must show that verdict.
+    from fjrtune.app.coupled import bundled_matrix
+    from fjrtune.app.plots import EFFECTIVE_LOOP
+    from fjrtune.solver.frf_matrix import FRFMatrixData
+
+    session = page.session
+    joint = session.state.joint
+    click_slider(page, "g_m", 2.3)
+    wait_until(lambda: session.state.settings[joint].gm == pytest.approx(2.3), 10, "the slider value on the server")
+    wait_until(lambda: not session.worker.busy and session.state.outcome.request.settings.gm == pytest.approx(2.3), 180, "the design")
+    design = session.state.outcome.design
+
+    def verdict_of(design, source):
+        v = session.coupled
+        ok = v is not None and not session.coupled_worker.busy and v.request.designs.get(joint) is design
+        return v if ok and v.matrix.source == source else None
+
+    v = wait_until(lambda: verdict_of(design, "matrix.csv"), 120, "the whole-arm verdict of this design")
+    shown = page.locator("#fjrtune-coupled")
+    page.get_by_role("tab", name="Coupled").click()
+    name, mode = v.check.least_damped
+    expect(shown).to_contain_text("Whole arm: stable" if v.stable else "Whole arm: UNSTABLE", timeout=30_000)
+    expect(shown).to_contain_text(f"{name} {mode.freq_hz:.2f} Hz, decay {mode.decay_1_s:.2f} 1/s, |z| = {mode.pole_radius(0.001):.5f}")
+    status = page.locator("xpath=//p[contains(., 'Whole arm:') and not(ancestor::*[@id='fjrtune-coupled'])]")
+    expect(status).to_contain_text(f"{name} {mode.freq_hz:.2f} Hz")  # the status area says it too
+    loops = v.loops(joint)
+    traces = shown_traces(page, "Coupled", _label(EFFECTIVE_LOOP, loops[0]))
+    np.testing.assert_allclose(traces[1]["x"], loops[0].L.real, rtol=1e-9, atol=1e-12)  # after the margin circle
+    np.testing.assert_allclose(traces[1]["y"], loops[0].L.imag, rtol=1e-9, atol=1e-12)
+
+    # an FRF matrix upload (its configurations named with markup) becomes the tab's matrix data
+    cfgs = bundled_matrix().configs[:2]
+    names = ["<b>pose A</b>", "<i>pose B</i>"]
+    text = FRFMatrixData.from_arrays([c.freq_hz for c in cfgs], [c.response for c in cfgs], names=names).to_text()
+    page.locator("input[type=file]").set_input_files(files=[{"name": "arm_matrix.csv", "mimeType": "text/csv", "buffer": text.encode()}])
+    notification(page, "FRF matrix data loaded")
+    v = wait_until(lambda: verdict_of(design, "arm_matrix.csv"), 60, "the verdict on the uploaded matrix")
+    expect(shown).to_contain_text("on arm_matrix.csv (2 configurations)", timeout=30_000)
+    for n in names:
+        expect(shown).to_contain_text(n)  # as text, not markup
+    assert page.locator("#fjrtune-coupled b:text('pose A'), #fjrtune-coupled i").count() == 0
+
+    # a broken matrix file is refused with its line; the uploaded matrix stays the tab's
+    lines = text.splitlines()
+    k = next(i for i, line in enumerate(lines) if not line.startswith("#")) + 5
+    cells = lines[k].split(",")
+    cells[4] = "oops"
+    lines[k] = ",".join(cells)
+    page.locator("input[type=file]").set_input_files(files=[{"name": "broken_matrix.csv", "mimeType": "text/csv",
+                                                             "buffer": ("\n".join(lines) + "\n").encode()}])
+    notification(page, "Upload refused: broken_matrix.csv")
+    expect(page.get_by_text(f"line {k + 1}").first).to_contain_text("broken_matrix.csv")
+    assert session.matrix.source == "arm_matrix.csv"
+    page.get_by_role("button", name="Reset spec").click()
+    wait_until(lambda: session.state.settings[joint].gm == pytest.approx(2.0) and not session.worker.busy, 60, "the reset")
+
+
 def test_upload_good_then_bad_csv(page, tmp_path):
     session = page.session
     joint = session.state.joint

@@ -1,0 +1,370 @@
+"""The whole arm in the dashboard: a tab's joint designs closed together on matrix FRF data.
+
+A tab tunes one joint at a time on that joint's FRF, measured while the other joints were held by
+other loops; on the arm all seven loops close together and each joint sees its effective plant
+(METHOD.md, "Several joints together"). After every design a tab checks its *current set*:
+
+- the joints it has designed, as they are on its screen (each design's discrete controller);
+- every other joint: the coupled-aware default of the active method
+  (:func:`fjrtune.robot.controllers.design_arm`, made once per process and shared by all tabs);
+
+with :func:`fjrtune.solver.coupled.check_decentralized` on the tab's matrix data (the bundled
+``static_data/frf/matrix.csv`` unless the tab uploaded another). The others are not redesigned
+around the tab's joints here: that takes 10-40 s per change, while the check takes a fraction of
+a second, and the set checked is the set the drumming preview runs (:mod:`.preview`), so the
+verdict describes what the preview shows.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from fjrtune.solver.cancel import raise_if_cancelled
+from fjrtune.solver.controller import Controller
+from fjrtune.solver.coupled import CoupledCheck, check_decentralized
+from fjrtune.solver.frf import MAX_FRF_BYTES, too_large_message
+from fjrtune.solver.frf_matrix import FRFMatrixData
+from fjrtune.solver.limits import MAX_CONFIGS, MAX_POINTS_PER_CONFIG
+
+from .markup import literal
+
+ARM_JOINTS = tuple(range(1, 8))  # the Panda's arm joints, the rows and columns of its matrix data
+# How long the tab's worker waits at a time for another tab's first design of the defaults before
+# it looks at its cancel token again.
+_LOCK_POLL_S = 0.2
+
+
+class NoMatrixData(ValueError):
+    """No matrix data applies to the tab's arm (absent, or for another number of joints)."""
+
+
+@dataclass(frozen=True)
+class ArmMatrix:
+    """Matrix FRF data of the arm: rows and columns in joint order 1..7.
+
+    Attributes
+    ----------
+    configs : tuple
+        Configurations with ``name``, ``freq_hz`` (K,) and ``response`` (K, 7, 7) (commanded motor
+        torques -> link angles, rad/Nm).
+    source : str
+        Where the data came from (a file name), for the verdict.
+    """
+
+    configs: tuple
+    source: str
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.configs]
+
+
+def _joint_of_label(label: str) -> int | None:
+    m = re.fullmatch(r"(?:joint|j)?\s*(\d+)", label.strip(), flags=re.IGNORECASE)
+    return int(m.group(1)) if m else None
+
+
+def arm_matrix(matrix: FRFMatrixData) -> ArmMatrix:
+    """The arm's view of matrix data: its labels must name the joints 1..7 (in any order).
+
+    Raises
+    ------
+    NoMatrixData
+        When the data is for another number of joints or its labels name other joints.
+    """
+    where = f"FRF matrix file '{matrix.source}'" if matrix.source else "FRF matrix data"
+    labels = list(matrix.labels)
+    joints = [_joint_of_label(lab) for lab in labels]
+    if len(labels) != len(ARM_JOINTS) or sorted(j for j in joints if j is not None) != list(ARM_JOINTS):
+        shown = ", ".join(labels[:10]) + (", ..." if len(labels) > 10 else "")
+        raise NoMatrixData(f"{where}: its {len(labels)} x {len(labels)} matrix has joints {shown}; the arm has "
+                           f"joints 1..{len(ARM_JOINTS)}, so no matrix data applies to it")
+    order = [joints.index(j) for j in ARM_JOINTS]
+    from fjrtune.robot.coupled_design import MatrixConfig
+
+    configs = tuple(MatrixConfig(c.name, c.freq_hz, c.response[:, order][:, :, order], c.pose) for c in matrix.configs)
+    return ArmMatrix(configs, matrix.source or "matrix data")
+
+
+def is_matrix_csv(content: bytes) -> bool:
+    """True when an uploaded CSV's header row is the FRF matrix layout (has ``output`` and ``input``
+    columns, ``config,freq_hz,output,input,re,im``); single-joint FRF files have neither."""
+    text = bytes(content[:65536]).decode("utf-8", errors="replace").lstrip("\ufeff")
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        columns = {c.strip().strip('"').lower() for c in line.split(",")}
+        return {"output", "input"} <= columns
+    return False
+
+
+def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_BYTES) -> ArmMatrix:
+    """Validate and parse an uploaded FRF matrix CSV for the arm.
+
+    Parameters
+    ----------
+    filename : str
+        The name the browser gave; it becomes the data's source.
+    content : bytes
+    max_bytes : int
+        Size limit, checked before parsing.
+
+    Returns
+    -------
+    ArmMatrix
+
+    Raises
+    ------
+    ValueError
+        Naming the file, and the line and problem of a malformed file
+        (:meth:`FRFMatrixData.from_text`), a size over the limits, or joints that are not the
+        arm's (:class:`NoMatrixData`).
+    """
+    name = filename or "matrix.csv"
+    if len(content) == 0:
+        raise ValueError(f"FRF matrix file '{name}': the file is empty")
+    if len(content) > max_bytes:
+        raise ValueError(too_large_message(name, len(content), max_bytes))
+    matrix = FRFMatrixData.from_text(content, source=name, max_bytes=max_bytes)
+    # the check's cost grows with the lines like a design's: the same limits as single-joint data
+    if len(matrix.configs) > MAX_CONFIGS:
+        raise ValueError(f"FRF matrix file '{name}': {len(matrix.configs)} configurations, at most {MAX_CONFIGS}; "
+                         "keep the ones that span the range of poses")
+    worst = max(matrix.configs, key=lambda c: c.freq_hz.size)
+    if worst.freq_hz.size > MAX_POINTS_PER_CONFIG:
+        raise ValueError(f"FRF matrix file '{name}': configuration '{worst.name}' has {worst.freq_hz.size} frequency "
+                         f"points, at most {MAX_POINTS_PER_CONFIG}; resample to a few hundred log-spaced lines")
+    return arm_matrix(matrix)
+
+
+_BUNDLED: list = []  # [ArmMatrix or the reason there is none], loaded once per process
+_BUNDLED_LOCK = threading.Lock()
+
+
+def bundled_matrix() -> ArmMatrix:
+    """The bundled matrix data (:func:`fjrtune.robot.coupled_design.default_matrix`), read once per process.
+
+    Raises
+    ------
+    NoMatrixData
+        When it cannot be had (the reason in words).
+    """
+    with _BUNDLED_LOCK:
+        if not _BUNDLED:
+            try:
+                from fjrtune.robot.coupled_design import default_matrix
+
+                configs, source = default_matrix()
+                n = configs[0].response.shape[1] if configs else 0
+                if n != len(ARM_JOINTS):
+                    raise NoMatrixData(f"the bundled matrix data ({source}) has {n} joints, the arm {len(ARM_JOINTS)}")
+                _BUNDLED.append(ArmMatrix(tuple(configs), source))
+            except (ImportError, OSError, ValueError) as exc:
+                _BUNDLED.append(f"no bundled matrix data ({exc})")
+        found = _BUNDLED[0]
+    if isinstance(found, str):
+        raise NoMatrixData(found)
+    return found
+
+
+_DEFAULTS_LOCK = threading.Lock()
+_READY: set[str] = set()  # methods whose defaults default_controllers has made in this process
+
+
+def default_controllers(method: str, cancel: Any = None) -> dict[int, Controller]:
+    """The arm's coupled-aware default controllers by ``method`` (joint -> discrete Controller).
+
+    :func:`fjrtune.robot.controllers.design_arm` caches them per process; the lock makes tabs
+    that ask at once wait for one design instead of each making its own (10-40 s on 2 cores),
+    and the wait ends with :class:`~fjrtune.solver.cancel.Cancelled` when ``cancel`` is set.
+    """
+    from fjrtune.robot.controllers import design_arm
+
+    while not _DEFAULTS_LOCK.acquire(timeout=_LOCK_POLL_S):
+        raise_if_cancelled(cancel)
+    try:
+        raise_if_cancelled(cancel)
+        controllers = dict(design_arm(method).controllers)
+        _READY.add(method)
+        return controllers
+    finally:
+        _DEFAULTS_LOCK.release()
+
+
+def warm_up(method: str) -> None:
+    """Read the bundled matrix and make ``method``'s defaults now (the server does this at start);
+    a failure is left for the first check to report."""
+    try:
+        bundled_matrix()
+        default_controllers(method)
+    except ValueError:
+        pass
+
+
+def defaults_ready(method: str) -> bool:
+    """True when :func:`default_controllers` of ``method`` returns at once (made in this process)."""
+    return method in _READY
+
+
+@dataclass(frozen=True)
+class CoupledRequest:
+    """One whole-arm check for a tab's worker.
+
+    Attributes
+    ----------
+    matrix : ArmMatrix or None
+        The tab's matrix data; None: the bundled one (:func:`bundled_matrix`).
+    joint : int
+        The tab's current joint (whose effective loop the tab draws).
+    method : str
+        The active method: its coupled-aware defaults close the joints the tab has not designed.
+    designs : mapping joint -> Design
+        The tab's designs (their ``discrete`` controllers are checked).
+    specs : mapping joint -> Spec
+        The spec of each designed joint (its margin circle); the others get the robot's default.
+    sources : mapping joint -> str
+        For each designed joint whose FRF is not the data the server started with: that file.
+    """
+
+    matrix: ArmMatrix | None
+    joint: int
+    method: str
+    designs: Mapping[int, Any]
+    specs: Mapping[int, Any]
+    sources: Mapping[int, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CoupledVerdict:
+    """The current set of designs closed together on the matrix data.
+
+    Attributes
+    ----------
+    request : CoupledRequest
+    matrix : ArmMatrix
+    check : CoupledCheck
+    controllers : dict joint -> Controller
+        The set that was checked.
+    seconds : float
+    """
+
+    request: CoupledRequest
+    matrix: ArmMatrix
+    check: CoupledCheck
+    controllers: dict[int, Controller]
+    seconds: float
+
+    @property
+    def stable(self) -> bool:
+        return self.check.stable
+
+    def loops(self, joint: int) -> list:
+        """Joint ``joint``'s loop on its effective plant, per configuration (ConfigAnalysis)."""
+        return [c.loops[ARM_JOINTS.index(joint)] for c in self.check.configs]
+
+
+def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
+    """The worker's job: the current set of designs checked on the matrix data.
+
+    Raises
+    ------
+    NoMatrixData
+        When the tab has no matrix data for the arm.
+    ValueError
+        When the defaults of the method cannot be designed (the synthesis's reason).
+    fjrtune.solver.cancel.Cancelled
+        When ``cancel`` is set (a newer request, or the tab closed).
+    """
+    from fjrtune.robot.controllers import robot_spec
+
+    t0 = time.perf_counter()
+    outside = sorted(set(request.designs) - set(ARM_JOINTS))
+    if outside:
+        raise NoMatrixData(f"the tab's data has joint(s) {', '.join(map(str, outside))}, which the arm's matrix data "
+                           "does not have")
+    matrix = request.matrix if request.matrix is not None else bundled_matrix()
+    missing = [j for j in ARM_JOINTS if j not in request.designs]
+    defaults = default_controllers(request.method, cancel) if missing else {}
+    raise_if_cancelled(cancel)
+    controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in ARM_JOINTS}
+    specs = [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS]
+    check = check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], specs,
+                                labels=[str(j) for j in ARM_JOINTS], source=matrix.source)
+    return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0)
+
+
+# --- text ------------------------------------------------------------------------------------
+
+
+def _joint_list(joints: list[int]) -> str:
+    return ", ".join(map(str, joints))
+
+
+def verdict_html(verdict: CoupledVerdict) -> str:
+    """The whole-arm verdict in one line of inline HTML (valid in viser's markdown too); every name
+    from a file is escaped with :func:`~.markup.literal`.
+
+    Stable or not on every configuration, the least damped coupled mode (configuration, frequency,
+    decay rate, pole radius at the controllers' sample time), and which joints are the tab's.
+    """
+    check, req = verdict.check, verdict.request
+    n = len(check.configs)
+    if check.stable:
+        head = f"<b>Whole arm: stable</b> on {literal(verdict.matrix.source)} ({n} configurations)"
+    else:
+        bad = [c.name for c in check.configs if not c.stability.stable]
+        loops = [j for j in ARM_JOINTS if not all(a.stable for a in verdict.loops(j))]
+        parts = []
+        if bad:
+            parts.append("all loops together unstable or unresolved on " + ", ".join(f"<code>{literal(b)}</code>" for b in bad))
+        if loops:
+            parts.append(f"joint(s) {_joint_list(loops)} unstable on their effective plants")
+        head = f"<b>Whole arm: UNSTABLE</b> on {literal(verdict.matrix.source)} ({n} configurations): " + "; ".join(parts)
+    worst = check.least_damped
+    if worst is None:
+        mode = "least damped mode: none resolved by the data"
+    else:
+        name, m = worst
+        radius = f", |z| = {m.pole_radius(check.ts_s):.5f} at {1.0 / check.ts_s:.4g} Hz" if check.ts_s else ""
+        mode = (f"least damped mode: <code>{literal(name)}</code> {m.freq_hz:.2f} Hz, decay {m.decay_1_s:.2f} 1/s"
+                f"{radius}")
+    tab = sorted(req.designs)
+    others = [j for j in ARM_JOINTS if j not in req.designs]
+    who = []
+    if tab:
+        who.append(f"joint(s) {_joint_list(tab)} as designed here")
+    if others:
+        who.append(f"{_joint_list(others)}: {literal(req.method)} coupled-aware defaults")
+    uploaded = "".join(f" · joint {j} designed on {literal(src)}, checked with this arm matrix"
+                       for j, src in sorted(req.sources.items()))
+    return f"{head} · {mode} · {'; '.join(who)}{uploaded}"
+
+
+def no_matrix_html(reason: str) -> str:
+    """What a tab shows when no matrix data applies."""
+    return f"<b>Whole arm:</b> no matrix data ({literal(reason)}); nothing coupled is shown"
+
+
+def configs_table_html(verdict: CoupledVerdict) -> str:
+    """Per configuration: all loops together (generalized Nyquist), the least damped mode."""
+    ts = verdict.check.ts_s
+    rows = []
+    for c in verdict.check.configs:
+        st = c.stability
+        state = ("stable" if st.stable else f"UNSTABLE ({st.unstable_poles} poles)" if st.unstable_poles
+                 else f"unresolved at {st.max_phase_step_hz:.3g} Hz")
+        if c.mode is None:
+            mode = "<td>–</td><td>–</td><td>–</td>"
+        else:
+            r = f"{c.mode.pole_radius(ts):.5f}" if ts else "–"
+            mode = f"<td>{c.mode.freq_hz:.2f}</td><td>{c.mode.decay_1_s:.2f}</td><td>{r}</td>"
+        style = "" if st.stable else " style='color:#b00020'"
+        rows.append(f"<tr{style}><td>{literal(c.name)}</td><td>{state}</td>{mode}</tr>")
+    head = "".join(f"<th style='padding:2px 6px'>{h}</th>" for h in
+                   ("configuration", "all loops together", "mode [Hz]", "decay [1/s]", "|z|"))
+    return (f"<table style='border-collapse:collapse;font-size:12px'><thead><tr>{head}</tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>")

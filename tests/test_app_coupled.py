@@ -1,0 +1,162 @@
+"""The dashboard's whole-arm check (app/coupled.py): verdict, effective loop, matrix uploads, escaping.
+
+Real parts throughout: the bundled 7 x 7 FRF matrix, the robot's coupled-aware defaults
+(``design_arm``; the heuristic ones, ~2 s once per process, keep this file fast) and real designs
+of the tab's joint. The references are :func:`fjrtune.solver.coupled.check_decentralized` on the
+same controllers, and the effective plant computed here from its closed form.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import re
+
+import numpy as np
+import pytest
+
+from fjrtune.app import coupled
+from fjrtune.app.coupled import CoupledRequest, NoMatrixData, arm_matrix, run_coupled, verdict_html
+from fjrtune.app.state import TuneSettings, design_one, load_datasets
+from fjrtune.robot.controllers import design_arm, robot_spec
+from fjrtune.solver.controller import Controller
+from fjrtune.solver.coupled import check_decentralized
+from fjrtune.solver.frf_matrix import FRFMatrixData
+
+# the payload of tests/test_hostile_web.py (issue 10): a backtick closes inline code, then HTML
+HOSTILE_CONFIG = '`<iframe srcdoc="<img src=x onerror=parent.alert(1)>"></iframe>` x'
+
+METHOD = "heuristic"
+JOINT = 3
+
+
+@pytest.fixture(scope="module")
+def tab_design():
+    """The tab's joint 3, designed as the dashboard does at its default settings."""
+    settings = TuneSettings(method=METHOD)
+    return design_one(load_datasets()[JOINT], settings, METHOD), settings.spec()
+
+
+def scaled(design, factor: float):
+    """The design with its discrete controller's gain times ``factor``."""
+    c = design.discrete
+    return dataclasses.replace(design, discrete=Controller(c.num * factor, c.den, c.ts_s))
+
+
+def reference(design, spec):
+    """check_decentralized of the same set: the tab's joint 3, the heuristic defaults elsewhere."""
+    controllers = dict(design_arm(METHOD).controllers)
+    controllers[JOINT] = design.discrete
+    matrix = coupled.bundled_matrix()
+    specs = [spec if j == JOINT else robot_spec(j) for j in range(1, 8)]
+    return matrix, check_decentralized(matrix.configs, [controllers[j] for j in range(1, 8)], specs)
+
+
+def plain(markup: str) -> str:
+    """The text a browser shows for the verdict's markup (tags dropped, references decoded)."""
+    return html.unescape(re.sub(r"<[^>]+>", "", markup))
+
+
+def small_matrix(names=None, configs=2) -> FRFMatrixData:
+    """The bundled matrix's first configurations as FRFMatrixData (optionally renamed)."""
+    cfgs = coupled.bundled_matrix().configs[:configs]
+    return FRFMatrixData.from_arrays([c.freq_hz for c in cfgs], [c.response for c in cfgs],
+                                     names=names or [c.name for c in cfgs], source="small.csv")
+
+
+@pytest.mark.parametrize("factor", [1.0, 2.0], ids=["as-designed", "gain-x2"])
+def test_the_verdict_is_check_decentralized_of_the_same_set(tab_design, factor):
+    design, spec = tab_design
+    design = scaled(design, factor)
+    matrix, ref = reference(design, spec)
+    verdict = run_coupled(CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec}))
+    assert verdict.controllers[JOINT] is design.discrete
+    assert verdict.stable == ref.stable
+    assert [c.stability.unstable_poles for c in verdict.check.configs] == [c.stability.unstable_poles for c in ref.configs]
+    for mine, theirs in zip(verdict.check.configs, ref.configs):
+        for a, b in zip(mine.loops, theirs.loops):
+            np.testing.assert_allclose(a.L, b.L, rtol=1e-12)
+    text = plain(verdict_html(verdict))
+    name, mode = ref.least_damped
+    assert f"{name} {mode.freq_hz:.2f} Hz, decay {mode.decay_1_s:.2f} 1/s, |z| = {mode.pole_radius(0.001):.5f}" in text
+    assert "joint(s) 3 as designed here" in text and "1, 2, 4, 5, 6, 7: heuristic coupled-aware defaults" in text
+    if factor == 1.0:
+        # the heuristic joint 3 at the dashboard's defaults keeps the arm stable (check_decentralized)
+        assert ref.stable and text.startswith("Whole arm: stable on matrix.csv (8 configurations)")
+    else:
+        # twice its gain does not: check_decentralized finds unstable poles on every configuration
+        assert not ref.stable and all(c.stability.unstable_poles > 0 for c in ref.configs)
+        assert text.startswith("Whole arm: UNSTABLE on matrix.csv")
+        assert all(c.name in text for c in matrix.configs)
+        assert mode.decay_1_s < 0  # the least damped mode grows
+
+
+def test_the_effective_loop_is_the_closed_form_and_not_the_siso_loop(tab_design):
+    design, spec = tab_design
+    verdict = run_coupled(CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec}))
+    j = JOINT - 1
+    for cfg, loop in zip(verdict.matrix.configs, verdict.loops(JOINT)):
+        w = 2 * np.pi * cfg.freq_hz
+        c = np.stack([verdict.controllers[k].evaluate(w) for k in range(1, 8)], axis=1)
+        # g_j = G_jj - G_jo C_o (I + G_oo C_o)^-1 G_oj (METHOD.md, "Several joints together")
+        o = [k for k in range(7) if k != j]
+        G = cfg.response
+        goo_co = G[:, o][:, :, o] * c[:, None, o]
+        inner = np.linalg.solve(np.eye(6) + goo_co, G[:, o, j][..., None])[..., 0]
+        g_eff = G[:, j, j] - np.einsum("ki,ki,ki->k", G[:, j, o], c[:, o], inner)
+        np.testing.assert_allclose(loop.L, g_eff * c[:, j], rtol=1e-9)
+        # the other loops move what joint 3 sees: L_eff is not G_33 C_3 (the other joints open)
+        open_loop = G[:, j, j] * c[:, j]
+        assert np.max(np.abs(loop.L / open_loop - 1.0)) > 0.1
+    # nor the SISO loop on its own FRF that the Nyquist tab shows
+    siso = design.discrete_analysis[0].L
+    assert siso.shape == verdict.loops(JOINT)[0].L.shape
+    assert np.max(np.abs(verdict.loops(JOINT)[0].L / siso - 1.0)) > 0.1
+
+
+def test_matrix_uploads_are_detected_checked_and_refused_with_their_line():
+    text = small_matrix().to_text()
+    assert coupled.is_matrix_csv(text.encode())
+    single = load_datasets()[JOINT].to_text().encode()
+    assert not coupled.is_matrix_csv(single)
+    good = coupled.read_matrix_upload("mine.csv", text.encode())
+    assert good.source == "mine.csv" and good.names == ["p1", "p2"]
+    np.testing.assert_array_equal(good.configs[0].response, coupled.bundled_matrix().configs[0].response)
+    # a broken number: refused with the file and the line
+    lines = text.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("p1,")) + 3
+    cells = lines[k].split(",")
+    cells[4] = "not-a-number"
+    lines[k] = ",".join(cells)
+    with pytest.raises(ValueError, match=rf"'broken\.csv', line {k + 1}"):
+        coupled.read_matrix_upload("broken.csv", ("\n".join(lines) + "\n").encode())
+    with pytest.raises(ValueError, match="empty"):
+        coupled.read_matrix_upload("empty.csv", b"")
+    # another robot: a 3 x 3 matrix is no matrix data for the arm
+    cfg = coupled.bundled_matrix().configs[0]
+    three = FRFMatrixData.from_arrays(cfg.freq_hz, cfg.response[:, :3, :3], names=["a"], source="three.csv")
+    with pytest.raises(NoMatrixData, match=r"'three\.csv'.*3 x 3.*no matrix data"):
+        coupled.read_matrix_upload("three.csv", three.to_text().encode())
+
+
+def test_joint_labels_in_another_order_are_put_in_joint_order():
+    cfg = coupled.bundled_matrix().configs[0]
+    rev = list(range(6, -1, -1))
+    data = FRFMatrixData.from_arrays(cfg.freq_hz, cfg.response[:, rev][:, :, rev], names=["p1"],
+                                     labels=[f"joint{j + 1}" for j in rev], source="reversed.csv")
+    np.testing.assert_array_equal(arm_matrix(data).configs[0].response, cfg.response)
+
+
+def test_a_hostile_configuration_name_is_escaped_in_the_verdict(tab_design):
+    design, spec = tab_design
+    names = [HOSTILE_CONFIG, HOSTILE_CONFIG + " 2"]
+    matrix = arm_matrix(small_matrix(names))
+    # the doubled gain makes a least damped mode (growing) on these configurations
+    verdict = run_coupled(CoupledRequest(matrix, JOINT, METHOD, {JOINT: scaled(design, 2.0)}, {JOINT: spec},
+                                         {JOINT: '<img src=x onerror=alert(3)>.csv'}))
+    assert verdict.check.least_damped is not None and verdict.check.least_damped[0] in names
+    for text in (verdict_html(verdict), coupled.configs_table_html(verdict)):
+        assert "<iframe" not in text and "<img" not in text and "`" not in text and "onerror=" not in text
+        assert HOSTILE_CONFIG in plain(text)
+    assert "<img src=x onerror=alert(3)>.csv" in plain(verdict_html(verdict))
+    assert "<iframe" not in coupled.no_matrix_html(f"'{HOSTILE_CONFIG}'")
