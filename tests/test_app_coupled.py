@@ -160,3 +160,22 @@ def test_a_hostile_configuration_name_is_escaped_in_the_verdict(tab_design):
         assert HOSTILE_CONFIG in plain(text)
     assert "<img src=x onerror=alert(3)>.csv" in plain(verdict_html(verdict))
     assert "<iframe" not in coupled.no_matrix_html(f"'{HOSTILE_CONFIG}'")
+
+
+def test_the_preview_runs_the_checked_set(tab_design):
+    # the drumming preview's controllers: the tab's joint at its settings, the method's
+    # coupled-aware defaults elsewhere, the same set run_coupled checks; the notes give its verdict
+    from fjrtune.app.preview import PreviewJob, preview_controllers
+    from fjrtune.app.state import DesignRequest
+
+    design, spec = tab_design
+    frf = load_datasets()[JOINT]
+    job = PreviewJob({JOINT: DesignRequest(JOINT, frf, TuneSettings(method=METHOD))}, "model", METHOD)
+    controllers, notes = preview_controllers(job, METHOD)
+    verdict = run_coupled(CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec}))
+    assert sorted(controllers) == list(range(1, 8))
+    for j in range(1, 8):
+        np.testing.assert_array_equal(controllers[j].num, verdict.controllers[j].num)
+        np.testing.assert_array_equal(controllers[j].den, verdict.controllers[j].den)
+    assert any("joints 1, 2, 4, 5, 6, 7 at the coupled-aware defaults, joint(s) 3 as designed in this tab" in n for n in notes)
+    assert notes[-1].startswith(f"heuristic: whole arm on matrix.csv {'stable' if verdict.stable else 'UNSTABLE'}")
