@@ -330,8 +330,11 @@ def verdict_html(verdict: CoupledVerdict) -> str:
     else:
         name, m = worst
         radius = f", |z| = {m.pole_radius(check.ts_s):.5f} at {1.0 / check.ts_s:.4g} Hz" if check.ts_s else ""
+        from fjrtune.robot.coupled_design import MIN_DECAY_1_S
+
+        slow = f" (slower than the {MIN_DECAY_1_S:g} 1/s the arm's defaults keep)" if m.decay_1_s < MIN_DECAY_1_S else ""
         mode = (f"least damped mode: <code>{literal(name)}</code> {m.freq_hz:.2f} Hz, decay {m.decay_1_s:.2f} 1/s"
-                f"{radius}")
+                f"{radius}{slow}")
     tab = sorted(req.designs)
     others = [j for j in ARM_JOINTS if j not in req.designs]
     who = []
