@@ -60,6 +60,7 @@ class ArmMatrix:
 
     @property
     def names(self) -> list[str]:
+        """The configurations' names."""
         return [c.name for c in self.configs]
 
 
@@ -260,6 +261,7 @@ class CoupledVerdict:
 
     @property
     def stable(self) -> bool:
+        """All loops stable together on every configuration, and each on its effective plant."""
         return self.check.stable
 
     def loops(self, joint: int) -> list:

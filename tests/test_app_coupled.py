@@ -179,3 +179,10 @@ def test_the_preview_runs_the_checked_set(tab_design):
         np.testing.assert_array_equal(controllers[j].den, verdict.controllers[j].den)
     assert any("joints 1, 2, 4, 5, 6, 7 at the coupled-aware defaults, joint(s) 3 as designed in this tab" in n for n in notes)
     assert notes[-1].startswith(f"heuristic: whole arm on matrix.csv {'stable' if verdict.stable else 'UNSTABLE'}")
+
+
+def test_data_for_joints_the_matrix_lacks_is_no_matrix_data(tab_design):
+    design, spec = tab_design
+    with pytest.raises(NoMatrixData, match=r"joint\(s\) 8"):
+        run_coupled(CoupledRequest(None, 8, METHOD, {8: design}, {8: spec}))
+    assert plain(coupled.no_matrix_html("joint(s) 8")).startswith("Whole arm: no matrix data (joint(s) 8)")
