@@ -9,12 +9,14 @@ fjrtune.solver.design.design, the paper's formulation (fjrtune.solver.reference)
 design's starts, and the design checked on the true model (fjrtune.solver.verify.true_check).
 
 ratio = fjrtune's zeta / the best zeta of a valid reference result (stable and within the spec on
-the data); the property tests ask ratio >= 0.99.
+the data lines); the property tests ask ratio >= 0.99. fjrtune holds the spec between the lines
+too (docs/method.md, "Between the lines"), the reference on the lines only, so each case also
+says whether that best reference design meets the spec on the true model.
 
 Run: ``python benchmarks/bench_ratio.py [--cases 12] [--n-freq 150] [--kinds two_mass,three_mass,type0]``.
 Prints one line per case, then per kind: the ratio's min, quartiles, median and max, how many are
 below 0.99, the cases without a valid reference, design failures (DesignError, or an exception),
-true-model failures, and wall times.
+true-model failures (of fjrtune's design and of the best reference design), and wall times.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class Case:
     design_s: float = 0.0
     reference_s: float = 0.0
     true_ok: bool = False
+    reference_true_ok: bool | None = None  # the best valid reference result on the true model
     failure: str = ""
 
     @property
@@ -86,9 +89,12 @@ def run_case(kind: str, seed: int, order: int, n_freq: int) -> Case:
     # design() bounds continuous poles below half the drive's Nyquist frequency (solver/design.py).
     refs = [synthesize_reference(frf, spec, options.structure, s, max_pole_rad_s=0.5 * np.pi / TS_S) for s in starts]
     case.reference_s = time.perf_counter() - t0
-    valid = [r.zeta_rad_s for r in refs if r.valid]
+    valid = [r for r in refs if r.valid]
     if valid:
-        case.best_reference_rad_s = max(valid)
+        best = max(valid, key=lambda r: r.zeta_rad_s)
+        case.best_reference_rad_s = best.zeta_rad_s
+        # the reference holds the spec on the lines only: does its best design hold between them?
+        case.reference_true_ok = true_check(best.controller, plants, spec, frf, noise=0.01).ok
     else:
         case.failure = "no valid reference: " + "; ".join(r.violations[0] for r in refs if r.violations)[:120]
     check = true_check(d.controller, plants, spec, frf, noise=0.01)
@@ -109,7 +115,8 @@ def summary(cases: list[Case], label: str) -> None:
     designed = [c for c in cases if not c.failure.startswith("design")]
     print(f"  no valid reference: {sum(c.failure.startswith('no valid reference') for c in cases)};  design failed (DesignError): "
           f"{sum(c.failure.startswith('design failed') for c in cases)};  design raised: {sum(c.failure.startswith('design raised') for c in cases)};  "
-          f"true-model check failed: {sum(not c.true_ok for c in designed)} of {len(designed)}")
+          f"true-model check failed: {sum(not c.true_ok for c in designed)} of {len(designed)};  "
+          f"the best reference's true-model check failed: {sum(c.reference_true_ok is False for c in cases)} of {sum(c.reference_true_ok is not None for c in cases)}")
     print(f"  wall time: design median {np.median(design_s):.2f} s (max {design_s.max():.2f}, total {design_s.sum():.1f}); "
           f"reference median {np.median(ref_s):.2f} s (total {ref_s.sum():.1f})")
 
@@ -129,7 +136,8 @@ def main() -> None:
             by_kind.setdefault(kind, []).append(c)
             print(f"{c.kind:10s} seed {c.seed:4d} order {c.order} {'int ' if c.integrator else '    '}sigma {c.sigma:.3f}  "
                   f"zeta {c.zeta_rad_s:9.4g}  ref {c.best_reference_rad_s:9.4g}  ratio {c.ratio:7.4f}  starts {c.starts}  "
-                  f"design {c.design_s:6.2f} s  ref {c.reference_s:6.1f} s  true {'ok' if c.true_ok else 'FAIL'}  {c.failure}", flush=True)
+                  f"design {c.design_s:6.2f} s  ref {c.reference_s:6.1f} s  true {'ok' if c.true_ok else 'FAIL'}  "
+                  f"ref true {'-' if c.reference_true_ok is None else 'ok' if c.reference_true_ok else 'FAIL'}  {c.failure}", flush=True)
     for kind, cases in by_kind.items():
         summary(cases, kind)
     summary([c for cases in by_kind.values() for c in cases], "all kinds")

@@ -1,19 +1,23 @@
 """FRF data flattened for synthesis: every (configuration, frequency) point as a row of linear maps.
 
 For the coefficient vector x = [h; t] of a :class:`~fjrtune.solver.controller.Structure`, the
-complex values N, D, G N, P = D + G N and X = G N + sigma D at every data point are ``row @ x``.
-Frequencies in rad/s; G is scaled by ``gain_scale`` so that |G N| and |D| are of the same order.
+complex values N, D, G N, P = D + G N and X = G N + sigma D at every point are ``row @ x``.
+The points are the data lines and, when built with ``between > 0``, points between neighbouring
+lines with the plant estimated there (fjrtune.solver.between), in frequency order per
+configuration; ``line`` tells them apart. Frequencies in rad/s; G is scaled by ``gain_scale`` so
+that |G N| and |D| are of the same order.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .controller import Controller, Structure
 from .frf import FRFData
 from .analysis import LOW_EXTENSION_POINTS, estimate_integrators, low_frequency_extension
+from .between import between_lines
 from .specs import Spec
 
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
@@ -40,17 +44,22 @@ STABILITY_MARGIN = 1e-3
 
 @dataclass(frozen=True)
 class LoopData:
-    """Row matrices of all data points of all configurations.
+    """Row matrices of all points of all configurations.
 
     Attributes
     ----------
     omega_rad_s : ndarray (K,)
+        Increasing within each configuration (configurations one after the other).
     config_index : ndarray (K,) of int
     names : list of str
     n_row, d_row, gn_row : ndarray (K, n), complex
         N = n_row @ x, D = d_row @ x, G N = gn_row @ x (G scaled by ``gain_scale``).
     omega_scale, gain_scale : float
         The internal scalings of the s-basis and of the plant gain.
+    line : ndarray (K,) of bool
+        True at the data lines, False at the points between them (plant estimated there).
+    between : int
+        Points between each pair of neighbouring lines (0: the data lines only).
     """
 
     structure: Structure
@@ -69,6 +78,8 @@ class LoopData:
     dc_n_row: np.ndarray
     dc_d_row: np.ndarray
     dc_g: np.ndarray
+    line: np.ndarray
+    between: int = 0
 
     @property
     def top_index(self) -> np.ndarray:
@@ -76,11 +87,17 @@ class LoopData:
         return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])
 
     @classmethod
-    def build(cls, frf: FRFData, structure: Structure) -> "LoopData":
-        """Flatten ``frf`` for ``structure``; choose the scalings from the data."""
+    def build(cls, frf: FRFData, structure: Structure, between: int = 0) -> "LoopData":
+        """Flatten ``frf`` for ``structure``; choose the scalings from the data lines.
+
+        ``between`` points are added between each pair of neighbouring lines of a configuration,
+        with the plant estimated there by :func:`fjrtune.solver.between.between_lines` (the
+        synthesis holds the spec on them; zeta, the roll-off and the Nyquist test stay on the lines).
+        """
         omega = np.concatenate([c.omega_rad_s for c in frf.configs])
         g = np.concatenate([c.response for c in frf.configs])
         index = np.concatenate([np.full(c.freq_hz.size, i) for i, c in enumerate(frf.configs)])
+        line = np.ones(omega.size, dtype=bool)
         if structure.ts_s is not None:
             nyquist = np.pi / structure.ts_s
             if omega.max() > nyquist * (1 + 1e-9):
@@ -95,6 +112,15 @@ class LoopData:
         if not np.any(near):
             near = np.ones_like(omega, dtype=bool)
         gain_scale = float(np.exp(-np.mean(np.log(np.abs(g[near])))))
+        if between > 0:
+            # each configuration's lines and the points between them, in frequency order
+            parts = [between_lines(c.omega_rad_s, c.response, between) for c in frf.configs]
+            omega = np.concatenate([np.r_[c.omega_rad_s, w] for c, (w, _) in zip(frf.configs, parts)])
+            g = np.concatenate([np.r_[c.response, gm] for c, (_, gm) in zip(frf.configs, parts)])
+            line = np.concatenate([np.r_[np.ones(c.freq_hz.size, dtype=bool), np.zeros(w.size, dtype=bool)] for c, (w, _) in zip(frf.configs, parts)])
+            index = np.concatenate([np.full(c.freq_hz.size + w.size, i) for i, (c, (w, _)) in enumerate(zip(frf.configs, parts))])
+            order = np.lexsort((omega, index))
+            omega, g, line, index = omega[order], g[order], line[order], index[order]
         bn, bd = structure.bases(omega, omega_scale)
         zn = np.zeros((omega.size, structure.qd + 1))
         zd = np.zeros((omega.size, structure.qn + 1))
@@ -116,17 +142,26 @@ class LoopData:
         dc_n_row = np.hstack([dc_bn, np.zeros((dc_bn.shape[0], structure.qd + 1))])
         dc_d_row = np.hstack([np.zeros((dc_bd.shape[0], structure.qn + 1)), dc_bd])
         return cls(structure, omega, index, list(frf.names), n_row, d_row, gn_row, omega_scale, gain_scale, low_n_row, low_d_row, low_g,
-                   integrators, dc_n_row, dc_d_row, dc_g)
+                   integrators, dc_n_row, dc_d_row, dc_g, line, between)
+
+    def lines_only(self) -> "LoopData":
+        """The same data without the points between the lines (itself when it has none)."""
+        if self.between == 0:
+            return self
+        keep = self.line
+        return replace(self, omega_rad_s=self.omega_rad_s[keep], config_index=self.config_index[keep], n_row=self.n_row[keep],
+                       d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], between=0)
 
     def nyquist_loops(self, x: np.ndarray) -> list[np.ndarray]:
-        """Per configuration, L on the low-frequency extension then on the data, frequency on the
-        first axis; x (n,) or (M, n) -> arrays (K_i,) or (K_i, M)."""
+        """Per configuration, L on the low-frequency extension then on the data lines, frequency on
+        the first axis; x (n,) or (M, n) -> arrays (K_i,) or (K_i, M)."""
         low = (x @ self.low_n_row.T) * self.low_g / (x @ self.low_d_row.T)
         _, d, gn = self.values(x)
         data = gn / d
         out = []
         for i in range(len(self.names)):
-            rows = self.config_index == i
+            # the lines only: the test is the one fjrtune.solver.analysis runs on the data
+            rows = (self.config_index == i) & self.line
             ext = slice(i * LOW_EXTENSION_POINTS, (i + 1) * LOW_EXTENSION_POINTS)
             out.append(np.concatenate([low[..., ext], data[..., rows]], axis=-1).T)
         return out
@@ -353,8 +388,9 @@ class LoopData:
         """Each constraint's left side over right side at x (<= 1 where it holds), at every point;
         x of shape (n,) gives arrays (K,), x of shape (M, n) arrays (M, K).
 
-        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|); zeta(x) = 1 / max of it. ``rolloff`` is
-        zero but at each configuration's top frequency.
+        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|) at the lines, zero between them (zeta is
+        the data's figure, as the paper defines it); zeta(x) = 1 / max of it. ``rolloff`` is zero
+        but at each configuration's top frequency (a line).
         """
         n, d, gn = self.values(x)
         abs_d = np.abs(d)
@@ -363,7 +399,7 @@ class LoopData:
         act = {
             "margin": spec.r_m * abs_d / np.abs(gn + spec.sigma * d),
             "T": np.abs(spec.w_t(self.omega_rad_s)) * abs_gn / abs_p,
-            "S": abs_d / (self.omega_rad_s * abs_p),
+            "S": np.where(self.line, abs_d / (self.omega_rad_s * abs_p), 0.0),
         }
         if spec.alpha > 0:
             act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
@@ -374,9 +410,9 @@ class LoopData:
         return act
 
     def zeta(self, x: np.ndarray) -> float:
-        """The largest zeta with |zeta/(j w) S| <= 1 at every point: min w |P| / |D|."""
+        """The largest zeta with |zeta/(j w) S| <= 1 at every data line: min w |P| / |D|."""
         n, d, gn = self.values(x)
-        return float(np.min(self.omega_rad_s * np.abs(d + gn) / np.abs(d)))
+        return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.line]))
 
 
 def _positive_on_circle(pc: np.ndarray, p: np.ndarray, disc: tuple[float, float]) -> bool:

@@ -44,15 +44,8 @@ CASES = [
     ("two_mass", 30, 3, False, 1.0),
     ("three_mass", 11, 2, False, 1.19),
     ("three_mass", 14, 4, True, 1.1),
-    pytest.param("type0", 11, 2, True, 1.25, marks=pytest.mark.xfail(strict=True, reason=(
-        "a finding, not fixed: the design meets the spec on the data but enters the margin circle on "
-        "the true plant at 2.18 Hz, between two lines (130 % of the bound, 2.9 % beyond the noise and "
-        "grid tolerance); the same kind as type0 seed 14"))),
-    pytest.param("type0", 14, 3, True, 1.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "a finding, not fixed: fjrtune's best design (a step-cap 2 descent) meets the spec on the data "
-        "but enters the margin circle on the true plant at 16.5 Hz, between two lines of the 100-line "
-        "grid, by 23 % (9 % beyond the noise and grid tolerance); the lightly damped mode there is "
-        "narrower than the line spacing"))),
+    ("type0", 11, 2, True, 1.25),
+    ("type0", 14, 3, True, 1.0),
 ]
 
 
