@@ -336,11 +336,15 @@ def test_whole_arm_verdict_follows_the_design_and_the_matrix_upload(page):
     v = wait_until(lambda: verdict_of(design, "matrix.csv"), 120, "the whole-arm verdict of this design")
     shown = page.locator("#fjrtune-coupled")
     page.get_by_role("tab", name="Coupled").click()
-    name, mode = v.check.least_damped
     expect(shown).to_contain_text("Whole arm: stable" if v.stable else "Whole arm: UNSTABLE", timeout=30_000)
-    expect(shown).to_contain_text(f"{name} {mode.freq_hz:.2f} Hz, decay {mode.decay_1_s:.2f} 1/s, |z| = {mode.pole_radius(0.001):.5f}")
+    if v.check.least_damped is None:  # the multi-start's design varies with the machine's load
+        mode_text = "least damped mode: none resolved by the data"
+    else:
+        name, mode = v.check.least_damped
+        mode_text = f"{name} {mode.freq_hz:.2f} Hz, decay {mode.decay_1_s:.2f} 1/s, |z| = {mode.pole_radius(0.001):.5f}"
+    expect(shown).to_contain_text(mode_text)
     status = page.locator("xpath=//p[contains(., 'Whole arm:') and not(ancestor::*[@id='fjrtune-coupled'])]")
-    expect(status).to_contain_text(f"{name} {mode.freq_hz:.2f} Hz")  # the status area says it too
+    expect(status).to_contain_text(mode_text)  # the status area says it too
     loops = v.loops(joint)
     traces = shown_traces(page, "Coupled", _label(EFFECTIVE_LOOP, loops[0]))
     np.testing.assert_allclose(traces[1]["x"], loops[0].L.real, rtol=1e-9, atol=1e-12)  # after the margin circle
