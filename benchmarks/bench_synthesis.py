@@ -4,12 +4,17 @@ The problem (issue 2, section 7): one joint in 4 configurations x 300 frequencie
 inertia spanning 50x, first resonances from 45 down to 10 Hz, a two-sample loop delay at 1 kHz.
 Run: ``python benchmarks/bench_synthesis.py [--repeat 5]``. Prints seconds and zeta of both, the
 single-start synthesis (target: median <= 0.2 s) and the multi-start search in worker processes
-(target: median wall time <= 0.5 s on 2 cores), with every start's zeta.
+(target: median wall time <= 0.5 s on 2 cores; the pool is started and its subproblems compiled by
+an untimed first search), with the CPU time the search took in this process and the workers (the
+wall time depends on what else runs on the machine, the CPU time much less: compare both, and
+the load average printed with them), and every start's zeta and seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
+import os
 import statistics
 import time
 
@@ -22,6 +27,21 @@ from fjrtune.solver.plants import benchmark_family
 from fjrtune.solver.reference import synthesize_reference
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.synthesis import synthesize
+
+
+def _cpu_s() -> float:
+    """CPU seconds so far of this process and of its live children (the search's workers), from
+    /proc (Linux); this process alone elsewhere."""
+    total = time.process_time()
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for child in mp.active_children():
+        try:
+            with open(f"/proc/{child.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
 
 
 def main() -> None:
@@ -49,15 +69,19 @@ def main() -> None:
           f"{len(result.history) - 1} iterations, {result.status}, stable on all data: {stable}")
 
     search(frf, spec, structure)  # starts the worker processes and compiles their subproblems
-    wall, found = [], None
+    wall, cpu, found = [], [], None
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     for _ in range(args.repeat):
-        t0 = time.perf_counter()
+        c0, t0 = _cpu_s(), time.perf_counter()
         found = search(frf, spec, structure)
         wall.append(time.perf_counter() - t0)
+        cpu.append(_cpu_s() - c0)
     assert found is not None
     print(f"fjrtune multi-start: {statistics.median(wall):.3f} s median wall of {args.repeat} (min {min(wall):.3f} s), "
-          f"zeta = {found.zeta_rad_s:.5f} rad/s, {found.status.value}; starts: "
-          + ", ".join(f"{o.name} {o.zeta_rad_s:.4f} ({o.status.value}, {o.seconds:.2f} s)" for o in found.starts))
+          f"CPU {statistics.median(cpu):.2f} s median (this process and {len(mp.active_children())} workers), "
+          f"{len(found.starts)} starts summing {sum(o.seconds for o in found.starts):.2f} s, load average {load:.1f} before; "
+          f"zeta = {found.zeta_rad_s:.5f} rad/s, {found.status.value}")
+    print("  starts (zeta rad/s, status, s): " + ", ".join(f"{o.name} {o.zeta_rad_s:.4f} ({o.status.value}, {o.seconds:.2f})" for o in found.starts))
 
     ref = synthesize_reference(frf, spec, structure, initial)
     print(f"paper formulation : {ref.seconds:.3f} s, zeta = {ref.zeta_rad_s:.5f} rad/s, "

@@ -4,10 +4,12 @@ the best feasible controller wins.
 Starts: the given one (in the dashboard, the last design), the automatic lead controller, the best
 lead controllers with their crossover in the low, middle and high parts of the band, the
 heuristic and model-based baselines' controllers, and for a discrete design the Tustin version of
-the continuous optimum. The first start runs in the calling process (so the first answer comes as
-fast as a single descent); the others run meanwhile in worker processes, one per core, each to
-convergence or the time budget. Every subproblem is solved afresh, so a descent does not depend on
-which process ran it or what it solved before: the result is reproducible.
+the continuous optimum; each also with the larger step caps of ``STEP_CAPS``. The first start runs
+in the calling process (so the first answer comes as fast as a single descent); the others run
+meanwhile in worker processes, one per core, each to convergence or the time budget. A baseline's
+start is designed once and handed to its step-cap variants. Every subproblem is solved afresh, so a
+descent does not depend on which process ran it or what it solved before, and the winner is chosen
+from the results alone: the result is reproducible.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from typing import Callable
 from .cancel import Cancelled, CancelToken, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
-from .initial import TUSTIN_GAIN_FACTORS, InitialError, Start, assess, back_off_gain, find_starts
+from .initial import TUSTIN_GAIN_FACTORS, InitialError, assess, back_off_gain, find_starts
 from .loop_data import LoopData
 from .specs import Spec
 from .synthesis import Status, StartOutcome, SynthesisResult, synthesize
@@ -119,6 +121,23 @@ class _Cancelled:
     that has stalled from one that stalls before it climbs again, and the random plant families of
     the property tests have both (a start at 30 % of the best zeta after six slowing iterations
     that ends 2 % above it). Every start runs to convergence or the time budget.
+
+    Nor are descents skipped or stopped as duplicates, for what was measured with every start and
+    step cap run to the end on 23 families (the benchmark's, the property tests' six, 16 of
+    benchmarks/bench_ratio.py's seeds 100-105 with a design; 100 lines) and 19 designs on the
+    bundled FRFs of joints 1-5 (orders 2 and 3, continuous and discrete, g_m 2 and 3):
+
+    - no two starts' controllers coincided, so there is nothing to deduplicate;
+    - a step-cap variant whose default descent never had its rise at the cap still ends elsewhere
+      in 19 of 90 cases (the subproblem's optimum is not unique, and the cap moves the solver's
+      choice on the optimal face), once 30 % higher (two_mass seed 103, model start);
+    - a variant that passes within 1e-6 of another descent's iterate can end elsewhere: the same
+      case's step-cap 1 and 2 descents from the model start equal its default descent's first
+      iterate and end at 36.5 rad/s against 28.2, the best of all 15 descents;
+    - running the variants only when the default-cap descents disagree loses 1.8 % on
+      static_data/frf/joint1.csv (order 2, g_m 2: the five default descents agree within 0.05 %,
+      a band-1 variant is 1.8 % higher), and every subset of the step caps loses on some family
+      (up to 17 %).
     """
 
     def __init__(self, slot: int) -> None:
@@ -128,11 +147,11 @@ class _Cancelled:
         return not _cancelled(self.slot)
 
 
-def _make_start(recipe: Recipe, frf: FRFData, spec: Spec, structure: Structure, loop: LoopData, max_pole_rad_s: float | None, plant_unstable_poles: int,
-                deadline: float | None = None) -> Start:
-    """The start of a recipe (baselines are designed here, in the worker)."""
+def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Structure, loop: LoopData, max_pole_rad_s: float | None,
+                      plant_unstable_poles: int, deadline: float | None = None) -> Controller:
+    """The controller a recipe starts from (a baseline is designed here, in the worker)."""
     if recipe.controller is not None:
-        return assess(loop, spec, recipe.controller, recipe.name, plant_unstable_poles)
+        return recipe.controller
     from . import baselines
 
     if recipe.name == "heuristic":
@@ -151,7 +170,7 @@ def _make_start(recipe: Recipe, frf: FRFData, spec: Spec, structure: Structure, 
         raise ValueError(f"unknown start {recipe.name!r}")
     if c is None:
         raise InitialError(f"the {recipe.name} baseline found no controller")
-    return assess(loop, spec, c, recipe.name, plant_unstable_poles)
+    return c
 
 
 def _pack(frf: FRFData) -> tuple:
@@ -160,31 +179,40 @@ def _pack(frf: FRFData) -> tuple:
             [c.theta for c in frf.configs], dict(frf.metadata), frf.source)
 
 
-def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> SynthesisResult:
-    """One descent (in a worker process, ``frf`` packed by :func:`_pack`, or in the caller)."""
+def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> tuple[SynthesisResult, Controller | None]:
+    """One descent (in a worker process, ``frf`` packed by :func:`_pack`, or in the caller), and
+    the controller it started from (None when it could not be made): a baseline's start is
+    designed once per search and handed to its step-cap variants as a controller."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = FRFData.from_arrays(*frf[:2], names=frf[2], thetas=frf[3], metadata=frf[4], source=frf[5])
     loop = LoopData.build(frf, structure)
+    controller = None
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
-        start = _make_start(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0), deadline)
+        pup = kwargs.get("plant_unstable_poles", 0)
+        controller = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), pup, deadline)
+        start = assess(loop, spec, controller, recipe.name, pup)
     except (InitialError, ValueError) as exc:
         seconds = time.perf_counter() - t0
         return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, str(exc), [], [], seconds, None, structure,
-                               starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, str(exc))])
+                               starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, str(exc))]), controller
     if _cancelled(slot):
         raise Cancelled("cancelled")
-    return synthesize(frf, spec, structure, start, loop=loop, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs)
+    return synthesize(frf, spec, structure, start, loop=loop, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs), controller
 
 
-def recipes(frf: FRFData, spec: Spec, structure: Structure, initial: Controller | None = None, *, loop: LoopData | None = None,
-            plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None, baselines: bool = True) -> tuple[list[Recipe], str]:
-    """The starts of a search, in the order they run (each start again with every cap of
-    ``STEP_CAPS`` at the end), and why the automatic search found no start meeting the spec
-    (empty when it did)."""
-    loop = LoopData.build(frf, structure) if loop is None else loop
+def _baseline_recipes(structure: Structure, baselines: bool) -> list[Recipe]:
+    """The starts designed in the workers (no controller until then), in their order."""
+    out = [Recipe("tustin")] if structure.ts_s is not None else []
+    return out + ([Recipe("heuristic"), Recipe("model")] if baselines else [])
+
+
+def _lead_recipes(loop: LoopData, spec: Spec, initial: Controller | None, plant_unstable_poles: int,
+                  max_pole_rad_s: float | None) -> tuple[list[Recipe], str]:
+    """The given start and the lead controllers of :func:`find_starts`, and why the automatic
+    search found no start meeting the spec (empty when it did)."""
     out = [Recipe("last design", initial)] if initial is not None else []
     note = ""
     try:
@@ -193,12 +221,25 @@ def recipes(frf: FRFData, spec: Spec, structure: Structure, initial: Controller 
         note = found[0].note
     except InitialError as exc:
         note = str(exc)
-    if structure.ts_s is not None:
-        out.append(Recipe("tustin"))
-    if baselines:
-        out += [Recipe("heuristic"), Recipe("model")]
-    out += [replace(r, step_cap=cap) for cap in STEP_CAPS for r in out]
     return out, note
+
+
+def _with_caps(starts: list[Recipe]) -> list[Recipe]:
+    return starts + [replace(r, step_cap=cap) for cap in STEP_CAPS for r in starts]
+
+
+def recipes(frf: FRFData, spec: Spec, structure: Structure, initial: Controller | None = None, *, loop: LoopData | None = None,
+            plant_unstable_poles: int = 0, max_pole_rad_s: float | None = None, baselines: bool = True) -> tuple[list[Recipe], str]:
+    """The starts of a search, in the order they are recorded (each start again with every cap
+    of ``STEP_CAPS`` at the end), and why the automatic search found no start meeting the spec
+    (empty when it did)."""
+    loop = LoopData.build(frf, structure) if loop is None else loop
+    leads, note = _lead_recipes(loop, spec, initial, plant_unstable_poles, max_pole_rad_s)
+    return _with_caps(leads + _baseline_recipes(structure, baselines)), note
+
+
+def _key(recipe: Recipe) -> tuple[str, float]:
+    return recipe.name, recipe.step_cap
 
 
 def search(
@@ -215,6 +256,11 @@ def search(
     **kwargs,
 ) -> SynthesisResult:
     """Descend from every start (:func:`recipes`) and return the best feasible result.
+
+    Every recipe's descent runs to convergence (or the time budget), wherever and whenever it
+    runs, so the result does not depend on the machine's load. A baseline's start (heuristic,
+    model, Tustin) is designed once, by the worker that runs its first descent, and then handed
+    to its step-cap variants: the same controller they would design again.
 
     Parameters
     ----------
@@ -244,56 +290,100 @@ def search(
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s
     loop = LoopData.build(frf, structure)
-    results: dict[int, SynthesisResult] = {}
+    pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")
+    here = {**kwargs, "cancel": cancel}
+    results: dict[tuple[str, float], SynthesisResult] = {}
+    made: dict[str, Controller | None] = {}  # a baseline's start, once designed (None: it could not be)
     best: list[SynthesisResult] = []
 
-    def take(i: int, r: SynthesisResult) -> None:
-        results[i] = r
+    def take(recipe: Recipe, out: tuple[SynthesisResult, Controller | None]) -> None:
+        r, controller = out
+        results[_key(recipe)] = r
+        if recipe.controller is None:
+            made[recipe.name] = controller
         if r.feasible and (not best or r.zeta_rad_s > best[0].zeta_rad_s):
             best[:] = [r]
             if on_result is not None:
                 on_result(r)
 
+    def variants(name: str) -> list[Recipe]:
+        """A baseline's step-cap variants from its designed start; when it could not be made,
+        they are recorded with the same reason (designing it again would fail the same way)."""
+        if made[name] is not None:
+            return [Recipe(name, made[name], cap) for cap in STEP_CAPS]
+        first = results[(name, DEFAULT_STEP_CAP)]
+        for cap in STEP_CAPS:
+            results[(name, cap)] = replace(first, seconds=0.0, starts=[replace(o, seconds=0.0) for o in first.starts])
+        return []
+
     if initial is not None:
         # the given start first, before the other starts are even searched for: the dashboard's
         # first answer after a slider step comes as fast as one descent from the last design
-        take(0, _run(Recipe("last design", initial), frf, spec, structure, {**kwargs, "cancel": cancel}, -1, deadline))
-    plan, note = recipes(frf, spec, structure, initial, loop=loop, plant_unstable_poles=kwargs.get("plant_unstable_poles", 0),
-                         max_pole_rad_s=kwargs.get("max_pole_rad_s"), baselines=baselines)
-    pool = _get_pool() if parallel and len(plan) > 1 else None
+        first = Recipe("last design", initial)
+        take(first, _run(first, frf, spec, structure, here, -1, deadline))
+    bases = _baseline_recipes(structure, baselines)
+    leads, note = (None, "") if bases else _lead_recipes(loop, spec, initial, pup, max_pole)
+    if not bases and not leads:
+        seconds = time.perf_counter() - t0
+        return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
+    pool = _get_pool() if parallel else None
     slot = -1
     if pool is not None:
         with _pool_lock:
             slot = _free_slots.pop() if _free_slots else -1
         if slot >= 0:
             _shared[2 * slot + 1] = 0.0
-    if not plan:
-        seconds = time.perf_counter() - t0
-        return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
-    futures: dict[cf.Future, int] = {}
+    futures: dict[cf.Future, Recipe] = {}
+    workers = pool is not None and slot >= 0
     try:
-        # The first start here (the first answer as fast as a single descent), the others in
-        # the workers meanwhile.
-        if pool is not None and slot >= 0:
+        if workers:
             packed = _pack(frf)
-            # the costly starts (baselines designed in the worker) first
-            order = sorted(range(1, len(plan)), key=lambda i: plan[i].controller is not None)
-            futures = {pool.submit(_run, plan[i], packed, spec, structure, kwargs, slot, deadline): i for i in order}
-        if 0 not in results:
-            take(0, _run(plan[0], frf, spec, structure, {**kwargs, "cancel": cancel}, -1, deadline))
-        if not futures:
-            for i, rc in enumerate(plan[1:], start=1):
+
+            def submit(recipe: Recipe) -> cf.Future:
+                f = pool.submit(_run, recipe, packed, spec, structure, kwargs, slot, deadline)
+                futures[f] = recipe
+                return f
+
+            # the baselines first: their design is the costliest part of a start, and the
+            # workers run it while this process searches the lead starts
+            for r in bases:
+                submit(r)
+        if leads is None:
+            leads, note = _lead_recipes(loop, spec, initial, pup, max_pole)
+        plan = _with_caps(leads + bases)
+        if workers:
+            # This process descends from the first lead start (the first answer as fast as one
+            # descent); the workers take the others, and a baseline's variants once it is designed.
+            own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in results else None
+            for r in plan:
+                if r.controller is not None and r is not own and _key(r) not in results:
+                    submit(r)
+            if own is not None:
+                take(own, _run(own, frf, spec, structure, here, -1, deadline))
+            pending = set(futures)
+            while pending:
+                done, pending = cf.wait(pending, timeout=0.05)
+                for f in done:
+                    recipe = futures[f]
+                    try:
+                        take(recipe, f.result())
+                    except Cancelled:
+                        continue
+                    if recipe.controller is None:
+                        pending.update(submit(v) for v in variants(recipe.name))
                 raise_if_cancelled(cancel)
-                take(i, _run(rc, frf, spec, structure, {**kwargs, "cancel": cancel}, -1, deadline))
-        pending = set(futures)
-        while pending:
-            done, pending = cf.wait(pending, timeout=0.05)
-            for f in done:
-                try:
-                    take(futures[f], f.result())
-                except Cancelled:
-                    pass
-            raise_if_cancelled(cancel)
+        else:
+            for r in plan:
+                raise_if_cancelled(cancel)
+                if _key(r) in results:
+                    continue
+                if r.controller is None and r.step_cap != DEFAULT_STEP_CAP:
+                    continue  # run below, from the start its first descent designed
+                take(r, _run(r, frf, spec, structure, here, -1, deadline))
+                if r.controller is None:
+                    for v in variants(r.name):
+                        raise_if_cancelled(cancel)
+                        take(v, _run(v, frf, spec, structure, here, -1, deadline))
     except BaseException:
         if slot >= 0:
             _shared[2 * slot + 1] = 1.0  # every descent of this search stops at its next iteration
@@ -306,12 +396,15 @@ def search(
                 cf.wait(list(futures))  # the slot is reused only when no descent reads it any more
             with _pool_lock:
                 _free_slots.append(slot)
-    outcomes = [(results[i].starts[0] if results[i].starts else StartOutcome(rc.name, None, 0.0, results[i].status, results[i].seconds))
-                for i, rc in enumerate(plan) if i in results]
-    outcomes = [replace(o, name=rc.label) for o, rc in zip(outcomes, [rc for i, rc in enumerate(plan) if i in results])]
+    ran = [r for r in plan if _key(r) in results]
+    outcomes = [replace(results[_key(r)].starts[0] if results[_key(r)].starts else
+                        StartOutcome(r.name, None, 0.0, results[_key(r)].status, results[_key(r)].seconds), name=r.label) for r in ran]
+    # the winner from the results alone, not from the order they came in: on a tie of zeta the
+    # first start in the plan's order wins, so the design is the same however the starts ran
+    winner = max((results[_key(r)] for r in ran if results[_key(r)].feasible), key=lambda r: r.zeta_rad_s, default=None)
     seconds = time.perf_counter() - t0
-    if not best:
+    if winner is None:
         reasons = "; ".join(dict.fromkeys(f"{o.name}: {o.note}" for o in outcomes if o.note)) or note
         diagnosis = note or reasons or "no start led to a controller meeting the spec"
         return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, diagnosis, [], [], seconds, None, structure, starts=outcomes)
-    return replace(best[0], seconds=seconds, starts=outcomes)
+    return replace(winner, seconds=seconds, starts=outcomes)

@@ -1,5 +1,7 @@
 """Multi-start search: every start recorded, the best feasible one wins, the same result however
-the starts are scheduled, cancellable, and the first answer reported before the others finish."""
+the starts are scheduled (each start's zeta that of its descent run alone, a baseline designed once
+for all its step caps, ties won by plan order), cancellable, and the first answer reported before
+the others finish."""
 
 from __future__ import annotations
 
@@ -8,13 +10,16 @@ import threading
 import numpy as np
 import pytest
 
+from fjrtune.solver import baselines, multistart
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.design import DesignOptions, design
-from fjrtune.solver.multistart import search
-from fjrtune.solver.plants import benchmark_family
+from fjrtune.solver.initial import assess
+from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver.multistart import STEP_CAPS, recipes, search
+from fjrtune.solver.plants import benchmark_family, random_family, random_spec
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import synthesize
+from fjrtune.solver.synthesis import Status, StartOutcome, SynthesisResult, synthesize
 
 # The paper's margins (docs/method.md): g_m = 2, phi_m = 28.955 deg -> sigma = 1, r_m = 0.5.
 SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)
@@ -27,7 +32,9 @@ def frf():
 
 @pytest.fixture(scope="module")
 def found(frf):
-    return search(frf, SPEC, Structure())
+    # budget_s: every start runs to convergence however loaded the machine (under a heavy load the
+    # default 5 s budget stops starts early, and their zetas then depend on the load)
+    return search(frf, SPEC, Structure(), budget_s=600.0)
 
 
 def test_every_start_is_recorded_and_the_best_wins(frf, found):
@@ -45,12 +52,81 @@ def test_result_does_not_depend_on_scheduling(frf, found):
     # Every subproblem is solved afresh and no start is stopped for being behind: worker
     # processes and one-after-the-other in this process give the same winner (to the solver's
     # tolerance).
-    again = search(frf, SPEC, Structure(), parallel=False)
+    again = search(frf, SPEC, Structure(), parallel=False, budget_s=600.0)
     assert again.zeta_rad_s == pytest.approx(found.zeta_rad_s, rel=1e-4)
     np.testing.assert_allclose(again.controller.num, found.controller.num, rtol=1e-3)
     winner = [o.name for o in found.starts if o.zeta_rad_s == found.zeta_rad_s]
     assert [o.name for o in again.starts if o.zeta_rad_s == again.zeta_rad_s] == winner
     assert [o.name for o in again.starts] == [o.name for o in found.starts]
+
+
+def test_every_start_reaches_what_its_descent_alone_reaches():
+    # Each recorded zeta is that of the start's descent run on its own here (the baselines'
+    # controllers designed here, every step cap), so the worker processes, the baselines designed
+    # once and handed to their variants, and the order of finishing change nothing; the winner is
+    # the best of them. A three-mass family (tests/test_synthesis_property.py's three_mass seed 11,
+    # on 60 lines) whose starts end at several optima (zeta 19.7-26.2 rad/s), so a variant that
+    # started from another controller, or a winner taken otherwise, would show.
+    rng = np.random.default_rng(11)
+    _, frf = random_family(rng, "three_mass", n_freq=60, ts_s=0.001)
+    spec = random_spec(rng, frf, sigma=1.19)
+    structure = Structure(qn=2, qd=2)
+    pole = 0.5 * np.pi / 0.001  # design()'s bound for the 1 kHz drive
+    found = search(frf, spec, structure, budget_s=600.0, max_pole_rad_s=pole)
+    loop = LoopData.build(frf, structure)
+    plan, _ = recipes(frf, spec, structure, loop=loop, max_pole_rad_s=pole)
+    design_of = {"heuristic": baselines.heuristic, "model": baselines.model_based}
+    alone = {}
+    for r in plan:
+        c = r.controller if r.controller is not None else design_of[r.name](frf, spec, structure).controller
+        start = assess(loop, spec, c, r.name)
+        alone[r.label] = synthesize(frf, spec, structure, start, loop=loop, step_cap=r.step_cap, max_pole_rad_s=pole).zeta_rad_s
+    assert [o.name for o in found.starts] == list(alone)
+    for o in found.starts:
+        assert o.zeta_rad_s == pytest.approx(alone[o.name], rel=1e-9), o.name
+    assert max(alone.values()) > 1.05 * min(alone.values())  # the case tells starts apart
+    assert found.zeta_rad_s == max(alone.values())
+
+
+def test_a_baseline_is_designed_once_for_all_its_step_caps(frf, monkeypatch):
+    calls = {"heuristic": 0, "model_based": 0}
+
+    def counted(name):
+        original = getattr(baselines, name)
+
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return original(*args, **kwargs)
+        return wrapper
+
+    for name in calls:
+        monkeypatch.setattr(baselines, name, counted(name))
+    result = search(frf, SPEC, Structure(), parallel=False, budget_s=600.0)  # in this process, where the calls are seen
+    assert calls == {"heuristic": 1, "model_based": 1}
+    by_name = {o.name: o for o in result.starts}
+    for name in ("heuristic", "model"):
+        first = by_name[name].initial
+        for cap in STEP_CAPS:
+            variant = by_name[f"{name}, steps {cap:g}"].initial
+            np.testing.assert_array_equal(variant.num, first.num)
+            np.testing.assert_array_equal(variant.den, first.den)
+
+
+def test_a_tie_goes_to_the_first_start_in_plan_order(frf, monkeypatch):
+    # Two descents reach the same zeta; the one that comes first in the plan wins, not the one
+    # that finished first (here a baseline's variant, run right after its first descent).
+    def fake_run(recipe, frf, spec, structure, kwargs, slot, deadline):
+        zeta = 2.0 if recipe.step_cap == STEP_CAPS[0] and recipe.name in ("automatic", "heuristic") else 1.0
+        controller = recipe.controller or baselines.heuristic(frf, spec, structure).controller
+        outcome = StartOutcome(recipe.name, controller, zeta, Status.CONVERGED, 0.0)
+        return SynthesisResult(controller, zeta, True, Status.CONVERGED, None, [], [], 0.0, controller, structure, starts=[outcome]), controller
+
+    monkeypatch.setattr(multistart, "_run", fake_run)
+    result = search(frf, SPEC, Structure(), parallel=False, baselines=True)
+    order = [o.name for o in result.starts]
+    assert order.index("automatic, steps 1") < order.index("heuristic, steps 1")
+    assert result.zeta_rad_s == 2.0
+    assert result.controller is result.starts[order.index("automatic, steps 1")].initial
 
 
 def test_cancel_stops_the_search_and_the_workers_stay_usable(frf, found):
