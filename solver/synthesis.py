@@ -53,11 +53,11 @@ import cvxpy as cp
 import numpy as np
 
 from .analysis import ConfigAnalysis, analyze
+from .between import BETWEEN_POINTS
 from .cancel import CancelToken, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, Start, assess, back_off_gain, find_initial, unstable_config
-from .between import BETWEEN_POINTS
 from .loop_data import ROOT_ROWS, STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
@@ -408,7 +408,7 @@ def _neighbours(points: np.ndarray, config_index: np.ndarray) -> np.ndarray:
 
 def _point_slack(rows: dict, lin: dict, x: np.ndarray, top_index: np.ndarray) -> np.ndarray:
     """Min over every cone of (right side - left side) of the linearized constraints at x, per
-    data point, the roll-off at the top frequencies included."""
+    point (lines and between them), the roll-off at the top frequencies included."""
     slack = np.min(list(_kind_slack(rows, lin, x).values()), axis=0)
     top = lin["a_d"] @ x - np.abs(rows["rolloff"] @ x)
     slack[top_index] = np.minimum(slack[top_index], top)
