@@ -82,6 +82,8 @@ def main() -> None:
           f"{len(found.starts)} starts summing {sum(o.seconds for o in found.starts):.2f} s, load average {load:.1f} before; "
           f"zeta = {found.zeta_rad_s:.5f} rad/s, {found.status.value}")
     print("  starts (zeta rad/s, status, s): " + ", ".join(f"{o.name} {o.zeta_rad_s:.4f} ({o.status.value}, {o.seconds:.2f})" for o in found.starts))
+    # what the starts contributed: those within 1e-6 of the best zeta (the winner is among them)
+    print("  best reached from: " + ", ".join(o.name for o in found.starts if o.zeta_rad_s >= found.zeta_rad_s * (1 - 1e-6)))
 
     ref = synthesize_reference(frf, spec, structure, initial)
     print(f"paper formulation : {ref.seconds:.3f} s, zeta = {ref.zeta_rad_s:.5f} rad/s, "
