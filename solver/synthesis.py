@@ -387,14 +387,23 @@ def _kind_slack(rows: dict, lin: dict, x: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _violated_peaks(slack: np.ndarray, config_index: np.ndarray) -> np.ndarray:
-    """The violated points (slack < 0) that are the worst of their neighbours in the same
-    configuration: one point per violated stretch of a dense grid, so that constraint generation
-    adds what binds, not every point next to it."""
-    same_left = np.r_[False, config_index[1:] == config_index[:-1]]
-    same_right = np.r_[config_index[:-1] == config_index[1:], False]
-    left = np.where(same_left, np.r_[np.inf, slack[:-1]], np.inf)
-    right = np.where(same_right, np.r_[slack[1:], np.inf], np.inf)
-    return (slack < 0) & (slack <= left) & (slack <= right)
+    """The worst point of each violated stretch (consecutive points with slack < 0 in one
+    configuration), so that constraint generation adds what binds, not every point of a stretch
+    (on a dense grid, or a slack that wiggles along the stretch, local minima would be many)."""
+    bad = slack < 0
+    if not bad.any():
+        return bad
+    k = np.flatnonzero(bad)
+    # a stretch starts where the previous point is not violated or belongs to another configuration
+    starts = np.r_[True, (np.diff(k) > 1) | (config_index[k[1:]] != config_index[k[:-1]])]
+    run = np.cumsum(starts) - 1
+    worst = np.full(run[-1] + 1, -1)
+    order = np.lexsort((slack[k], run))  # by stretch, then by slack: the first of each is its worst
+    first = np.r_[True, run[order][1:] != run[order][:-1]]
+    worst[run[order][first]] = k[order][first]
+    out = np.zeros_like(bad)
+    out[worst] = True
+    return out
 
 
 def _neighbours(points: np.ndarray, config_index: np.ndarray) -> np.ndarray:

@@ -298,3 +298,15 @@ def test_rejected_iterates_are_reported_never_converged(family, monkeypatch, cap
     out = captured.out + captured.err
     assert "(rejected)" in out and "warning: the Nyquist test on the data rejected" in out, out
     assert "(converged)" not in out
+
+
+def test_constraint_generation_adds_the_worst_point_of_each_violated_stretch():
+    # By hand: configuration 0 has the violated stretches [1..4] (worst -4 at 4, a wiggle with a
+    # local minimum -3 at 2 that must not count) and [6]; configuration 1 starts a new stretch at 7
+    # although 6 and 7 are neighbours in the array, and 9 is another one.
+    from fjrtune.solver.synthesis import _violated_peaks
+
+    slack = np.array([1.0, -1.0, -3.0, -2.0, -4.0, 1.0, -1.0, -0.5, 2.0, -1.0])
+    config = np.array([0, 0, 0, 0, 0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(np.flatnonzero(_violated_peaks(slack, config)), [4, 6, 7, 9])
+    assert not _violated_peaks(np.ones(5), np.zeros(5, dtype=int)).any()
