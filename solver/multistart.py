@@ -123,9 +123,9 @@ class _Cancelled:
     that ends 2 % above it). Every start runs to convergence or the time budget.
 
     Nor are descents skipped or stopped as duplicates, for what was measured with every start and
-    step cap run to the end on 23 families (the benchmark's, the property tests' six, 16 of
-    benchmarks/bench_ratio.py's seeds 100-105 with a design; 100 lines) and 19 designs on the
-    bundled FRFs of joints 1-5 (orders 2 and 3, continuous and discrete, g_m 2 and 3):
+    step cap run to the end on 23 families at commit 3ffc30d (before the points between lines):
+    the benchmark's, the property tests' six, and 16 of benchmarks/bench_ratio.py's seeds 100-105
+    with a design (100 lines):
 
     - no two starts' controllers coincided, so there is nothing to deduplicate;
     - a step-cap variant whose default descent never had its rise at the cap still ends elsewhere
@@ -134,10 +134,11 @@ class _Cancelled:
     - a variant that passes within 1e-6 of another descent's iterate can end elsewhere: the same
       case's step-cap 1 and 2 descents from the model start equal its default descent's first
       iterate and end at 36.5 rad/s against 28.2, the best of all 15 descents;
-    - running the variants only when the default-cap descents disagree loses 1.8 % on
-      static_data/frf/joint1.csv (order 2, g_m 2: the five default descents agree within 0.05 %,
-      a band-1 variant is 1.8 % higher), and every subset of the step caps loses on some family
-      (up to 17 %).
+    - every subset of the step caps loses on some family (up to 17 %), and running the variants
+      only when the default-cap descents disagree would need a tolerance below their spread on
+      static_data/frf/joint1.csv (order 2, g_m 2: 0.15 %, while a band-1 variant is 1.7 % higher;
+      the same at 3ffc30d and with the points between lines) but above the benchmark's (0.004 %
+      at 3ffc30d, 0.02 % with the points between lines, where the variants then gain nothing).
     """
 
     def __init__(self, slot: int) -> None:
