@@ -15,7 +15,7 @@ from fjrtune.solver.frf import FRFData
 from fjrtune.solver.plants import FlexibleJoint, benchmark_family
 from fjrtune.solver.reference import synthesize_reference
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import synthesize
+from fjrtune.solver.synthesis import _violated_peaks, synthesize
 
 # The paper's margins (docs/method.md): g_m = 2, phi_m = 28.955 deg -> sigma = 1, r_m = 0.5.
 PAPER_SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)
@@ -304,8 +304,6 @@ def test_constraint_generation_adds_the_worst_point_of_each_violated_stretch():
     # By hand: configuration 0 has the violated stretches [1..4] (worst -4 at 4, a wiggle with a
     # local minimum -3 at 2 that must not count) and [6]; configuration 1 starts a new stretch at 7
     # although 6 and 7 are neighbours in the array, and 9 is another one.
-    from fjrtune.solver.synthesis import _violated_peaks
-
     slack = np.array([1.0, -1.0, -3.0, -2.0, -4.0, 1.0, -1.0, -0.5, 2.0, -1.0])
     config = np.array([0, 0, 0, 0, 0, 0, 0, 1, 1, 1])
     np.testing.assert_array_equal(np.flatnonzero(_violated_peaks(slack, config)), [4, 6, 7, 9])
