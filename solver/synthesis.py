@@ -65,6 +65,9 @@ from .threads import single_blas_thread
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
+# The final verification of the spec on every point (lines and between them) allows this much
+# (solver rounding; each subproblem is solved with _TIGHTEN in hand).
+_VERIFY_TOL = 1e-6
 # Gain factors tried on a start that misses the spec, before the convex restore.
 GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
 # Rounds of constraint generation per linearization before a step is shortened instead.
@@ -519,11 +522,19 @@ def _max_step(loop: LoopData, rows: dict, lin: dict, linear: np.ndarray, x_c: np
     return lo
 
 
-def _spec_activity(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
-    """The largest activity of the spec's constraints (margin, T, U, roll-off) over all points."""
+def _worst_spec_point(loop: LoopData, spec: Spec, x: np.ndarray) -> Binding:
+    """The spec's constraint (margin, T, U, roll-off) with the largest activity over all points,
+    and where."""
     act = loop.activities(x, spec)
     act.pop("S")
-    return float(max(np.max(a) for a in act.values()))
+    name = max(act, key=lambda n: float(np.max(act[n])))
+    k = int(np.argmax(act[name]))
+    return Binding(name, loop.names[loop.config_index[k]], float(loop.omega_rad_s[k] / (2 * np.pi)), float(act[name][k]))
+
+
+def _spec_activity(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
+    """The largest activity of the spec's constraints (margin, T, U, roll-off) over all points."""
+    return _worst_spec_point(loop, spec, x).activity
 
 
 def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: bool, max_iterations: int, cancel: CancelToken | None) -> tuple[np.ndarray, float, str]:
@@ -766,6 +777,11 @@ def synthesize(
                      f"returned iterate {len(accepted) - 1 - back} (zeta {zeta:.4g} rad/s). The data may be too coarse "
                      "between points or the plant's unstable poles not given")
         warn.append(diagnosis)
+    # Every accepted step holds the spec on the lines and between them by construction; verified
+    # here once more, and said if it ever did not (solver tolerance), never passed over.
+    worst = _worst_spec_point(loop, spec, x)
+    if worst.activity > 1.0 + _VERIFY_TOL:
+        warn.append(f"the result misses the spec by {100 * (worst.activity - 1):.2g}%: {worst.describe()}")
     seconds = time.perf_counter() - t0
     return SynthesisResult(
         controller=controller,

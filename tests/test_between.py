@@ -89,3 +89,14 @@ def test_synthesis_holds_the_margin_between_lines():
     assert not missed.ok and missed.activity["margin"] > 1.05
     # holding the spec between the lines cost this case no bandwidth
     assert result.zeta_rad_s >= 0.99 * lines_only.zeta_rad_s
+
+
+def test_the_final_verification_of_the_spec_between_lines_says_when_it_fails(monkeypatch):
+    # The spec holds on every point by construction, so the verification can only be seen to speak
+    # with a tolerance below the result's own activity (-50 %: anything above half the bound).
+    _, frf = benchmark_family(n_freq=60)
+    spec = Spec(gm=2.0, pm_deg=28.955, mt=1.3)
+    assert not any("misses the spec" in w for w in synthesis.synthesize(frf, spec, Structure()).warnings)
+    monkeypatch.setattr(synthesis, "_VERIFY_TOL", -0.5)
+    result = synthesis.synthesize(frf, spec, Structure())
+    assert any(w.startswith("the result misses the spec by") and " Hz on configuration " in w for w in result.warnings), result.warnings
