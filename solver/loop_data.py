@@ -268,7 +268,7 @@ class LoopData:
         """Angle (rad, from the positive real axis) of the ray s = u e^(j angle), u >= 0, on which a
         continuous controller's denominator condition is held: its poles then stay left of the
         ray and its mirror image, with damping ratio >= sin(angle - pi/2). MIN_POLE_DAMPING, or
-        half the start's own smallest damping if it is less (pi/2, the imaginary axis, for a
+        half the start's own smallest damping if it is not more (pi/2, the imaginary axis, for a
         start with a pole on or right of it)."""
         t = x_start[self.structure.qn + 1:]
         roots = np.roots(np.trim_zeros(t[::-1], "f")) if np.count_nonzero(t) > 1 else np.zeros(0)
@@ -277,7 +277,9 @@ class LoopData:
             worst = float(np.min(-roots.real / np.maximum(np.abs(roots), 1e-300)))
             if worst <= 0.0:
                 return 0.5 * np.pi
-            zeta = min(zeta, 0.5 * worst) if worst < zeta else zeta
+            # at the bound too (within rounding, as a start clamped to it is): a ray through the
+            # start's own poles makes D_c = 0 on it, and no step could pass the exact check
+            zeta = 0.5 * worst if worst <= zeta * (1 + 1e-6) else zeta
         return 0.5 * np.pi + float(np.arcsin(zeta))
 
     def _boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:

@@ -12,6 +12,7 @@ import pytest
 from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.frf import FRFData
+from fjrtune.solver.loop_data import MIN_POLE_DAMPING, LoopData
 from fjrtune.solver.plants import FlexibleJoint, benchmark_family
 from fjrtune.solver.reference import synthesize_reference
 from fjrtune.solver.specs import Spec
@@ -308,3 +309,20 @@ def test_constraint_generation_adds_the_worst_point_of_each_violated_stretch():
     config = np.array([0, 0, 0, 0, 0, 0, 0, 1, 1, 1])
     np.testing.assert_array_equal(np.flatnonzero(_violated_peaks(slack, config)), [4, 6, 7, 9])
     assert not _violated_peaks(np.ones(5), np.zeros(5, dtype=int)).any()
+
+
+def test_a_start_with_poles_at_the_damping_bound_can_move():
+    # A start clamped to the damping bound (the model-based baseline's poles, damping exactly
+    # MIN_POLE_DAMPING): the ray of the denominator condition must not pass through its poles, or
+    # D_c = 0 there and the exact check rejects every step (two_mass seed 100 stayed at its start's
+    # zeta). Known answer: half its damping, angle pi/2 + arcsin(0.05).
+    _, frf = benchmark_family(n_freq=40)
+    structure = Structure(integrator=True)
+    loop = LoopData.build(frf, structure)
+    wn = 2 * np.pi * 50.0
+    start = Controller([1.0, 2.0, 1.0], np.polymul([1.0 / wn**2, 2 * MIN_POLE_DAMPING / wn, 1.0], [1.0, 0.0]))
+    x = loop.coefficients(start)
+    np.testing.assert_allclose(loop.pole_angle(x), 0.5 * np.pi + np.arcsin(0.5 * MIN_POLE_DAMPING), rtol=1e-9)
+    # a little more damping than the bound keeps the bound
+    start = Controller([1.0, 2.0, 1.0], np.polymul([1.0 / wn**2, 2.2 * MIN_POLE_DAMPING / wn, 1.0], [1.0, 0.0]))
+    np.testing.assert_allclose(loop.pole_angle(loop.coefficients(start)), 0.5 * np.pi + np.arcsin(MIN_POLE_DAMPING), rtol=1e-12)
