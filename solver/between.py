@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import numpy as np
 
-# Points held between each pair of neighbouring lines (equally spaced in log frequency): the
-# interval is cut into BETWEEN_POINTS + 1 parts. 3 keeps the loop's change between held points
-# at a quarter of its change between lines, so that what the points miss (about 1/32 of the
-# curvature term of one interval for a smooth loop) is small next to the 1 % noise of the data.
-BETWEEN_POINTS = 3
+# Points are held between neighbouring lines at most this far apart in log frequency (2.5 %), and
+# at least one in every interval. The narrowest feature of the loop that the data do not pin down
+# is the controller's own resonance: its poles keep a damping ratio of at least 0.1
+# (loop_data.MIN_POLE_DAMPING), so |C| changes over a relative band of about 2 x 0.1 = 20 % around
+# them, eight held points across it. The spacing is set in frequency, not per interval, so coarse
+# data get more points between their lines and dense data fewer.
+BETWEEN_LOG_SPACING = 0.025
 
 
-def between_lines(omega_rad_s: np.ndarray, response: np.ndarray, points: int = BETWEEN_POINTS) -> tuple[np.ndarray, np.ndarray]:
+def between_lines(omega_rad_s: np.ndarray, response: np.ndarray, max_log_spacing: float = BETWEEN_LOG_SPACING) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies between each pair of neighbouring lines and the plant's estimate there.
 
     Parameters
@@ -30,28 +32,30 @@ def between_lines(omega_rad_s: np.ndarray, response: np.ndarray, points: int = B
         Strictly increasing line frequencies of one configuration.
     response : ndarray (N,), complex
         The measured response at the lines.
-    points : int
-        Points per interval (>= 0), log-spaced strictly inside it.
+    max_log_spacing : float
+        The largest step in ln(w) between held points (lines included); at least one point in
+        every interval. 0: no points.
 
     Returns
     -------
-    omega_rad_s : ndarray ((N - 1) * points,)
-        Increasing; interval k's points lie strictly between lines k and k + 1.
+    omega_rad_s : ndarray
+        Increasing; each interval's points equally spaced in log frequency strictly inside it.
     response : ndarray, complex
         exp(log|G| + j arg G) with log|G| and the unwrapped phase linear in log w between the
         two neighbouring lines.
     """
     omega = np.asarray(omega_rad_s, dtype=float)
     g = np.asarray(response, dtype=complex)
-    if points <= 0 or omega.size < 2:
+    if max_log_spacing <= 0 or omega.size < 2:
         return np.zeros(0), np.zeros(0, dtype=complex)
-    frac = np.arange(1, points + 1) / (points + 1)
     logw = np.log(omega)
     logmag = np.log(np.abs(g))
     # unwrapped: between two lines the phase takes the shorter way round, which is all the data say
     phase = np.unwrap(np.angle(g))
-    k = np.repeat(np.arange(omega.size - 1), points)
-    f = np.tile(frac, omega.size - 1)
+    count = np.maximum(1, np.ceil(np.diff(logw) / max_log_spacing).astype(int) - 1)
+    k = np.repeat(np.arange(omega.size - 1), count)
+    j = np.arange(k.size) - np.repeat(np.cumsum(count) - count, count) + 1  # 1..count within each interval
+    f = j / (count[k] + 1)
     w = np.exp(logw[k] + f * (logw[k + 1] - logw[k]))
     mag = logmag[k] + f * (logmag[k + 1] - logmag[k])
     ph = phase[k] + f * (phase[k + 1] - phase[k])

@@ -58,8 +58,9 @@ class LoopData:
         The internal scalings of the s-basis and of the plant gain.
     line : ndarray (K,) of bool
         True at the data lines, False at the points between them (plant estimated there).
-    between : int
-        Points between each pair of neighbouring lines (0: the data lines only).
+    between : float
+        The largest log-frequency step of the points held between neighbouring lines
+        (:func:`fjrtune.solver.between.between_lines`; 0: the data lines only).
     """
 
     structure: Structure
@@ -79,7 +80,7 @@ class LoopData:
     dc_d_row: np.ndarray
     dc_g: np.ndarray
     line: np.ndarray
-    between: int = 0
+    between: float = 0.0
 
     @property
     def top_index(self) -> np.ndarray:
@@ -87,12 +88,13 @@ class LoopData:
         return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])
 
     @classmethod
-    def build(cls, frf: FRFData, structure: Structure, between: int = 0) -> "LoopData":
+    def build(cls, frf: FRFData, structure: Structure, between: float = 0.0) -> "LoopData":
         """Flatten ``frf`` for ``structure``; choose the scalings from the data lines.
 
-        ``between`` points are added between each pair of neighbouring lines of a configuration,
-        with the plant estimated there by :func:`fjrtune.solver.between.between_lines` (the
-        synthesis holds the spec on them; zeta, the roll-off and the Nyquist test stay on the lines).
+        With ``between > 0`` points are added between neighbouring lines of each configuration, at
+        most ``between`` apart in ln(w) and at least one per interval, with the plant estimated
+        there by :func:`fjrtune.solver.between.between_lines` (the synthesis holds the spec on
+        them; zeta, the roll-off and the Nyquist test stay on the lines).
         """
         omega = np.concatenate([c.omega_rad_s for c in frf.configs])
         g = np.concatenate([c.response for c in frf.configs])
@@ -150,7 +152,7 @@ class LoopData:
             return self
         keep = self.line
         return replace(self, omega_rad_s=self.omega_rad_s[keep], config_index=self.config_index[keep], n_row=self.n_row[keep],
-                       d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], between=0)
+                       d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], between=0.0)
 
     def nyquist_loops(self, x: np.ndarray) -> list[np.ndarray]:
         """Per configuration, L on the low-frequency extension then on the data lines, frequency on

@@ -20,7 +20,7 @@ cone kind, the points per configuration nearest to binding); the step is then ch
 point, and points it violates join the working set and the same linearization is solved
 again, until the step holds everywhere. Only if that stops adding points (solver tolerance) is
 the step shortened on the convex linearized set, which contains x_c. The points are the data
-lines and BETWEEN_POINTS points between each pair of neighbouring lines, the plant there
+lines and points between neighbouring lines (at most BETWEEN_LOG_SPACING apart), the plant there
 interpolated from the two lines (fjrtune.solver.between), so that the margin circle and the T
 and U bounds hold between the lines too; zeta is the lines' figure.
 
@@ -53,7 +53,7 @@ import cvxpy as cp
 import numpy as np
 
 from .analysis import ConfigAnalysis, analyze
-from .between import BETWEEN_POINTS
+from .between import BETWEEN_LOG_SPACING
 from .cancel import CancelToken, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
@@ -644,7 +644,7 @@ def synthesize(
     cancel : CancelToken, optional
         Checked before every subproblem; when set, :class:`~fjrtune.solver.cancel.Cancelled` is raised.
     loop : LoopData, optional
-        ``LoopData.build(frf, structure, between=BETWEEN_POINTS)``, if the caller has it already
+        ``LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING)``, if the caller has it already
         (one built otherwise, or without the points between the lines, is built again with them).
     deadline : float, optional
         ``time.monotonic()`` value at which to stop with the best so far (status ``time_budget``);
@@ -659,9 +659,9 @@ def synthesize(
         Never raises for an infeasible spec: ``feasible`` is False and ``diagnosis`` says why.
     """
     t0 = time.perf_counter()
-    if loop is None or loop.between != BETWEEN_POINTS:
+    if loop is None or loop.between != BETWEEN_LOG_SPACING:
         # the spec is held between the data lines too (docs/method.md, "Between the lines")
-        loop = LoopData.build(frf, structure, between=BETWEEN_POINTS)
+        loop = LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING)
     name = initial.name if isinstance(initial, Start) else ("automatic" if initial is None else "given")
     try:
         if initial is None:

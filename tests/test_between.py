@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import fjrtune.solver.synthesis as synthesis
-from fjrtune.solver.between import BETWEEN_POINTS, between_lines
+from fjrtune.solver.between import BETWEEN_LOG_SPACING, between_lines
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.initial import find_initial
 from fjrtune.solver.loop_data import LoopData
@@ -22,8 +22,8 @@ def test_between_lines_is_exact_where_log_magnitude_and_phase_are_linear_in_log_
     def g(w):
         return 3.0 * w**-2.0 * np.exp(1j * (0.4 * np.log(w) - np.pi))
 
-    w_lines = np.geomspace(1.0, 1000.0, 25)
-    w, est = between_lines(w_lines, g(w_lines), 3)
+    w_lines = np.geomspace(1.0, 1000.0, 25)  # ln(1000) / 24 = 0.288 between lines
+    w, est = between_lines(w_lines, g(w_lines), 0.08)  # ceil(0.288 / 0.08) - 1 = 3 points each
     assert w.size == 3 * (w_lines.size - 1)
     np.testing.assert_allclose(est, g(w), rtol=1e-12)
     # three points strictly inside each interval, equally spaced in log frequency
@@ -34,8 +34,9 @@ def test_between_lines_is_exact_where_log_magnitude_and_phase_are_linear_in_log_
 
 def test_between_lines_takes_the_short_way_round_the_phase():
     # Two lines with phases 170 and -170 deg: between them the phase passes 180 deg (the shorter
-    # way, 20 deg), not 0 deg, and the magnitude goes geometrically from 1 to 4.
-    w, est = between_lines(np.array([1.0, 4.0]), np.array([np.exp(1j * np.radians(170.0)), 4 * np.exp(-1j * np.radians(170.0))]), 1)
+    # way, 20 deg), not 0 deg, and the magnitude goes geometrically from 1 to 4. One point: ln 4 =
+    # 1.39 is less than twice the spacing asked.
+    w, est = between_lines(np.array([1.0, 4.0]), np.array([np.exp(1j * np.radians(170.0)), 4 * np.exp(-1j * np.radians(170.0))]), 0.8)
     np.testing.assert_allclose(w, [2.0], rtol=1e-12)
     np.testing.assert_allclose(est, [-2.0], rtol=1e-12)
 
@@ -45,12 +46,13 @@ def test_points_between_lines_leave_the_data_lines_figures_alone():
     # without the points between the lines; the spec activities at the lines are the same too.
     _, frf = benchmark_family(n_freq=60)
     structure = Structure()
-    lines, dense = LoopData.build(frf, structure), LoopData.build(frf, structure, between=BETWEEN_POINTS)
+    lines, dense = LoopData.build(frf, structure), LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING)
     spec = Spec(gm=2.0, pm_deg=28.955, mt=1.3)
     rng = np.random.default_rng(0)
     x = lines.coefficients(find_initial(lines, spec).controller)
     xs = x[None, :] * (1 + 0.05 * rng.standard_normal((5, x.size)))
-    assert dense.omega_rad_s.size == lines.omega_rad_s.size + BETWEEN_POINTS * (60 - 1) * len(frf.configs)
+    # 60 lines over 3 decades: ln(1000) / 59 = 0.117, ceil(0.117 / 0.025) - 1 = 4 points per interval
+    assert dense.omega_rad_s.size == lines.omega_rad_s.size + 4 * (60 - 1) * len(frf.configs)
     np.testing.assert_array_equal(dense.omega_rad_s[dense.line], lines.omega_rad_s)
     np.testing.assert_array_equal(dense.omega_rad_s[dense.top_index], lines.omega_rad_s[lines.top_index])
     assert dense.gain_scale == lines.gain_scale and dense.omega_scale == lines.omega_scale
@@ -76,14 +78,14 @@ def test_synthesis_holds_the_margin_between_lines():
     result = synthesis.synthesize(frf, spec, Structure(), **kwargs)
     check = true_check(result.controller, plants, spec, frf, noise=0.01)
     assert result.feasible and check.ok, check.violations
-    # the spec on the data's own trend between the lines, 16 points per interval (5x denser than held)
+    # the spec on the data's own trend between the lines, 4 times denser than held
     for config in frf.configs:
-        w, g = between_lines(config.omega_rad_s, config.response, 15)
+        w, g = between_lines(config.omega_rad_s, config.response, BETWEEN_LOG_SPACING / 4)
         loop = result.controller.evaluate(w) * g
         assert np.max(spec.r_m / np.abs(loop + spec.sigma)) <= 1.01
     # the same synthesis on the lines alone: the true-model check sees the margin violated
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(synthesis, "BETWEEN_POINTS", 0)
+        mp.setattr(synthesis, "BETWEEN_LOG_SPACING", 0.0)
         lines_only = synthesis.synthesize(frf, spec, Structure(), **kwargs)
     missed = true_check(lines_only.controller, plants, spec, frf, noise=0.01)
     assert not missed.ok and missed.activity["margin"] > 1.05
