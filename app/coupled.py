@@ -197,13 +197,72 @@ def default_controllers(method: str, cancel: Any = None) -> dict[int, Controller
 
 
 def warm_up(method: str) -> None:
-    """Read the bundled matrix and make ``method``'s defaults now (the server does this at start);
-    a failure is left for the first check to report."""
+    """Read the bundled matrix and start making ``method``'s defaults (the server does this at
+    start, :func:`start_defaults`); a failure is left for the first design or check to report."""
     try:
         bundled_matrix()
-        default_controllers(method)
     except ValueError:
         pass
+    start_defaults(method)
+
+
+_STARTED: dict[str, threading.Thread] = {}  # the thread making each method's defaults
+_FAILED: dict[str, str] = {}  # why a method's defaults could not be made
+_START_LOCK = threading.Lock()
+
+
+def start_defaults(method: str) -> None:
+    """Make ``method``'s defaults in a thread of their own, unless made or under way.
+
+    A design worker that waits for them (:func:`wait_defaults`) stays cancellable: the 10-40 s
+    design runs outside it, and a withdrawn request does not withdraw what the next one needs.
+    """
+    with _START_LOCK:
+        running = _STARTED.get(method)
+        if method in _READY or (running is not None and running.is_alive()):
+            return
+        _FAILED.pop(method, None)
+        thread = threading.Thread(target=_make_defaults, args=(method,), name=f"fjrtune-defaults-{method}", daemon=True)
+        _STARTED[method] = thread
+        thread.start()
+
+
+def _make_defaults(method: str) -> None:
+    try:
+        default_controllers(method)
+    except Exception as exc:  # noqa: BLE001 - reported to whoever waits for them
+        _FAILED[method] = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
+
+
+def wait_defaults(method: str, cancel: Any = None) -> dict[int, Controller]:
+    """``method``'s coupled-aware defaults, waiting for them when they are not made yet.
+
+    Starts them (:func:`start_defaults`) if nobody has, and looks at ``cancel`` every
+    ``_LOCK_POLL_S`` while it waits.
+
+    Raises
+    ------
+    ValueError
+        When they could not be designed (the reason).
+    fjrtune.solver.cancel.Cancelled
+        When ``cancel`` is set while it waits.
+    """
+    from fjrtune.robot.controllers import design_arm
+
+    if method not in _READY:
+        start_defaults(method)  # once per wait: a failure is tried again by the next request only
+    while method not in _READY:
+        raise_if_cancelled(cancel)
+        with _START_LOCK:
+            thread = _STARTED[method]
+        if not thread.is_alive() and method not in _READY:
+            raise ValueError(f"the {method} coupled-aware designs of the other joints failed: "
+                             f"{_FAILED.get(method, 'no reason given')}")
+        thread.join(_LOCK_POLL_S)
+    raise_if_cancelled(cancel)
+    # made in this process: design_arm returns its cache at once (no lock: another method's
+    # design may hold it for 40 s)
+    return dict(design_arm(method).controllers)
 
 
 def defaults_ready(method: str) -> bool:
@@ -229,6 +288,8 @@ class CoupledRequest:
         The spec of each designed joint (its margin circle); the others get the robot's default.
     sources : mapping joint -> str
         For each designed joint whose FRF is not the data the server started with: that file.
+    effective : frozenset of int
+        The designed joints whose design was made on their effective plant (other joints closed).
     """
 
     matrix: ArmMatrix | None
@@ -237,6 +298,7 @@ class CoupledRequest:
     designs: Mapping[int, Any]
     specs: Mapping[int, Any]
     sources: Mapping[int, str] = field(default_factory=dict)
+    effective: frozenset = frozenset()
 
 
 @dataclass(frozen=True)

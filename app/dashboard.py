@@ -30,11 +30,13 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import viser
 
-from . import coupled, export, plots
+from fjrtune.solver.cancel import raise_if_cancelled
+
+from . import coupled, effective, export, plots
 from .markup import literal
 from .origin import viser_server
 from .scene import RobotScene, load_drums, load_panda
-from .state import METHODS, DesignOutcome, DesignRequest, SessionState, TuneSettings, load_datasets, run_design
+from .state import METHODS, DesignOutcome, DesignRequest, SessionState, TuneSettings, is_bundled, load_datasets, run_design
 from .worker import LatestWorker
 
 PLOT_PANEL_WIDTH_PX = 780
@@ -139,7 +141,16 @@ class ClientSession:
         self.app = app
         self.client = client
         self.gui = client.gui
-        self.state = SessionState(app.datasets, app.joint)
+        self.matrix: coupled.ArmMatrix | None = None  # an uploaded FRF matrix; None: the bundled one
+        try:
+            names = coupled.bundled_matrix().names
+        except coupled.NoMatrixData:
+            names = None
+        # the bundled joint FRFs are the arm's, whose matrix data is bundled too: design them with
+        # the other joints closed (each SISO design closed with the others is often unstable);
+        # data given with --frf or uploaded is designed as measured until the user ticks the box
+        closed = {j for j, d in app.datasets.items() if j in coupled.ARM_JOINTS and is_bundled(d)}
+        self.state = SessionState(app.datasets, app.joint, closed, names)
         self.scene: RobotScene | None = None
         self.draws = 0  # number of finished redraws (tests and the benchmark watch it)
         self.last_draw_s = 0.0
@@ -153,7 +164,6 @@ class ClientSession:
             self._run_design, self._design_done, self._design_failed, self._design_busy, name=f"fjrtune-design-{client.client_id}"
         )
         self.preview = None
-        self.matrix: coupled.ArmMatrix | None = None  # an uploaded FRF matrix; None: the bundled one
         self.coupled: coupled.CoupledVerdict | None = None  # the last whole-arm verdict shown
         self.coupled_note: str | None = None  # why nothing coupled is shown (no matrix data), if so
         self.coupled_worker: LatestWorker[coupled.CoupledRequest, coupled.CoupledVerdict] = LatestWorker(
@@ -173,7 +183,13 @@ class ClientSession:
         with gui.add_folder("Data"):
             self.data_md = gui.add_markdown("")
             self.joint_dd = gui.add_dropdown("Joint", [str(j) for j in self.state.joints], initial_value=str(self.state.joint))
-            self.config_dd = gui.add_dropdown("Configuration", self.state.frf.names, initial_value=self.state.config)
+            self.config_dd = gui.add_dropdown("Configuration", self.state.names, initial_value=self.state.config)
+            self.closed_cb = gui.add_checkbox(
+                "other joints closed", initial_value=s.closed, disabled=self.state.matrix_names is None,
+                hint="design on the effective plant: the matrix data with the other joints' current controllers closed "
+                     "(this tab's designs, else the method's coupled-aware defaults). On for the bundled data; "
+                     "uploaded single-joint data is designed as measured until ticked",
+            )
             self.upload_btn = gui.add_upload_button(
                 "Upload FRF CSV", icon=viser.Icon.UPLOAD,
                 hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); README formats, at most 20 MB",
@@ -224,6 +240,7 @@ class ClientSession:
             handle.on_update(self._schedule_confirm)
         self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
         self.joint_dd.on_update(self._on_joint)
+        self.closed_cb.on_update(self._on_closed)
         self.config_dd.on_update(self._on_config)
         self.upload_btn.on_upload(self._on_upload)
         self.dl_gains.on_click(self._on_download_gains)
@@ -294,6 +311,7 @@ class ClientSession:
             gm=float(self.gm.value), pm_deg=float(self.pm.value), mt=float(self.mt.value), alpha=float(self.alpha.value),
             n=int(round(self.n.value)), tau_s=float(self.tau.value), order=int(round(self.order.value)),
             integrator=bool(self.integrator.value), method=self.method.value, compare=bool(self.compare.value),
+            closed=bool(self.closed_cb.value),
         )
 
     def _load_controls(self, s: TuneSettings) -> None:
@@ -302,6 +320,7 @@ class ClientSession:
             self.gm.value, self.pm.value, self.mt.value, self.alpha.value = s.gm, s.pm_deg, s.mt, s.alpha
             self.n.value, self.tau.value, self.order.value = s.n, s.tau_s, s.order
             self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
+            self.closed_cb.value = s.closed
         finally:
             self._loading = False
 
@@ -332,14 +351,40 @@ class ClientSession:
                 self.status_md.content = f"**Spec not possible:** {literal(exc)}. Showing the last good design."
                 self.confirm_controls()
                 raise
-            self.worker.submit(request)
+            self.worker.submit(self._with_closed(request))
+
+    def _with_closed(self, request: DesignRequest) -> DesignRequest:
+        """``request`` with the loops that close the other joints, when it designs with them closed:
+        the tab's current designs of the other joints (for their current data) and the active
+        method, whose defaults close the rest (the set the whole-arm check uses)."""
+        if not request.settings.closed:
+            return request
+        outcomes, datasets = dict(self.state.outcomes), dict(self.state.datasets)
+        designs = {j: o.design.discrete for j, o in outcomes.items()
+                   if j != request.joint and j in coupled.ARM_JOINTS and datasets.get(j) is o.request.frf}
+        return dataclasses.replace(request, closed=effective.ClosedLoops(self.matrix, request.settings.method, designs))
+
+    def design_data(self, request: DesignRequest, cancel: Any = None) -> Any:
+        """The FRF ``request`` is designed on: its joint's effective FRF when it designs with the
+        other joints closed (waiting, cancellable, for the method's defaults the first time), else
+        None (its own data)."""
+        if request.closed is None or not request.settings.closed:
+            return None
+        loops = request.closed
+        needs_defaults = any(j not in loops.designs for j in coupled.ARM_JOINTS if j != request.joint)
+        if needs_defaults and not coupled.defaults_ready(loops.method) and not self._closed:
+            self.status_md.content = (f"Waiting for the other joints' designs (first time only: the {literal(loops.method)} "
+                                      "coupled-aware defaults, 10-40 s)…")
+        frf = effective.effective_request_frf(request.joint, loops, cancel)
+        raise_if_cancelled(cancel)
+        return frf
 
     @property
     def controls(self) -> tuple:
         """The inputs a design depends on, and the data selectors."""
         return (
-            self.joint_dd, self.config_dd, self.gm, self.pm, self.mt, self.alpha, self.n, self.tau, self.order,
-            self.integrator, self.method, self.compare,
+            self.joint_dd, self.config_dd, self.closed_cb, self.gm, self.pm, self.mt, self.alpha, self.n, self.tau,
+            self.order, self.integrator, self.method, self.compare,
         )
 
     def confirm_controls(self) -> None:
@@ -396,7 +441,7 @@ class ClientSession:
             if not cancel.is_set():
                 self._design_done(request, outcome)
 
-        return run_design(request, cancel=cancel, progress=progress)
+        return run_design(request, cancel=cancel, progress=progress, frf=self.design_data(request, cancel))
 
     def _design_done(self, request: DesignRequest, outcome: DesignOutcome) -> None:
         if self.state.accept(outcome):
@@ -435,7 +480,7 @@ class ClientSession:
         req = outcome.request
         spec = req.settings.spec()
         curves = outcome.curves
-        title = f"joint {req.joint}, {literal(req.frf.source or 'data')}"
+        title = f"joint {req.joint}, {literal(outcome.data.source or 'data')}"
         loop = plots.draw_loop_bode(curves, f"Open loop L = G C · {title}")
         closed = plots.draw_closed_loop(curves, spec, outcome.zetas.get(req.settings.method), f"S, T, U and bounds · {title}")
         nyq = plots.draw_nyquist(curves, spec, f"Nyquist of L · {title}")
@@ -456,11 +501,19 @@ class ClientSession:
         self.last_draw_s = time.perf_counter()
 
     def _draw_data(self) -> None:
-        frf = self.state.frf
+        frf, state = self.state.frf, self.state
         # <code>, not backticks: inside a code span the escaped name would show its references
-        names = ", ".join(f"<code>{literal(n)}</code>" for n in frf.names)
+        names = ", ".join(f"<code>{literal(n)}</code>" for n in state.names)
+        if state.settings[state.joint].closed:
+            source = self.matrix.source if self.matrix is not None else coupled.bundled_matrix().source
+            self.data_md.content = (
+                f"**Effective plant** of joint {state.joint} on {literal(source)}, other joints closed · "
+                f"{len(state.names)} configurations: {names} · its own FRF {literal(frf.source or 'data')} not used"
+            )
+            return
+        measured = " · designed as measured" if state.matrix_names else ""
         self.data_md.content = (
-            f"**{literal(frf.source or 'FRF data')}** · joint {self.state.joint} · {len(frf.names)} configurations: {names}"
+            f"**{literal(frf.source or 'FRF data')}** · joint {state.joint} · {len(state.names)} configurations: {names}{measured}"
         )
 
     # --- data -------------------------------------------------------------------------------
@@ -477,8 +530,9 @@ class ClientSession:
         try:
             self.joint_dd.options = [str(j) for j in self.state.joints]
             self.joint_dd.value = str(self.state.joint)
-            self.config_dd.options = self.state.frf.names
+            self.config_dd.options = self.state.names
             self.config_dd.value = self.state.config
+            self.closed_cb.disabled = self.state.matrix_names is None or self.state.joint not in coupled.ARM_JOINTS
         finally:
             self._loading = False
         self._load_controls(self.state.settings[self.state.joint])
@@ -491,6 +545,22 @@ class ClientSession:
         self.request_design()
         self.request_coupled()
 
+    @_guarded("other joints closed")
+    def _on_closed(self, _event: Any) -> None:
+        """Design on the effective plant or on the joint's own FRF: the configurations change with it."""
+        if self._loading:
+            return
+        self.request_design()
+        self._loading = True
+        try:
+            self.closed_cb.value = self.state.settings[self.state.joint].closed  # refused: back to what it was
+            self.config_dd.options = self.state.names
+            self.config_dd.value = self.state.config
+        finally:
+            self._loading = False
+        self._draw_data()
+        self._show_pose()
+
     @_guarded("Configuration")
     def _on_config(self, _event: Any) -> None:
         if self._loading:
@@ -501,7 +571,12 @@ class ClientSession:
     def _show_pose(self) -> None:
         if self.scene is None:
             return
-        q = config_pose(self.state.frf, self.state.config)
+        if self.state.settings[self.state.joint].closed:
+            # the effective plant's configurations are the matrix data's, at its poses
+            arm = self.matrix if self.matrix is not None else coupled.bundled_matrix()
+            q = effective.matrix_pose(arm, self.state.config)
+        else:
+            q = config_pose(self.state.frf, self.state.config)
         if q is not None:
             self.scene.show(q)
 
@@ -529,9 +604,12 @@ class ClientSession:
             self.notify_error(f"Upload refused: {name}", f"{exc}. The previous matrix data stays active.")
             return
         self.matrix = matrix
+        self.state.set_matrix_names(matrix.names)
         self.notify("FRF matrix data loaded", f"'{name}': {len(matrix.configs)} configurations of the 7 x 7 matrix; "
-                    "the whole-arm check uses it")
-        self.request_coupled()
+                    "the whole-arm check and the designs with the other joints closed use it")
+        # a joint designed with the other joints closed is redesigned on the new matrix data
+        # (_after_data_change asks for both the design and the check)
+        self._after_data_change()
 
     # --- the whole arm ----------------------------------------------------------------------
 
@@ -550,7 +628,7 @@ class ClientSession:
         self.coupled_worker.submit(coupled.CoupledRequest(
             self.matrix, state.joint, state.settings[state.joint].method,
             {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
-            sources,
+            sources, frozenset(j for j, o in current.items() if o.design_frf is not None),
         ))
 
     def _coupled_busy(self, busy: bool) -> None:
@@ -591,7 +669,7 @@ class ClientSession:
         req = verdict.request
         joint = req.joint
         line = coupled.verdict_html(verdict)
-        effective = verdict.loops(joint)
+        loops = verdict.loops(joint)
         design = req.designs.get(joint)
         siso = list(design.discrete_analysis) if design is not None else []
         spec = req.specs.get(joint)
@@ -599,19 +677,28 @@ class ClientSession:
             from fjrtune.robot.controllers import robot_spec
 
             spec = robot_spec(joint)
-        whose = (f"as designed here, SISO on {literal(design.frf.source or 'its FRF')}" if design is not None
-                 else f"{literal(req.method)} default (not designed in this tab)")
+        on_effective = joint in req.effective
+        label = plots.DESIGN_LOOP if on_effective else plots.SISO_LOOP
+        if design is None:
+            whose = f"{literal(req.method)} default (not designed in this tab)"
+        elif on_effective:
+            whose = "designed here on its effective plant, other joints closed"
+        else:
+            whose = f"as designed here, SISO on {literal(design.frf.source or 'its FRF')}"
         title = f"joint {joint} ({whose}): effective loop on {literal(verdict.matrix.source)}, other loops closed"
+        compared = ("the design's own loop is already an effective one (the other joints as they were when it was "
+                    "designed; the curves part where they have changed since)" if on_effective else
+                    "over the same controller on the joint's own FRF (their own poses, not the SISO file's)")
         note = ("<p style='margin:4px 0'>Effective loop L_eff = g_eff C: the joint's controller on its plant with the "
-                "six other loops closed, per configuration of the matrix data (their own poses, not the SISO file's). "
+                f"six other loops closed, per configuration of the matrix data, {compared}. "
                 f"Checked in {verdict.seconds:.2f} s.</p>")
         with self.client.atomic():
             self.coupled_md.content = line
             self.coupled_html.content = (f"<div id='fjrtune-coupled' style='font-size:12px'><p style='margin:4px 0'>{line}</p>"
                                          f"{coupled.configs_table_html(verdict)}{note}</div>")
-            self.fig_coupled.figure = plots.draw_coupled_nyquist(effective, siso, spec, title)
+            self.fig_coupled.figure = plots.draw_coupled_nyquist(loops, siso, spec, title, label)
             self.coupled_table.content = plots.margins_table_html(
-                {plots.EFFECTIVE_LOOP: effective, **({plots.SISO_LOOP: siso} if siso else {})},
+                {plots.EFFECTIVE_LOOP: loops, **({label: siso} if siso else {})},
                 element_id="fjrtune-coupled-margins")
 
     # --- export -----------------------------------------------------------------------------
@@ -641,7 +728,9 @@ class ClientSession:
             if progress is not None:
                 progress(f"designing joint {joint}…")
             base = dataclasses.replace(req.settings, compare=False)
-            out[joint] = run_design(DesignRequest(joint, req.frf, base), cancel=self.closing)
+            # with the other joints closed as the tab has them (its designs, else the defaults)
+            one = self._with_closed(DesignRequest(joint, req.frf, base))
+            out[joint] = run_design(one, cancel=self.closing, frf=self.design_data(one, self.closing))
         return out
 
     @_guarded("Download all joints")

@@ -25,6 +25,9 @@ from .markup import literal
 
 EFFECTIVE_LOOP = "effective loop"
 SISO_LOOP = "SISO loop"
+# The design's own loop when it was made on the effective plant (other joints closed): already an
+# effective loop, with the other joints as they were when it was designed.
+DESIGN_LOOP = "design loop (effective plant)"
 # Colour scale and line style per design method.
 METHOD_STYLE: dict[str, tuple[str, str]] = {
     "fjrtune": ("Blues", "solid"),
@@ -33,6 +36,7 @@ METHOD_STYLE: dict[str, tuple[str, str]] = {
     # the Coupled tab's two loops of one controller (draw_coupled_nyquist)
     EFFECTIVE_LOOP: ("Purples", "solid"),
     SISO_LOOP: ("Greys", "dot"),
+    DESIGN_LOOP: ("Greens", "dot"),
 }
 _FALLBACK_STYLE = ("Greys", "solid")
 _BOUND = dict(color="crimson", width=2, dash="longdash")
@@ -191,20 +195,24 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
     return _figure(traces, layout)
 
 
-def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Spec, title: str = "") -> go.Figure:
+def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Spec, title: str = "",
+                         siso_label: str = SISO_LOOP) -> go.Figure:
     """One joint's controller on its effective plant (the other loops closed, per configuration of
-    the matrix data) over the same controller on its own FRF, with the margin circle.
+    the matrix data) over the same controller on the data it was designed on, with the margin circle.
 
     Parameters
     ----------
     effective : sequence of ConfigAnalysis
         L_eff = g_eff C per configuration of the matrix data (``CoupledCheck.configs[i].loops[j]``).
     siso : sequence of ConfigAnalysis
-        L = G C on the joint's own FRF (empty when the joint has no design in the tab).
+        L = G C on the data the design was made on (empty when the joint has no design in the tab).
+    siso_label : str
+        Its legend: ``SISO_LOOP`` for the joint's own FRF, ``DESIGN_LOOP`` for a design made on the
+        effective plant (then the two curves differ only where the other joints moved since).
     """
     curves = {EFFECTIVE_LOOP: list(effective)}
     if siso:
-        curves[SISO_LOOP] = list(siso)
+        curves[siso_label] = list(siso)
     return draw_nyquist(curves, spec, title or "Nyquist of the effective loop")
 
 

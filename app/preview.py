@@ -343,9 +343,15 @@ class PreviewControls:
             s = self.session
             # the joints this tab has designed (for their current data) and the one on screen;
             # the others run the method's coupled-aware defaults, as in the whole-arm check
-            designed = {j for j, o in dict(s.state.outcomes).items() if s.state.datasets.get(j) is o.request.frf}
+            outcomes = dict(s.state.outcomes)
+            designed = {j for j, o in outcomes.items() if s.state.datasets.get(j) is o.request.frf}
             requests = {j: s.state.request(j) for j in sorted(designed | {s.state.joint})}
-            requests = {j: DesignRequest(j, r.frf, replace(r.settings, compare=False)) for j, r in requests.items()}
+            # a joint designed with the other joints closed runs its design on its effective FRF
+            # (the data it was designed on; the same object, so the design cache answers); one
+            # that has no such design yet runs its coupled-aware default, never its SISO design
+            requests = {j: DesignRequest(j, outcomes[j].data if r.settings.closed else r.frf, replace(r.settings, compare=False))
+                        for j, r in requests.items()
+                        if not r.settings.closed or (j in designed and outcomes[j].request.settings == r.settings)}
             baseline = self.baseline.value
             if baseline not in BASELINES:  # the value comes from the page
                 raise ValueError(f"baseline {baseline!r} must be one of {', '.join(BASELINES)}")

@@ -38,6 +38,9 @@ class TuneSettings:
         Design method of the active design.
     compare : bool
         Also design the two baselines and overlay them.
+    closed : bool
+        Design on the joint's effective plant (the matrix data with the other joints closed,
+        :mod:`.effective`) instead of its own FRF.
     """
 
     gm: float = 2.0
@@ -50,6 +53,7 @@ class TuneSettings:
     integrator: bool = False
     method: Method = "fjrtune"
     compare: bool = False
+    closed: bool = False
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -78,12 +82,17 @@ class TuneSettings:
 @dataclass(frozen=True)
 class DesignRequest:
     """One design job for the worker: a joint's data and settings, and the controller to start the
-    fjrtune synthesis from (the joint's last good fjrtune design of the same structure, if any)."""
+    fjrtune synthesis from (the joint's last good fjrtune design of the same structure, if any).
+
+    ``frf`` is the joint's data set (its identity says which data the design belongs to); with
+    ``settings.closed`` the worker designs on the effective FRF that ``closed``
+    (:class:`~fjrtune.app.effective.ClosedLoops`) gives instead."""
 
     joint: int
     frf: FRFData
     settings: TuneSettings
     initial: Any = None
+    closed: Any = None
 
 
 @dataclass(frozen=True)
@@ -103,6 +112,8 @@ class DesignOutcome:
         Wall time of the request.
     cached : bool
         The active design came from the design cache (``design.seconds`` is its original time).
+    design_frf : FRFData or None
+        The data designed on when it is not ``request.frf`` (the joint's effective FRF).
     """
 
     request: DesignRequest
@@ -111,6 +122,12 @@ class DesignOutcome:
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
     cached: bool = False
+    design_frf: FRFData | None = None
+
+    @property
+    def data(self) -> FRFData:
+        """The FRF the design was made on (and its plots and margins are about)."""
+        return self.design_frf if self.design_frf is not None else self.request.frf
 
     def timing(self) -> str:
         """How long the active design took, in words (a cached one says so)."""
@@ -140,9 +157,9 @@ class DesignOutcome:
 
     def gains(self) -> Any:
         """The active design as a gains file, ``frf.source`` naming the data's file."""
-        gains = self.design.gains(source_name=self.request.frf.source)
+        gains = self.design.gains(source_name=self.data.source)
         frf = dict(gains.frf)
-        frf.setdefault("source", self.request.frf.source)
+        frf.setdefault("source", self.data.source)
         frf["joint"] = self.request.joint
         return replace(gains, frf=frf)
 
@@ -214,8 +231,12 @@ def design_one(
     return result
 
 
-def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any = None, progress: Any = None) -> DesignOutcome:
+def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any = None, progress: Any = None,
+               frf: FRFData | None = None) -> DesignOutcome:
     """The worker's job: the active design, and the baselines when comparing.
+
+    ``frf`` replaces ``request.frf`` as the data designed on (the joint's effective FRF); the
+    outcome records it as ``design_frf``.
 
     ``progress(outcome)`` gets an outcome for each intermediate design of the multi-start (the
     first comes as fast as one descent from the last design; later ones are better), before the
@@ -231,12 +252,13 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     """
     t0 = time.perf_counter()
     settings = request.settings
-    cached = cache.get(request.frf, settings.design_key(settings.method)) is not None
+    data = request.frf if frf is None else frf
+    cached = cache.get(data, settings.design_key(settings.method)) is not None
     on_progress = None
     if progress is not None:
         def on_progress(d: Any) -> None:
-            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False))
-    main = design_one(request.frf, settings, settings.method, cache, request.initial, cancel, on_progress)
+            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf))
+    main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress)
     baselines: dict[str, Any] = {}
     notes: list[str] = []
     if settings.compare:
@@ -244,10 +266,10 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
             if method == settings.method or method == "fjrtune":
                 continue
             try:
-                baselines[method] = design_one(request.frf, settings, method, cache, cancel=cancel)
+                baselines[method] = design_one(data, settings, method, cache, cancel=cancel)
             except ValueError as exc:
                 notes.append(f"baseline '{method}': {exc}")
-    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached)
+    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf)
 
 
 class SessionState:
@@ -259,17 +281,32 @@ class SessionState:
         The data the tab starts with (shared, immutable).
     joint : int, optional
         The joint shown first; default joint 3 if present (the paper's example), else the first.
+    closed_joints : collection of int
+        Joints that start with "other joints closed" (``TuneSettings.closed``).
+    matrix_names : list of str, optional
+        The configurations of the tab's matrix data: a closed joint's design data has these.
     """
 
-    def __init__(self, datasets: dict[int, FRFData], joint: int | None = None) -> None:
+    def __init__(self, datasets: dict[int, FRFData], joint: int | None = None, closed_joints: Any = (),
+                 matrix_names: list[str] | None = None) -> None:
         if not datasets:
             raise ValueError("no FRF data to tune on")
         self.datasets: dict[int, FRFData] = dict(sorted(datasets.items()))
-        self.settings: dict[int, TuneSettings] = {j: TuneSettings() for j in self.datasets}
+        self.matrix_names = list(matrix_names) if matrix_names else None
+        closed = set(closed_joints) if self.matrix_names else set()
+        self.settings: dict[int, TuneSettings] = {j: TuneSettings(closed=j in closed) for j in self.datasets}
         self.outcomes: dict[int, DesignOutcome] = {}
         self.joint: int = joint if joint in self.datasets else (3 if 3 in self.datasets else next(iter(self.datasets)))
-        self.config: str = self.frf.names[0]
+        self.config: str = self.names[0]
         self._lock = threading.RLock()
+
+    @property
+    def names(self) -> list[str]:
+        """The active joint's configurations: the matrix data's when it designs with the other
+        joints closed, else its own FRF's."""
+        if self.settings[self.joint].closed and self.matrix_names:
+            return list(self.matrix_names)
+        return self.frf.names
 
     @property
     def joints(self) -> list[int]:
@@ -285,24 +322,36 @@ class SessionState:
         """The active joint's last good design."""
         return self.outcomes.get(self.joint)
 
+    def set_matrix_names(self, names: list[str]) -> None:
+        """The tab's matrix data changed: its configurations are a closed joint's from now on."""
+        with self._lock:
+            self.matrix_names = list(names)
+            if self.config not in self.names:
+                self.config = self.names[0]
+
     def select_joint(self, joint: int) -> None:
         with self._lock:
             if joint not in self.datasets:
                 raise ValueError(f"no FRF data for joint {joint}; have {', '.join(map(str, self.joints))}")
             self.joint = joint
-            if self.config not in self.frf.names:
-                self.config = self.frf.names[0]
+            if self.config not in self.names:
+                self.config = self.names[0]
 
     def select_config(self, name: str) -> None:
         with self._lock:
-            self.frf.config(name)  # KeyError naming the choices
+            if name not in self.names:
+                raise KeyError(f"no configuration {name!r}; have {', '.join(self.names)}")
             self.config = name
 
     def update_settings(self, settings: TuneSettings) -> DesignRequest:
         """Store the active joint's settings (they must give a valid spec) and make a request."""
         settings.spec()  # ValueError with the reason, before anything is stored
+        if settings.closed and not self.matrix_names:
+            raise ValueError("no matrix data applies to the arm, so a joint cannot be designed with the other joints closed")
         with self._lock:
             self.settings[self.joint] = settings
+            if self.config not in self.names:
+                self.config = self.names[0]
             return self.request()
 
     def request(self, joint: int | None = None) -> DesignRequest:
@@ -318,11 +367,15 @@ class SessionState:
             return DesignRequest(j, self.datasets[j], settings, initial)
 
     def replace_data(self, joint: int, frf: FRFData) -> DesignRequest:
-        """Make ``frf`` the active data of ``joint`` (added if new) and select that joint."""
+        """Make ``frf`` the active data of ``joint`` (added if new) and select that joint.
+
+        The joint is then designed on ``frf`` as measured ("other joints closed" off): the
+        effective plant would come from the matrix data, not from the file just uploaded.
+        """
         with self._lock:
             self.datasets[joint] = frf
             self.datasets = dict(sorted(self.datasets.items()))
-            self.settings.setdefault(joint, TuneSettings())
+            self.settings[joint] = replace(self.settings.get(joint, TuneSettings()), closed=False)
             self.joint = joint
             self.config = frf.names[0]
             return self.request()
@@ -353,6 +406,15 @@ def bundled_frf_paths() -> list[Path]:
     return [p for p in paths if p.is_file()]
 
 
+_BUNDLED_IDS: dict[int, FRFData] = {}  # id -> the bundled FRFs load_datasets read (kept alive so ids stay theirs)
+
+
+def is_bundled(frf: FRFData) -> bool:
+    """True for a bundled joint FRF read by :func:`load_datasets`: the arm's own measurement, whose
+    counterpart the bundled matrix data is (not data given with ``--frf`` or uploaded)."""
+    return _BUNDLED_IDS.get(id(frf)) is frf
+
+
 def load_datasets(frf_paths: Sequence[str | Path] = ()) -> dict[int, FRFData]:
     """FRF data per joint: the bundled 7 joints, each replaced by a given file for its joint.
 
@@ -370,6 +432,7 @@ def load_datasets(frf_paths: Sequence[str | Path] = ()) -> dict[int, FRFData]:
     for path in bundled_frf_paths():
         frf = FRFData.from_csv(path)
         datasets[int(path.stem.removeprefix("joint"))] = frf
+        _BUNDLED_IDS[id(frf)] = frf
     if not datasets:
         # Until the robot's measured data is bundled: the solver's generated benchmark joint.
         from fjrtune.solver.plants import benchmark_family

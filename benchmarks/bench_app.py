@@ -13,7 +13,9 @@ spec), and measures
   design, when it is better than the first answer).
 
 Every step is a new spec, so nothing comes from the design cache; every slider starts from the
-default settings. A step that leaves the controller unchanged (the spec not binding) cannot change
+default settings. The tab designs the joint on its effective plant ("other joints closed", on for
+the bundled data), which needs the fjrtune coupled-aware defaults of the other joints (~10 s once
+per process): the benchmark waits for them before it times anything, and says so. A step that leaves the controller unchanged (the spec not binding) cannot change
 the plot and is timed on the server only. Target: <= 0.3 s for the first answer (issue 8).
 
 The mouse, not the arrow keys: viser's camera also takes the arrow keys pressed on a slider, and
@@ -38,6 +40,7 @@ import numpy as np
 
 from playwright.sync_api import sync_playwright
 
+from fjrtune.app import coupled, effective
 from fjrtune.app.dashboard import Dashboard
 from fjrtune.app.state import TuneSettings, design_one, load_datasets
 
@@ -79,13 +82,24 @@ def main() -> None:
         parser.error(f"unknown slider {', '.join(unknown)}; choose from {', '.join(SLIDER_STEPS)}")
     data = load_datasets()
     joint = args.joint
+    t0 = time.perf_counter()
+    defaults = coupled.wait_defaults("fjrtune")
+    print(f"waited {time.perf_counter() - t0:.1f} s for the fjrtune coupled-aware defaults of the other joints "
+          "(the tab designs on the effective plant with them closed) before timing anything")
+    matrix = coupled.bundled_matrix()
+
+    def tab_data(j: int):
+        """What the tab designs joint j on: its effective FRF with the other joints at the defaults."""
+        return effective.effective_data(matrix, j, {k: c for k, c in defaults.items() if k != j})
+
+    settings = TuneSettings(closed=True)
     try:
-        design_one(data[joint], TuneSettings(), "fjrtune")
+        design_one(tab_data(joint), settings, "fjrtune")
     except ValueError as exc:
         feasible = []
-        for j, frf in data.items():
+        for j in data:
             try:
-                design_one(frf, TuneSettings(), "fjrtune")
+                design_one(tab_data(j), settings, "fjrtune")
                 feasible.append(j)
             except ValueError:
                 pass
@@ -93,8 +107,9 @@ def main() -> None:
         if not feasible:
             raise SystemExit("no joint designs at the default settings") from None
         joint = feasible[0]
-    print(f"joint {joint}: {data[joint].source}, {len(data[joint].names)} configurations, "
-          f"{sum(c.freq_hz.size for c in data[joint].configs)} frequency points")
+    frf = tab_data(joint)
+    print(f"joint {joint}: {frf.source}, {len(frf.names)} configurations, "
+          f"{sum(c.freq_hz.size for c in frf.configs)} frequency points")
     app = Dashboard(data, port=free_port(), show_robot=args.robot, joint=joint)
     try:
         with sync_playwright() as p:
@@ -180,7 +195,7 @@ def slider_handle(session, label: str):
 def reset_settings(session) -> None:
     """Back to the default settings (the tab's controls set from the server) and wait for that design."""
     before = session.draws
-    session.load_settings(TuneSettings())
+    session.load_settings(TuneSettings(closed=session.state.settings[session.state.joint].closed))
     wait(lambda: session.draws > before and not session.worker.busy)
     time.sleep(0.5)  # let the page settle
 

@@ -146,8 +146,29 @@ def default_matrix() -> tuple[list, str]:
     return model_matrix(design_poses()), "linearized arm at the drumming task's poses"
 
 
-def _effective_frf(configs: Sequence, joint: int, c: list[np.ndarray], f_min_hz: float, source: str) -> FRFData:
-    """Joint ``joint``'s (1-based) effective plant on every configuration, from ``f_min_hz`` up."""
+def effective_frf(configs: Sequence, joint: int, c: list[np.ndarray], f_min_hz: float, source: str) -> FRFData:
+    """Joint ``joint``'s effective plant on every configuration: its FRF with the other loops closed.
+
+    Parameters
+    ----------
+    configs : sequence
+        Matrix configurations (``name``, ``freq_hz`` (K,), ``response`` (K, 7, 7), rad/Nm).
+    joint : int
+        The joint (1-based).
+    c : list of ndarray (K, 7)
+        Per configuration, every joint's controller response on its lines (Nm/rad); joint
+        ``joint``'s own column is not used (its loop is the one left open).
+    f_min_hz : float
+        Lowest frequency kept (the design band starts there).
+    source : str
+        Where the matrix data came from; it goes into the result's ``source``.
+
+    Returns
+    -------
+    FRFData
+        One configuration per matrix configuration (same names), lines from ``f_min_hz`` up, and
+        each configuration's ``theta`` the rigid-body inertia of the effective plant.
+    """
     freqs, responses, thetas, names = [], [], [], []
     for cfg, ck in zip(configs, c):
         g = coupled.effective_plants(cfg.response, ck)[:, joint - 1]
@@ -162,6 +183,9 @@ def _effective_frf(configs: Sequence, joint: int, c: list[np.ndarray], f_min_hz:
                                          "input": "commanded motor torque", "output": "link angle",
                                          "theta": "rigid-body inertia of the effective plant in kg m^2"},
                                source=f"joint {joint} effective plant ({source})")
+
+
+_effective_frf = effective_frf  # the name it had before it was public
 
 
 @dataclass
@@ -327,7 +351,7 @@ def design_coupled(configs: Sequence, options: DesignOptions | Mapping[int, Desi
                                  f"have unstable poles on configuration(s) "
                                  f"{', '.join(cfg.name for cfg, p in zip(configs, others) if p)}")
                     continue
-            frf = _effective_frf(configs, j, c, f_min_hz, source)
+            frf = effective_frf(configs, j, c, f_min_hz, source)
             plant = np.concatenate([cf.response for cf in frf.configs])
             if j in plants and np.max(np.abs(plant / plants[j] - 1.0)) <= tol:
                 continue  # its plant has not moved since its last design: the design would not either

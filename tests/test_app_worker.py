@@ -13,6 +13,7 @@ from websockets.asyncio.client import connect
 from fjrtune.app import dashboard as dashboard_module
 from fjrtune.app.dashboard import Dashboard
 from fjrtune.app.state import load_datasets, run_design
+from fjrtune.solver.frf import FRFData
 from fjrtune.app.worker import LatestWorker
 from fjrtune.solver.cancel import Cancelled
 
@@ -212,17 +213,20 @@ def test_closing_the_tab_cancels_its_running_design(monkeypatch):
     tokens: list[PausingToken] = []
     raised: list[BaseException] = []
 
-    def run_design_paused(request, cancel=None, progress=None):
+    def run_design_paused(request, cancel=None, progress=None, frf=None):
         tokens.append(PausingToken(cancel))
         try:
-            return run_design(request, cancel=tokens[-1], progress=progress)
+            return run_design(request, cancel=tokens[-1], progress=progress, frf=frf)
         except BaseException as exc:
             raised.append(exc)
             raise
 
     monkeypatch.setattr(dashboard_module, "run_design", run_design_paused)  # the tab's worker runs this
     data = load_datasets()
-    app = Dashboard({3: data[3]}, port=free_port(), show_robot=False)  # data no design cache has seen
+    # data no design cache has seen: a copy of the bundled joint 3, so designed as measured (a
+    # bundled one would be designed on its effective plant, which the cache may hold already)
+    fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)
+    app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
     try:
         async def open_tab_and_close_it_mid_design():
             protocol = f"viser-v{viser.__version__}"

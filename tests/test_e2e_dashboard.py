@@ -63,12 +63,16 @@ def wait_until(predicate, timeout: float, what: str):
 
 def feasible_joint(data) -> int:
     """The first joint whose design at the default settings is feasible (designed into the cache
-    here, so the tab's first design comes from it)."""
+    here, so the tab's first design comes from it). A new tab designs the bundled joints on their
+    effective plant (other joints closed at the fjrtune defaults): that is the data designed here."""
+    from fjrtune.app import coupled, effective
     from fjrtune.app.state import TuneSettings, design_one
 
-    for joint, frf in data.items():
+    defaults = coupled.wait_defaults("fjrtune")
+    for joint in data:
+        frf = effective.effective_data(coupled.bundled_matrix(), joint, {k: c for k, c in defaults.items() if k != joint})
         try:
-            design_one(frf, TuneSettings(), "fjrtune")
+            design_one(frf, TuneSettings(closed=True), "fjrtune")
         except ValueError:
             continue
         return joint
@@ -222,10 +226,15 @@ def db(x) -> np.ndarray:
 def test_page_shows_data_plots_and_table(page):
     session = page.session
     outcome = session.state.outcome
-    names = session.state.frf.names
+    # a new tab designs on the effective plant: the matrix data's configurations, box ticked
+    assert session.state.settings[session.state.joint].closed
+    names = session.state.names
+    assert outcome.data.names == names
     data_text = page.get_by_text("configurations:").first.inner_text()
+    assert "Effective plant" in data_text
     for name in names:
         assert name in data_text
+    expect(page.get_by_role("checkbox", name="other joints closed")).to_be_checked()
     text = table_text(page)
     for name in names:
         assert name in text
@@ -350,13 +359,18 @@ def test_whole_arm_verdict_follows_the_design_and_the_matrix_upload(page):
     np.testing.assert_allclose(traces[1]["x"], loops[0].L.real, rtol=1e-9, atol=1e-12)  # after the margin circle
     np.testing.assert_allclose(traces[1]["y"], loops[0].L.imag, rtol=1e-9, atol=1e-12)
 
-    # an FRF matrix upload (its configurations named with markup) becomes the tab's matrix data
+    # with the other joints closed the design's own loop is an effective loop, and labelled so
+    expect(shown).to_contain_text("the design's own loop is already an effective one")
+
+    # an FRF matrix upload (its configurations named with markup) becomes the tab's matrix data:
+    # the joint is redesigned on its effective plant there, and that design is checked on it
     cfgs = bundled_matrix().configs[:2]
     names = ["<b>pose A</b>", "<i>pose B</i>"]
     text = FRFMatrixData.from_arrays([c.freq_hz for c in cfgs], [c.response for c in cfgs], names=names).to_text()
     page.locator("input[type=file]").set_input_files(files=[{"name": "arm_matrix.csv", "mimeType": "text/csv", "buffer": text.encode()}])
     notification(page, "FRF matrix data loaded")
-    v = wait_until(lambda: verdict_of(design, "arm_matrix.csv"), 60, "the verdict on the uploaded matrix")
+    wait_until(lambda: not session.worker.busy and session.state.outcome.data.names == names, 180, "the design on the uploaded matrix")
+    v = wait_until(lambda: verdict_of(session.state.outcome.design, "arm_matrix.csv"), 60, "the verdict on the uploaded matrix")
     expect(shown).to_contain_text("on arm_matrix.csv (2 configurations)", timeout=30_000)
     for n in names:
         expect(shown).to_contain_text(n)  # as text, not markup
@@ -487,6 +501,9 @@ def test_drumming_preview_runs_in_a_worker_and_replays(robot_page, tmp_path):
     wait_until(lambda: session.preview.result is not None, 200, "the drumming preview")
     runs = session.preview.result.runs
     assert [r.label for r in runs] == ["fjrtune", "heuristic"]
+    # the tab's design on its effective plant with the others' defaults: a stable arm
+    (verdict,) = [n for n in session.preview.result.notes if n.startswith("fjrtune: whole arm on")]
+    assert " stable," in verdict, verdict
     page.get_by_role("tab", name="Drumming").click()
     expect(page.locator("#fjrtune-rms tbody tr")).to_have_count(7)
     rms = page.locator("#fjrtune-rms").inner_text()

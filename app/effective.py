@@ -1,0 +1,146 @@
+"""A joint's design data on its effective plant: the arm's matrix FRF with the other joints closed.
+
+A joint's own FRF is measured while the other six joints are held by stiff holding loops; on the
+arm the tuned loops close together and the joint sees another plant (METHOD.md, "Several joints
+together"). With "other joints closed" (the default whenever the tab's matrix data applies to
+the arm) the dashboard designs each joint on that effective plant instead:
+:func:`fjrtune.robot.coupled_design.effective_frf` of the tab's matrix data, the other joints
+closed by the set the whole-arm check uses (:mod:`.coupled`): the tab's designs of the other
+joints, else the active method's coupled-aware defaults.
+
+The effective FRFs are cached per (matrix, joint, other controllers): a slider move changes only
+the joint's own design, so it finds its data here, and the same FRF object lets the design cache
+(:class:`~fjrtune.app.state.DesignCache`, keyed by data identity) answer repeated settings.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from fjrtune.solver.controller import Controller
+from fjrtune.solver.frf import FRFData
+
+from . import coupled
+
+CACHE_SIZE = 64  # effective FRFs kept (each ~8 configurations x 200 lines: small)
+
+
+@dataclass(frozen=True)
+class ClosedLoops:
+    """What joint ``joint``'s effective plant depends on, as the tab had it when it asked.
+
+    Attributes
+    ----------
+    matrix : ArmMatrix or None
+        The tab's matrix data; None: the bundled one.
+    method : str
+        The active method: its coupled-aware defaults close the joints the tab has not designed.
+    designs : mapping joint -> Controller
+        The tab's current discrete controllers of the other joints.
+    """
+
+    matrix: coupled.ArmMatrix | None
+    method: str
+    designs: Mapping[int, Controller] = field(default_factory=dict)
+
+
+def other_controllers(joint: int, loops: ClosedLoops, cancel: Any = None) -> dict[int, Controller]:
+    """The controllers closing the joints other than ``joint``: the tab's, else the defaults.
+
+    Waits (cancellable) for the method's defaults when some joint needs them and they are not
+    made yet (:func:`.coupled.wait_defaults`).
+    """
+    others = [k for k in coupled.ARM_JOINTS if k != joint]
+    missing = [k for k in others if k not in loops.designs]
+    defaults = coupled.wait_defaults(loops.method, cancel) if missing else {}
+    return {k: loops.designs[k] if k in loops.designs else defaults[k] for k in others}
+
+
+def _controller_key(c: Controller) -> tuple:
+    return (np.asarray(c.num, float).tobytes(), np.asarray(c.den, float).tobytes(), float(c.ts_s or 0.0))
+
+
+_CACHE: OrderedDict[tuple, tuple[coupled.ArmMatrix, FRFData]] = OrderedDict()
+_CACHE_LOCK = threading.Lock()
+
+
+def effective_data(matrix: coupled.ArmMatrix, joint: int, others: Mapping[int, Controller]) -> FRFData:
+    """Joint ``joint``'s effective FRF on ``matrix`` with ``others`` closed (cached).
+
+    The design band starts at :data:`fjrtune.robot.coupled_design.DESIGN_BAND_MIN_HZ` (0.5 Hz),
+    as for the arm's defaults: a closed loop has a slow pole next to a low controller zero, and
+    the synthesis keeps its zeros inside the data it is given. Each configuration's pose (from the
+    matrix data) is in the metadata as ``pose.<name>``, so the 3D view can show it.
+
+    Raises
+    ------
+    ValueError
+        When ``joint`` is not one of the arm's joints or ``others`` lacks one.
+    """
+    from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, effective_frf
+
+    if joint not in coupled.ARM_JOINTS:
+        raise coupled.NoMatrixData(f"joint {joint} is not in the arm's matrix data (joints 1..{len(coupled.ARM_JOINTS)})")
+    missing = [k for k in coupled.ARM_JOINTS if k != joint and k not in others]
+    if missing:
+        raise ValueError(f"joint {joint}'s effective plant needs controllers for joints {missing}")
+    key = (id(matrix), joint, tuple((k, _controller_key(others[k])) for k in sorted(others) if k != joint))
+    with _CACHE_LOCK:
+        found = _CACHE.get(key)
+        if found is not None and found[0] is matrix:
+            _CACHE.move_to_end(key)
+            return found[1]
+    c = []
+    for cfg in matrix.configs:
+        w = 2 * np.pi * np.asarray(cfg.freq_hz, dtype=float)
+        # the joint's own column stays zero: its loop is the one left open
+        c.append(np.stack([others[k].evaluate(w) if k != joint else np.zeros(w.size, complex) for k in coupled.ARM_JOINTS], axis=1))
+    frf = effective_frf(matrix.configs, joint, c, DESIGN_BAND_MIN_HZ, matrix.source)
+    poses = {f"pose.{cfg.name}": " ".join(repr(float(v)) for v in q) for cfg in matrix.configs
+             if (q := config_pose(cfg)) is not None}
+    frf = replace(frf, metadata={**frf.metadata, **poses})
+    with _CACHE_LOCK:
+        _CACHE[key] = (matrix, frf)  # the entry keeps the matrix alive, so its id stays its own
+        _CACHE.move_to_end(key)
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return frf
+
+
+def config_pose(cfg: Any) -> np.ndarray | None:
+    """A matrix configuration's 7 joint angles (rad), when the data gives them."""
+    q = getattr(cfg, "pose", None)
+    if q is None:
+        q = getattr(cfg, "pose_rad", None)
+    if q is None:
+        return None
+    q = np.asarray(q, dtype=float).ravel()
+    return q if q.size == len(coupled.ARM_JOINTS) and np.all(np.isfinite(q)) else None
+
+
+def matrix_pose(matrix: coupled.ArmMatrix, name: str) -> np.ndarray | None:
+    """The pose of configuration ``name`` of ``matrix``, or None."""
+    for cfg in matrix.configs:
+        if cfg.name == name:
+            return config_pose(cfg)
+    return None
+
+
+def effective_request_frf(joint: int, loops: ClosedLoops, cancel: Any = None) -> FRFData:
+    """The design worker's data for ``joint``: its effective FRF with the other joints closed.
+
+    Raises
+    ------
+    NoMatrixData
+        When no matrix data applies to the arm.
+    fjrtune.solver.cancel.Cancelled
+        When ``cancel`` is set while it waits for the defaults.
+    """
+    matrix = loops.matrix if loops.matrix is not None else coupled.bundled_matrix()
+    return effective_data(matrix, joint, other_controllers(joint, loops, cancel))
+

@@ -1,0 +1,93 @@
+"""The dashboard's designs on the effective plant ("other joints closed", app/effective.py).
+
+Outcome: an untouched tab designs each joint on its effective FRF (the bundled matrix data with
+the other joints at the method's coupled-aware defaults), and that design closed with the others
+is stable on the matrix data. Before this, joint 3's SISO design (on its own FRF) with the
+others' defaults was unstable there (issue 9, point 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fjrtune.app import coupled, effective
+from fjrtune.app.state import SessionState, TuneSettings, design_one, is_bundled, load_datasets
+from fjrtune.robot.controllers import robot_spec
+from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, MIN_DECAY_1_S, task_pole_radii
+from fjrtune.solver.coupled import check_decentralized
+
+ARM = coupled.ARM_JOINTS
+
+
+def untouched_tab_design(joint: int, method: str):
+    """What a new tab designs for ``joint`` with ``method``: the default settings with the other
+    joints closed (the box is on for the bundled data), nobody else designed in the tab, so the
+    other joints at ``method``'s defaults; the design worker's path (effective_request_frf)."""
+    state = SessionState(load_datasets(), joint, closed_joints=ARM, matrix_names=coupled.bundled_matrix().names)
+    settings = state.settings[joint]
+    assert settings.closed and is_bundled(state.datasets[joint])
+    frf = effective.effective_request_frf(joint, effective.ClosedLoops(None, method, {}))
+    d = design_one(frf, TuneSettings(method=method, closed=True), method)
+    controllers = {**coupled.wait_defaults(method), joint: d.discrete}
+    return frf, d, controllers
+
+
+def whole_arm(controllers):
+    matrix = coupled.bundled_matrix()
+    return check_decentralized(matrix.configs, [controllers[j] for j in ARM], [robot_spec(j) for j in ARM],
+                               labels=[str(j) for j in ARM], source=matrix.source)
+
+
+@pytest.mark.parametrize("joint", ARM)
+def test_an_untouched_tab_s_fjrtune_design_is_stable_with_the_others_closed(joint):
+    frf, d, controllers = untouched_tab_design(joint, "fjrtune")
+    assert frf.names == coupled.bundled_matrix().names  # the matrix data's configurations
+    check = whole_arm(controllers)
+    assert check.stable, f"joint {joint}: the tab's design with the others' defaults is unstable on the matrix data"
+
+
+def test_an_untouched_tab_s_heuristic_design_of_joint_3_is_stable_with_the_others_closed():
+    _, _, controllers = untouched_tab_design(3, "heuristic")
+    assert whole_arm(controllers).stable
+
+
+def test_joint_3_s_design_keeps_every_mode_of_the_drumming_task_decaying():
+    # on the linearized arm along the task (drive delay included): |z| <= exp(-2 1/s * 1 ms) ~ 0.998;
+    # measured 0.99670 (fjrtune); its SISO design with the others' defaults reached > 0.998
+    _, _, controllers = untouched_tab_design(3, "fjrtune")
+    _, radius = task_pole_radii(controllers)
+    assert radius.max() <= np.exp(-MIN_DECAY_1_S * 0.001) + 1e-6
+
+
+def test_effective_frfs_are_cached_and_carry_the_matrix_poses():
+    matrix = coupled.bundled_matrix()
+    others = {k: c for k, c in coupled.wait_defaults("fjrtune").items() if k != 2}
+    a = effective.effective_data(matrix, 2, others)
+    assert effective.effective_data(matrix, 2, dict(others)) is a  # a slider move recomputes nothing
+    assert min(c.freq_hz[0] for c in a.configs) >= DESIGN_BAND_MIN_HZ
+    for cfg in matrix.configs:
+        q = effective.matrix_pose(matrix, cfg.name)
+        assert q is not None and q.shape == (7,)
+        np.testing.assert_allclose([float(v) for v in a.metadata[f"pose.{cfg.name}"].split()], q, rtol=0, atol=0)
+    # another controller of one other joint is another plant
+    changed = {**others, 5: type(others[5])(others[5].num * 0.9, others[5].den, others[5].ts_s)}
+    b = effective.effective_data(matrix, 2, changed)
+    assert b is not a and not np.allclose(b.configs[0].response, a.configs[0].response)
+
+
+def test_the_closed_box_switches_the_configurations_and_uploads_start_as_measured():
+    data = load_datasets()
+    names = coupled.bundled_matrix().names
+    state = SessionState(data, 3, closed_joints=ARM, matrix_names=names)
+    assert state.names == names and state.config == names[0]
+    state.update_settings(TuneSettings(closed=False))
+    assert state.names == data[3].names and state.config == data[3].names[0]
+    state.update_settings(TuneSettings(closed=True))
+    state.replace_data(3, data[3].with_source("upload.csv"))
+    assert not state.settings[3].closed  # uploaded single-joint data: designed as measured
+    nomatrix = SessionState(data, 3, closed_joints=ARM, matrix_names=None)
+    assert not nomatrix.settings[3].closed
+    with pytest.raises(ValueError, match="no matrix data"):
+        nomatrix.update_settings(TuneSettings(closed=True))
+    assert not nomatrix.settings[3].closed  # the previous settings stay
