@@ -10,6 +10,11 @@ to the tab's :class:`~fjrtune.app.worker.LatestWorker` (one thread; the newest r
 Callbacks never raise into viser: a failure becomes a notification and the last good design
 stays on screen.
 
+With "other joints closed" (Data folder; on for the bundled data whenever the tab's matrix data
+applies to the arm) the worker designs the joint on its effective FRF (:mod:`.effective`): the
+matrix data with the other joints closed by the set the whole-arm check uses. The first time per
+server it waits, cancellably, for the method's coupled-aware defaults.
+
 After every accepted design (and on a joint change or a matrix upload) a second worker of the tab
 checks the whole arm (:mod:`.coupled`): the tab's designs with the other joints at the active
 method's coupled-aware defaults, all closed together on the tab's matrix data. Its verdict goes
