@@ -115,7 +115,10 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
         metadata=dict(frf.metadata),
         source=f"model fitted to '{config.name}'",
     )
-    result = synthesize(model_frf, spec, _continuous(structure))
+    # between=0: the model is evaluated on MODEL_GRID_POINTS lines, as densely as wanted; points
+    # between them would only estimate the model (and cost 7x: 0.64 s against 0.09 s on
+    # benchmarks/bench_synthesis.py's problem)
+    result = synthesize(model_frf, spec, _continuous(structure), between=0.0)
     if not result.feasible:
         raise ValueError(f"the design on the model fitted to configuration '{config.name}' failed: {result.diagnosis}")
     controller = _to_structure(result.controller, structure)

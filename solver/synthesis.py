@@ -612,6 +612,7 @@ def synthesize(
     loop: LoopData | None = None,
     deadline: float | None = None,
     keep_going: Callable[[int, float], bool] | None = None,
+    between: float = BETWEEN_LOG_SPACING,
 ) -> SynthesisResult:
     """Maximize the sensitivity crossover zeta over all configurations at once, from one start.
 
@@ -644,14 +645,18 @@ def synthesize(
     cancel : CancelToken, optional
         Checked before every subproblem; when set, :class:`~fjrtune.solver.cancel.Cancelled` is raised.
     loop : LoopData, optional
-        ``LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING)``, if the caller has it already
-        (one built otherwise, or without the points between the lines, is built again with them).
+        ``LoopData.build(frf, structure, between=between)``, if the caller has it already (one
+        built otherwise, or with other points between the lines, is built again).
     deadline : float, optional
         ``time.monotonic()`` value at which to stop with the best so far (status ``time_budget``);
         the same clock in every process.
     keep_going : callable, optional
         ``keep_going(iteration, zeta)`` after each iteration; False stops the descent (status
         ``abandoned``): a multi-start's way to stop its descents when it is cancelled.
+    between : float
+        Largest log-frequency step of the points between data lines where the spec is held too
+        (docs/method.md, "Between the lines"); 0 for data that are a model evaluated on a grid as
+        dense as wanted, where the points between lines would estimate nothing the model does not.
 
     Returns
     -------
@@ -659,9 +664,9 @@ def synthesize(
         Never raises for an infeasible spec: ``feasible`` is False and ``diagnosis`` says why.
     """
     t0 = time.perf_counter()
-    if loop is None or loop.between != BETWEEN_LOG_SPACING:
+    if loop is None or loop.between != between:
         # the spec is held between the data lines too (docs/method.md, "Between the lines")
-        loop = LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING)
+        loop = LoopData.build(frf, structure, between=between)
     name = initial.name if isinstance(initial, Start) else ("automatic" if initial is None else "given")
     try:
         if initial is None:

@@ -84,9 +84,7 @@ def test_synthesis_holds_the_margin_between_lines():
         loop = result.controller.evaluate(w) * g
         assert np.max(spec.r_m / np.abs(loop + spec.sigma)) <= 1.01
     # the same synthesis on the lines alone: the true-model check sees the margin violated
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(synthesis, "BETWEEN_LOG_SPACING", 0.0)
-        lines_only = synthesis.synthesize(frf, spec, Structure(), **kwargs)
+    lines_only = synthesis.synthesize(frf, spec, Structure(), between=0.0, **kwargs)
     missed = true_check(lines_only.controller, plants, spec, frf, noise=0.01)
     assert not missed.ok and missed.activity["margin"] > 1.05
     # holding the spec between the lines cost this case no bandwidth
