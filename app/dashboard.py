@@ -444,17 +444,24 @@ class ClientSession:
 
         def progress(outcome: DesignOutcome) -> None:
             if not cancel.is_set():
-                self._design_done(request, outcome)
+                self._design_done(request, outcome, final=False)
 
         return run_design(request, cancel=cancel, progress=progress, frf=self.design_data(request, cancel))
 
-    def _design_done(self, request: DesignRequest, outcome: DesignOutcome) -> None:
-        if self.state.accept(outcome):
+    def _design_done(self, request: DesignRequest, outcome: DesignOutcome, final: bool = True) -> None:
+        accepted = self.state.accept(outcome)
+        if accepted:
             self.draw()
             self.confirm_controls()
             for note in outcome.notes:
                 self.notify_error("Baseline", note)
+        if final:
+            # The whole-arm check runs on the search's final design, not on each early answer: in
+            # this process it competes with the next slider move's first descent and drawing
+            # (0.33 -> 0.44 s median click -> plot in benchmarks/bench_app.py when it ran on each).
             self.request_coupled()
+        elif accepted and not self._closed:
+            self.coupled_md.content = "**Whole arm:** checked when the search ends…"
 
     def _design_failed(self, request: DesignRequest, exc: BaseException) -> None:
         kept = self.state.outcomes.get(request.joint)
