@@ -15,7 +15,7 @@ applies to the arm) the worker designs the joint on its effective FRF (:mod:`.ef
 matrix data with the other joints closed by the set the whole-arm check uses. The first time per
 server it waits, cancellably, for the method's coupled-aware defaults.
 
-After every accepted design (and on a joint change or a matrix upload) a second worker of the tab
+After every design search ends (and on a joint change or a matrix upload) a second worker of the tab
 checks the whole arm (:mod:`.coupled`): the tab's designs with the other joints at the active
 method's coupled-aware defaults, all closed together on the tab's matrix data. Its verdict goes
 under the status line and into the "Coupled" tab (the current joint's effective loop over its
