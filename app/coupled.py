@@ -129,7 +129,7 @@ def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_B
     if len(content) == 0:
         raise ValueError(f"FRF matrix file '{name}': the file is empty")
     if len(content) > max_bytes:
-        raise ValueError(too_large_message(name, len(content), max_bytes))
+        raise ValueError(too_large_message(name, len(content), max_bytes, "FRF matrix file"))
     matrix = FRFMatrixData.from_text(content, source=name, max_bytes=max_bytes)
     # the check's cost grows with the lines like a design's: the same limits as single-joint data
     if len(matrix.configs) > MAX_CONFIGS:

@@ -132,6 +132,8 @@ def test_matrix_uploads_are_detected_checked_and_refused_with_their_line():
         coupled.read_matrix_upload("broken.csv", ("\n".join(lines) + "\n").encode())
     with pytest.raises(ValueError, match="empty"):
         coupled.read_matrix_upload("empty.csv", b"")
+    with pytest.raises(ValueError, match=r"^FRF matrix file 'big\.csv' is \d+ bytes, over the 1 KiB limit"):
+        coupled.read_matrix_upload("big.csv", text.encode(), max_bytes=1024)
     # another robot: a 3 x 3 matrix is no matrix data for the arm
     cfg = coupled.bundled_matrix().configs[0]
     three = FRFMatrixData.from_arrays(cfg.freq_hz, cfg.response[:, :3, :3], names=["a"], source="three.csv")
