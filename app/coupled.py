@@ -26,7 +26,7 @@ from typing import Any, Mapping
 from fjrtune.solver.cancel import raise_if_cancelled
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.coupled import CoupledCheck, check_decentralized
-from fjrtune.solver.frf import MAX_FRF_BYTES, too_large_message
+from fjrtune.solver.frf import MAX_FRF_BYTES
 from fjrtune.solver.frf_matrix import FRFMatrixData
 from fjrtune.solver.limits import MAX_CONFIGS, MAX_POINTS_PER_CONFIG
 
@@ -128,9 +128,7 @@ def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_B
     name = filename or "matrix.csv"
     if len(content) == 0:
         raise ValueError(f"FRF matrix file '{name}': the file is empty")
-    if len(content) > max_bytes:
-        raise ValueError(too_large_message(name, len(content), max_bytes, "FRF matrix file"))
-    matrix = FRFMatrixData.from_text(content, source=name, max_bytes=max_bytes)
+    matrix = FRFMatrixData.from_text(content, source=name, max_bytes=max_bytes)  # refuses it over max_bytes
     # the check's cost grows with the lines like a design's: the same limits as single-joint data
     if len(matrix.configs) > MAX_CONFIGS:
         raise ValueError(f"FRF matrix file '{name}': {len(matrix.configs)} configurations, at most {MAX_CONFIGS}; "
@@ -355,10 +353,16 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     defaults = default_controllers(request.method, cancel) if missing else {}
     raise_if_cancelled(cancel)
     controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in ARM_JOINTS}
-    specs = [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS]
-    check = check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], specs,
-                                labels=[str(j) for j in ARM_JOINTS], source=matrix.source)
+    check = check_arm(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS])
     return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0)
+
+
+def check_arm(matrix: ArmMatrix, controllers: Mapping[int, Controller], specs: list | None = None) -> CoupledCheck:
+    """The arm's joint controllers (joint -> discrete Controller, joints 1..7) closed together on
+    ``matrix``: :func:`fjrtune.solver.coupled.check_decentralized` in joint order, with each loop's
+    spec when given (for its margin-circle distance)."""
+    return check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], specs,
+                               labels=[str(j) for j in ARM_JOINTS], source=matrix.source)
 
 
 # --- text ------------------------------------------------------------------------------------

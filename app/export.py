@@ -16,7 +16,7 @@ from scipy import signal
 
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.methods import DRIVE_TS_S
-from fjrtune.solver.frf import MAX_FRF_BYTES, FRFData, too_large_message
+from fjrtune.solver.frf import MAX_FRF_BYTES, FRFData
 from fjrtune.solver.gains import Gains, gains_set_to_dict
 from fjrtune.solver.limits import check_design_size
 
@@ -50,9 +50,7 @@ def read_frf_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_BYTE
     name = filename or "upload.csv"
     if len(content) == 0:
         raise ValueError(f"FRF file '{name}': the file is empty")
-    if len(content) > max_bytes:
-        raise ValueError(too_large_message(name, len(content), max_bytes))
-    frf = FRFData.from_text(content, source=name, max_bytes=max_bytes)
+    frf = FRFData.from_text(content, source=name, max_bytes=max_bytes)  # refuses it over max_bytes
     check_design_size(frf)
     return frf
 

@@ -166,16 +166,13 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
 
 def _set_verdict(controllers: dict[int, Any], method: str) -> str:
     """The whole-arm verdict of a set of controllers on the bundled matrix data, as plain text."""
-    from fjrtune.solver.coupled import check_decentralized
-
-    from .coupled import ARM_JOINTS, NoMatrixData, bundled_matrix
+    from .coupled import NoMatrixData, bundled_matrix, check_arm
 
     try:
         matrix = bundled_matrix()
     except NoMatrixData as exc:
         return f"{method}: no whole-arm check ({exc})"
-    check = check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], labels=[str(j) for j in ARM_JOINTS],
-                                source=matrix.source)
+    check = check_arm(matrix, controllers)
     worst = check.least_damped
     mode = ("no lightly damped mode resolved" if worst is None else
             f"least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s")
