@@ -384,6 +384,12 @@ class ClientSession:
         raise_if_cancelled(cancel)
         return frf
 
+    @staticmethod
+    def _incumbent(request: DesignRequest, frf: Any, cancel: Any) -> Any:
+        """The design a joint's redesign on its effective plant has to beat (None when it designs
+        on its own FRF): the method's coupled-aware default (:func:`.effective.default_design`)."""
+        return None if frf is None else effective.default_design(request.joint, request.settings, cancel)
+
     @property
     def controls(self) -> tuple:
         """The inputs a design depends on, and the data selectors."""
@@ -446,7 +452,8 @@ class ClientSession:
             if not cancel.is_set():
                 self._design_done(request, outcome, final=False)
 
-        return run_design(request, cancel=cancel, progress=progress, frf=self.design_data(request, cancel))
+        frf = self.design_data(request, cancel)
+        return run_design(request, cancel=cancel, progress=progress, frf=frf, incumbent=self._incumbent(request, frf, cancel))
 
     def _design_done(self, request: DesignRequest, outcome: DesignOutcome, final: bool = True) -> None:
         accepted = self.state.accept(outcome)
@@ -508,7 +515,7 @@ class ClientSession:
             self.status_md.content = (
                 f"**{req.settings.method}** on joint {req.joint}: ζ = {z:.4g} rad/s, "
                 f"{outcome.timing()}" if z is not None else f"**{req.settings.method}** on joint {req.joint}"
-            )
+            ) + (f" · {outcome.choice}" if outcome.choice else "")
         self.draws += 1
         self.last_draw_s = time.perf_counter()
 
@@ -742,7 +749,8 @@ class ClientSession:
             base = dataclasses.replace(req.settings, compare=False)
             # with the other joints closed as the tab has them (its designs, else the defaults)
             one = self._with_closed(DesignRequest(joint, req.frf, base))
-            out[joint] = run_design(one, cancel=self.closing, frf=self.design_data(one, self.closing))
+            frf = self.design_data(one, self.closing)
+            out[joint] = run_design(one, cancel=self.closing, frf=frf, incumbent=self._incumbent(one, frf, self.closing))
         return out
 
     @_guarded("Download all joints")

@@ -131,6 +131,29 @@ def matrix_pose(matrix: coupled.ArmMatrix, name: str) -> np.ndarray | None:
     return None
 
 
+def default_design(joint: int, settings: Any, cancel: Any = None) -> Any:
+    """The active method's coupled-aware default design of ``joint``
+    (:func:`fjrtune.robot.controllers.design_arm`) when ``settings`` ask for its structure (the
+    robot's: order 2, no integrator), waiting (cancellable) for the defaults the first time; else,
+    or when the defaults could not be made, None.
+
+    The worker offers it next to the redesign on the effective plant
+    (:func:`fjrtune.robot.coupled_design.better_on`), as the arm's coupled procedure does in each
+    sweep: a baseline's rule does not look at zeta, and on the effective plant the other loops'
+    modes look to it like resonances (the heuristic places its crossover below them, at a third of
+    the zeta its design on the joint's own FRF reaches there).
+    """
+    from fjrtune.robot.controllers import ROBOT_ORDER, design_arm
+
+    if int(settings.order) != ROBOT_ORDER or settings.integrator:
+        return None
+    try:
+        coupled.wait_defaults(settings.method, cancel)
+    except ValueError:
+        return None  # the defaults' failure is reported where the other joints need them
+    return design_arm(settings.method).designs.get(joint)
+
+
 def effective_request_frf(joint: int, loops: ClosedLoops, cancel: Any = None) -> FRFData:
     """The design worker's data for ``joint``: its effective FRF with the other joints closed.
 

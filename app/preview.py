@@ -131,7 +131,10 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
     whole-arm verdict on the bundled matrix data. ``cancel`` (a ``threading.Event``) stops the
     designs with :class:`~fjrtune.solver.cancel.Cancelled`.
     """
+    from fjrtune.robot.coupled_design import better_on
+
     from .coupled import ARM_JOINTS, default_controllers
+    from .effective import default_design
 
     controllers, notes = {}, []
     for joint, req in sorted(job.requests.items()):
@@ -140,7 +143,13 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
         errors = []
         for m in [method] + [x for x in ("heuristic", "model", "fjrtune") if x != method]:
             try:
-                controllers[joint] = design_one(req.frf, req.settings, m, cancel=cancel).discrete
+                d = design_one(req.frf, req.settings, m, cancel=cancel)
+                if req.settings.closed:
+                    # as the tab's worker chose it: the redesign on the effective plant or the
+                    # method's coupled-aware default carried over to it, the higher zeta
+                    incumbent = default_design(joint, replace(req.settings, method=m), cancel)
+                    d = better_on(d, incumbent, req.frf)[0]
+                controllers[joint] = d.discrete
             except Cancelled:
                 raise
             except Exception as exc:  # noqa: BLE001 - a failed joint falls back, and the notes say why

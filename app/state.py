@@ -114,6 +114,9 @@ class DesignOutcome:
         The active design came from the design cache (``design.seconds`` is its original time).
     design_frf : FRFData or None
         The data designed on when it is not ``request.frf`` (the joint's effective FRF).
+    choice : str
+        When the active design is the method's coupled-aware default carried over to the
+        effective plant rather than the redesign there, why (the status line says it); else "".
     """
 
     request: DesignRequest
@@ -123,6 +126,7 @@ class DesignOutcome:
     seconds: float = 0.0
     cached: bool = False
     design_frf: FRFData | None = None
+    choice: str = ""
 
     @property
     def data(self) -> FRFData:
@@ -232,11 +236,14 @@ def design_one(
 
 
 def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any = None, progress: Any = None,
-               frf: FRFData | None = None) -> DesignOutcome:
+               frf: FRFData | None = None, incumbent: Any = None) -> DesignOutcome:
     """The worker's job: the active design, and the baselines when comparing.
 
     ``frf`` replaces ``request.frf`` as the data designed on (the joint's effective FRF); the
-    outcome records it as ``design_frf``.
+    outcome records it as ``design_frf``. ``incumbent`` (a Design, with ``frf``: the method's
+    coupled-aware default of the joint, :func:`fjrtune.app.effective.default_design`) replaces the
+    active design when, carried over to ``frf``, it reaches the higher zeta
+    (:func:`fjrtune.robot.coupled_design.better_on`).
 
     ``progress(outcome)`` gets an outcome for each intermediate design of the multi-start (the
     first comes as fast as one descent from the last design; later ones are better), before the
@@ -259,6 +266,15 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
         def on_progress(d: Any) -> None:
             progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf))
     main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress)
+    choice = ""
+    if incumbent is not None and frf is not None:
+        from fjrtune.robot.coupled_design import better_on
+
+        redesign = main
+        main, kept = better_on(main, incumbent, frf)
+        if kept:
+            choice = (f"the coupled-aware default carried over (its redesign on the effective plant reached "
+                      f"ζ = {redesign.zeta_rad_s:.4g} rad/s)")
     baselines: dict[str, Any] = {}
     notes: list[str] = []
     if settings.compare:
@@ -269,7 +285,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
                 baselines[method] = design_one(data, settings, method, cache, cancel=cancel)
             except ValueError as exc:
                 notes.append(f"baseline '{method}': {exc}")
-    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf)
+    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice)
 
 
 class SessionState:

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 # drive's torque limit (|U| <= limit / FULL_TORQUE_ERROR_RAD), and T rolls off from ROLL_OFF_HZ.
 FULL_TORQUE_ERROR_RAD = 0.01
 ROLL_OFF_HZ = 40.0
+ROBOT_ORDER = 2  # the arm's default controllers: order 2, no integrator (robot_options)
 
 
 
@@ -109,7 +110,7 @@ def robot_options(method: str, ts_s: float = DRIVE_TS_S) -> dict:
 
     if method not in METHODS:
         raise ValueError(f"method {method!r} must be one of {', '.join(METHODS)}")
-    return {j: DesignOptions(spec=robot_spec(j), order=2, integrator=False, discrete=False, ts_s=ts_s, method=method,
+    return {j: DesignOptions(spec=robot_spec(j), order=ROBOT_ORDER, integrator=False, discrete=False, ts_s=ts_s, method=method,
                              multistart=False) for j in range(1, N_JOINTS + 1)}
 
 

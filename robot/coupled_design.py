@@ -43,7 +43,7 @@ import numpy as np
 from fjrtune.solver import coupled
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.analysis import analyze
-from fjrtune.solver.design import Design, DesignOptions, design, violations
+from fjrtune.solver.design import Design, DesignOptions, band_limited, design, violations
 from fjrtune.solver.frf import FRFConfig, FRFData
 from fjrtune.solver.model_fit import rigid_body_estimate
 
@@ -261,6 +261,51 @@ def _verified(d: Design, controller: Controller, frf: FRFData) -> Design | None:
     note = f"; gain x{factor:.3f} to meet the spec on the effective plant" if factor != 1.0 else ""
     return replace(d, discrete=controller, discrete_analysis=a, discrete_violations=[],
                    discrete_gain_factor=d.discrete_gain_factor * factor, notes=d.notes + note)
+
+
+def carried_over(d: Design, frf: FRFData, options: DesignOptions) -> Design | None:
+    """Design ``d``'s controller on other data ``frf`` with ``options``' spec, as a design of its own.
+
+    The gain of both the designed and the drive's controller is lowered in 3 % steps until the
+    drive's controller meets the spec on ``frf`` (the verification every method's design gets);
+    the analyses, zeta and violations are ``frf``'s. None when no step meets the spec. The
+    dashboard offers a joint's coupled-aware default this way next to its redesign on the
+    effective plant (:func:`better_on`).
+    """
+    spec = options.spec
+    discrete_frf = frf if options.discrete else band_limited(frf, options.ts_s)
+    factor = 1.0
+    discrete = d.discrete
+    if violations(analyze(discrete, discrete_frf, spec), spec):
+        lowered = _back_off(discrete, discrete_frf, spec)
+        if lowered is None:
+            return None
+        discrete, factor = lowered
+    controller = Controller(d.controller.num * factor, d.controller.den, d.controller.ts_s)
+    analysis = analyze(controller, frf, spec)
+    discrete_analysis = analyze(discrete, discrete_frf, spec)
+    note = (f"carried over from {d.frf.source or 'other data'}"
+            + (f", gain x{factor:.3f} to meet the spec here" if factor != 1.0 else ", meets the spec here as designed"))
+    return replace(d, options=options, frf=frf, controller=controller, discrete=discrete, analysis=analysis,
+                   discrete_analysis=discrete_analysis, zeta_rad_s=_zeta_rad_s(analysis), synthesis=None,
+                   violations=violations(analysis, spec), discrete_violations=violations(discrete_analysis, spec),
+                   seconds=0.0, notes=f"{note}; {d.notes}" if d.notes else note,
+                   discrete_gain_factor=d.discrete_gain_factor * factor)
+
+
+def better_on(new: Design, incumbent: Design | None, frf: FRFData) -> tuple[Design, bool]:
+    """The dashboard's step 3 of the coupled procedure (module docstring): ``new``, designed on
+    ``frf``, or ``incumbent`` carried over to ``frf`` (:func:`carried_over`, with ``new``'s
+    options), whichever reaches the higher zeta with its drive's controller meeting the spec.
+    Returns the design and whether it is the incumbent."""
+    if incumbent is None:
+        return new, False
+    kept = carried_over(incumbent, frf, new.options)
+    if kept is None or kept.discrete_violations:
+        return new, False
+    if new.discrete_violations or _zeta_rad_s(kept.discrete_analysis) > _zeta_rad_s(new.discrete_analysis):
+        return kept, True
+    return new, False
 
 
 def _choose(current: Design | None, new: Design, frf: FRFData) -> tuple[Design, str]:

@@ -205,7 +205,7 @@ def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
     return out
 
 
-def _band_limited(frf: FRFData, ts_s: float) -> FRFData:
+def band_limited(frf: FRFData, ts_s: float) -> FRFData:
     """The data up to the Nyquist frequency of ``ts_s`` (a discrete controller is defined up to it)."""
     f_nyq = 0.5 / ts_s
     if frf.freq_range_hz[1] <= f_nyq:
@@ -232,7 +232,7 @@ def _max_pole_rad_s(ts_s: float) -> float:
 def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> tuple[Controller, float] | None:
     """Lower the gain of a discrete controller in 3 % steps (at most 25) until it is stabilizing
     and meets the spec on the data up to the Nyquist frequency; (controller, gain factor) or None."""
-    loop = LoopData.build(_band_limited(frf, options.ts_s), replace(options, discrete=True).structure)
+    loop = LoopData.build(band_limited(frf, options.ts_s), replace(options, discrete=True).structure)
     return back_off_gain(loop, options.spec, c, TUSTIN_GAIN_FACTORS)
 
 
@@ -306,7 +306,7 @@ def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthe
     else:
         discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
         discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
-    discrete_analysis = analysis if options.discrete else analyze(discrete, _band_limited(frf, options.ts_s), spec)
+    discrete_analysis = analysis if options.discrete else analyze(discrete, band_limited(frf, options.ts_s), spec)
     design_violations = violations(analysis, spec)
     discrete_violations = violations(discrete_analysis, spec)
     discrete_gain_factor = 1.0
@@ -316,7 +316,7 @@ def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthe
         met = _meet_spec_by_gain(discrete, frf, options)
         if met is not None:
             discrete, discrete_gain_factor = met
-            discrete_analysis = analyze(discrete, _band_limited(frf, options.ts_s), spec)
+            discrete_analysis = analyze(discrete, band_limited(frf, options.ts_s), spec)
             discrete_violations = violations(discrete_analysis, spec)
             notes += f"{'; ' if notes else ''}discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
     # |zeta/(j w) S| <= 1 everywhere: zeta = min w |1 + L| over all configurations.

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fjrtune.app import coupled, effective
-from fjrtune.app.state import SessionState, TuneSettings, design_one, is_bundled, load_datasets
+from fjrtune.app.state import DesignRequest, SessionState, TuneSettings, is_bundled, load_datasets, run_design
 from fjrtune.robot.controllers import robot_spec
 from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, MIN_DECAY_1_S, task_pole_radii
 from fjrtune.solver.coupled import check_decentralized
@@ -27,10 +27,13 @@ def untouched_tab_design(joint: int, method: str):
     state = SessionState(load_datasets(), joint, closed_joints=ARM, matrix_names=coupled.bundled_matrix().names)
     settings = state.settings[joint]
     assert settings.closed and is_bundled(state.datasets[joint])
-    frf = effective.effective_request_frf(joint, effective.ClosedLoops(None, method, {}))
-    d = design_one(frf, TuneSettings(method=method, closed=True), method)
-    controllers = {**coupled.wait_defaults(method), joint: d.discrete}
-    return frf, d, controllers
+    loops = effective.ClosedLoops(None, method, {})
+    frf = effective.effective_request_frf(joint, loops)
+    settings = TuneSettings(method=method, closed=True)
+    request = DesignRequest(joint, state.datasets[joint], settings, closed=loops)
+    outcome = run_design(request, frf=frf, incumbent=effective.default_design(joint, settings))
+    controllers = {**coupled.wait_defaults(method), joint: outcome.design.discrete}
+    return frf, outcome, controllers
 
 
 def whole_arm(controllers):
@@ -52,12 +55,31 @@ def test_an_untouched_tab_s_heuristic_design_of_joint_3_is_stable_with_the_other
     assert whole_arm(controllers).stable
 
 
-def test_joint_3_s_design_keeps_every_mode_of_the_drumming_task_decaying():
-    # on the linearized arm along the task (drive delay included): |z| <= exp(-2 1/s * 1 ms) ~ 0.998;
-    # measured 0.99670 (fjrtune); its SISO design with the others' defaults reached > 0.998
-    _, _, controllers = untouched_tab_design(3, "fjrtune")
+@pytest.mark.parametrize("method", ["fjrtune", "model", "heuristic"])
+@pytest.mark.parametrize("joint", ARM)
+def test_an_untouched_tab_s_design_keeps_every_mode_of_the_drumming_task_decaying(joint, method):
+    # issue 9, point 3: on the linearized arm along the task (drive delay included) every mode
+    # decays at >= 2 1/s: |z| <= exp(-2 1/s * 1 ms) ~ 0.998. Measured (session 5): fjrtune
+    # 0.99669-0.99674 (its redesigns), model 0.99739 and heuristic 0.99748 on every joint (the
+    # default kept on every joint for the model, on joints 1-4 for the heuristic). Before the
+    # coupled-aware default was offered next to the redesign, the heuristic's redesigns on the
+    # effective plant of joints 1-4 (crossover placed below the other loops' modes) reached
+    # 0.99936-0.99962.
+    _, _, controllers = untouched_tab_design(joint, method)
     _, radius = task_pole_radii(controllers)
     assert radius.max() <= np.exp(-MIN_DECAY_1_S * 0.001) + 1e-6
+
+
+def test_the_heuristic_s_redesign_gives_way_to_its_default_where_that_reaches_more():
+    # joint 3's heuristic redesign on the effective plant reaches zeta ~2.2 rad/s (measured), the
+    # heuristic's coupled-aware default carried over to the same plant ~9.9 rad/s: the default is
+    # shown, and the status line says why
+    frf, outcome, _ = untouched_tab_design(3, "heuristic")
+    assert outcome.choice.startswith("the coupled-aware default carried over")
+    default = effective.default_design(3, TuneSettings(method="heuristic", closed=True))
+    assert outcome.design.frf is frf and not outcome.design.discrete_violations
+    np.testing.assert_allclose(outcome.design.discrete.den, default.discrete.den, rtol=0, atol=0)
+    assert outcome.design.zeta_rad_s > 2 * float(outcome.choice.split("ζ = ")[1].split(" ")[0])
 
 
 def test_effective_frfs_are_cached_and_carry_the_matrix_poses():
