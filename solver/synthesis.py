@@ -220,30 +220,33 @@ class _Subproblem:
     """The parametrized SOCP of one iteration, compiled once per shape and reused.
 
     Each cone kind (margin, T, U, S) has its own working set of ``m`` points: right-side rows
-    ``rhs`` (Re(conj(e_c) row) / |c|), left-side rows ``re``/``im``, and the weight of s.
+    ``rhs`` (Re(conj(e_c) row) / |c|), left-side rows ``re``/``im``, and the weight of s. The rows
+    loaded per solve are one Parameter (``rows``: per cone kind rhs, re, im, then the roll-off's,
+    then the stability rows) and the weights another (``w``): cvxpy validates every assignment
+    of a value, and one each per solve costs a tenth of the eighteen separate ones.
     """
 
     def __init__(self, m: int, n: int, n_top: int, with_u: bool, n_stab: int) -> None:
         self.lock = threading.Lock()
         self.x = cp.Variable(n)
         self.s = cp.Variable()
-        names = ("margin", "T", "S") + (("U",) if with_u else ())
+        self.names = ("margin", "T", "S") + (("U",) if with_u else ())
+        self.m, self.n_top = m, n_top
+        n_cone = len(self.names) * m
+        self.rows = cp.Parameter((3 * (n_cone + n_top) + n_stab, n))
         # weight of s in each cone: only S when maximizing zeta, all but S when restoring feasibility
-        self.cones = {name: {k: cp.Parameter((m, n)) for k in ("rhs", "re", "im")} | {"w": cp.Parameter(m, nonneg=True)} for name in names}
+        self.w = cp.Parameter(n_cone + n_top, nonneg=True)
         cons = [cp.norm(self.x, 2) <= 1.0]
-        for c in self.cones.values():
-            rhs = c["rhs"] @ self.x - cp.multiply(c["w"], self.s)
-            cons.append(cp.SOC(rhs, cp.vstack([c["re"] @ self.x, c["im"] @ self.x]), axis=0))
-        # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency
-        self.top = {k: cp.Parameter((n_top, n)) for k in ("rhs", "re", "im")} | {"w": cp.Parameter(n_top, nonneg=True)}
-        t = self.top
-        cons.append(cp.SOC(t["rhs"] @ self.x - cp.multiply(t["w"], self.s), cp.vstack([t["re"] @ self.x, t["im"] @ self.x]), axis=0))
+        # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency last
+        for k, size in enumerate([m] * len(self.names) + [n_top]):
+            r, w = 3 * k * m, k * m  # the top block follows the cone blocks of m points each
+            rhs = self.rows[r:r + size] @ self.x - cp.multiply(self.w[w:w + size], self.s)
+            cons.append(cp.SOC(rhs, cp.vstack([self.rows[r + size:r + 2 * size] @ self.x, self.rows[r + 2 * size:r + 3 * size] @ self.x]), axis=0))
         # root placement (LoopData.root_rows) and, for positive structures, x >= 0
         self.linear = cp.Parameter((ROOT_ROWS + n, n))
         cons.append(self.linear @ self.x >= 0)
         # stability rows (LoopData.stability_rows): 1 at x_c, kept above a small margin
-        self.stab = cp.Parameter((n_stab, n))
-        cons.append(self.stab @ self.x >= STABILITY_MARGIN)
+        cons.append(self.rows[3 * (n_cone + n_top):] @ self.x >= STABILITY_MARGIN)
         self.s_cap = cp.Parameter(nonneg=True)
         cons.append(self.s <= self.s_cap)
         self.problem = cp.Problem(cp.Maximize(self.s), cons)
@@ -335,10 +338,6 @@ class _Working:
         if self.sub is not None:
             self.sub.lock.release()
             self.sub = None
-
-
-def _reim(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return rows.real, rows.imag
 
 
 def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float, float], angle: float) -> dict[str, np.ndarray]:
@@ -440,16 +439,15 @@ def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarra
     if not all(np.all(np.isfinite(a)) for a in data):
         # a degenerate linearization (e.g. |D_c| = 0 on the boundary): no subproblem to solve
         return "non-finite linearization", None
-    for name, c in sub.cones.items():
+    blocks, w = [], []
+    for name in sub.names:
         k = ws[name]
-        c["rhs"].value = (lin["a_x"] if name == "margin" else lin["a_p"])[k] * (1 - _TIGHTEN)
-        c["re"].value, c["im"].value = _reim(rows[name][k])
-        c["w"].value = weights[name][k]
-    sub.top["rhs"].value = lin["a_d"] * (1 - _TIGHTEN)
-    sub.top["re"].value, sub.top["im"].value = _reim(rows["rolloff"])
-    sub.top["w"].value = top_weights
-    sub.stab.value = lin["stab_sub"]
-    sub.x.value = x
+        r = rows[name][k]
+        blocks += [(lin["a_x"] if name == "margin" else lin["a_p"])[k] * (1 - _TIGHTEN), r.real, r.imag]
+        w.append(weights[name][k])
+    blocks += [lin["a_d"] * (1 - _TIGHTEN), rows["rolloff"].real, rows["rolloff"].imag, lin["stab_sub"]]
+    sub.rows.value = np.concatenate(blocks)
+    sub.w.value = np.concatenate(w + [top_weights])
     status = _solve(sub)
     if not status.startswith("optimal"):
         return status, None
@@ -460,21 +458,30 @@ def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, fo
     """For each cone kind, per configuration the ``per_config`` points nearest to binding: points
     generated by an exact check first, then the local peaks of the activity on the data lines,
     then the largest on the lines, then points between the lines (which otherwise enter only when
-    the exact check finds them violated)."""
-    chosen: dict[str, list[np.ndarray]] = {name: [] for name in act}
-    for i in range(len(loop.names)):
-        idx = np.flatnonzero(loop.config_index == i)
-        lines = loop.line[idx]
-        take = min(per_config, idx.size)
-        for name, a in act.items():
-            ai = a[idx[lines]]
-            peak = np.r_[ai[0] >= ai[1], (ai[1:-1] >= ai[:-2]) & (ai[1:-1] >= ai[2:]), ai[-1] >= ai[-2]]
-            pri = np.full(idx.size, -1.0)
-            pri[lines] = np.where(peak, 1.0 + np.minimum(ai, 1.0), np.minimum(ai, 1.0))  # 0..1 plain, 1..2 peaks
-            pri[forced[name][idx]] = 3.0
-            order = np.argsort(-pri, kind="stable")[:take]
-            chosen[name].append(idx[np.sort(order)])
-    return {name: np.concatenate(v) for name, v in chosen.items()}
+    the exact check finds them violated). Each kind's points in index order."""
+    ci = loop.config_index
+    lines = np.flatnonzero(loop.line)
+    # pairs of neighbouring lines in the same configuration
+    same = ci[lines[1:]] == ci[lines[:-1]]
+    a = np.array([act[name] for name in act])
+    al = a[:, lines]
+    # a local peak: >= each neighbour it has (an end line has one)
+    peak = np.ones_like(al, dtype=bool)
+    peak[:, 1:] &= ~same | (al[:, 1:] >= al[:, :-1])
+    peak[:, :-1] &= ~same | (al[:, :-1] >= al[:, 1:])
+    pri = np.full(a.shape, -1.0)
+    capped = np.minimum(al, 1.0)
+    pri[:, lines] = np.where(peak, 1.0 + capped, capped)  # 0..1 plain, 1..2 peaks
+    pri[np.array([forced[name] for name in act])] = 3.0
+    # per configuration the points by priority, ties in index order (lexsort is stable)
+    sizes = np.bincount(ci)
+    start = np.r_[0, np.cumsum(sizes)[:-1]]
+    out = {}
+    for row, name in zip(pri, act):
+        order = np.lexsort((-row, ci))
+        rank = np.arange(ci.size) - start[ci[order]]
+        out[name] = np.sort(order[rank < np.minimum(per_config, sizes)[ci[order]]])
+    return out
 
 
 def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, top_weights: np.ndarray, x: np.ndarray, forced: dict[str, np.ndarray], positive: bool) -> tuple[str, np.ndarray | None, bool, int]:
@@ -485,7 +492,7 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     loop = work.loop
     status, x_new = "not solved", None
     for rounds in range(1, _ROUNDS + 1):
-        ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.sub.cones}, loop, work.per_config, forced)
+        ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.sub.names}, loop, work.per_config, forced)
         status, x_new = _solve_step(work.sub, lin, rows, ws, weights, top_weights, x)
         if x_new is None:
             return status, None, False, rounds
@@ -543,7 +550,7 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
     margin s on every spec cone at the current factor; the S cone keeps Re(conj(P_c) P) >= 0 and
     the stability rows hold, so the loop stays stabilizing. Returns (x, factor reached, message)."""
     loop, spec = work.loop, work.spec
-    forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.cones}
+    forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.names}
     for _ in range(max_iterations):
         raise_if_cancelled(cancel)
         lin = _linear_rows(loop, spec, x, work.disc, work.angle)
@@ -551,7 +558,7 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
         act = loop.activities(x, spec)
         act.pop("S")
         top_weights = act.pop("rolloff")[loop.top_index] / relax
-        weights = {name: (act[name] / relax if name in act else np.zeros_like(act["T"])) for name in work.sub.cones}
+        weights = {name: (act[name] / relax if name in act else np.zeros_like(act["T"])) for name in work.sub.names}
         status, x_new, clean, _ = _generate(work, lin, rows, act, weights, top_weights, x, forced, positive)
         if x_new is None:
             return x, relax, f"the convex subproblem could not be solved ({status})"
@@ -711,7 +718,7 @@ def synthesize(
         first = loop.controller(x)  # the start inside the spec: backed off or restored
         history.append(IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0, first))
         accepted = [x]
-        forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.cones}
+        forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.names}
         # the Nyquist test's counts, fixed by construction: the start's controller poles
         nyquist = ([m + first.boundary_poles() for m in loop.integrators], first.unstable_poles(), plant_unstable_poles)
         small = limited = 0
@@ -728,7 +735,7 @@ def synthesize(
             # generated points stay in the working set while they are near binding
             for name in forced:
                 forced[name] &= act[name] >= _KEEP
-            weights = {name: np.zeros_like(act["S"]) for name in work.sub.cones}
+            weights = {name: np.zeros_like(act["S"]) for name in work.sub.names}
             weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
             solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
             if x_new is None:
