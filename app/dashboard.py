@@ -41,7 +41,8 @@ from . import coupled, effective, export, plots
 from .markup import literal
 from .origin import viser_server
 from .scene import RobotScene, load_drums, load_panda
-from .state import METHODS, DesignOutcome, DesignRequest, SessionState, TuneSettings, is_bundled, load_datasets, run_design
+from .state import (ALPHA_LOG10_STEP, ALPHA_OFF_LOG10, METHODS, TAU_STEP_S, DesignOutcome, DesignRequest, SessionState, TuneSettings,
+                    alpha_from_control, alpha_to_control, default_settings, is_bundled, load_datasets, run_design)
 from .worker import LatestWorker
 
 PLOT_PANEL_WIDTH_PX = 780
@@ -203,10 +204,14 @@ class ClientSession:
             self.gm = gui.add_slider("g_m", min=1.1, max=4.0, step=0.05, initial_value=s.gm, hint="gain margin (linear)")
             self.pm = gui.add_slider("φ_m", min=5.0, max=60.0, step=0.5, initial_value=s.pm_deg, hint="phase margin (deg)")
             self.mt = gui.add_slider("M_t", min=1.05, max=3.0, step=0.05, initial_value=s.mt, hint="bound on |T|")
-            self.alpha = gui.add_slider("α", min=0.0, max=0.1, step=0.001, initial_value=s.alpha, hint="|α U| <= 1; 0 switches the bound off")
+            self.alpha = gui.add_slider(
+                "log₁₀ α", min=ALPHA_OFF_LOG10, max=0.0, step=ALPHA_LOG10_STEP, initial_value=alpha_to_control(s.alpha),
+                marks=((ALPHA_OFF_LOG10, "off"), (-4.0, "1e-4"), (-2.0, "0.01"), (0.0, "1")),
+                hint="bound |α U| <= 1 on the control effort (rad/Nm); leftmost: off. The bundled arm starts at "
+                     "10 mrad / the drive's torque limit")
             self.n = gui.add_slider("n", min=0, max=4, step=1, initial_value=s.n, hint="roll-off order of W_T")
-            self.tau = gui.add_slider("τ", min=0.0, max=0.02, step=0.0005, initial_value=s.tau_s, hint="W_T time constant (s)")
-            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the default g_m, φ_m, M_t, α, n, τ")
+            self.tau = gui.add_slider("τ", min=0.0, max=0.02, step=TAU_STEP_S, initial_value=s.tau_s, hint="W_T time constant (s)")
+            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the joint's default g_m, φ_m, M_t, α, n, τ (the robot's spec for the bundled arm)")
         with gui.add_folder("Controller"):
             self.order = gui.add_slider("order", min=1, max=4, step=1, initial_value=s.order, hint="numerator and denominator order")
             self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
@@ -313,7 +318,7 @@ class ClientSession:
 
     def settings_from_controls(self) -> TuneSettings:
         return TuneSettings(
-            gm=float(self.gm.value), pm_deg=float(self.pm.value), mt=float(self.mt.value), alpha=float(self.alpha.value),
+            gm=float(self.gm.value), pm_deg=float(self.pm.value), mt=float(self.mt.value), alpha=alpha_from_control(self.alpha.value),
             n=int(round(self.n.value)), tau_s=float(self.tau.value), order=int(round(self.order.value)),
             integrator=bool(self.integrator.value), method=self.method.value, compare=bool(self.compare.value),
             closed=bool(self.closed_cb.value),
@@ -322,7 +327,7 @@ class ClientSession:
     def _load_controls(self, s: TuneSettings) -> None:
         self._loading = True
         try:
-            self.gm.value, self.pm.value, self.mt.value, self.alpha.value = s.gm, s.pm_deg, s.mt, s.alpha
+            self.gm.value, self.pm.value, self.mt.value, self.alpha.value = s.gm, s.pm_deg, s.mt, alpha_to_control(s.alpha)
             self.n.value, self.tau.value, self.order.value = s.n, s.tau_s, s.order
             self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
             self.closed_cb.value = s.closed
@@ -330,8 +335,9 @@ class ClientSession:
             self._loading = False
 
     def _default_spec(self) -> TuneSettings:
-        """The current controller structure and method with the default spec."""
-        s, d = self.settings_from_controls(), TuneSettings()
+        """The current controller structure and method with the joint's default spec
+        (:func:`.state.default_settings`: the robot's for the bundled arm)."""
+        s, d = self.settings_from_controls(), default_settings(self.state.joint, self.state.frf)
         return dataclasses.replace(s, gm=d.gm, pm_deg=d.pm_deg, mt=d.mt, alpha=d.alpha, n=d.n, tau_s=d.tau_s)
 
     def load_settings(self, settings: TuneSettings) -> None:

@@ -8,6 +8,7 @@ last good design in place.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -310,7 +311,8 @@ class SessionState:
         self.datasets: dict[int, FRFData] = dict(sorted(datasets.items()))
         self.matrix_names = list(matrix_names) if matrix_names else None
         closed = set(closed_joints) if self.matrix_names else set()
-        self.settings: dict[int, TuneSettings] = {j: TuneSettings(closed=j in closed) for j in self.datasets}
+        self.settings: dict[int, TuneSettings] = {j: replace(default_settings(j, frf), closed=j in closed)
+                                                  for j, frf in self.datasets.items()}
         self.outcomes: dict[int, DesignOutcome] = {}
         self.joint: int = joint if joint in self.datasets else (3 if 3 in self.datasets else next(iter(self.datasets)))
         self.config: str = self.names[0]
@@ -413,6 +415,40 @@ class SessionState:
     def _current(self, joint: int) -> bool:
         o = self.outcomes.get(joint)
         return o is not None and o.request.frf is self.datasets[joint] and o.request.settings == self.settings[joint]
+
+
+# The grids of the dashboard's alpha and tau controls (alpha on a log10 scale, leftmost: off).
+ALPHA_LOG10_STEP = 0.01
+ALPHA_OFF_LOG10 = -6.0
+TAU_STEP_S = 0.0005
+
+
+def alpha_to_control(alpha: float) -> float:
+    """The alpha control's value (log10 alpha; ``ALPHA_OFF_LOG10`` for 0, the bound off)."""
+    return ALPHA_OFF_LOG10 if alpha <= 0 else round(math.log10(alpha), 6)
+
+
+def alpha_from_control(value: float) -> float:
+    """alpha for the control's value (inverse of :func:`alpha_to_control`: exact on its grid)."""
+    return 0.0 if value <= ALPHA_OFF_LOG10 + 1e-9 else 10.0 ** round(float(value), 6)
+
+
+def default_settings(joint: int, frf: FRFData) -> TuneSettings:
+    """The settings a tab starts with, and Reset spec returns to, for ``joint``'s data ``frf``.
+
+    For the bundled arm (:func:`is_bundled`) the robot's default spec
+    (:func:`fjrtune.robot.controllers.robot_spec`: alpha from the drive's torque limit, the
+    roll-off of T from 40 Hz), on the controls' grids (alpha to 0.01 in log10, tau to 0.5 ms),
+    so that a tab designs for the spec the arm's default controllers meet; for other data the
+    margins alone (alpha and the roll-off off: nothing is known of its drive).
+    """
+    if not is_bundled(frf):
+        return TuneSettings()
+    from fjrtune.robot.controllers import robot_spec
+
+    spec = robot_spec(joint)
+    return TuneSettings(gm=spec.gm, pm_deg=spec.pm_deg, mt=spec.mt, alpha=alpha_from_control(round(math.log10(spec.alpha), 2)),
+                        n=spec.n, tau_s=round(spec.tau_s / TAU_STEP_S) * TAU_STEP_S)
 
 
 def bundled_frf_paths() -> list[Path]:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 import re
 import socket
 import statistics
@@ -42,13 +43,13 @@ from playwright.sync_api import sync_playwright
 
 from fjrtune.app import coupled, effective
 from fjrtune.app.dashboard import Dashboard
-from fjrtune.app.state import TuneSettings, design_one, load_datasets
+from fjrtune.app.state import TuneSettings, default_settings, design_one, load_datasets
 
 CHROMIUM = "/usr/lib/chromium/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run", "--disable-quic"]
 # Clicks to the right per slider from the default settings, at most (each a new spec).
-SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "α": 99, "n": 2, "τ": 99}
+SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "log₁₀ α": 99, "n": 2, "τ": 99}
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
 
@@ -92,14 +93,17 @@ def main() -> None:
         """What the tab designs joint j on: its effective FRF with the other joints at the defaults."""
         return effective.effective_data(matrix, j, {k: c for k, c in defaults.items() if k != j})
 
-    settings = TuneSettings(closed=True)
+    def settings(j: int) -> TuneSettings:
+        """A new tab's settings of joint j (the robot's spec for a bundled joint)."""
+        return replace(default_settings(j, data[j]), closed=True)
+
     try:
-        design_one(tab_data(joint), settings, "fjrtune")
+        design_one(tab_data(joint), settings(joint), "fjrtune")
     except ValueError as exc:
         feasible = []
         for j in data:
             try:
-                design_one(tab_data(j), settings, "fjrtune")
+                design_one(tab_data(j), settings(j), "fjrtune")
                 feasible.append(j)
             except ValueError:
                 pass
@@ -189,13 +193,15 @@ def quantile(xs: list[float], q: float) -> float:
 
 def slider_handle(session, label: str):
     """The tab's viser slider handle with this label."""
-    return {"g_m": session.gm, "φ_m": session.pm, "M_t": session.mt, "α": session.alpha, "n": session.n, "τ": session.tau}[label]
+    return {"g_m": session.gm, "φ_m": session.pm, "M_t": session.mt, "log₁₀ α": session.alpha, "n": session.n, "τ": session.tau}[label]
 
 
 def reset_settings(session) -> None:
     """Back to the default settings (the tab's controls set from the server) and wait for that design."""
     before = session.draws
-    session.load_settings(TuneSettings(closed=session.state.settings[session.state.joint].closed))
+    joint = session.state.joint
+    defaults = default_settings(joint, session.state.frf)
+    session.load_settings(replace(defaults, closed=session.state.settings[joint].closed))
     wait(lambda: session.draws > before and not session.worker.busy)
     time.sleep(0.5)  # let the page settle
 

@@ -304,7 +304,7 @@ def better_on(new: Design, incumbent: Design | None, frf: FRFData) -> tuple[Desi
     if kept is None or kept.discrete_violations:
         return new, False
     if new.discrete_violations or _zeta_rad_s(kept.discrete_analysis) > _zeta_rad_s(new.discrete_analysis):
-        return kept, True
+        return replace(kept, seconds=new.seconds), True  # the time it took here: the redesign's
     return new, False
 
 

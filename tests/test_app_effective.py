@@ -8,6 +8,8 @@ others' defaults was unstable there (issue 9, point 3).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -29,7 +31,7 @@ def untouched_tab_design(joint: int, method: str):
     assert settings.closed and is_bundled(state.datasets[joint])
     loops = effective.ClosedLoops(None, method, {})
     frf = effective.effective_request_frf(joint, loops)
-    settings = TuneSettings(method=method, closed=True)
+    settings = replace(state.settings[joint], method=method)  # the tab's defaults: the robot's spec
     request = DesignRequest(joint, state.datasets[joint], settings, closed=loops)
     outcome = run_design(request, frf=frf, incumbent=effective.default_design(joint, settings))
     controllers = {**coupled.wait_defaults(method), joint: outcome.design.discrete}
@@ -76,7 +78,7 @@ def test_the_heuristic_s_redesign_gives_way_to_its_default_where_that_reaches_mo
     # shown, and the status line says why
     frf, outcome, _ = untouched_tab_design(3, "heuristic")
     assert outcome.choice.startswith("the coupled-aware default carried over")
-    default = effective.default_design(3, TuneSettings(method="heuristic", closed=True))
+    default = effective.default_design(3, outcome.request.settings)
     assert outcome.design.frf is frf and not outcome.design.discrete_violations
     np.testing.assert_allclose(outcome.design.discrete.den, default.discrete.den, rtol=0, atol=0)
     assert outcome.design.zeta_rad_s > 2 * float(outcome.choice.split("ζ = ")[1].split(" ")[0])

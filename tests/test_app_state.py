@@ -105,3 +105,26 @@ def test_a_cancelled_design_raises_and_caches_nothing(joint1):
     with pytest.raises(Cancelled):
         run_design(request, cache, cancel=cancel)
     assert cache.get(joint1, request.settings.design_key("fjrtune")) is None
+
+
+def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_margins_alone(joint1):
+    from fjrtune.app.state import alpha_from_control, alpha_to_control, default_settings
+    from fjrtune.robot.controllers import robot_spec
+
+    data = load_datasets()
+    state = SessionState(data)
+    for j, frf in data.items():
+        s, robot = state.settings[j], robot_spec(j)
+        assert s == dataclasses.replace(default_settings(j, frf), closed=False)
+        assert (s.gm, s.pm_deg, s.mt, s.n) == (robot.gm, robot.pm_deg, robot.mt, robot.n)
+        # alpha = 10 mrad / torque limit on the control's 0.01-in-log10 grid, tau on its 0.5 ms grid
+        assert s.alpha == pytest.approx(robot.alpha, rel=0.012) and s.alpha > 0
+        assert s.tau_s == pytest.approx(0.004, abs=1e-15) and abs(s.tau_s - robot.tau_s) < 0.00025
+        # the control shows log10 alpha and gives back exactly the settings' alpha
+        assert alpha_from_control(alpha_to_control(s.alpha)) == s.alpha
+    # the same numbers read from a file are another's data: its drive is unknown, no alpha, no roll-off
+    copy = FRFData.from_text(joint1.to_text(), source="upload.csv")
+    assert default_settings(1, copy) == TuneSettings()
+    # the control's leftmost position switches the bound off
+    assert alpha_from_control(-6.0) == 0.0 and alpha_to_control(0.0) == -6.0
+    assert alpha_from_control(-2.0) == pytest.approx(0.01, rel=1e-12)

@@ -213,10 +213,10 @@ def test_closing_the_tab_cancels_its_running_design(monkeypatch):
     tokens: list[PausingToken] = []
     raised: list[BaseException] = []
 
-    def run_design_paused(request, cancel=None, progress=None, frf=None):
+    def run_design_paused(request, cancel=None, progress=None, frf=None, incumbent=None):
         tokens.append(PausingToken(cancel))
         try:
-            return run_design(request, cancel=tokens[-1], progress=progress, frf=frf)
+            return run_design(request, cancel=tokens[-1], progress=progress, frf=frf, incumbent=incumbent)
         except BaseException as exc:
             raised.append(exc)
             raise

@@ -92,7 +92,8 @@ def open_tab(app: Dashboard, browser, viewport=VIEWPORT):
     pg.goto(app.url)
     pg.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
     session = wait_until(lambda: next((s for c, s in app.sessions.items() if c not in known), None), 30, "the tab's session")
-    wait_until(lambda: session.draws > 0, 120, "the first design")
+    # the search's final design, not its first answer: a later, better one replaces that on screen
+    wait_until(lambda: session.draws > 0 and not session.worker.busy, 120, "the first design")
     pg.session = session
     return pg
 
@@ -243,6 +244,7 @@ def test_page_shows_data_plots_and_table(page):
     method = outcome.request.settings.method
     analyses = outcome.curves[method]
     first = _label(method, analyses[0])  # the legend text as sent (names escaped)
+    wait_first_trace(page, "Bode L", list(db(analyses[0].L)), same=True)  # the design's draw has arrived
     bode = shown_traces(page, "Bode L", first)
     assert [html.unescape(t["name"]) for t in bode[::2]] == [f"{method}: {a.name} (θ={a.theta:.3g})" for a in analyses]
     assert len(bode) == 2 * len(analyses)
