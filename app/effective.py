@@ -140,8 +140,8 @@ def default_design(joint: int, settings: Any, cancel: Any = None) -> Any:
     The worker offers it next to the redesign on the effective plant
     (:func:`fjrtune.robot.coupled_design.better_on`), as the arm's coupled procedure does in each
     sweep: a baseline's rule does not look at zeta, and on the effective plant the other loops'
-    modes look to it like resonances (the heuristic places its crossover below them, at a third of
-    the zeta its design on the joint's own FRF reaches there).
+    modes look to it like resonances (the heuristic's redesigns of joints 1-4 place their crossover
+    below them: zeta 2-2.5 rad/s there, against 6-16 rad/s for its default carried over).
     """
     from fjrtune.robot.controllers import ROBOT_ORDER, design_arm
 

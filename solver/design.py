@@ -206,7 +206,20 @@ def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
 
 
 def band_limited(frf: FRFData, ts_s: float) -> FRFData:
-    """The data up to the Nyquist frequency of ``ts_s`` (a discrete controller is defined up to it)."""
+    """The data up to the Nyquist frequency of ``ts_s`` (a discrete controller is defined up to it).
+
+    Parameters
+    ----------
+    frf : FRFData
+    ts_s : float
+        Sample time of the discrete controller (s).
+
+    Returns
+    -------
+    FRFData
+        ``frf`` itself when it ends below the Nyquist frequency; else its lines up to it, without
+        the configurations that keep fewer than 5 (ValueError when none keeps 5).
+    """
     f_nyq = 0.5 / ts_s
     if frf.freq_range_hz[1] <= f_nyq:
         return frf
