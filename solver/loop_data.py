@@ -28,9 +28,12 @@ ROOT_ROWS = 16
 # Points of the stability boundary (s = j w from 0 to infinity, or z = exp(j theta) from 0 to pi) on
 # which the subproblem holds Re(conj(D_c) D) > 0 for the controller's free denominator.
 BOUNDARY_POINTS = 64
-# Every this-many-th point of the Nyquist test's low-frequency extension enters the subproblem's
-# Re(conj(P_c) P) > 0 rows (the exact check after each step takes all of them).
-LOW_STRIDE = 1
+# Every this-many-th point of the Nyquist test's low-frequency extension is always among the
+# subproblem's Re(conj(P_c) P) > 0 rows; the others join them when a step would take them below the
+# margin (constraint generation, fjrtune.solver.synthesis), and the exact check after each step
+# takes all of them. Far from binding they cost the interior-point solver time (a quarter of a
+# solve on 8 configurations) and change nothing.
+LOW_STRIDE = 4
 # Points on the circle about z = 1 that keeps a discrete controller's zeros out of the band below the data.
 ZERO_POINTS = 16
 # The w -> 0 end of the stability condition on P is taken this factor below each configuration's data.
@@ -312,10 +315,11 @@ class LoopData:
 
         Returns
         -------
-        rows_subproblem : ndarray (BOUNDARY_POINTS (+ 1 continuous) + ext / LOW_STRIDE, n)
-            For the subproblem (every LOW_STRIDE-th extension point).
-        rows_all : ndarray
-            Every extension point, for the exact check of a step.
+        rows : ndarray (BOUNDARY_POINTS (+ 1 continuous) (+ ZERO_POINTS discrete) + extension + configurations, n)
+            Every row, for the exact check of a step.
+        base : ndarray of bool
+            The rows always in the subproblem: all but the extension's points between every
+            LOW_STRIDE-th (the others enter by constraint generation).
         """
         st = self.structure
         qn1 = st.qn + 1
@@ -332,10 +336,11 @@ class LoopData:
         p_row = np.vstack([p_row, p_dc])
         p_c = p_row @ x_c
         rows_p = (np.conj(p_c)[:, None] * p_row).real / (np.abs(p_c) ** 2)[:, None]
-        n_dc = p_dc.shape[0]
-        sub = np.vstack([rows_p[:-n_dc][::LOW_STRIDE], rows_p[-n_dc:]])
         rows_n = self._zero_rows(x_c)
-        return np.vstack([rows_d, rows_n, sub]), np.vstack([rows_d, rows_n, rows_p])
+        n_ext = self.low_d_row.shape[0]
+        base = np.ones(rows_d.shape[0] + rows_n.shape[0] + rows_p.shape[0], dtype=bool)
+        base[rows_d.shape[0] + rows_n.shape[0]:][:n_ext] = np.arange(n_ext) % LOW_STRIDE == 0
+        return np.vstack([rows_d, rows_n, rows_p]), base
 
     def zero_disc(self) -> tuple[float, float] | None:
         """(centre, radius) of the disc about z = 1 in which a discrete controller may have no zero:

@@ -245,7 +245,7 @@ class _Subproblem:
         # root placement (LoopData.root_rows) and, for positive structures, x >= 0
         self.linear = cp.Parameter((ROOT_ROWS + n, n))
         cons.append(self.linear @ self.x >= 0)
-        # stability rows (LoopData.stability_rows): 1 at x_c, kept above a small margin
+        # stability rows (LoopData.stability_rows) in the working set: 1 at x_c, kept above a small margin
         cons.append(self.rows[3 * (n_cone + n_top):] @ self.x >= STABILITY_MARGIN)
         self.s_cap = cp.Parameter(nonneg=True)
         cons.append(self.s <= self.s_cap)
@@ -311,9 +311,25 @@ class _Working:
         self.loop, self.spec, self.linear, self.step_cap, self.disc, self.angle = loop, spec, linear, step_cap, disc, angle
         self.sizes = np.bincount(loop.config_index)
         self.per_config = min(per_config, int(self.sizes.max()))
-        self.n_stab = loop.stability_rows(np.ones(loop.n_params))[0].shape[0]
+        # the stability rows always in the subproblem, and those a step took below the margin
+        # (kept for the rest of the descent: few, and a long step finds them again)
+        self.stab_base = loop.stability_rows(np.ones(loop.n_params))[1]
+        self.stab_forced = np.zeros_like(self.stab_base)
+        self.n_stab = self._stab_room()
         self.sub: _Subproblem | None = None
         self._load()
+
+    def _stab_room(self) -> int:
+        """Rows of the subproblem's stability block: the base rows and room for the generated ones
+        in steps of 8 (each size is compiled once)."""
+        base = int(np.count_nonzero(self.stab_base))
+        extra = int(np.count_nonzero(self.stab_forced & ~self.stab_base))
+        return min(self.stab_base.size, base + 8 * int(np.ceil(extra / 8)))
+
+    def stab_set(self) -> np.ndarray:
+        """Indices of the stability rows in the subproblem, padded to its block by repeating
+        some (a repeated inequality changes nothing the exact check sees)."""
+        return np.resize(np.flatnonzero(self.stab_base | self.stab_forced), self.n_stab)
 
     @property
     def m(self) -> int:
@@ -332,6 +348,9 @@ class _Working:
         need = max(int(np.max(np.bincount(self.loop.config_index[f], minlength=self.sizes.size))) if f.any() else 0 for f in forced.values())
         if need > self.per_config:
             self.per_config = min(int(self.sizes.max()), 8 * int(np.ceil((need + 4) / 8)))
+            self._load()
+        if np.count_nonzero(self.stab_base | self.stab_forced) > self.n_stab:
+            self.n_stab = self._stab_room()
             self._load()
 
     def release(self) -> None:
@@ -354,8 +373,8 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float,
     d_c = loop.d_row[top] @ x_c
     abs_d = np.abs(d_c)
     a_d = (np.conj(d_c)[:, None] * loop.d_row[top]).real / (abs_d**2)[:, None]
-    stab_sub, stab_all = loop.stability_rows(x_c, disc, angle)
-    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab_sub": stab_sub, "stab_all": stab_all, "x_c": x_c, "disc": disc, "angle": angle}
+    stab, _ = loop.stability_rows(x_c, disc, angle)
+    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "x_c": x_c, "disc": disc, "angle": angle}
 
 
 def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: float = 1.0) -> dict[str, np.ndarray]:
@@ -429,13 +448,13 @@ def _point_slack(rows: dict, lin: dict, x: np.ndarray, top_index: np.ndarray) ->
 def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> bool:
     """The conditions that are not per data point: root placement and positivity, and stability
     (Re(conj(P_c) P) > 0 on every extension point; the denominator condition exactly)."""
-    return bool(np.all(linear @ x >= -1e-12) and np.all(lin["stab_all"] @ x > 0) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
+    return bool(np.all(linear @ x >= -1e-12) and np.all(lin["stab"] @ x > 0) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
-def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, x: np.ndarray) -> tuple[str, np.ndarray | None]:
-    """Load one iteration's data into the subproblem (each cone kind on its working set ``ws``;
-    ``weights`` on every point) and solve it."""
-    data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab_sub"], top_weights] + list(rows.values()) + list(weights.values())
+def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:
+    """Load one iteration's data into the subproblem (each cone kind on its working set ``ws``,
+    ``weights`` on every point, the stability rows ``stab``) and solve it."""
+    data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab"], top_weights] + list(rows.values()) + list(weights.values())
     if not all(np.all(np.isfinite(a)) for a in data):
         # a degenerate linearization (e.g. |D_c| = 0 on the boundary): no subproblem to solve
         return "non-finite linearization", None
@@ -445,7 +464,7 @@ def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarra
         r = rows[name][k]
         blocks += [(lin["a_x"] if name == "margin" else lin["a_p"])[k] * (1 - _TIGHTEN), r.real, r.imag]
         w.append(weights[name][k])
-    blocks += [lin["a_d"] * (1 - _TIGHTEN), rows["rolloff"].real, rows["rolloff"].imag, lin["stab_sub"]]
+    blocks += [lin["a_d"] * (1 - _TIGHTEN), rows["rolloff"].real, rows["rolloff"].imag, lin["stab"][stab]]
     sub.rows.value = np.concatenate(blocks)
     sub.w.value = np.concatenate(w + [top_weights])
     status = _solve(sub)
@@ -493,19 +512,23 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     status, x_new = "not solved", None
     for rounds in range(1, _ROUNDS + 1):
         ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.sub.names}, loop, work.per_config, forced)
-        status, x_new = _solve_step(work.sub, lin, rows, ws, weights, top_weights, x)
+        status, x_new = _solve_step(work.sub, lin, rows, ws, weights, top_weights, work.stab_set())
         if x_new is None:
             return status, None, False, rounds
         if positive:
             x_new = np.maximum(x_new, 0.0)
         viol = {name: _violated_peaks(sl, loop.config_index) for name, sl in _kind_slack(rows, lin, x_new).items()}
+        # stability rows outside the subproblem that the step takes below its margin
+        stab_viol = (lin["stab"] @ x_new < STABILITY_MARGIN) & ~(work.stab_base | work.stab_forced)
         top_ok = np.all(lin["a_d"] @ x_new - np.abs(rows["rolloff"] @ x_new) >= 0)
-        if not any(v.any() for v in viol.values()):
+        if not any(v.any() for v in viol.values()) and not stab_viol.any():
             return status, x_new, bool(top_ok) and _global_ok(loop, lin, work.linear, x_new), rounds
-        if not any(np.any(v & ~forced[name]) for name, v in viol.items()):
+        if not any(np.any(v & ~forced[name]) for name, v in viol.items()) and not stab_viol.any():
             break  # the violated points were in the working set: solver tolerance, shorten
         for name, v in viol.items():
             forced[name] |= v | _neighbours(v, loop.config_index)
+        # with their neighbours (the extension's points of one configuration are in frequency order)
+        work.stab_forced |= stab_viol | np.r_[stab_viol[1:], False] | np.r_[False, stab_viol[:-1]]
         work.fit(forced)
     return status, x_new, False, rounds
 
