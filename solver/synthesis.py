@@ -634,7 +634,7 @@ def synthesize(
     *,
     max_iterations: int = 60,
     rel_tol: float = 1e-3,
-    points_per_config: int = 20,
+    points_per_config: int = 12,
     plant_unstable_poles: int = 0,
     step_cap: float = 0.5,
     max_pole_rad_s: float | None = None,
@@ -664,7 +664,9 @@ def synthesize(
         Stop when a step that held on every point raised zeta by less than this fraction.
     points_per_config : int
         Initial size of each configuration's working set per cone kind (points the exact check
-        finds violated are added; all points are checked).
+        finds violated are added; all points are checked). Each point is a cone of the
+        subproblem, whose solve time grows with them: 12 per configuration costs fewer rounds of
+        constraint generation than it saves.
     plant_unstable_poles : int
         Open-loop unstable poles of the plant, for the Nyquist checks.
     step_cap : float
