@@ -141,6 +141,8 @@ def assess(loop: LoopData, spec: Spec, controller: Controller, name: str = "give
 # Gain factors (3 % steps, 1 first) that bring a Tustin-discretized design back inside the spec
 # when warping near the Nyquist frequency broke it (the drive's controller, the Tustin start).
 TUSTIN_GAIN_FACTORS = 0.97 ** np.arange(25)
+# Gain factors screened at a time by back_off_gain.
+_BACKOFF_CHUNK = 4
 
 
 def back_off_gain(loop: LoopData, spec: Spec, controller: Controller, factors: np.ndarray, plant_unstable_poles: int = 0) -> tuple[Controller, float] | None:
@@ -151,16 +153,18 @@ def back_off_gain(loop: LoopData, spec: Spec, controller: Controller, factors: n
     factors = np.asarray(factors, dtype=float)
     xs = np.tile(x, (factors.size, 1))
     xs[:, : loop.structure.qn + 1] *= factors[:, None]
-    _, peak, _ = _screen(loop, spec, xs)
-    ok = np.flatnonzero(peak <= 1.0)
-    if ok.size == 0:
-        return None
     integ = [m + controller.boundary_poles() for m in loop.integrators]
-    stable = ok[unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0]
-    if not stable.size:
-        return None
-    f = float(factors[stable[0]])
-    return Controller(controller.num * f, controller.den, controller.ts_s), f
+    # a few factors at a time, in order: after a slider step the first one or two meet the spec,
+    # and screening all of them (the Nyquist test on each) cost more than the rest of a descent
+    for chunk in np.array_split(np.arange(factors.size), max(1, int(np.ceil(factors.size / _BACKOFF_CHUNK)))):
+        _, peak, _ = _screen(loop, spec, xs[chunk])
+        ok = chunk[peak <= 1.0]
+        if ok.size:
+            stable = ok[unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0]
+            if stable.size:
+                f = float(factors[stable[0]])
+                return Controller(controller.num * f, controller.den, controller.ts_s), f
+    return None
 
 
 @single_blas_thread
