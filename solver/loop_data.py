@@ -11,6 +11,7 @@ that |G N| and |D| are of the same order.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -85,9 +86,9 @@ class LoopData:
     line: np.ndarray
     between: float = 0.0
 
-    @property
+    @cached_property
     def top_index(self) -> np.ndarray:
-        """Index of each configuration's highest frequency."""
+        """Index of each configuration's highest frequency (computed once: every iteration asks)."""
         return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])
 
     @classmethod
