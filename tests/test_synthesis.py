@@ -326,3 +326,46 @@ def test_a_start_with_poles_at_the_damping_bound_can_move():
     # a little more damping than the bound keeps the bound
     start = Controller([1.0, 2.0, 1.0], np.polymul([1.0 / wn**2, 2.2 * MIN_POLE_DAMPING / wn, 1.0], [1.0, 0.0]))
     np.testing.assert_allclose(loop.pole_angle(loop.coefficients(start)), 0.5 * np.pi + np.arcsin(MIN_POLE_DAMPING), rtol=1e-12)
+
+
+def test_gain_back_off_finds_the_first_admissible_factor_beyond_its_first_chunk(family, result):
+    # back_off_gain screens the factors a few at a time (initial._BACKOFF_CHUNK): at 1.4 times the
+    # optimum's gain the first admissible factor lies beyond the first chunk, and must be the one a
+    # factor-by-factor assessment finds.
+    from fjrtune.solver import initial
+    from fjrtune.solver.initial import assess, back_off_gain
+    from fjrtune.solver.synthesis import GAIN_BACKOFF
+
+    _, frf = family
+    loop = LoopData.build(frf, Structure(), between=0.025)
+    start = Controller(result.controller.num * 1.4, result.controller.den)
+    found = back_off_gain(loop, PAPER_SPEC, start, GAIN_BACKOFF)
+    assert found is not None
+    k = next(k for k, f in enumerate(GAIN_BACKOFF) if assess(loop, PAPER_SPEC, Controller(start.num * f, start.den)).admissible)
+    assert k >= initial._BACKOFF_CHUNK
+    assert found[1] == GAIN_BACKOFF[k]
+
+
+def test_stability_rows_left_out_of_the_subproblem_still_hold():
+    # The low-frequency extension's rows Re(conj(P_c) P) > 0 enter the subproblem by constraint
+    # generation (all but every LOW_STRIDE-th). From the heuristic baseline's discrete controller
+    # on this type-0 family (the property tests' type0 seed 11) steps take ~100 of them below the
+    # margin; every iterate must still hold every row and meet the spec, and the result stabilize.
+    from fjrtune.solver.baselines import heuristic
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+
+    rng = np.random.default_rng(11)
+    _, frf = random_family(rng, "type0", n_freq=100, ts_s=0.001)
+    spec = random_spec(rng, frf, sigma=1.25)
+    structure = DesignOptions(spec=spec, order=2, integrator=True, discrete=True, ts_s=0.001).structure
+    loop = LoopData.build(frf, structure, between=0.025)
+    _, base = loop.stability_rows(np.ones(loop.n_params))
+    assert np.count_nonzero(~base) > 0
+    r = synthesize(frf, spec, structure, heuristic(frf, spec, structure).controller, max_pole_rad_s=0.5 * np.pi / 0.001)
+    assert r.feasible and len(r.history) > 2
+    for prev, h in zip(r.history, r.history[1:]):
+        x_c, x = loop.coefficients(prev.controller), loop.coefficients(h.controller)
+        assert np.all(loop.stability_rows(x_c)[0][~base] @ x > 0)
+        assert _spec_activity(h.controller, frf, spec) <= 1 + 1e-6
+    assert all(a.stable for a in r.analysis)
