@@ -24,14 +24,16 @@ lines and points between neighbouring lines (at most BETWEEN_LOG_SPACING apart),
 interpolated from the two lines (fjrtune.solver.between), so that the margin circle and the T
 and U bounds hold between the lines too; zeta is the lines' figure.
 
-Stable by construction: every subproblem also holds Re(conj(D_c) D) > 0 for the free
-denominator on the whole stability boundary (with D_c stable, D cannot gain an unstable root or
-lose degree) and Re(conj(P_c) P) > 0 on the low-frequency extension below the data (at the data
-points the S-cone implies it; above them the roll-off |L| <= TOP_LOOP_GAIN holds), so the closed
-loops' Nyquist windings cannot change between iterates. Each step is checked exactly: the
-denominator condition as a polynomial on the whole boundary, the rest on every point. The final
-Nyquist test on the data is a verification; if it ever rejects iterates, the result says so
-(status ``rejected``), never ``converged``.
+Stable by construction: every subproblem also holds Re(conj(D_c) D) > 0 for the free denominator on
+the whole stability boundary (with D_c stable, D cannot gain an unstable root or lose degree) and
+Re(conj(P_c) P) > 0 on the low-frequency extension below the data (at the data points the S-cone
+implies it; above them the roll-off |L| <= TOP_LOOP_GAIN holds), so the closed loops' Nyquist
+windings cannot change between iterates. The extension's points enter the subproblem like the data
+points: every LOW_STRIDE-th (fjrtune.solver.loop_data) always, the others when a step takes them
+below the margin (constraint generation). Each step is checked exactly: the denominator condition
+as a polynomial on the whole boundary, the rest on every point. The final Nyquist test on the data
+is a verification; if it ever rejects iterates, the result says so (status ``rejected``), never
+``converged``.
 
 Also held at every iteration: |L| <= TOP_LOOP_GAIN at each configuration's top frequency, and the
 linear root-placement rows of :meth:`LoopData.root_rows`. A start that misses the spec is first
