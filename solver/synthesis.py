@@ -251,7 +251,18 @@ class _Subproblem:
         cons.append(self.rows[3 * (n_cone + n_top):] @ self.x >= STABILITY_MARGIN)
         self.s_cap = cp.Parameter(nonneg=True)
         cons.append(self.s <= self.s_cap)
-        self.problem = cp.Problem(cp.Maximize(self.s), cons)
+        self._constraints = cons
+        self._problems: dict[str, cp.Problem] = {}
+
+    def problem(self, solver: str) -> cp.Problem:
+        """The problem to solve with ``solver``: one cvxpy Problem per solver over the same
+        variables, parameters and constraints, because a Problem keeps the compiled chain of the
+        last solver only (switching Clarabel -> SCS -> Clarabel recompiled both ways: ~15 ms each
+        on a small subproblem, a quarter of some type-0 discrete searches)."""
+        found = self._problems.get(solver)
+        if found is None:
+            found = self._problems[solver] = cp.Problem(cp.Maximize(self.s), self._constraints)
+        return found
 
 
 _POOL: dict[tuple, list[_Subproblem]] = {}
@@ -295,11 +306,12 @@ def _solve(sub: _Subproblem) -> str:
                 # warm_start=False: a fresh solver each time, so that a descent does not depend
                 # on what this process solved before (cvxpy otherwise updates the last Clarabel
                 # solver in place, and the tiny differences steer descents to other optima)
-                sub.problem.solve(solver=solver, warm_start=False, **opts)
+                problem = sub.problem(solver)
+                problem.solve(solver=solver, warm_start=False, **opts)
         except (cp.error.SolverError, ValueError) as exc:
             last = f"solver_error ({solver}: {str(exc).splitlines()[0][:80]})"
             continue
-        status = sub.problem.status
+        status = problem.status
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and sub.x.value is not None:
             return solver_status(status, solver)
         last = solver_status(status, solver)
