@@ -31,6 +31,7 @@ from .initial import TUSTIN_GAIN_FACTORS, InitialError, assess, back_off_gain, f
 from .loop_data import LoopData
 from .specs import Spec
 from .synthesis import Status, StartOutcome, SynthesisResult, synthesize
+from .threads import single_blas_thread
 
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
@@ -243,6 +244,7 @@ def _key(recipe: Recipe) -> tuple[str, float]:
     return recipe.name, recipe.step_cap
 
 
+@single_blas_thread
 def search(
     frf: FRFData,
     spec: Spec,
