@@ -61,9 +61,10 @@ def test_an_untouched_tab_s_heuristic_design_of_joint_3_is_stable_with_the_other
 @pytest.mark.parametrize("joint", ARM)
 def test_an_untouched_tab_s_design_keeps_every_mode_of_the_drumming_task_decaying(joint, method):
     # issue 9, point 3: on the linearized arm along the task (drive delay included) every mode
-    # decays at >= 2 1/s: |z| <= exp(-2 1/s * 1 ms) ~ 0.998. Measured (session 5): fjrtune
-    # 0.99669-0.99674 (its redesigns), model 0.99739 and heuristic 0.99748 on every joint (the
-    # default kept on every joint for the model, on joints 1-4 for the heuristic). Before the
+    # decays at >= 2 1/s: |z| <= exp(-2 1/s * 1 ms) ~ 0.998. Measured (session 5, robot spec):
+    # fjrtune 0.99669-0.99674, model 0.99739 and heuristic 0.99748 on every joint (the default
+    # kept on all joints for the model, on 1-4 and 7 for the heuristic, on 2, 3 and 5-7 for
+    # fjrtune). Before the
     # coupled-aware default was offered next to the redesign, the heuristic's redesigns on the
     # effective plant of joints 1-4 (crossover placed below the other loops' modes) reached
     # 0.99936-0.99962.
