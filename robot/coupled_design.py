@@ -185,9 +185,6 @@ def effective_frf(configs: Sequence, joint: int, c: list[np.ndarray], f_min_hz: 
                                source=f"joint {joint} effective plant ({source})")
 
 
-_effective_frf = effective_frf  # the name it had before it was public
-
-
 @dataclass
 class CoupledDesign:
     """The arm's controllers from sequential loop closing, and how the procedure went.
@@ -272,25 +269,18 @@ def carried_over(d: Design, frf: FRFData, options: DesignOptions) -> Design | No
     dashboard offers a joint's coupled-aware default this way next to its redesign on the
     effective plant (:func:`better_on`).
     """
-    spec = options.spec
+    # the drive's controller verified as every method's design is (_verified), against options' spec
     discrete_frf = frf if options.discrete else band_limited(frf, options.ts_s)
-    factor = 1.0
-    discrete = d.discrete
-    if violations(analyze(discrete, discrete_frf, spec), spec):
-        lowered = _back_off(discrete, discrete_frf, spec)
-        if lowered is None:
-            return None
-        discrete, factor = lowered
+    verified = _verified(replace(d, options=options), d.discrete, discrete_frf)
+    if verified is None:
+        return None
+    factor = verified.discrete_gain_factor / d.discrete_gain_factor
     controller = Controller(d.controller.num * factor, d.controller.den, d.controller.ts_s)
-    analysis = analyze(controller, frf, spec)
-    discrete_analysis = analyze(discrete, discrete_frf, spec)
+    analysis = analyze(controller, frf, options.spec)
     note = (f"carried over from {d.frf.source or 'other data'}"
             + (f", gain x{factor:.3f} to meet the spec here" if factor != 1.0 else ", meets the spec here as designed"))
-    return replace(d, options=options, frf=frf, controller=controller, discrete=discrete, analysis=analysis,
-                   discrete_analysis=discrete_analysis, zeta_rad_s=_zeta_rad_s(analysis), synthesis=None,
-                   violations=violations(analysis, spec), discrete_violations=violations(discrete_analysis, spec),
-                   seconds=0.0, notes=f"{note}; {d.notes}" if d.notes else note,
-                   discrete_gain_factor=d.discrete_gain_factor * factor)
+    return replace(verified, frf=frf, controller=controller, analysis=analysis, zeta_rad_s=_zeta_rad_s(analysis), synthesis=None,
+                   violations=violations(analysis, options.spec), seconds=0.0, notes=f"{note}; {d.notes}" if d.notes else note)
 
 
 def better_on(new: Design, incumbent: Design | None, frf: FRFData) -> tuple[Design, bool]:
@@ -300,8 +290,8 @@ def better_on(new: Design, incumbent: Design | None, frf: FRFData) -> tuple[Desi
     Returns the design and whether it is the incumbent."""
     if incumbent is None:
         return new, False
-    kept = carried_over(incumbent, frf, new.options)
-    if kept is None or kept.discrete_violations:
+    kept = carried_over(incumbent, frf, new.options)  # its drive's controller meets the spec, or None
+    if kept is None:
         return new, False
     if new.discrete_violations or _zeta_rad_s(kept.discrete_analysis) > _zeta_rad_s(new.discrete_analysis):
         return replace(kept, seconds=new.seconds), True  # the time it took here: the redesign's
