@@ -390,11 +390,13 @@ class ClientSession:
         raise_if_cancelled(cancel)
         return frf
 
-    @staticmethod
-    def _incumbent(request: DesignRequest, frf: Any, cancel: Any) -> Any:
-        """The design a joint's redesign on its effective plant has to beat (None when it designs
-        on its own FRF): the method's coupled-aware default (:func:`.effective.default_design`)."""
-        return None if frf is None else effective.default_design(request.joint, request.settings, cancel)
+    def _design(self, request: DesignRequest, cancel: Any, progress: Any = None) -> DesignOutcome:
+        """:func:`run_design` on the request's design data (:meth:`design_data`); a design on the
+        effective plant has to beat the method's coupled-aware default carried over to it
+        (:func:`.effective.default_design`)."""
+        frf = self.design_data(request, cancel)
+        incumbent = None if frf is None else effective.default_design(request.joint, request.settings, cancel)
+        return run_design(request, cancel=cancel, progress=progress, frf=frf, incumbent=incumbent)
 
     @property
     def controls(self) -> tuple:
@@ -458,8 +460,7 @@ class ClientSession:
             if not cancel.is_set():
                 self._design_done(request, outcome, final=False)
 
-        frf = self.design_data(request, cancel)
-        return run_design(request, cancel=cancel, progress=progress, frf=frf, incumbent=self._incumbent(request, frf, cancel))
+        return self._design(request, cancel, progress)
 
     def _design_done(self, request: DesignRequest, outcome: DesignOutcome, final: bool = True) -> None:
         accepted = self.state.accept(outcome)
@@ -755,8 +756,7 @@ class ClientSession:
             base = dataclasses.replace(req.settings, compare=False)
             # with the other joints closed as the tab has them (its designs, else the defaults)
             one = self._with_closed(DesignRequest(joint, req.frf, base))
-            frf = self.design_data(one, self.closing)
-            out[joint] = run_design(one, cancel=self.closing, frf=frf, incumbent=self._incumbent(one, frf, self.closing))
+            out[joint] = self._design(one, self.closing)
         return out
 
     @_guarded("Download all joints")

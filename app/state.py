@@ -340,20 +340,23 @@ class SessionState:
         """The active joint's last good design."""
         return self.outcomes.get(self.joint)
 
+    def _keep_config(self) -> None:
+        """The selected configuration, or the first when the active joint's data lack it."""
+        if self.config not in self.names:
+            self.config = self.names[0]
+
     def set_matrix_names(self, names: list[str]) -> None:
         """The tab's matrix data changed: its configurations are a closed joint's from now on."""
         with self._lock:
             self.matrix_names = list(names)
-            if self.config not in self.names:
-                self.config = self.names[0]
+            self._keep_config()
 
     def select_joint(self, joint: int) -> None:
         with self._lock:
             if joint not in self.datasets:
                 raise ValueError(f"no FRF data for joint {joint}; have {', '.join(map(str, self.joints))}")
             self.joint = joint
-            if self.config not in self.names:
-                self.config = self.names[0]
+            self._keep_config()
 
     def select_config(self, name: str) -> None:
         with self._lock:
@@ -368,8 +371,7 @@ class SessionState:
             raise ValueError("no matrix data applies to the arm, so a joint cannot be designed with the other joints closed")
         with self._lock:
             self.settings[self.joint] = settings
-            if self.config not in self.names:
-                self.config = self.names[0]
+            self._keep_config()
             return self.request()
 
     def request(self, joint: int | None = None) -> DesignRequest:
