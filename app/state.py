@@ -431,8 +431,20 @@ def alpha_to_control(alpha: float) -> float:
 
 
 def alpha_from_control(value: float) -> float:
-    """alpha for the control's value (inverse of :func:`alpha_to_control`: exact on its grid)."""
-    return 0.0 if value <= ALPHA_OFF_LOG10 + 1e-9 else 10.0 ** round(float(value), 6)
+    """alpha for the control's value (inverse of :func:`alpha_to_control`: exact on its grid).
+
+    Raises
+    ------
+    ValueError
+        For a value above the control's top (0: alpha = 1) or not a number, which only a page
+        other than the dashboard's can send (10 ** 400 would overflow).
+    """
+    value = float(value)
+    if value <= ALPHA_OFF_LOG10 + 1e-9:
+        return 0.0
+    if not value <= 0.0:
+        raise ValueError(f"log10 alpha = {value:g} is outside the control's range {ALPHA_OFF_LOG10:g} (off) to 0 (alpha = 1)")
+    return 10.0 ** round(value, 6)
 
 
 def default_settings(joint: int, frf: FRFData) -> TuneSettings:

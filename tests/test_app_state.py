@@ -128,3 +128,7 @@ def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_
     # the control's leftmost position switches the bound off
     assert alpha_from_control(-6.0) == 0.0 and alpha_to_control(0.0) == -6.0
     assert alpha_from_control(-2.0) == pytest.approx(0.01, rel=1e-12)
+    # values no slider of the page can send: a clear error (10 ** 400 overflowed), not a number
+    for bad in (400.0, 0.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="outside the control's range"):
+            alpha_from_control(bad)

@@ -530,3 +530,22 @@ def test_drumming_preview_runs_in_a_worker_and_replays(robot_page, tmp_path):
     info.value.save_as(path)
     text = path.read_text()
     assert text.startswith("<!DOCTYPE html>") and "fjrtune drumming replay" in text and "heuristic" in text
+
+
+def test_an_alpha_no_slider_can_send_is_refused_and_the_design_stays(page):
+    # log10 alpha = 400 (only another page could send it) overflowed in 10 ** 400; now it is an
+    # impossible spec: said on the page, the settings and the design kept
+    from fjrtune.app.state import alpha_to_control
+
+    session = page.session
+    joint = session.state.joint
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    before, outcome = session.state.settings[joint], session.state.outcome
+    session.alpha.value = 400.0
+    session.request_design()
+    assert "outside the control's range" in html.unescape(session.status_md.content)  # escaped markup
+    page.get_by_text("outside the control's range").first.wait_for(timeout=20_000)
+    assert session.state.settings[joint] == before and session.state.outcome is outcome
+    session.alpha.value = alpha_to_control(before.alpha)
+    session.load_settings(before)
+    wait_until(lambda: not session.worker.busy and session.state.outcome.request.settings == before, 60, "the design again")
