@@ -19,7 +19,7 @@ with the multi-start synthesis (5 s budget; 2 cores shared with other jobs, load
            4    2000       z      0.61    0.05      6.92          468           135
 
 ru_maxrss is the calling process's; the worker processes (one per core) hold their own copy of the
-data and their compiled subproblems. Most of the caller's peak is the initial-controller search,
+data. Most of the caller's peak is the initial-controller search,
 which screens every candidate on every point (~30 kB per point).
 """
 

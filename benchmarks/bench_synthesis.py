@@ -4,8 +4,7 @@ The problem (issue 2, section 7): one joint in 4 configurations x 300 frequencie
 inertia spanning 50x, first resonances from 45 down to 10 Hz, a two-sample loop delay at 1 kHz.
 Run: ``python benchmarks/bench_synthesis.py [--repeat 5]``. Prints seconds and zeta of both, the
 single-start synthesis (target: median <= 0.2 s) and the multi-start search in worker processes
-(target: median wall time <= 0.5 s on 2 cores; the pool is started and its subproblems compiled by
-an untimed first search), with the CPU time the search took in this process and the workers (the
+(target: median wall time <= 0.5 s on 2 cores; the pool is started by an untimed first search), with the CPU time the search took in this process and the workers (the
 wall time depends on what else runs on the machine, the CPU time much less: compare both, and
 the load average printed with them), and every start's zeta and seconds.
 """
@@ -56,7 +55,7 @@ def main() -> None:
     print(f"problem: {len(frf.configs)} configurations x {frf.configs[0].freq_hz.size} frequencies, "
           f"{frf.freq_range_hz[0]:g}-{frf.freq_range_hz[1]:g} Hz; spec g_m={spec.gm}, phi_m={spec.pm_deg} deg, M_t={spec.mt}")
 
-    synthesize(frf, spec, structure)  # compiles the parametrized subproblem once (cached afterwards)
+    synthesize(frf, spec, structure)  # imports and first-call set-up, untimed
     times, result = [], None
     for _ in range(args.repeat):
         t0 = time.perf_counter()
@@ -68,7 +67,7 @@ def main() -> None:
           f"(min {min(times):.3f} s, initial-controller search included), zeta = {result.zeta_rad_s:.5f} rad/s, "
           f"{len(result.history) - 1} iterations, {result.status}, stable on all data: {stable}")
 
-    search(frf, spec, structure)  # starts the worker processes and compiles their subproblems
+    search(frf, spec, structure)  # starts the worker processes
     wall, cpu, found = [], [], None
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     for _ in range(args.repeat):

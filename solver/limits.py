@@ -1,8 +1,8 @@
 """What one design may cost: limits on the size of the FRF data handed to the synthesis.
 
 The upload limit (20 MiB, about 250 000 rows) does not bound the work: the synthesis solves its
-convex subproblems on working sets of about 20 points per configuration per constraint kind, so the
-compiled cvxpy problem grows with the number of configurations, and the initial-controller search
+convex subproblems on working sets of 12 or more points per configuration per constraint kind, so
+each subproblem grows with the number of configurations, and the initial-controller search
 and the exact checks evaluate every candidate on every point, so memory grows with the total number
 of points. The multi-start runs ~15 descents within a 5 s budget, so the limits are set where a
 design stays near that budget. Measured with ``benchmarks/bench_limits.py`` on 2 cores (load ~2.7,

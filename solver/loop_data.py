@@ -24,7 +24,7 @@ from .specs import Spec
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
 # nothing above it, and the Nyquist test on the data assumes the loop has rolled off there.
 TOP_LOOP_GAIN = 0.5
-# Number of rows of :meth:`LoopData.root_rows` (padded with zero rows), fixed so problems compile once.
+# Number of rows of :meth:`LoopData.root_rows` (padded with zero rows): one shape for every structure.
 ROOT_ROWS = 16
 # Points of the stability boundary (s = j w from 0 to infinity, or z = exp(j theta) from 0 to pi) on
 # which the subproblem holds Re(conj(D_c) D) > 0 for the controller's free denominator.

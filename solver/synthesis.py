@@ -44,19 +44,17 @@ same steps with a uniform margin s on every spec cone (:func:`_restore_feasibili
 from __future__ import annotations
 
 import enum
-import functools
-import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-import cvxpy as cp
 import numpy as np
 
 from .analysis import ConfigAnalysis, analyze
+from . import conic
 from .between import BETWEEN_LOG_SPACING
 from .cancel import CancelToken, raise_if_cancelled
+from .conic import ConeProgram
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, Start, assess, back_off_gain, find_initial, unstable_config
@@ -92,15 +90,6 @@ class Status(str, enum.Enum):
     REJECTED = "rejected"  # the final Nyquist test rejected iterates; an earlier one is returned
     TIME_BUDGET = "time_budget"  # stopped at its time budget with the best so far
     ABANDONED = "abandoned"  # its caller stopped it (a cancelled multi-start)
-
-
-def solver_status(cvxpy_status: str, solver: str = "CLARABEL") -> str:
-    """The one mapping of cvxpy's solver statuses to the words the records show."""
-    words = {cp.OPTIMAL: "optimal", cp.OPTIMAL_INACCURATE: "optimal_inaccurate", cp.INFEASIBLE: "infeasible",
-             cp.UNBOUNDED: "unbounded", cp.INFEASIBLE_INACCURATE: "infeasible_inaccurate",
-             cp.UNBOUNDED_INACCURATE: "unbounded_inaccurate", cp.USER_LIMIT: "user_limit"}
-    word = words.get(cvxpy_status, str(cvxpy_status))
-    return word if solver == "CLARABEL" else f"{word} ({solver})"
 
 
 @dataclass(frozen=True)
@@ -218,143 +207,27 @@ class SynthesisResult:
     warnings: list[str] = field(default_factory=list)
 
 
-class _Subproblem:
-    """The parametrized SOCP of one iteration, compiled once per shape and reused.
-
-    Each cone kind (margin, T, U, S) has its own working set of ``m`` points: right-side rows
-    ``rhs`` (Re(conj(e_c) row) / |c|), left-side rows ``re``/``im``, and the weight of s. The rows
-    loaded per solve are one Parameter (``rows``: per cone kind rhs, re, im, then the roll-off's,
-    then the stability rows) and the weights another (``w``): cvxpy validates every assignment
-    of a value, and one each per solve costs a tenth of the eighteen separate ones.
-    """
-
-    def __init__(self, m: int, n: int, n_top: int, with_u: bool, n_stab: int) -> None:
-        self.lock = threading.Lock()
-        self.x = cp.Variable(n)
-        self.s = cp.Variable()
-        self.names = ("margin", "T", "S") + (("U",) if with_u else ())
-        self.m, self.n_top = m, n_top
-        n_cone = len(self.names) * m
-        self.rows = cp.Parameter((3 * (n_cone + n_top) + n_stab, n))
-        # weight of s in each cone: only S when maximizing zeta, all but S when restoring feasibility
-        self.w = cp.Parameter(n_cone + n_top, nonneg=True)
-        cons = [cp.norm(self.x, 2) <= 1.0]
-        # |G N| <= TOP_LOOP_GAIN Re(conj(D_c) D) / |D_c| at each configuration's top frequency last
-        for k, size in enumerate([m] * len(self.names) + [n_top]):
-            r, w = 3 * k * m, k * m  # the top block follows the cone blocks of m points each
-            rhs = self.rows[r:r + size] @ self.x - cp.multiply(self.w[w:w + size], self.s)
-            cons.append(cp.SOC(rhs, cp.vstack([self.rows[r + size:r + 2 * size] @ self.x, self.rows[r + 2 * size:r + 3 * size] @ self.x]), axis=0))
-        # root placement (LoopData.root_rows) and, for positive structures, x >= 0
-        self.linear = cp.Parameter((ROOT_ROWS + n, n))
-        cons.append(self.linear @ self.x >= 0)
-        # stability rows (LoopData.stability_rows) in the working set: 1 at x_c, kept above a small margin
-        cons.append(self.rows[3 * (n_cone + n_top):] @ self.x >= STABILITY_MARGIN)
-        self.s_cap = cp.Parameter(nonneg=True)
-        cons.append(self.s <= self.s_cap)
-        self._constraints = cons
-        self._problems: dict[str, cp.Problem] = {}
-
-    def problem(self, solver: str) -> cp.Problem:
-        """The problem to solve with ``solver``: one cvxpy Problem per solver over the same
-        variables, parameters and constraints, because a Problem keeps the compiled chain of the
-        last solver only (switching Clarabel -> SCS -> Clarabel recompiled both ways: ~15 ms each
-        on a small subproblem, a quarter of some type-0 discrete searches)."""
-        found = self._problems.get(solver)
-        if found is None:
-            found = self._problems[solver] = cp.Problem(cp.Maximize(self.s), self._constraints)
-        return found
-
-
-_POOL: dict[tuple, list[_Subproblem]] = {}
-_POOL_LOCK = threading.Lock()
-
-
-def _acquire(m: int, n: int, n_top: int, with_u: bool, n_stab: int) -> _Subproblem:
-    """A compiled subproblem of this shape not in use by another thread (built on first use)."""
-    key = (m, n, n_top, with_u, n_stab)
-    with _POOL_LOCK:
-        for sub in _POOL.setdefault(key, []):
-            if sub.lock.acquire(blocking=False):
-                return sub
-        sub = _Subproblem(m, n, n_top, with_u, n_stab)
-        sub.lock.acquire()
-        _POOL[key].append(sub)
-        return sub
-
-
-@functools.lru_cache(maxsize=1)
-def _installed_solvers() -> frozenset[str]:
-    return frozenset(cp.installed_solvers())
-
-
-def _solve(sub: _Subproblem) -> str:
-    """Solve with Clarabel; on trouble retry with looser settings, then SCS. Returns a status."""
-    attempts = [
-        ("CLARABEL", {}),
-        ("CLARABEL", {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400}),
-        # a last resort, capped: SCS is slow to reach the accuracy the exact check needs
-        ("SCS", {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 2000}),
-    ]
-    last = "solver_failed"
-    for solver, opts in attempts:
-        if solver not in _installed_solvers():
-            continue
-        try:
-            with warnings.catch_warnings():
-                # "Solution may be inaccurate": the status says so and the exact check below decides.
-                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
-                # warm_start=False: a fresh solver each time, so that a descent does not depend
-                # on what this process solved before (cvxpy otherwise updates the last Clarabel
-                # solver in place, and the tiny differences steer descents to other optima)
-                problem = sub.problem(solver)
-                problem.solve(solver=solver, warm_start=False, **opts)
-        except (cp.error.SolverError, ValueError) as exc:
-            last = f"solver_error ({solver}: {str(exc).splitlines()[0][:80]})"
-            continue
-        status = problem.status
-        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and sub.x.value is not None:
-            return solver_status(status, solver)
-        last = solver_status(status, solver)
-    return last
-
-
 class _Working:
-    """The subproblem of the current working-set size; grows when generated points need room."""
+    """The working sets' sizes of one descent: points per configuration and cone kind (grows when
+    generated points need room), and the stability rows in the subproblem."""
 
     def __init__(self, loop: LoopData, spec: Spec, per_config: int, linear: np.ndarray, step_cap: float, disc: tuple[float, float], angle: float) -> None:
         self.loop, self.spec, self.linear, self.step_cap, self.disc, self.angle = loop, spec, linear, step_cap, disc, angle
+        self.names = ("margin", "T", "S") + (("U",) if spec.alpha > 0 else ())
         self.sizes = np.bincount(loop.config_index)
         self.per_config = min(per_config, int(self.sizes.max()))
         # the stability rows always in the subproblem, and those a step took below the margin
         # (kept for the rest of the descent: few, and a long step finds them again)
         self.stab_base = loop.stability_rows(np.ones(loop.n_params))[1]
         self.stab_forced = np.zeros_like(self.stab_base)
-        self.n_stab = self._stab_room()
-        self.sub: _Subproblem | None = None
-        self._load()
-
-    def _stab_room(self) -> int:
-        """Rows of the subproblem's stability block: the base rows and room for the generated ones
-        in steps of 8 (each size is compiled once)."""
-        base = int(np.count_nonzero(self.stab_base))
-        extra = int(np.count_nonzero(self.stab_forced & ~self.stab_base))
-        return min(self.stab_base.size, base + 8 * int(np.ceil(extra / 8)))
 
     def stab_set(self) -> np.ndarray:
-        """Indices of the stability rows in the subproblem, padded to its block by repeating
-        some (a repeated inequality changes nothing the exact check sees)."""
-        return np.resize(np.flatnonzero(self.stab_base | self.stab_forced), self.n_stab)
+        """Indices of the stability rows in the subproblem."""
+        return np.flatnonzero(self.stab_base | self.stab_forced)
 
     @property
     def m(self) -> int:
         return int(np.sum(np.minimum(self.per_config, self.sizes)))
-
-    def _load(self) -> None:
-        if self.sub is not None:
-            self.sub.lock.release()
-        self.sub = _acquire(self.m, self.loop.n_params, self.loop.top_index.size, self.spec.alpha > 0, self.n_stab)
-        self.sub.linear.value = self.linear
-        self.sub.s_cap.value = self.step_cap
 
     def fit(self, forced: dict[str, np.ndarray]) -> None:
         """Grow the working sets (in steps of 8 points per configuration) until every configuration's
@@ -362,15 +235,6 @@ class _Working:
         need = max(int(np.max(np.bincount(self.loop.config_index[f], minlength=self.sizes.size))) if f.any() else 0 for f in forced.values())
         if need > self.per_config:
             self.per_config = min(int(self.sizes.max()), 8 * int(np.ceil((need + 4) / 8)))
-            self._load()
-        if np.count_nonzero(self.stab_base | self.stab_forced) > self.n_stab:
-            self.n_stab = self._stab_room()
-            self._load()
-
-    def release(self) -> None:
-        if self.sub is not None:
-            self.sub.lock.release()
-            self.sub = None
 
 
 def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float, float], angle: float) -> dict[str, np.ndarray]:
@@ -465,26 +329,27 @@ def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> 
     return bool(np.all(linear @ x >= -1e-12) and np.all(lin["stab"] @ x > 0) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
-def _solve_step(sub: _Subproblem, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:
-    """Load one iteration's data into the subproblem (each cone kind on its working set ``ws``,
-    ``weights`` on every point, the stability rows ``stab``) and solve it."""
+def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:
+    """Build one iteration's subproblem (each cone kind on its working set ``ws``, ``weights``
+    on every point, the stability rows ``stab``) and solve it."""
     data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab"], top_weights] + list(rows.values()) + list(weights.values())
     if not all(np.all(np.isfinite(a)) for a in data):
         # a degenerate linearization (e.g. |D_c| = 0 on the boundary): no subproblem to solve
         return "non-finite linearization", None
-    blocks, w = [], []
-    for name in sub.names:
-        k = ws[name]
-        r = rows[name][k]
-        blocks += [(lin["a_x"] if name == "margin" else lin["a_p"])[k] * (1 - _TIGHTEN), r.real, r.imag]
-        w.append(weights[name][k])
-    blocks += [lin["a_d"] * (1 - _TIGHTEN), rows["rolloff"].real, rows["rolloff"].imag, lin["stab"][stab]]
-    sub.rows.value = np.concatenate(blocks)
-    sub.w.value = np.concatenate(w + [top_weights])
-    status = _solve(sub)
-    if not status.startswith("optimal"):
-        return status, None
-    return status, np.asarray(sub.x.value, dtype=float)
+    keys = [ws[name] for name in work.names]
+    cone = [rows[name][k] for name, k in zip(work.names, keys)] + [rows["rolloff"]]
+    rhs = [(lin["a_x"] if name == "margin" else lin["a_p"])[k] for name, k in zip(work.names, keys)] + [lin["a_d"]]
+    linear = np.vstack([work.linear, lin["stab"][stab]])
+    program = ConeProgram(
+        rhs=np.concatenate(rhs) * (1 - _TIGHTEN),
+        re=np.concatenate([c.real for c in cone]),
+        im=np.concatenate([c.imag for c in cone]),
+        weight=np.concatenate([weights[name][k] for name, k in zip(work.names, keys)] + [top_weights]),
+        linear=linear,
+        lower=np.r_[np.zeros(work.linear.shape[0]), np.full(stab.size, STABILITY_MARGIN)],
+        s_cap=work.step_cap,
+    )
+    return conic.solve(program)
 
 
 def _working_set(act: dict[str, np.ndarray], loop: LoopData, per_config: int, forced: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -525,8 +390,8 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     loop = work.loop
     status, x_new = "not solved", None
     for rounds in range(1, _ROUNDS + 1):
-        ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.sub.names}, loop, work.per_config, forced)
-        status, x_new = _solve_step(work.sub, lin, rows, ws, weights, top_weights, work.stab_set())
+        ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.names}, loop, work.per_config, forced)
+        status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set())
         if x_new is None:
             return status, None, False, rounds
         if positive:
@@ -587,7 +452,7 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
     margin s on every spec cone at the current factor; the S cone keeps Re(conj(P_c) P) >= 0 and
     the stability rows hold, so the loop stays stabilizing. Returns (x, factor reached, message)."""
     loop, spec = work.loop, work.spec
-    forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.names}
+    forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.names}
     for _ in range(max_iterations):
         raise_if_cancelled(cancel)
         lin = _linear_rows(loop, spec, x, work.disc, work.angle)
@@ -595,7 +460,7 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
         act = loop.activities(x, spec)
         act.pop("S")
         top_weights = act.pop("rolloff")[loop.top_index] / relax
-        weights = {name: (act[name] / relax if name in act else np.zeros_like(act["T"])) for name in work.sub.names}
+        weights = {name: (act[name] / relax if name in act else np.zeros_like(act["T"])) for name in work.names}
         status, x_new, clean, _ = _generate(work, lin, rows, act, weights, top_weights, x, forced, positive)
         if x_new is None:
             return x, relax, f"the convex subproblem could not be solved ({status})"
@@ -748,64 +613,61 @@ def synthesize(
     work = _Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(x), loop.pole_angle(x))
     history: list[IterationRecord] = []
     status, diagnosis = Status.ITERATION_LIMIT, f"stopped at the iteration cap of {max_iterations}"
-    try:
+    if relax > 1.0:
+        x, relax, message = _restore_feasibility(work, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
         if relax > 1.0:
-            x, relax, message = _restore_feasibility(work, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
-            if relax > 1.0:
-                return _infeasible(f"{start.note}; restoring feasibility from the closest candidate failed: {message}", t0, structure, start=start.controller, name=name)
-        zeta = loop.zeta(x)
-        first = loop.controller(x)  # the start inside the spec: backed off or restored
-        history.append(IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0, first))
-        accepted = [x]
-        forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.sub.names}
-        # the Nyquist test's counts, fixed by construction: the start's controller poles
-        nyquist = ([m + first.boundary_poles() for m in loop.integrators], first.unstable_poles(), plant_unstable_poles)
-        small = limited = 0
-        for it in range(1, max_iterations + 1):
-            raise_if_cancelled(cancel)
-            if deadline is not None and time.monotonic() > deadline:
-                status, diagnosis = Status.TIME_BUDGET, f"stopped at the time budget after {it - 1} iterations"
-                break
-            ti = time.perf_counter()
-            lin = _linear_rows(loop, spec, x, work.disc, work.angle)
-            rows = _cone_rows(loop, spec, lin, zeta)
-            act = loop.activities(x, spec)
-            act["S"] = act["S"] * zeta
-            # generated points stay in the working set while they are near binding
-            for name in forced:
-                forced[name] &= act[name] >= _KEEP
-            weights = {name: np.zeros_like(act["S"]) for name in work.sub.names}
-            weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
-            solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
-            if x_new is None:
-                status, diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"
-                history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, 0.0, work.m, loop.controller(x), solves))
-                break
-            tau = 1.0 if clean else _max_step(loop, rows, lin, linear, x, x_new)
-            if tau > 0 and unstable_config(loop, (x + tau * (x_new - x))[None, :], *nyquist)[0] >= 0:
-                # The conditions above hold on the grid; the Nyquist test on the data still sees
-                # the winding change (a grid too coarse for the loop's phase): a shorter step.
-                taus = tau * 0.5 ** np.arange(1, 13)
-                ok = unstable_config(loop, x[None, :] + taus[:, None] * (x_new - x)[None, :], *nyquist) < 0
-                tau = float(taus[ok][0]) if ok.any() else 0.0
-                limited += 1
-            x_try = x + tau * (x_new - x)
-            zeta_try = loop.zeta(x_try) if tau > 0 else zeta
-            gain = (zeta_try - zeta) / zeta
-            if np.isfinite(zeta_try) and zeta_try > zeta:
-                x, zeta = x_try / np.linalg.norm(x_try), zeta_try
-                accepted.append(x)
-            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, tau, work.m, loop.controller(x), solves))
-            # Converged when a step valid on every point gains little (or three shortened ones do).
-            small = small + 1 if gain < rel_tol else 0
-            if gain < rel_tol and (tau == 1.0 or small >= 3):
-                status, diagnosis = Status.CONVERGED, None
-                break
-            if keep_going is not None and not keep_going(it, zeta):
-                status, diagnosis = Status.ABANDONED, f"stopped by its caller after {it} iterations at zeta {zeta:.4g} rad/s"
-                break
-    finally:
-        work.release()
+            return _infeasible(f"{start.note}; restoring feasibility from the closest candidate failed: {message}", t0, structure, start=start.controller, name=name)
+    zeta = loop.zeta(x)
+    first = loop.controller(x)  # the start inside the spec: backed off or restored
+    history.append(IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0, first))
+    accepted = [x]
+    forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.names}
+    # the Nyquist test's counts, fixed by construction: the start's controller poles
+    nyquist = ([m + first.boundary_poles() for m in loop.integrators], first.unstable_poles(), plant_unstable_poles)
+    small = limited = 0
+    for it in range(1, max_iterations + 1):
+        raise_if_cancelled(cancel)
+        if deadline is not None and time.monotonic() > deadline:
+            status, diagnosis = Status.TIME_BUDGET, f"stopped at the time budget after {it - 1} iterations"
+            break
+        ti = time.perf_counter()
+        lin = _linear_rows(loop, spec, x, work.disc, work.angle)
+        rows = _cone_rows(loop, spec, lin, zeta)
+        act = loop.activities(x, spec)
+        act["S"] = act["S"] * zeta
+        # generated points stay in the working set while they are near binding
+        for name in forced:
+            forced[name] &= act[name] >= _KEEP
+        weights = {name: np.zeros_like(act["S"]) for name in work.names}
+        weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
+        solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
+        if x_new is None:
+            status, diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"
+            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, 0.0, work.m, loop.controller(x), solves))
+            break
+        tau = 1.0 if clean else _max_step(loop, rows, lin, linear, x, x_new)
+        if tau > 0 and unstable_config(loop, (x + tau * (x_new - x))[None, :], *nyquist)[0] >= 0:
+            # The conditions above hold on the grid; the Nyquist test on the data still sees
+            # the winding change (a grid too coarse for the loop's phase): a shorter step.
+            taus = tau * 0.5 ** np.arange(1, 13)
+            ok = unstable_config(loop, x[None, :] + taus[:, None] * (x_new - x)[None, :], *nyquist) < 0
+            tau = float(taus[ok][0]) if ok.any() else 0.0
+            limited += 1
+        x_try = x + tau * (x_new - x)
+        zeta_try = loop.zeta(x_try) if tau > 0 else zeta
+        gain = (zeta_try - zeta) / zeta
+        if np.isfinite(zeta_try) and zeta_try > zeta:
+            x, zeta = x_try / np.linalg.norm(x_try), zeta_try
+            accepted.append(x)
+        history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, tau, work.m, loop.controller(x), solves))
+        # Converged when a step valid on every point gains little (or three shortened ones do).
+        small = small + 1 if gain < rel_tol else 0
+        if gain < rel_tol and (tau == 1.0 or small >= 3):
+            status, diagnosis = Status.CONVERGED, None
+            break
+        if keep_going is not None and not keep_going(it, zeta):
+            status, diagnosis = Status.ABANDONED, f"stopped by its caller after {it} iterations at zeta {zeta:.4g} rad/s"
+            break
 
     # Every iterate keeps the closed loops stable by construction; the Nyquist test on the data
     # verifies it, and a rejection is reported, never passed off as convergence.

@@ -8,19 +8,45 @@ thread against 4.2 s with the default, same problem).
 from __future__ import annotations
 
 import functools
+import threading
 from typing import Callable, TypeVar
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 F = TypeVar("F", bound=Callable)
 
+_controller: ThreadpoolController | None = None
+_controller_lock = threading.Lock()
+_depth = threading.local()  # calls of decorated functions running in this thread
+
+
+def _blas() -> ThreadpoolController:
+    # found once: looking the libraries up again cost 2.7 ms per call, 50 ms of a serial search
+    global _controller
+    with _controller_lock:
+        if _controller is None:
+            _controller = ThreadpoolController()
+        return _controller
+
 
 def single_blas_thread(func: F) -> F:
-    """Run ``func`` with BLAS limited to one thread (restored afterwards)."""
+    """Run ``func`` with BLAS limited to one thread (restored afterwards; a call from inside
+    another decorated function runs under the outer limit)."""
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        with threadpool_limits(limits=1, user_api="blas"):
-            return func(*args, **kwargs)
+        depth = getattr(_depth, "n", 0)
+        if depth:
+            _depth.n = depth + 1
+            try:
+                return func(*args, **kwargs)
+            finally:
+                _depth.n = depth
+        _depth.n = 1
+        try:
+            with _blas().limit(limits=1, user_api="blas"):
+                return func(*args, **kwargs)
+        finally:
+            _depth.n = 0
 
     return wrapper  # type: ignore[return-value]

@@ -1,0 +1,149 @@
+"""The synthesis subproblem written in the conic standard form and solved by Clarabel (SCS last).
+
+One iteration of the synthesis (fjrtune.solver.synthesis) solves
+
+    maximize s  over x (n), s
+    subject to  |x| <= 1,
+                |(re_k @ x, im_k @ x)| <= rhs_k @ x - w_k s      for every cone row k,
+                lin_j @ x >= lo_j                                 for every linear row j,
+                s <= s_cap.
+
+A search solves it about 170 times with new numbers and the same form. Built through cvxpy, its
+parameter canonicalization and result recovery took 6.9 of the 12.3 ms of each solve on the
+benchmark's subproblem (8 variables, 150 cones, 584 rows; Clarabel itself 5.4 ms), so the matrix
+is written here directly, in Clarabel's form: minimize q'z subject to A z + slack = b,
+slack in K, with z = [x; s] and K the nonnegative orthant of the linear rows followed by the
+second-order cones. tests/test_conic.py checks it against the same problem written in cvxpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+# Clarabel's own settings first; on trouble looser ones; SCS as a last resort, capped (it is slow
+# to reach the accuracy the synthesis's exact check needs).
+_CLARABEL_ATTEMPTS = ({}, {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400})
+_SCS_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 2000}
+
+# Clarabel's statuses in the words the synthesis records (those of cvxpy's mapping, which the
+# records used before); a solution is taken from the first two only.
+_CLARABEL_WORDS = {
+    "Solved": "optimal",
+    "AlmostSolved": "optimal_inaccurate",
+    "PrimalInfeasible": "infeasible",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
+    "DualInfeasible": "unbounded",
+    "AlmostDualInfeasible": "unbounded_inaccurate",
+    "MaxIterations": "user_limit",
+    "MaxTime": "user_limit",
+}
+# SCS's status_val codes (its docs, "Exit flags")
+_SCS_WORDS = {1: "optimal", 2: "optimal_inaccurate", -2: "infeasible", -7: "infeasible_inaccurate", -1: "unbounded",
+              -6: "unbounded_inaccurate"}
+
+
+@dataclass(frozen=True)
+class ConeProgram:
+    """One subproblem's numbers.
+
+    Attributes
+    ----------
+    rhs, re, im : ndarray, shape (k, n)
+        Per cone row: the right side's row and the left side's real and imaginary rows.
+    weight : ndarray, shape (k,)
+        The weight of s in each cone row (nonnegative).
+    linear : ndarray, shape (p, n)
+        Linear rows, ``linear @ x >= lower``.
+    lower : ndarray, shape (p,)
+    s_cap : float
+        Upper bound on s.
+    """
+
+    rhs: np.ndarray
+    re: np.ndarray
+    im: np.ndarray
+    weight: np.ndarray
+    linear: np.ndarray
+    lower: np.ndarray
+    s_cap: float
+
+    def standard_form(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, int, list[int]]:
+        """(A, b, q, rows of the nonnegative cone, dimensions of the second-order cones) of
+        minimize q'z, A z + slack = b, slack in K, z = [x; s]."""
+        k, n = self.rhs.shape
+        p = self.linear.shape[0]
+        # nonnegative rows: lower - linear x >= ... as slack = b - A z >= 0, then s <= s_cap
+        lin = np.zeros((p + 1, n + 1))
+        lin[:p, :n] = -self.linear
+        lin[p, n] = 1.0
+        b_lin = np.r_[-self.lower, self.s_cap]
+        # |x| <= 1: slack = (1, x)
+        ball = np.zeros((n + 1, n + 1))
+        ball[1:, :n] = -np.eye(n)
+        b_ball = np.r_[1.0, np.zeros(n)]
+        # each cone row: slack = (rhs x - w s, re x, im x), three consecutive rows
+        cones = np.zeros((k, 3, n + 1))
+        cones[:, 0, :n] = -self.rhs
+        cones[:, 0, n] = self.weight
+        cones[:, 1, :n] = -self.re
+        cones[:, 2, :n] = -self.im
+        a = np.vstack([lin, ball, cones.reshape(3 * k, n + 1)])
+        b = np.r_[b_lin, b_ball, np.zeros(3 * k)]
+        q = np.zeros(n + 1)
+        q[n] = -1.0
+        return sp.csc_matrix(a), b, q, p + 1, [n + 1] + [3] * k
+
+
+def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
+    """Solve with Clarabel; on trouble retry with looser settings, then with SCS.
+
+    Returns
+    -------
+    status : str
+        ``optimal`` or ``optimal_inaccurate`` with a solution; otherwise why there is none
+        (the solver's status, with the solver's name when it was SCS).
+    x : ndarray or None
+        The controller coefficients (s dropped).
+    """
+    a, b, q, n_lin, soc = program.standard_form()
+    n = q.size - 1
+    if not (np.all(np.isfinite(a.data)) and np.all(np.isfinite(b))):
+        return "non-finite data", None
+    p = sp.csc_matrix((n + 1, n + 1))
+    cones = [clarabel.NonnegativeConeT(n_lin)] + [clarabel.SecondOrderConeT(d) for d in soc]
+    last = "solver_failed"
+    for options in _CLARABEL_ATTEMPTS:
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for key, value in options.items():
+            setattr(settings, key, value)
+        try:
+            solution = clarabel.DefaultSolver(p, q, a, b, cones, settings).solve()
+        except (ValueError, RuntimeError) as exc:  # a rejected problem (bad data)
+            last = f"solver_error (CLARABEL: {str(exc).splitlines()[0][:80]})"
+            continue
+        word = _CLARABEL_WORDS.get(str(solution.status), f"solver_error (CLARABEL: {solution.status})")
+        if word.startswith("optimal"):
+            return word, np.asarray(solution.x[:n], dtype=float)
+        last = word
+    return _solve_scs(a, b, q, n_lin, soc, last)
+
+
+def _solve_scs(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int], last: str) -> tuple[str, np.ndarray | None]:
+    try:
+        import scs
+    except ImportError:
+        return last, None
+    n = q.size - 1
+    try:
+        result = scs.SCS({"A": a, "b": b, "c": q}, {"l": n_lin, "q": soc}, verbose=False, **_SCS_SETTINGS).solve()
+    except (ValueError, RuntimeError) as exc:
+        return f"solver_error (SCS: {str(exc).splitlines()[0][:80]})", None
+    word = _SCS_WORDS.get(result["info"]["status_val"], f"solver_error ({result['info']['status']})")
+    if word.startswith("optimal") and result["x"] is not None and np.all(np.isfinite(result["x"])):
+        return f"{word} (SCS)", np.asarray(result["x"][:n], dtype=float)
+    return f"{word} (SCS)", None

@@ -1,0 +1,88 @@
+"""The subproblem's conic standard form (fjrtune.solver.conic) against the same problem in cvxpy."""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from fjrtune.solver import conic
+from fjrtune.solver.conic import ConeProgram
+
+
+def _cvxpy_optimum(p: ConeProgram) -> float:
+    """The optimal s of the program written plainly in cvxpy (one cone per row)."""
+    x, s = cp.Variable(p.rhs.shape[1]), cp.Variable()
+    cons = [cp.norm(x, 2) <= 1, p.linear @ x >= p.lower, s <= p.s_cap]
+    lhs = cp.vstack([p.re @ x, p.im @ x])
+    cons.append(cp.SOC(p.rhs @ x - cp.multiply(p.weight, s), lhs, axis=0))
+    prob = cp.Problem(cp.Maximize(s), cons)
+    prob.solve(solver=cp.CLARABEL)
+    assert prob.status == cp.OPTIMAL
+    return float(s.value)
+
+
+def _s_reached(p: ConeProgram, x: np.ndarray) -> float:
+    """The largest s that x allows (every cone row with a positive weight, and the cap)."""
+    room = p.rhs @ x - np.hypot(p.re @ x, p.im @ x)
+    w = p.weight > 0
+    return float(min(p.s_cap, np.min(room[w] / p.weight[w])))
+
+
+def _random_program(seed: int, k: int = 40, n: int = 6) -> ConeProgram:
+    rng = np.random.default_rng(seed)
+    x0 = rng.normal(size=n)
+    x0 /= 2 * np.linalg.norm(x0)
+    # rows with room at x0 (so x0 with s = 0 is feasible and the optimum is finite)
+    re, im = rng.normal(size=(k, n)), rng.normal(size=(k, n))
+    rhs = rng.normal(size=(k, n))
+    need = np.hypot(re @ x0, im @ x0) + rng.uniform(0.1, 1.0, k)
+    rhs += np.outer((need - rhs @ x0) / (x0 @ x0), x0)
+    linear = rng.normal(size=(5, n))
+    lower = linear @ x0 - rng.uniform(0.05, 0.5, 5)
+    return ConeProgram(rhs, re, im, rng.uniform(0.0, 2.0, k), linear, lower, s_cap=0.5 + seed % 3)
+
+
+def test_known_answer():
+    # maximize s with s <= x_1 - |x_2| and |x| <= 1: x = (1, 0), s = 1 (by hand)
+    p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
+                    linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=10.0)
+    status, x = conic.solve(p)
+    assert status == "optimal"
+    np.testing.assert_allclose(x, [1.0, 0.0], atol=1e-7)
+
+
+def test_cap_binds():
+    # the same with s <= 0.25: any x with x_1 - |x_2| >= 0.25 is optimal; the cap is reached
+    p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
+                    linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=0.25)
+    status, x = conic.solve(p)
+    assert status == "optimal"
+    assert _s_reached(p, x) == pytest.approx(0.25, abs=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_same_optimum_as_cvxpy(seed):
+    p = _random_program(seed)
+    status, x = conic.solve(p)
+    assert status == "optimal"
+    assert np.linalg.norm(x) <= 1 + 1e-7
+    assert np.all(p.linear @ x >= p.lower - 1e-7)
+    # the s that the returned x allows is the optimum of the plain formulation
+    assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), abs=1e-6)
+
+
+def test_infeasible_linear_rows():
+    # x_1 >= 2 cannot hold with |x| <= 1
+    p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.zeros((1, 2)), im=np.zeros((1, 2)), weight=np.ones(1),
+                    linear=np.array([[1.0, 0.0]]), lower=np.array([2.0]), s_cap=1.0)
+    status, x = conic.solve(p)
+    assert x is None
+    assert "infeasible" in status
+
+
+def test_non_finite_data_is_refused():
+    p = _random_program(0)
+    p = ConeProgram(p.rhs, p.re.copy(), p.im, p.weight, p.linear, p.lower, p.s_cap)
+    p.re[3, 1] = np.nan
+    assert conic.solve(p) == ("non-finite data", None)
