@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 
+from .between import BETWEEN_LOG_SPACING
 from .cancel import Cancelled, CancelToken, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
@@ -188,7 +189,9 @@ def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure,
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = FRFData.from_arrays(*frf[:2], names=frf[2], thetas=frf[3], metadata=frf[4], source=frf[5])
-    loop = LoopData.build(frf, structure)
+    # the descent's points (lines and between them) built once; the start is made on the lines
+    full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
+    loop = full.lines_only()
     controller = None
     try:
         if time.monotonic() > deadline:
@@ -202,7 +205,7 @@ def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure,
                                starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, str(exc))]), controller
     if _cancelled(slot):
         raise Cancelled("cancelled")
-    return synthesize(frf, spec, structure, start, loop=loop, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs), controller
+    return synthesize(frf, spec, structure, start, loop=full, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs), controller
 
 
 def _baseline_recipes(structure: Structure, baselines: bool) -> list[Recipe]:
