@@ -8,13 +8,13 @@ the configurations are shaded light to dark by their inertia ``theta``, as in th
 
 from __future__ import annotations
 
+import base64
 import functools
 import json
 import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.colors import sample_colorscale
 from plotly.subplots import make_subplots
@@ -65,11 +65,50 @@ def _template() -> dict:
     return pio.templates["plotly_white"].to_plotly_json()
 
 
-def _figure(traces: list[dict], layout: dict) -> go.Figure:
-    """A figure from plain trace and layout dicts without plotly's per-property validation, which
-    costs several times more than the figure itself on every slider step."""
+class Figure:
+    """A plotly figure as the plain trace and layout dicts it is drawn from, written to JSON directly.
+
+    What viser sends to the page is ``to_json()``. plotly's own Figure validates and deep-copies
+    every property and converts arrays through narwhals: the dashboard's four figures took 33 ms
+    to build and write on each slider step, this 4 ms. The JSON is plotly's: numeric arrays as
+    base64 typed arrays (``{"dtype": "f8", "bdata": ...}``, which the page's plotly.js reads),
+    non-finite numbers as null (tests/test_app_plots.py compares it with plotly's).
+    """
+
+    def __init__(self, data: list[dict], layout: dict) -> None:
+        self.data = data
+        self.layout = layout
+
+    def to_dict(self) -> dict:
+        """``{"data": traces, "layout": layout}``, the arrays as given."""
+        return {"data": self.data, "layout": self.layout}
+
+    def to_json(self) -> str:
+        """The figure as plotly.js takes it."""
+        return json.dumps(_plain(self.to_dict()), separators=(",", ":"), allow_nan=False)
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with JSON types only: float arrays as base64 typed arrays, other arrays as lists,
+    numpy scalars as Python ones, NaN and infinities as None."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f" and value.ndim == 1:
+            return {"dtype": "f8", "bdata": base64.b64encode(value.astype("<f8", copy=False).tobytes()).decode("ascii")}
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _figure(traces: list[dict], layout: dict) -> Figure:
     full = {**_LAYOUT, **layout, "template": _template()}
-    return go.Figure({"data": traces, "layout": full}, _validate=False)
+    return Figure(traces, full)
 
 
 def _title(text: str) -> dict:
@@ -127,7 +166,7 @@ def _db(x: np.ndarray) -> np.ndarray:
     return 20.0 * np.log10(np.maximum(np.abs(x), 1e-300))
 
 
-def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantity: str = "L") -> go.Figure:
+def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantity: str = "L") -> Figure:
     """Bode plot (magnitude in dB, phase in deg) of L for every configuration and method."""
     layout = json.loads(_subplot_layout_json(2, (0.6, 0.4), 0.06))
     traces = []
@@ -143,7 +182,7 @@ def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantit
     return _figure(traces, layout)
 
 
-def draw_frf_bode(frf: Any, title: str = "") -> go.Figure:
+def draw_frf_bode(frf: Any, title: str = "") -> Figure:
     """Bode plot of the measured FRFs G themselves (shown before there is any design)."""
     from types import SimpleNamespace
 
@@ -151,7 +190,7 @@ def draw_frf_bode(frf: Any, title: str = "") -> go.Figure:
     return draw_loop_bode({"data": configs}, title or "FRF data G", quantity="G")
 
 
-def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s: float | None, title: str = "") -> go.Figure:
+def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s: float | None, title: str = "") -> Figure:
     """|S|, |T| and |U| for every configuration with the bounds 1/|W_S|, 1/|W_T|, 1/|W_U|."""
     layout = json.loads(_subplot_layout_json(3, None, 0.05))
     f_all = [a.freq_hz for analyses in curves.values() for a in analyses]
@@ -174,7 +213,7 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
     return _figure(traces, layout)
 
 
-def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "") -> go.Figure:
+def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "") -> Figure:
     """Nyquist curves of L with the margin circle (centre -sigma, radius r_m) and -1 marked."""
     phi = np.linspace(0, 2 * np.pi, 181)
     traces = [
@@ -196,7 +235,7 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
 
 
 def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Spec, title: str = "",
-                         siso_label: str = SISO_LOOP) -> go.Figure:
+                         siso_label: str = SISO_LOOP) -> Figure:
     """One joint's controller on its effective plant (the other loops closed, per configuration of
     the matrix data) over the same controller on the data it was designed on, with the margin circle.
 
@@ -216,7 +255,7 @@ def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Sp
     return draw_nyquist(curves, spec, title or "Nyquist of the effective loop")
 
 
-def draw_zeta_history(history: Sequence[Any], title: str = "") -> go.Figure:
+def draw_zeta_history(history: Sequence[Any], title: str = "") -> Figure:
     """The sensitivity crossover zeta (rad/s) after every convex iteration."""
     zetas = [r.zeta_rad_s for r in history]
     status = [str(getattr(r, "status", "")) for r in history]

@@ -420,7 +420,14 @@ def test_upload_good_then_bad_csv(page, tmp_path):
 
 def test_download_gains_names_the_uploaded_file(page, tmp_path):
     session = page.session
-    wait_until(lambda: not session.worker.busy and session.state.outcome is not None, 180, "a finished design")
+    if session.state.frf.source != "measured_upload.csv":
+        # run alone (or before the upload test): upload the file whose name the gains must carry
+        good = tmp_path / "measured_upload.csv"
+        small_upload(session.state.joint).to_csv(good)
+        page.locator("input[type=file]").set_input_files(str(good))
+        wait_until(lambda: session.state.frf.source == "measured_upload.csv", 10, "the upload to become active")
+    wait_until(lambda: not session.worker.busy and session.state.outcome is not None
+               and session.state.outcome.request.frf.source == "measured_upload.csv", 180, "a finished design on the upload")
     with page.expect_download(timeout=60_000) as info:
         page.get_by_role("button", name="Download gains").click()
     path = tmp_path / "gains.json"
