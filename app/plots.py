@@ -59,10 +59,16 @@ def _axis(kind: str, row: int) -> str:
     return kind + ("" if row == 1 else str(row))
 
 
-@functools.lru_cache(maxsize=1)
+_TEMPLATE: dict | None = None
+
+
 def _template() -> dict:
-    """The plotly_white template as a plain dict (plotly.js takes templates as objects)."""
-    return pio.templates["plotly_white"].to_plotly_json()
+    """The plotly_white template as a plain dict of JSON types (plotly.js takes templates as
+    objects), made once; :func:`_plain` passes it through as it is (~800 entries per figure)."""
+    global _TEMPLATE
+    if _TEMPLATE is None:
+        _TEMPLATE = _plain(pio.templates["plotly_white"].to_plotly_json())
+    return _TEMPLATE
 
 
 class Figure:
@@ -92,6 +98,8 @@ def _plain(value: Any) -> Any:
     """``value`` with JSON types only: float arrays as base64 typed arrays, other arrays as lists,
     numpy scalars as Python ones, NaN and infinities as None."""
     if isinstance(value, dict):
+        if value is _TEMPLATE:
+            return value
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
@@ -125,13 +133,19 @@ def shades(thetas: Sequence[float | None], scale: str) -> list[str]:
     Configurations without theta are ordered by position. Inertias span decades, so the shade
     follows the rank, which keeps neighbours distinguishable.
     """
+    return list(_shades(tuple(thetas), scale))
+
+
+@functools.lru_cache(maxsize=64)
+def _shades(thetas: tuple[float | None, ...], scale: str) -> tuple[str, ...]:
+    # the same few configurations on every redraw; plotly's sampling costs 3 ms a call
     n = len(thetas)
     if n == 0:
-        return []
+        return ()
     keys = [t if t is not None else float(i) for i, t in enumerate(thetas)]
     order = np.argsort(np.argsort(np.asarray(keys, dtype=float), kind="stable"), kind="stable")
     pos = 0.35 + 0.65 * (order / max(n - 1, 1))
-    return sample_colorscale(scale, list(pos))
+    return tuple(sample_colorscale(scale, list(pos)))
 
 
 def _style(method: str) -> tuple[str, str]:

@@ -8,7 +8,10 @@ spec), and measures
 
 - server: click -> the tab's plots and table redrawn on the server with the first answer (the
   multi-start's descent from the last design),
-- browser: click -> the open-loop Bode plot in the page showing that first answer,
+- browser: click -> the open-loop Bode plot in the page drawn with that first answer (plotly's
+  'plotly_afterplot' event of that plot, timed on the page's clock; ``--polled`` instead polls the
+  plots' data from here every 5 ms, the method used before, which loads the page and this process:
+  the dashboard's server runs in it),
 - search: the whole multi-start (design time), and click -> the last redraw (the best start's
   design, when it is better than the first answer).
 
@@ -50,6 +53,20 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
         "--disable-sync", "--no-first-run", "--disable-quic"]
 # Clicks to the right per slider from the default settings, at most (each a new spec).
 SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "log₁₀ α": 99, "n": 2, "τ": 99}
+# Counts each redraw of the open-loop Bode plot (plotly's 'plotly_afterplot' event, emitted when a
+# Plotly.react has drawn it) and records when, on the page's clock (ms since the epoch).
+HOOK = """() => {
+    window.__fjrLoop = window.__fjrLoop || {n: 0, times: []};
+    for (const gd of document.querySelectorAll('.js-plotly-plot')) {
+        if (gd.__fjrHooked || !gd.on) continue;
+        gd.__fjrHooked = true;
+        gd.on('plotly_afterplot', () => {
+            const title = (gd.layout && gd.layout.title && gd.layout.title.text) || '';
+            if (title.startsWith('Open loop L')) { window.__fjrLoop.n += 1; window.__fjrLoop.times.push(performance.timeOrigin + performance.now()); }
+        });
+    }
+    return document.querySelectorAll('.js-plotly-plot').length;
+}"""
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
 
@@ -76,6 +93,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6, help="clicks per slider (n has room for 2)")
     parser.add_argument("--robot", action="store_true", help="also draw the 3D Panda (software-rendered in headless Chromium: it takes ~2 cores here)")
     parser.add_argument("--sliders", default=",".join(SLIDER_STEPS), help="comma-separated slider labels")
+    parser.add_argument("--polled", action="store_true",
+                        help="time the browser by polling the plots' data from here every 5 ms (the method before the page's "
+                             "redraw event was used: the polling itself loads the page and this process)")
     args = parser.parse_args()
     sliders = [x.strip() for x in args.sliders.split(",") if x.strip()]
     unknown = [x for x in sliders if x not in SLIDER_STEPS]
@@ -134,6 +154,7 @@ def main() -> None:
                 for _ in range(min(SLIDER_STEPS[label], args.steps)):
                     wait(lambda: page.evaluate(SIGNATURE))
                     before_sig = page.evaluate(SIGNATURE)
+                    page.evaluate(HOOK)
                     before = session.draws
                     before_c = session.state.outcome.design.controller
                     box = track.bounding_box()
@@ -142,16 +163,23 @@ def main() -> None:
                     start = float(handle.value)
                     target = start + math.ceil(2.5 / px_per_step) * float(handle.step)
                     x = box["x"] + box["width"] * (target - handle.min) / (handle.max - handle.min)
-                    t0 = time.perf_counter()
+                    t0, t0_epoch = time.perf_counter(), time.time()
                     page.mouse.click(x, box["y"] + box["height"] / 2)
                     # the first answer: the multi-start's descent from the last design, drawn at once
                     wait(lambda: session.draws > before)
                     first_s = session.last_draw_s - t0
                     first_c = session.state.outcome.design.controller
                     changed = not (np.allclose(first_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(first_c.den, before_c.den, rtol=1e-9, atol=0))
-                    if changed:
+                    if changed and args.polled:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)
                         browser_s.append(time.perf_counter() - t0)
+                    elif changed:
+                        # the page waits for its own redraw event; nothing polls it meanwhile
+                        # the first redraw after the click (one of the previous step's may still land before it)
+                        after = "t => window.__fjrLoop.times.find(x => x > t)"
+                        page.wait_for_function(after, arg=t0_epoch * 1000.0, polling=5, timeout=120_000)
+                        browser_s.append(page.evaluate(after, t0_epoch * 1000.0) / 1000.0 - t0_epoch)
+                        wait(lambda: page.evaluate(SIGNATURE) != before_sig)  # untimed: the plot shows new data
                     # then the whole search: the best start drawn when it is better
                     wait(lambda: not session.worker.busy)
                     if not float(handle.value) > start:  # only rightwards: every click a new spec
