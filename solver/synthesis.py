@@ -1,7 +1,7 @@
 """Bandwidth-maximizing FRF synthesis over all configurations: a convex-concave iteration.
 
-Every iteration solves one second-order-cone program (cvxpy + Clarabel) in the controller
-coefficients. Constraints (docs/method.md) at every data point, linearized around the current
+Every iteration solves one second-order-cone program (Clarabel, in its standard form written by
+fjrtune.solver.conic) in the controller coefficients. Constraints (docs/method.md) at every data point, linearized around the current
 controller x_c so that each is an inner approximation:
 
 - margin circle  r_m |D| <= Re(conj(X_c) X) / |X_c|,     X = G N + sigma D
@@ -16,7 +16,7 @@ zeta_c |D| / w + s zeta_c |D_c| / w <= Re(conj(P_c) P) / |P_c|, under the normal
 (the constraints are homogeneous in x).
 
 Exact on every point by constraint generation: the subproblem is solved on a working set (per
-cone kind, the points per configuration nearest to binding); the step is then checked on every
+cone kind, the points per configuration nearest to binding, none far from it); the step is then checked on every
 point, and points it violates join the working set and the same linearization is solved
 again, until the step holds everywhere. Only if that stops adding points (solver tolerance) is
 the step shortened on the convex linearized set, which contains x_c. The points are the data
@@ -50,15 +50,15 @@ from typing import Callable
 
 import numpy as np
 
-from .analysis import ConfigAnalysis, analyze
 from . import conic
+from .analysis import ConfigAnalysis, analyze
 from .between import BETWEEN_LOG_SPACING
 from .cancel import CancelToken, raise_if_cancelled
 from .conic import ConeProgram
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, Start, assess, back_off_gain, find_initial, unstable_config
-from .loop_data import ROOT_ROWS, STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
+from .loop_data import STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
 
