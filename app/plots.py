@@ -76,7 +76,7 @@ class Figure:
 
     What viser sends to the page is ``to_json()``. plotly's own Figure validates and deep-copies
     every property and converts arrays through narwhals: the dashboard's four figures took 33 ms
-    to build and write on each slider step, this 4 ms. The JSON is plotly's: numeric arrays as
+    to build and write on each slider step, this 6 ms. The JSON is plotly's: numeric arrays as
     base64 typed arrays (``{"dtype": "f8", "bdata": ...}``, which the page's plotly.js reads),
     non-finite numbers as null (tests/test_app_plots.py compares it with plotly's).
     """

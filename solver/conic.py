@@ -76,7 +76,7 @@ class ConeProgram:
         minimize q'z, A z + slack = b, slack in K, z = [x; s]."""
         k, n = self.rhs.shape
         p = self.linear.shape[0]
-        # nonnegative rows: lower - linear x >= ... as slack = b - A z >= 0, then s <= s_cap
+        # nonnegative rows, slack = b - A z >= 0: linear x - lower, then s_cap - s
         lin = np.zeros((p + 1, n + 1))
         lin[:p, :n] = -self.linear
         lin[p, n] = 1.0
