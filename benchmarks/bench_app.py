@@ -174,8 +174,8 @@ def main() -> None:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)
                         browser_s.append(time.perf_counter() - t0)
                     elif changed:
-                        # the page waits for its own redraw event; nothing polls it meanwhile
-                        # the first redraw after the click (one of the previous step's may still land before it)
+                        # the first redraw after the click (one of the previous step's may still land before it),
+                        # looked for by the page itself every 5 ms in its own record: nothing is read from here meanwhile
                         after = "t => window.__fjrLoop.times.find(x => x > t)"
                         page.wait_for_function(after, arg=t0_epoch * 1000.0, polling=5, timeout=120_000)
                         browser_s.append(page.evaluate(after, t0_epoch * 1000.0) / 1000.0 - t0_epoch)
