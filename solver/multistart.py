@@ -295,7 +295,6 @@ def search(
     """
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s
-    loop = LoopData.build(frf, structure)
     pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")
     here = {**kwargs, "cancel": cancel}
     results: dict[tuple[str, float], SynthesisResult] = {}
@@ -327,6 +326,9 @@ def search(
         # first answer after a slider step comes as fast as one descent from the last design
         first = Recipe("last design", initial)
         take(first, _run(first, frf, spec, structure, here, -1, deadline))
+    # the lead starts are screened on the lines; built after the given start's descent, which
+    # gives the dashboard's first answer
+    loop = LoopData.build(frf, structure)
     bases = _baseline_recipes(structure, baselines)
     leads, note = (None, "") if bases else _lead_recipes(loop, spec, initial, pup, max_pole)
     if not bases and not leads:
