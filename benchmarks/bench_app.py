@@ -53,19 +53,18 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
         "--disable-sync", "--no-first-run", "--disable-quic"]
 # Clicks to the right per slider from the default settings, at most (each a new spec).
 SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "log₁₀ α": 99, "n": 2, "τ": 99}
-# Counts each redraw of the open-loop Bode plot (plotly's 'plotly_afterplot' event, emitted when a
-# Plotly.react has drawn it) and records when, on the page's clock (ms since the epoch).
+# Records when each redraw of the open-loop Bode plot happened (plotly's 'plotly_afterplot' event,
+# emitted when a Plotly.react has drawn it), on the page's clock (ms since the epoch).
 HOOK = """() => {
-    window.__fjrLoop = window.__fjrLoop || {n: 0, times: []};
+    window.__fjrLoop = window.__fjrLoop || {times: []};
     for (const gd of document.querySelectorAll('.js-plotly-plot')) {
         if (gd.__fjrHooked || !gd.on) continue;
         gd.__fjrHooked = true;
         gd.on('plotly_afterplot', () => {
             const title = (gd.layout && gd.layout.title && gd.layout.title.text) || '';
-            if (title.startsWith('Open loop L')) { window.__fjrLoop.n += 1; window.__fjrLoop.times.push(performance.timeOrigin + performance.now()); }
+            if (title.startsWith('Open loop L')) window.__fjrLoop.times.push(performance.timeOrigin + performance.now());
         });
     }
-    return document.querySelectorAll('.js-plotly-plot').length;
 }"""
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""

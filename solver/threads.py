@@ -36,17 +36,13 @@ def single_blas_thread(func: F) -> F:
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         depth = getattr(_depth, "n", 0)
-        if depth:
-            _depth.n = depth + 1
-            try:
-                return func(*args, **kwargs)
-            finally:
-                _depth.n = depth
-        _depth.n = 1
+        _depth.n = depth + 1
         try:
+            if depth:
+                return func(*args, **kwargs)
             with _blas().limit(limits=1, user_api="blas"):
                 return func(*args, **kwargs)
         finally:
-            _depth.n = 0
+            _depth.n = depth
 
     return wrapper  # type: ignore[return-value]
