@@ -518,11 +518,7 @@ class ClientSession:
             self.fig_nyquist.figure = nyq
             self.fig_zeta.figure = zeta
             self.table.content = table
-            z = outcome.zetas.get(req.settings.method)
-            self.status_md.content = (
-                f"**{req.settings.method}** on joint {req.joint}: ζ = {z:.4g} rad/s, "
-                f"{outcome.timing()}" if z is not None else f"**{req.settings.method}** on joint {req.joint}"
-            ) + (f" · {outcome.choice}" if outcome.choice else "")
+            self.status_md.content = status_markdown(outcome)
         self.draws += 1
         self.last_draw_s = time.perf_counter()
 
@@ -786,6 +782,18 @@ class ClientSession:
                 note.remove()
 
         threading.Thread(target=job, name=f"fjrtune-export-{self.client.client_id}", daemon=True).start()
+
+
+def status_markdown(outcome: DesignOutcome) -> str:
+    """The status line of a drawn design: method, joint, zeta, how long it took, why a carried-over
+    default was kept, and each of the synthesis's warnings on a line of its own (escaped: they
+    name configurations from the data)."""
+    req = outcome.request
+    z = outcome.zetas.get(req.settings.method)
+    text = (f"**{req.settings.method}** on joint {req.joint}: ζ = {z:.4g} rad/s, {outcome.timing()}" if z is not None
+            else f"**{req.settings.method}** on joint {req.joint}")
+    text += f" · {outcome.choice}" if outcome.choice else ""
+    return text + "".join(f"\n\n**warning:** {literal(w)}" for w in outcome.warnings)
 
 
 def config_pose(frf: Any, name: str) -> np.ndarray | None:

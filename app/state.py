@@ -160,6 +160,14 @@ class DesignOutcome:
         synthesis = getattr(self.design, "synthesis", None)
         return list(getattr(synthesis, "history", None) or [])
 
+    @property
+    def warnings(self) -> list[str]:
+        """What the synthesis said about the active design's result (iterates the Nyquist test
+        rejected, a missed spec, subproblems only the last-resort solver solved); empty for a
+        baseline."""
+        synthesis = getattr(self.design, "synthesis", None)
+        return list(getattr(synthesis, "warnings", None) or [])
+
     def gains(self) -> Any:
         """The active design as a gains file, ``frf.source`` naming the data's file."""
         gains = self.design.gains(source_name=self.data.source)

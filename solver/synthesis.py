@@ -225,6 +225,8 @@ class _Working:
         # (kept for the rest of the descent: few, and a long step finds them again)
         self.stab_base = loop.stability_rows(np.ones(loop.n_params))[1]
         self.stab_forced = np.zeros_like(self.stab_base)
+        # subproblems solved, those Clarabel could not solve, and those of them SCS solved
+        self.solves = self.last_resort = self.scs_solved = 0
 
     def stab_set(self) -> np.ndarray:
         """Indices of the stability rows in the subproblem."""
@@ -395,6 +397,9 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     for rounds in range(1, _ROUNDS + 1):
         ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.names}, work, forced)
         status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set())
+        work.solves += 1
+        work.last_resort += "SCS" in status
+        work.scs_solved += "SCS" in status and x_new is not None
         if x_new is None:
             return status, None, False, rounds
         if positive:
@@ -693,6 +698,16 @@ def synthesize(
                      f"returned iterate {len(accepted) - 1 - back} (zeta {zeta:.4g} rad/s). The data may be too coarse "
                      "between points or the plant's unstable poles not given")
         warn.append(diagnosis)
+    if work.last_resort:
+        # Seen on discrete designs of order 3-4 with an integrator: in a search on the type-0
+        # family of fjrtune.solver.plants with seed 102, order 4, Clarabel failed on 160 of 347
+        # subproblems. In 151 of them the largest row was a zero's (Re(conj(N_c) N) / |N_c|^2 on
+        # the circle about z = 1 below the lowest line, where the zero sat), in 9 a pole's (at
+        # the edge of its disc); median norm 4e14, against 1e5 in the subproblems it solved.
+        # SCS's answers there were inaccurate and took ~0.4 s each.
+        warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
+                    f"when a controller zero or pole is held at the edge of the region it is kept in); SCS, the last resort, "
+                    f"solved {work.scs_solved} of them, less accurately and much more slowly")
     # Every accepted step holds the spec on the lines and between them by construction; verified
     # here once more, and said if it ever did not (solver tolerance), never passed over.
     worst = _worst_spec_point(loop, spec, x)

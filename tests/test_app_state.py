@@ -1,6 +1,7 @@
 """Dashboard state without a browser: settings, real designs, stale outcomes, cache, data loading."""
 
 import dataclasses
+import html
 import threading
 
 import numpy as np
@@ -132,3 +133,21 @@ def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_
     for bad in (400.0, 0.5, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="outside the control's range"):
             alpha_from_control(bad)
+
+
+def test_status_line_shows_the_synthesis_warnings_escaped(joint1):
+    from fjrtune.app.dashboard import status_markdown
+
+    state = SessionState({1: joint1}, joint=1)
+    outcome = run_design(state.update_settings(TuneSettings()))
+    assert outcome.warnings == list(outcome.design.synthesis.warnings)
+    assert status_markdown(outcome).count("**warning:**") == len(outcome.warnings)
+    # a warning names configurations from the data file: shown literally, never as markup
+    hostile = "configuration '<img src=x onerror=alert(1)>': |T| = 1.4 > M_t"
+    synthesis = dataclasses.replace(outcome.design.synthesis, warnings=["first", hostile])
+    warned = dataclasses.replace(outcome, design=dataclasses.replace(outcome.design, synthesis=synthesis))
+    assert warned.warnings == ["first", hostile]
+    text = status_markdown(warned)
+    assert "<img" not in text and "'" not in text.split("**warning:**", 1)[1]
+    assert html.unescape(text).endswith("\n\n**warning:** first\n\n**warning:** " + hostile)
+    assert text.startswith(f"**fjrtune** on joint 1: ζ = {outcome.zetas['fjrtune']:.4g} rad/s")

@@ -4,6 +4,7 @@ stabilizes the true plants that produced the data, and it reaches the paper form
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import control
 import numpy as np
@@ -369,3 +370,29 @@ def test_stability_rows_left_out_of_the_subproblem_still_hold():
         assert np.all(loop.stability_rows(x_c)[0][~base] @ x > 0)
         assert _spec_activity(h.controller, frf, spec) <= 1 + 1e-6
     assert all(a.stable for a in r.analysis)
+
+
+def test_a_subproblem_clarabel_cannot_solve_is_reported(family, monkeypatch):
+    # Clarabel fails on some discrete order-4 subproblems with an integrator (seen on the type-0
+    # family of fjrtune.solver.plants, seed 102, with Clarabel 0.11: a controller zero held on the
+    # circle about z = 1), and whether it does depends on the solver's version. So the failure is
+    # made certain here: Clarabel gets two interior-point iterations, which no subproblem solves
+    # in, and SCS, the last resort, stands in for every one. The result has to say so.
+    from fjrtune.solver import conic
+
+    monkeypatch.setattr(conic, "_CLARABEL_ATTEMPTS", ({"max_iter": 2},))
+    _, frf = family
+    r = synthesize(frf, PAPER_SPEC, Structure(), max_iterations=4)
+    said = [w for w in r.warnings if w.startswith("Clarabel could not solve")]
+    assert len(said) == 1
+    failed, total = (int(v) for v in re.search(r"could not solve (\d+) of (\d+) subproblems", said[0]).groups())
+    by_scs = int(re.search(r"solved (\d+) of them", said[0]).group(1))
+    # every subproblem failed in Clarabel; the iterations' records count their own
+    assert failed == total >= sum(h.solves for h in r.history[1:]) >= 1
+    assert all("SCS" in h.status for h in r.history[1:])
+    assert sum(h.status.startswith("optimal") for h in r.history[1:]) <= by_scs <= failed
+
+
+def test_no_last_resort_warning_when_clarabel_solves_every_subproblem(result):
+    assert all("SCS" not in h.status for h in result.history)
+    assert not any(w.startswith("Clarabel could not solve") for w in result.warnings)
