@@ -61,6 +61,9 @@ class ConeProgram:
     lower : ndarray, shape (p,)
     s_cap : float
         Upper bound on s.
+    basis : ndarray, shape (n, n), optional
+        Solve for y with x = basis @ y (the same problem in other coordinates; see
+        :meth:`fjrtune.solver.loop_data.LoopData.solver_basis`).
     """
 
     rhs: np.ndarray
@@ -70,27 +73,30 @@ class ConeProgram:
     linear: np.ndarray
     lower: np.ndarray
     s_cap: float
+    basis: np.ndarray | None = None
 
     def standard_form(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, int, list[int]]:
         """(A, b, q, rows of the nonnegative cone, dimensions of the second-order cones) of
         minimize q'z, A z + slack = b, slack in K, z = [x; s]."""
         k, n = self.rhs.shape
         p = self.linear.shape[0]
+        m = np.eye(n) if self.basis is None else self.basis
+        rhs, re, im, linear = (a if self.basis is None else a @ m for a in (self.rhs, self.re, self.im, self.linear))
         # nonnegative rows, slack = b - A z >= 0: linear x - lower, then s_cap - s
         lin = np.zeros((p + 1, n + 1))
-        lin[:p, :n] = -self.linear
+        lin[:p, :n] = -linear
         lin[p, n] = 1.0
         b_lin = np.r_[-self.lower, self.s_cap]
         # |x| <= 1: slack = (1, x)
         ball = np.zeros((n + 1, n + 1))
-        ball[1:, :n] = -np.eye(n)
+        ball[1:, :n] = -m
         b_ball = np.r_[1.0, np.zeros(n)]
         # each cone row: slack = (rhs x - w s, re x, im x), three consecutive rows
         cones = np.zeros((k, 3, n + 1))
-        cones[:, 0, :n] = -self.rhs
+        cones[:, 0, :n] = -rhs
         cones[:, 0, n] = self.weight
-        cones[:, 1, :n] = -self.re
-        cones[:, 2, :n] = -self.im
+        cones[:, 1, :n] = -re
+        cones[:, 2, :n] = -im
         a = np.vstack([lin, ball, cones.reshape(3 * k, n + 1)])
         b = np.r_[b_lin, b_ball, np.zeros(3 * k)]
         q = np.zeros(n + 1)
@@ -110,9 +116,14 @@ def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
         The controller coefficients (s dropped).
     """
     a, b, q, n_lin, soc = program.standard_form()
-    n = q.size - 1
     if not (np.all(np.isfinite(a.data)) and np.all(np.isfinite(b))):
         return "non-finite data", None
+    status, y = _solve_standard(a, b, q, n_lin, soc)
+    return status, (y if y is None or program.basis is None else program.basis @ y)
+
+
+def _solve_standard(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int]) -> tuple[str, np.ndarray | None]:
+    n = q.size - 1
     p = sp.csc_matrix((n + 1, n + 1))
     cones = [clarabel.NonnegativeConeT(n_lin)] + [clarabel.SecondOrderConeT(d) for d in soc]
     last = "solver_failed"

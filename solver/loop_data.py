@@ -10,6 +10,8 @@ that |G N| and |D| are of the same order.
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -24,7 +26,8 @@ from .specs import Spec
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
 # nothing above it, and the Nyquist test on the data assumes the loop has rolled off there.
 TOP_LOOP_GAIN = 0.5
-# Number of rows of :meth:`LoopData.root_rows` (padded with zero rows): one shape for every structure.
+# Number of rows of :meth:`LoopData.root_rows` (padded with zero rows) before a discrete
+# controller's 2^qn zero rows.
 ROOT_ROWS = 16
 # Points of the stability boundary (s = j w from 0 to infinity, or z = exp(j theta) from 0 to pi) on
 # which the subproblem holds Re(conj(D_c) D) > 0 for the controller's free denominator.
@@ -187,6 +190,39 @@ class LoopData:
         h, t = self.structure.coefficients(controller, self.omega_scale, self.gain_scale)
         return np.concatenate([h, t])
 
+    @cached_property
+    def solver_basis(self) -> np.ndarray | None:
+        """M with x = M y, the coordinates y in which the synthesis's subproblems are solved (None:
+        x itself, as for continuous controllers).
+
+        Discrete: powers of w = (z - 1) / (omega_scale ts) instead of powers of z, for N and for
+        D's free part (the delta operator). Across a band far below the Nyquist frequency z^k is
+        about 1 for every k, so the rows of the data points in x are nearly parallel in their
+        numerator and denominator columns (their condition number ~ (omega_min ts)^-q); in y
+        they are as distinct as powers of s / omega_scale are for a continuous controller.
+        Measured on the type-0 family of fjrtune.solver.plants with seed 102, order 3 with the
+        integrator at 1 ms: numerator columns of norm 4.6e7 equal to 5 digits, and Clarabel
+        failed on every subproblem of the best descent (SCS stood in, inaccurately).
+        """
+        st = self.structure
+        if st.ts_s is None:
+            return None
+        h = self.omega_scale * st.ts_s
+
+        def block(q: int) -> np.ndarray:
+            # column j: the z-power coefficients of ((z - 1) / h)^j
+            out = np.zeros((q + 1, q + 1))
+            for j in range(q + 1):
+                out[: j + 1, j] = [math.comb(j, k) * (-1.0) ** (j - k) for k in range(j + 1)]
+                out[:, j] /= h**j
+            return out
+
+        m = np.zeros((self.n_params, self.n_params))
+        qn1 = st.qn + 1
+        m[:qn1, :qn1] = block(st.qn)
+        m[qn1:, qn1:] = block(st.qd)
+        return m
+
     def root_rows(self, x_start: np.ndarray | None = None, max_pole_rad_s: float | None = None) -> np.ndarray:
         """Rows R (ROOT_ROWS, n) with R @ x >= 0 that keep the controller's roots where the data can
         vouch for them.
@@ -237,6 +273,8 @@ class LoopData:
             rows[: len(tt), qn1:] = tt
         if x_start is not None:
             rows[rows @ x_start < 0] = 0.0
+        if st.ts_s is not None and x_start is not None:
+            rows = np.vstack([rows, self._zero_rows(x_start)])
         return rows
 
     def pole_disc(self, x_start: np.ndarray) -> tuple[float, float]:
@@ -337,7 +375,7 @@ class LoopData:
         p_row = np.vstack([p_row, p_dc])
         p_c = p_row @ x_c
         rows_p = (np.conj(p_c)[:, None] * p_row).real / (np.abs(p_c) ** 2)[:, None]
-        rows_n = self._zero_rows(x_c)
+        rows_n = np.zeros((0, self.n_params))
         n_ext = self.low_d_row.shape[0]
         base = np.ones(rows_d.shape[0] + rows_n.shape[0] + rows_p.shape[0], dtype=bool)
         base[rows_d.shape[0] + rows_n.shape[0]:][:n_ext] = np.arange(n_ext) % LOW_STRIDE == 0
@@ -353,16 +391,35 @@ class LoopData:
             return None
         return 1.0, 1.0 - float(np.exp(-self.omega_rad_s.min() * st.ts_s))
 
-    def _zero_rows(self, x_c: np.ndarray) -> np.ndarray:
-        """Re(conj(N_c) N) / |N_c|^2 on the :meth:`zero_disc`'s circle (none for continuous)."""
+    def _zero_rows(self, x_start: np.ndarray) -> np.ndarray:
+        """Rows R (2^qn, n) with R @ x >= 0 that keep a discrete controller's zeros out of the
+        :meth:`zero_disc`: in w = z - 1, N = c_0 + c_1 w + ... + c_qn w^qn has no root in |w| <= r
+        when |c_0| > sum_j |c_j| r^j (then |N| >= |c_0| - sum_j |c_j| r^j > 0 there), one row
+        sign(c_0) c_0 - sum_j s_j c_j r^j >= 0 per sign pattern s. A convex condition, not a
+        linearization: near z = 1 the one taken at N_c, Re(conj(N_c) N) / |N_c|^2 on the circle,
+        has rows of norm ~1 / |N_c|, which grow without bound as a zero nears the circle (the
+        interior-point solver then fails; see fjrtune.solver.synthesis). Exact for one zero near
+        z = 1 and the others far from it, which is the case it is for (a PI zero held down at the
+        lowest line). A start outside it keeps its own level (r shrunk until it holds), so that
+        its zeros cannot move further in; rows of a start with N(1) = 0 are dropped."""
+        st = self.structure
         disc = self.zero_disc()
-        if disc is None:
-            return np.zeros((0, self.n_params))
-        b = disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, ZERO_POINTS))
-        powers = b[:, None] ** np.arange(self.structure.qn + 1)[None, :]
-        n_c = powers @ x_c[: self.structure.qn + 1]
-        rows = np.zeros((ZERO_POINTS, self.n_params))
-        rows[:, : self.structure.qn + 1] = (np.conj(n_c)[:, None] * powers).real / (np.abs(n_c) ** 2)[:, None]
+        qn1 = st.qn + 1
+        # c = B h for the numerator h (powers of z): z^k = (1 + w)^k = sum_j binom(k, j) w^j
+        k = np.arange(qn1)
+        binom = np.array([[math.comb(int(kk), int(j)) for kk in k] for j in k], dtype=float)
+        c0 = float(binom[0] @ x_start[:qn1])
+        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=st.qn))).reshape(-1, st.qn)
+        rows = np.zeros((signs.shape[0], self.n_params))
+        if c0 == 0.0:
+            return rows
+        r = disc[1]
+        c = binom @ x_start[:qn1]
+        spread = float(np.sum(np.abs(c[1:]) * r ** k[1:]))
+        if spread >= abs(c0):  # the start is outside: its own level (each r^j shrinks at least as much)
+            r = r * abs(c0) / spread * (1 - 1e-9)
+        weights = np.c_[np.ones(signs.shape[0]), -signs * r ** k[1:]]
+        rows[:, :qn1] = np.sign(c0) * (weights @ binom)
         return rows
 
     def denominator_stays_stable(self, x_c: np.ndarray, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> bool:
@@ -372,9 +429,11 @@ class LoopData:
         then also Re(conj(N_c) N) > 0 on the circle of :meth:`zero_disc`."""
         qn1 = self.structure.qn + 1
         tc, t = np.asarray(x_c[qn1:], dtype=float), np.asarray(x[qn1:], dtype=float)
-        if self.structure.ts_s is not None:
-            zd = self.zero_disc()
-            return _positive_on_circle(tc, t, disc) and _positive_on_circle(np.asarray(x_c[:qn1], dtype=float), np.asarray(x[:qn1], dtype=float), zd)
+        if self.structure.ts_s is not None:  # (the zeros are held by root_rows, exactly)
+            # the argument principle cannot see a root cross the circle where D_c has one on it
+            # (seen: a pole held at the edge at -0.53349 stepped to -0.53358, then on to -0.99937),
+            # so the roots inside are also counted directly
+            return _positive_on_circle(tc, t, disc) and _roots_inside(t, disc) == _roots_inside(tc, disc)
         P = np.polynomial.polynomial
         k = np.arange(tc.size)
         # Re(conj(D_c(e u)) D(e u)) = sum_(k,l) tc_l t_k cos((k - l) angle) u^(k + l), e = e^(j angle)
@@ -423,6 +482,16 @@ class LoopData:
         """The largest zeta with |zeta/(j w) S| <= 1 at every data line: min w |P| / |D|."""
         n, d, gn = self.values(x)
         return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.line]))
+
+
+def _roots_inside(p: np.ndarray, disc: tuple[float, float]) -> int:
+    """Roots of the real polynomial p (coefficients lowest power first) in the closed disc, to a
+    relative 1e-9 of its radius."""
+    p = np.trim_zeros(np.asarray(p, dtype=float), "b")
+    if p.size < 2:
+        return 0
+    roots = np.roots(p[::-1])
+    return int(np.count_nonzero(np.abs(roots - disc[0]) <= disc[1] * (1 + 1e-9)))
 
 
 def _positive_on_circle(pc: np.ndarray, p: np.ndarray, disc: tuple[float, float]) -> bool:

@@ -357,6 +357,7 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
         linear=linear,
         lower=np.r_[np.zeros(work.linear.shape[0]), np.full(stab.size, STABILITY_MARGIN)],
         s_cap=work.step_cap,
+        basis=work.loop.solver_basis,
     )
     return conic.solve(program)
 

@@ -86,3 +86,24 @@ def test_non_finite_data_is_refused():
     p = ConeProgram(p.rhs, p.re.copy(), p.im, p.weight, p.linear, p.lower, p.s_cap)
     p.re[3, 1] = np.nan
     assert conic.solve(p) == ("non-finite data", None)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_change_of_coordinates_solves_the_same_problem(seed):
+    # x = M y with an invertible M (here LoopData.solver_basis of a discrete order-2 controller,
+    # the delta-operator basis) is the same program: the same optimal s as cvxpy's
+    # on x directly, and the x it returns satisfies the program's rows.
+    from fjrtune.solver.controller import Structure
+    from fjrtune.solver.loop_data import LoopData
+    from fjrtune.solver.plants import benchmark_family
+
+    _, frf = benchmark_family(n_freq=20)
+    loop = LoopData.build(frf, Structure(qn=2, qd=2, ts_s=0.001))  # 0.1-100 Hz, below the Nyquist 500 Hz
+    m = loop.solver_basis
+    assert m is not None and m.shape == (6, 6) and np.linalg.cond(m) < 1e12
+    p = _random_program(seed)
+    in_y = ConeProgram(p.rhs, p.re, p.im, p.weight, p.linear, p.lower, p.s_cap, basis=m)
+    status, x = conic.solve(in_y)
+    assert status.startswith("optimal")
+    assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), rel=1e-5, abs=1e-7)
+    assert np.linalg.norm(x) <= 1 + 1e-7 and np.all(p.linear @ x >= p.lower - 1e-7)
