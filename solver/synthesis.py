@@ -700,14 +700,13 @@ def synthesize(
                      "between points or the plant's unstable poles not given")
         warn.append(diagnosis)
     if work.last_resort:
-        # Seen on discrete designs of order 3-4 with an integrator: in a search on the type-0
+        # Seen on discrete designs of order 3-4 with an integrator before their subproblems were
+        # solved in delta-operator coordinates (LoopData.solver_basis): in a search on the type-0
         # family of fjrtune.solver.plants with seed 102, order 4, Clarabel failed on 160 of 347
-        # subproblems. In 151 of them the largest row was a zero's (Re(conj(N_c) N) / |N_c|^2 on
-        # the circle about z = 1 below the lowest line, where the zero sat), in 9 a pole's (at
-        # the edge of its disc); median norm 4e14, against 1e5 in the subproblems it solved.
-        # SCS's answers there were inaccurate and took ~0.4 s each.
+        # subproblems, and SCS's answers there were inaccurate and took ~0.4 s each. Rarer since,
+        # but not gone (a pole held at the edge of its disc), so it is said.
         warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
-                    f"when a controller zero or pole is held at the edge of the region it is kept in); SCS, the last resort, "
+                    f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "
                     f"solved {work.scs_solved} of them, less accurately and much more slowly")
     # Every accepted step holds the spec on the lines and between them by construction; verified
     # here once more, and said if it ever did not (solver tolerance), never passed over.
