@@ -38,8 +38,6 @@ BOUNDARY_POINTS = 64
 # takes all of them. Far from binding they cost the interior-point solver time (a quarter of a
 # solve on 8 configurations) and change nothing.
 LOW_STRIDE = 4
-# Points on the circle about z = 1 that keeps a discrete controller's zeros out of the band below the data.
-ZERO_POINTS = 16
 # The w -> 0 end of the stability condition on P is taken this factor below each configuration's data.
 _DC_FACTOR = 1e-6
 # A continuous controller's poles keep at least this damping ratio (when its start has it): the
@@ -224,8 +222,8 @@ class LoopData:
         return m
 
     def root_rows(self, x_start: np.ndarray | None = None, max_pole_rad_s: float | None = None) -> np.ndarray:
-        """Rows R (ROOT_ROWS, n) with R @ x >= 0 that keep the controller's roots where the data can
-        vouch for them.
+        """Rows R (ROOT_ROWS, n; discrete with ``x_start``, 2^qn more) with R @ x >= 0 that keep
+        the controller's roots where the data can vouch for them.
 
         Continuous (positive coefficients): every root of N and of D's free part at or above the
         lowest data frequency r (Enestrom-Kakeya: the roots of a positive polynomial
@@ -235,7 +233,8 @@ class LoopData:
         bound |p| <= 2 max_k (a_(q-k) / a_q)^(1/k), so that D keeps its degree and Tustin puts no
         pole near z = -1. Discrete, order 1 or 2: every pole of D's free part inside the radius
         exp(-w_min ts) (the stability triangle of z^2 + a_1 z + a_0 scaled to that radius), so that
-        no undamped resonance hides between grid points.
+        no undamped resonance hides between grid points. Discrete, given ``x_start``: no zero in
+        the :meth:`zero_disc` about z = 1 (:meth:`_zero_rows`).
 
         A starting point ``x_start`` that violates a low-band or a pole-bound row keeps its own
         level as the bound (so that its roots cannot move further out); one that violates another
@@ -354,7 +353,7 @@ class LoopData:
 
         Returns
         -------
-        rows : ndarray (BOUNDARY_POINTS (+ 1 continuous) (+ ZERO_POINTS discrete) + extension + configurations, n)
+        rows : ndarray (BOUNDARY_POINTS (+ 1 continuous) + extension + configurations, n)
             Every row, for the exact check of a step.
         base : ndarray of bool
             The rows always in the subproblem: all but the extension's points between every
@@ -375,11 +374,10 @@ class LoopData:
         p_row = np.vstack([p_row, p_dc])
         p_c = p_row @ x_c
         rows_p = (np.conj(p_c)[:, None] * p_row).real / (np.abs(p_c) ** 2)[:, None]
-        rows_n = np.zeros((0, self.n_params))
         n_ext = self.low_d_row.shape[0]
-        base = np.ones(rows_d.shape[0] + rows_n.shape[0] + rows_p.shape[0], dtype=bool)
-        base[rows_d.shape[0] + rows_n.shape[0]:][:n_ext] = np.arange(n_ext) % LOW_STRIDE == 0
-        return np.vstack([rows_d, rows_n, rows_p]), base
+        base = np.ones(rows_d.shape[0] + rows_p.shape[0], dtype=bool)
+        base[rows_d.shape[0]:][:n_ext] = np.arange(n_ext) % LOW_STRIDE == 0
+        return np.vstack([rows_d, rows_p]), base
 
     def zero_disc(self) -> tuple[float, float] | None:
         """(centre, radius) of the disc about z = 1 in which a discrete controller may have no zero:
@@ -409,7 +407,7 @@ class LoopData:
         k = np.arange(qn1)
         binom = np.array([[math.comb(int(kk), int(j)) for kk in k] for j in k], dtype=float)
         c0 = float(binom[0] @ x_start[:qn1])
-        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=st.qn))).reshape(-1, st.qn)
+        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=st.qn))).reshape(2**st.qn, st.qn)
         rows = np.zeros((signs.shape[0], self.n_params))
         if c0 == 0.0:
             return rows
@@ -426,10 +424,11 @@ class LoopData:
         """Exact check of Re(conj(D_c) D) > 0 on the whole boundary, ends included, for the free
         denominators of x_c and x (the minimum of this polynomial in w, or trigonometric polynomial
         in theta, is at an end or a stationary point); discrete on the circle of ``disc``, and
-        then also Re(conj(N_c) N) > 0 on the circle of :meth:`zero_disc`."""
+        then also as many roots of D inside the circle as of D_c, counted (the zeros are held by
+        :meth:`root_rows`, exactly)."""
         qn1 = self.structure.qn + 1
         tc, t = np.asarray(x_c[qn1:], dtype=float), np.asarray(x[qn1:], dtype=float)
-        if self.structure.ts_s is not None:  # (the zeros are held by root_rows, exactly)
+        if self.structure.ts_s is not None:
             # the argument principle cannot see a root cross the circle where D_c has one on it
             # (seen: a pole held at the edge at -0.53349 stepped to -0.53358, then on to -0.99937),
             # so the roots inside are also counted directly
