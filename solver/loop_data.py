@@ -325,18 +325,18 @@ class LoopData:
             zeta = 0.5 * worst if worst <= zeta * (1 + 1e-6) else zeta
         return 0.5 * np.pi + float(np.arcsin(zeta))
 
-    def _boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
-        """Powers b^k (BOUNDARY_POINTS, qd + 1) of the free denominator's basis on the boundary grid:
-        b = j w / omega_scale from w = 0 to three decades beyond the data each way, or
-        b = centre + radius exp(j theta) on the upper half of the ``disc``'s circle, both ends
-        included."""
+    def boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
+        """Powers b^k (points, qd + 1) of the free denominator's basis on the boundary grid:
+        b = u exp(j angle) with u = w / omega_scale from w = 0 to three decades beyond the data
+        each way (the imaginary axis for angle = pi / 2), or b = centre + radius exp(j theta) on
+        the upper half of the ``disc``'s circle, both ends included."""
         st = self.structure
         if st.ts_s is None:
             lo = np.log10(self.omega_rad_s.min() / self.omega_scale) - 3
             hi = np.log10(self.omega_rad_s.max() / self.omega_scale) + 3
-            b = np.exp(1j * angle) * np.r_[0.0, np.logspace(lo, hi, BOUNDARY_POINTS - 1)]
+            b = np.exp(1j * angle) * np.r_[0.0, np.logspace(lo, hi, points - 1)]
         else:
-            b = disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, BOUNDARY_POINTS))
+            b = disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, points))
         return b[:, None] ** np.arange(st.qd + 1)[None, :]
 
     def stability_rows(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> tuple[np.ndarray, np.ndarray]:
@@ -361,7 +361,7 @@ class LoopData:
         """
         st = self.structure
         qn1 = st.qn + 1
-        powers = self._boundary_basis(disc, angle)
+        powers = self.boundary_basis(disc, angle)
         d_c = powers @ x_c[qn1:]
         rows_d = np.zeros((powers.shape[0], self.n_params))
         rows_d[:, qn1:] = (np.conj(d_c)[:, None] * powers).real / (np.abs(d_c) ** 2)[:, None]

@@ -7,9 +7,12 @@ Every iteration rebuilds one cvxpy problem over every data point with the paper'
 synthesis, so that both solve one problem: |L| <= TOP_LOOP_GAIN at each configuration's top
 frequency, the root placement rows of :meth:`LoopData.root_rows`, Re(conj(P_c) P) > 0 on the
 Nyquist test's extension below the data (so that the loop cannot lose stability there), positive
-coefficients for a continuous start with positive coefficients and, from order 3 on (where neither positivity nor the
-root rows keep the denominator stable), the denominator condition of docs/method.md ("Stable at
-every iterate"), Re(conj(D_c) D) > 0 on a dense grid of the stability boundary, ends included.
+coefficients for a continuous start with positive coefficients, and the denominator condition of
+docs/method.md ("Stable at every iterate"), Re(conj(D_c) D) > 0 on a dense grid of a boundary,
+ends included: for a discrete controller the circle of :meth:`LoopData.pole_disc` that fjrtune
+holds it on (its poles in the same region as fjrtune's), for a continuous one of order 3 or more
+(where neither positivity nor the root rows keep the denominator stable) the imaginary axis:
+fjrtune's damping ray (:meth:`LoopData.pole_angle`) is not held (see the comment where it is set).
 
 It works in s and in z, with and without the integrator, for any order. Its result says whether the
 final controller stabilizes every configuration and meets the spec on the data
@@ -36,8 +39,8 @@ from .loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
 from .threads import single_blas_thread
 
-# Points of the stability boundary on which Re(conj(D_c) D) / |D_c|^2 >= STABILITY_MARGIN is held
-# (orders >= 3), as Re(conj(P_c) P) / |P_c|^2 below the data (the values are 1 at x = x_c).
+# Points of the stability boundary on which Re(conj(D_c) D) / |D_c|^2 >= STABILITY_MARGIN is held,
+# as Re(conj(P_c) P) / |P_c|^2 below the data (the values are 1 at x = x_c).
 BOUNDARY_POINTS = 256
 STABILITY_MARGIN = 1e-3
 # Relative tolerance of the spec check on the data: solver accuracy, not slack.
@@ -139,19 +142,6 @@ def _squared_le(vec_re, vec_im, phi):
     return cp.SOC(1 + phi, cp.vstack([2 * vec_re, 2 * vec_im, 1 - phi]), axis=0)
 
 
-def _boundary_powers(loop: LoopData) -> np.ndarray:
-    """b^k (BOUNDARY_POINTS, qd + 1) of the free denominator's basis on the stability boundary:
-    b = j w / omega_scale for w = 0 and log-spaced from three decades below to three above the
-    data, or b = exp(j theta) for theta from 0 to pi."""
-    st = loop.structure
-    if st.ts_s is None:
-        w = loop.omega_rad_s / loop.omega_scale
-        b = 1j * np.r_[0.0, np.geomspace(w.min() / 1e3, w.max() * 1e3, BOUNDARY_POINTS - 1)]
-    else:
-        b = np.exp(1j * np.linspace(0.0, np.pi, BOUNDARY_POINTS))
-    return b[:, None] ** np.arange(st.qd + 1)[None, :]
-
-
 # Solvers tried in turn on each iteration's problem (the solver is not part of the formulation;
 # SCS was tried too: slower by 10-50x here and its inaccurate optima fail the acceptance check).
 _ATTEMPTS = (
@@ -231,7 +221,20 @@ def synthesize_reference(
     positive = structure.ts_s is None and bool(np.all(x_c >= 0))
     roots = loop.root_rows(x_c, max_pole_rad_s)
     qn1 = structure.qn + 1
-    powers = _boundary_powers(loop) if structure.qd >= 3 else None
+    # The free denominator's condition: a discrete controller's on the circle of
+    # LoopData.pole_disc at every order, as fjrtune holds it, which keeps poles away from z = -1
+    # where the data cannot vouch for them. On the unit circle instead (as before), the reference
+    # reached zeta 18.9 on the type-0 family of fjrtune.solver.plants with seed 103 (order 2, 100
+    # lines) with a controller pole at z = -0.998: another problem than fjrtune's (17.7 there,
+    # its poles inside the disc; with the disc the reference reaches 16.1). A continuous controller's from order 3 on, on the imaginary axis
+    # (lower orders: positivity and the root rows keep D stable). fjrtune's damping ray
+    # (LoopData.pole_angle) is not held here: with it, the reference reached 25.6 from the model
+    # start on tests/test_synthesis_property.py's three_mass seed 14 (order 4), fjrtune 24.0 (a
+    # pole pair of damping 0.05 at 3139 rad/s, above the pole bound the start was let keep): a
+    # gap not understood yet, left as it was for continuous controllers.
+    discrete = structure.ts_s is not None
+    powers = (loop.boundary_basis(loop.pole_disc(x_c), points=BOUNDARY_POINTS) if discrete
+              else loop.boundary_basis(points=BOUNDARY_POINTS) if structure.qd >= 3 else None)
     p_row = loop.d_row + loop.gn_row
     x_row = loop.gn_row + spec.sigma * loop.d_row
     p_low = loop.low_d_row + loop.low_g[:, None] * loop.low_n_row
@@ -293,7 +296,7 @@ def synthesize_reference(
             rows_b = (np.conj(df_c[away])[:, None] * powers[away]).real / (np.abs(df_c[away]) ** 2)[:, None]
             # >= STABILITY_MARGIN, not >= 0 (1 at D = D_c): a root of D may not land on the boundary.
             cons.append(rows_b @ x[qn1:] >= STABILITY_MARGIN)
-            if structure.ts_s is None:  # and the leading coefficient keeps its sign (w -> infinity)
+            if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
                 cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
         prob = cp.Problem(cp.Maximize(zeta), cons)
         status = _solve(prob)
