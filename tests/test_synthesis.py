@@ -373,11 +373,12 @@ def test_stability_rows_left_out_of_the_subproblem_still_hold():
 
 
 def test_a_subproblem_clarabel_cannot_solve_is_reported(family, monkeypatch):
-    # Clarabel fails on some discrete order-4 subproblems with an integrator (seen on the type-0
-    # family of fjrtune.solver.plants, seed 102, with Clarabel 0.11: a controller zero held on the
-    # circle about z = 1), and whether it does depends on the solver's version. So the failure is
-    # made certain here: Clarabel gets two interior-point iterations, which no subproblem solves
-    # in, and SCS, the last resort, stands in for every one. The result has to say so.
+    # Clarabel failed on many discrete order-3 and order-4 subproblems with an integrator when they
+    # were solved in powers of z (the type-0 family of fjrtune.solver.plants, seed 102); rarely
+    # since LoopData.solver_basis, and whether it does depends on the data and the solver's
+    # version. So the failure is made certain here: Clarabel gets two interior-point iterations,
+    # which no subproblem solves in, and SCS, the last resort, stands in for every one. The result
+    # has to say so.
     from fjrtune.solver import conic
 
     monkeypatch.setattr(conic, "_CLARABEL_ATTEMPTS", ({"max_iter": 2},))
