@@ -43,8 +43,15 @@ _DC_FACTOR = 1e-6
 # A continuous controller's poles keep at least this damping ratio (when its start has it): the
 # data cannot vouch for a lightly damped pole, above the band least of all.
 MIN_POLE_DAMPING = 0.1
-# The subproblem asks Re(conj(D_c) D) / |D_c|^2 >= this (1 at D = D_c); the exact check asks > 0.
+# The subproblem asks each stability row R @ x >= this (R @ x_c = 1 for most rows; the synthesis
+# lowers the bound of a row that x_c itself meets with less); the exact check counts roots.
 STABILITY_MARGIN = 1e-3
+# How far in a root of D_c near the boundary of its region is moved for the stability rows
+# (:meth:`LoopData.reference_denominator`): a fraction of a discrete disc's radius, or of damping.
+BOUNDARY_GAP = 0.01
+# A root counts as in its region to this much beyond the boundary (relative radius, or damping):
+# a step that slides a root along the boundary leaves it there only to the solver's accuracy.
+REGION_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -325,6 +332,70 @@ class LoopData:
             zeta = 0.5 * worst if worst <= zeta * (1 + 1e-6) else zeta
         return 0.5 * np.pi + float(np.arcsin(zeta))
 
+    def reference_denominator(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
+        """The free denominator A (coefficients, lowest power first) that the stability rows hold
+        Re(conj(A) D) > 0 against: D_c's own, except that its roots within BOUNDARY_GAP of the
+        boundary (inside it) are moved that far in. With a root of D_c on the boundary,
+        Re(conj(D_c) D) vanishes there for every D, and holding it positive pins the root where
+        it is (seen: a pole pair on the damping ray whose descent stopped, every step rejected);
+        against A it is a half-space, and the root can slide along the boundary or move in.
+        Discrete: the circle of ``disc``, the gap a fraction of its radius; continuous: the ray
+        of ``angle``, the gap in damping ratio."""
+        qn1 = self.structure.qn + 1
+        t = np.asarray(x_c[qn1:], dtype=float)
+        tt = np.trim_zeros(t, "b")
+        if tt.size < 2:
+            return t
+        roots = np.roots(tt[::-1])
+        if self.structure.ts_s is not None:
+            rel = np.abs(roots - disc[0]) / disc[1]
+            near = (rel > 1 - BOUNDARY_GAP) & (rel <= 1 + 10 * REGION_TOL)
+            moved = np.where(near, disc[0] + (roots - disc[0]) * (1 - BOUNDARY_GAP) / np.maximum(rel, 1e-300), roots)
+        else:
+            floor = float(np.sin(angle - 0.5 * np.pi))  # the ray's damping ratio
+            mag = np.abs(roots)
+            damping = -roots.real / np.maximum(mag, 1e-300)
+            near = (mag > 0) & (damping >= floor - 10 * REGION_TOL) & (damping < floor + BOUNDARY_GAP)
+            target = min(floor + BOUNDARY_GAP, 1.0)
+            turned = mag * (-target + 1j * np.sign(roots.imag) * np.sqrt(1 - target**2))
+            moved = np.where(near, turned, roots)
+        if not np.any(near):
+            return t
+        a = np.real(np.poly(moved))[::-1] * tt[-1]
+        return np.r_[a, np.zeros(t.size - a.size)]
+
+    def boundary_points_at_roots(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
+        """qd points of the boundary, the nearest to each root of x_c's free denominator (upper
+        half; the boundary's first grid point for missing roots). A root near the boundary could
+        otherwise cross it between two grid points, and the exact check then stops the step where
+        the root touches it. (Only for the roots within BOUNDARY_GAP, the others' rows replaced
+        by duplicates, this reached less on two of three random families tried.)"""
+        st = self.structure
+        qn1 = st.qn + 1
+        start = disc[0] + disc[1] if st.ts_s is not None else 0.0
+        t = np.trim_zeros(np.asarray(x_c[qn1:], dtype=float), "b")
+        roots = np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex)
+        if st.ts_s is not None:
+            b = disc[0] + disc[1] * np.exp(1j * np.abs(np.angle(roots - disc[0])))
+        else:
+            b = np.abs(roots) * np.exp(1j * angle)
+        return np.r_[b, np.full(st.qd - b.size, start)]
+
+    def roots_in_region(self, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> int:
+        """How many roots of x's free denominator lie in the region its condition holds them in:
+        the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
+        (continuous), both to REGION_TOL."""
+        qn1 = self.structure.qn + 1
+        if self.structure.ts_s is not None:
+            return _roots_inside(x[qn1:], disc)
+        t = np.trim_zeros(np.asarray(x[qn1:], dtype=float), "b")
+        if t.size < 2:
+            return 0
+        roots = np.roots(t[::-1])
+        mag = np.abs(roots)
+        floor = float(np.sin(angle - 0.5 * np.pi))
+        return int(np.count_nonzero((mag > 0) & (-roots.real > (floor - REGION_TOL) * mag) & (roots.real < 0)))
+
     def boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
         """Powers b^k (points, qd + 1) of the free denominator's basis on the boundary grid:
         b = u exp(j angle) with u = w / omega_scale from w = 0 to three decades beyond the data
@@ -341,19 +412,22 @@ class LoopData:
 
     def stability_rows(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> tuple[np.ndarray, np.ndarray]:
         """Linear rows R with R @ x > 0 that keep every iterate's closed loops stable (docs/method.md,
-        "Stability"), each normalized so that R @ x_c = 1.
+        "Stability"), each normalized so that R @ x_c = 1 (but see A below).
 
-        - Re(conj(D_c) D) / |D_c|^2 on the boundary grid (free denominator, fixed factor left
-          out), and, continuous, its leading term t_qd / t_c,qd for w -> infinity: with D_c stable,
-          D / D_c cannot wind around 0, so D stays stable with the same degree. Discrete, on the
-          circle of ``disc`` (:meth:`pole_disc`): the roots stay inside it.
+        - Re(conj(A) D) / |A|^2 on the boundary grid and at the boundary points nearest D_c's
+          roots (:meth:`boundary_points_at_roots`), for the free denominator (fixed factor left
+          out), and, continuous, its leading term t_qd / t_c,qd for w -> infinity: with A stable,
+          D / A cannot wind around 0, so D stays stable with the same degree. A is D_c with its
+          roots near the boundary moved in (:meth:`reference_denominator`; D_c itself when none
+          is near), and its rows are below 1 at x_c there. Discrete, on the circle of ``disc``
+          (:meth:`pole_disc`): the roots stay inside it.
         - Re(conj(P_c) P) / |P_c|^2 on the Nyquist test's low-frequency extension below the data
           and at w -> 0 (at the data points the S-cone implies it): P / P_c does not wind there
           either, and the loop's DC sign cannot flip (a controller zero crossing z = 1 or s = 0).
 
         Returns
         -------
-        rows : ndarray (BOUNDARY_POINTS (+ 1 continuous) + extension + configurations, n)
+        rows : ndarray (BOUNDARY_POINTS + qd (+ 1 continuous) + extension + configurations, n)
             Every row, for the exact check of a step.
         base : ndarray of bool
             The rows always in the subproblem: all but the extension's points between every
@@ -361,8 +435,9 @@ class LoopData:
         """
         st = self.structure
         qn1 = st.qn + 1
-        powers = self.boundary_basis(disc, angle)
-        d_c = powers @ x_c[qn1:]
+        at_roots = self.boundary_points_at_roots(x_c, disc, angle)
+        powers = np.vstack([self.boundary_basis(disc, angle), at_roots[:, None] ** np.arange(st.qd + 1)[None, :]])
+        d_c = powers @ self.reference_denominator(x_c, disc, angle)
         rows_d = np.zeros((powers.shape[0], self.n_params))
         rows_d[:, qn1:] = (np.conj(d_c)[:, None] * powers).real / (np.abs(d_c) ** 2)[:, None]
         if st.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
@@ -421,32 +496,18 @@ class LoopData:
         return rows
 
     def denominator_stays_stable(self, x_c: np.ndarray, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> bool:
-        """Exact check of Re(conj(D_c) D) > 0 on the whole boundary, ends included, for the free
-        denominators of x_c and x (the minimum of this polynomial in w, or trigonometric polynomial
-        in theta, is at an end or a stationary point); discrete on the circle of ``disc``, and
-        then also as many roots of D inside the circle as of D_c, counted (the zeros are held by
-        :meth:`root_rows`, exactly)."""
+        """Exact check that x's free denominator has as many roots in the region of its condition
+        (:meth:`roots_in_region`) as x_c's, with the same degree and the sign of its leading
+        coefficient (so no root escapes through infinity), counted from the roots themselves.
+        (Re(conj(D_c) D) > 0 on the boundary implies it, but says nothing where D_c has a root on
+        the boundary: a pole held at the edge of a disc at -0.53349 stepped to -0.53358, then on
+        to -0.99937. The zeros are held by :meth:`root_rows`, exactly.)"""
         qn1 = self.structure.qn + 1
-        tc, t = np.asarray(x_c[qn1:], dtype=float), np.asarray(x[qn1:], dtype=float)
-        if self.structure.ts_s is not None:
-            # the argument principle cannot see a root cross the circle where D_c has one on it
-            # (seen: a pole held at the edge at -0.53349 stepped to -0.53358, then on to -0.99937),
-            # so the roots inside are also counted directly
-            return _positive_on_circle(tc, t, disc) and _roots_inside(t, disc) == _roots_inside(tc, disc)
-        P = np.polynomial.polynomial
-        k = np.arange(tc.size)
-        # Re(conj(D_c(e u)) D(e u)) = sum_(k,l) tc_l t_k cos((k - l) angle) u^(k + l), e = e^(j angle)
-        terms = np.outer(tc, t) * np.cos(np.subtract.outer(k, k) * angle).T
-        p = np.zeros(2 * tc.size - 1)
-        np.add.at(p, np.add.outer(k, k).ravel(), terms.ravel())
-        p = np.trim_zeros(p, "b") if np.any(p) else np.zeros(1)
-        if p[-1] <= 0.0 or p[0] <= 0.0:
+        tc = np.trim_zeros(np.asarray(x_c[qn1:], dtype=float), "b")
+        t = np.trim_zeros(np.asarray(x[qn1:], dtype=float), "b")
+        if t.size != tc.size or t.size == 0 or np.sign(t[-1]) != np.sign(tc[-1]):
             return False
-        st_roots = P.polyroots(P.polyder(p)) if p.size > 2 else np.zeros(0)
-        u = np.r_[0.0, st_roots.real[(np.abs(st_roots.imag) <= 1e-9 * (1 + np.abs(st_roots))) & (st_roots.real > 0)]]
-        b = (np.exp(1j * angle) * u)[:, None] ** k[None, :]
-        dc, d = b @ tc, b @ t
-        return bool(np.all((np.conj(dc) * d).real > 1e-12 * np.abs(dc) * np.abs(d)))
+        return self.roots_in_region(x, disc, angle) == self.roots_in_region(x_c, disc, angle)
 
     def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N, D and G N at every point, for x of shape (n,) -> (K,), or (M, n) -> (M, K)."""
@@ -484,29 +545,15 @@ class LoopData:
 
 
 def _roots_inside(p: np.ndarray, disc: tuple[float, float]) -> int:
-    """Roots of the real polynomial p (coefficients lowest power first) in the closed disc, to a
-    relative 1e-9 of its radius."""
+    """Roots of the real polynomial p (coefficients lowest power first) in the closed disc, to
+    REGION_TOL of its radius."""
     p = np.trim_zeros(np.asarray(p, dtype=float), "b")
     if p.size < 2:
         return 0
     roots = np.roots(p[::-1])
-    return int(np.count_nonzero(np.abs(roots - disc[0]) <= disc[1] * (1 + 1e-9)))
+    # the tolerance only where it cannot reach the unit circle (the unit disc itself is used for
+    # a start with roots on or outside it)
+    tol = REGION_TOL if abs(disc[0]) + disc[1] * (1 + REGION_TOL) < 1.0 else 1e-9
+    return int(np.count_nonzero(np.abs(roots - disc[0]) <= disc[1] * (1 + tol)))
 
 
-def _positive_on_circle(pc: np.ndarray, p: np.ndarray, disc: tuple[float, float]) -> bool:
-    """Exact check that Re(conj(pc(z)) p(z)) > 0 on the circle |z - centre| = radius, for real
-    polynomials (coefficients lowest power first): then p has as many roots inside the circle as
-    pc (argument principle). The real part is a cosine polynomial of the circle's angle, written
-    as a Chebyshev series; its minimum is at an end or a stationary point."""
-    P = np.polynomial.polynomial
-    n = pc.size
-    shift = [P.polypow([disc[0], disc[1]], k) for k in range(n)]  # (centre + radius w)^k
-    a = np.sum([c * np.pad(s, (0, n - s.size)) for c, s in zip(pc, shift)], axis=0)
-    b = np.sum([c * np.pad(s, (0, n - s.size)) for c, s in zip(p, shift)], axis=0)
-    cheb = np.array([np.dot(a[: n - m], b[m:]) + (np.dot(a[m:], b[: n - m]) if m else 0.0) for m in range(n)])
-    der = np.polynomial.chebyshev.chebder(cheb) if n > 1 else np.zeros(1)
-    r = np.polynomial.chebyshev.chebroots(der) if np.any(der) and der.size > 1 else np.zeros(0)
-    xs = np.r_[-1.0, 1.0, r.real[(np.abs(r.imag) <= 1e-9) & (np.abs(r.real) <= 1)]]
-    w = np.exp(1j * np.arccos(np.clip(xs, -1, 1)))[:, None] ** np.arange(n)[None, :]
-    va, vb = w @ a, w @ b
-    return bool(np.all((np.conj(va) * vb).real > 1e-12 * np.abs(va) * np.abs(vb)))

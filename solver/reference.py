@@ -9,10 +9,9 @@ frequency, the root placement rows of :meth:`LoopData.root_rows`, Re(conj(P_c) P
 Nyquist test's extension below the data (so that the loop cannot lose stability there), positive
 coefficients for a continuous start with positive coefficients, and the denominator condition of
 docs/method.md ("Stable at every iterate"), Re(conj(D_c) D) > 0 on a dense grid of a boundary,
-ends included: for a discrete controller the circle of :meth:`LoopData.pole_disc` that fjrtune
-holds it on (its poles in the same region as fjrtune's), for a continuous one of order 3 or more
-(where neither positivity nor the root rows keep the denominator stable) the imaginary axis:
-fjrtune's damping ray (:meth:`LoopData.pole_angle`) is not held (see the comment where it is set).
+ends included, the boundary fjrtune holds it on: the circle of :meth:`LoopData.pole_disc`
+(discrete), the ray of :meth:`LoopData.pole_angle` (continuous), so that the controller's poles
+stay in the same region as fjrtune's.
 
 It works in s and in z, with and without the integrator, for any order. Its result says whether the
 final controller stabilizes every configuration and meets the spec on the data
@@ -221,20 +220,16 @@ def synthesize_reference(
     positive = structure.ts_s is None and bool(np.all(x_c >= 0))
     roots = loop.root_rows(x_c, max_pole_rad_s)
     qn1 = structure.qn + 1
-    # The free denominator's condition: a discrete controller's on the circle of
-    # LoopData.pole_disc at every order, as fjrtune holds it, which keeps poles away from z = -1
-    # where the data cannot vouch for them. On the unit circle instead (as before), the reference
-    # reached zeta 18.9 on the type-0 family of fjrtune.solver.plants with seed 103 (order 2, 100
-    # lines) with a controller pole at z = -0.998: another problem than fjrtune's (17.7 there,
-    # its poles inside the disc; with the disc the reference reaches 16.1). A continuous controller's from order 3 on, on the imaginary axis
-    # (lower orders: positivity and the root rows keep D stable). fjrtune's damping ray
-    # (LoopData.pole_angle) is not held here: with it, the reference reached 25.6 from the model
-    # start on tests/test_synthesis_property.py's three_mass seed 14 (order 4), fjrtune 24.0 (a
-    # pole pair of damping 0.05 at 3139 rad/s, above the pole bound the start was let keep): a
-    # gap not understood yet, left as it was for continuous controllers.
+    # The free denominator's condition on the boundary fjrtune's synthesis holds it on, at every
+    # order: a discrete controller's on the circle of LoopData.pole_disc (poles away from z = -1,
+    # where the data cannot vouch for them), a continuous one's on the ray of LoopData.pole_angle
+    # (poles with at least its damping). On the unit circle instead, the reference reached zeta
+    # 18.9 on the type-0 family of fjrtune.solver.plants with seed 103 (order 2, 100 lines) with
+    # a controller pole at z = -0.998 (fjrtune 17.7 there, its poles inside the disc; with the
+    # disc the reference reaches 16.1); on the imaginary axis, 20.1 on the three-mass family with
+    # seed 101 (order 3) with a pole pair of damping 0.0026 (fjrtune 19.4, held at damping 0.1).
     discrete = structure.ts_s is not None
-    powers = (loop.boundary_basis(loop.pole_disc(x_c), points=BOUNDARY_POINTS) if discrete
-              else loop.boundary_basis(points=BOUNDARY_POINTS) if structure.qd >= 3 else None)
+    powers = loop.boundary_basis(loop.pole_disc(x_c), loop.pole_angle(x_c), BOUNDARY_POINTS)
     p_row = loop.d_row + loop.gn_row
     x_row = loop.gn_row + spec.sigma * loop.d_row
     p_low = loop.low_d_row + loop.low_g[:, None] * loop.low_n_row
@@ -289,15 +284,14 @@ def synthesize_reference(
         # Re(conj(P_c) P) > 0 on the Nyquist test's extension below the data (at the data points the
         # S cone implies it), scaled by |P_c|^2: P / P_c cannot wind there, so the loop stays stable.
         cons.append(rows_low @ x >= STABILITY_MARGIN)
-        if powers is not None:
-            # Re(conj(D_c) D) > 0 on the boundary (free denominator), scaled by |D_c|^2: D stays stable.
-            df_c = powers @ x_c[qn1:]
-            away = np.abs(df_c) > 1e-12 * np.max(np.abs(df_c))  # a start with a root on the boundary
-            rows_b = (np.conj(df_c[away])[:, None] * powers[away]).real / (np.abs(df_c[away]) ** 2)[:, None]
-            # >= STABILITY_MARGIN, not >= 0 (1 at D = D_c): a root of D may not land on the boundary.
-            cons.append(rows_b @ x[qn1:] >= STABILITY_MARGIN)
-            if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
-                cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
+        # Re(conj(D_c) D) > 0 on the boundary (free denominator), scaled by |D_c|^2: D stays stable.
+        df_c = powers @ x_c[qn1:]
+        away = np.abs(df_c) > 1e-12 * np.max(np.abs(df_c))  # a start with a root on the boundary
+        rows_b = (np.conj(df_c[away])[:, None] * powers[away]).real / (np.abs(df_c[away]) ** 2)[:, None]
+        # >= STABILITY_MARGIN, not >= 0 (1 at D = D_c): a root of D may not land on the boundary.
+        cons.append(rows_b @ x[qn1:] >= STABILITY_MARGIN)
+        if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
+            cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
         prob = cp.Problem(cp.Maximize(zeta), cons)
         status = _solve(prob)
         if not status.startswith("optimal") or y.value is None:

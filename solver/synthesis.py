@@ -261,7 +261,12 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float,
     abs_d = np.abs(d_c)
     a_d = (np.conj(d_c)[:, None] * loop.d_row[top]).real / (abs_d**2)[:, None]
     stab, _ = loop.stability_rows(x_c, disc, angle)
-    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "x_c": x_c, "disc": disc, "angle": angle}
+    # each row's bound: the margin, or less where x_c itself is closer (a denominator row taken
+    # against a root moved in from the boundary, LoopData.reference_denominator), so that x_c
+    # stays feasible
+    stab_lower = np.minimum(STABILITY_MARGIN, 0.5 * (stab @ x_c))
+    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "stab_lower": stab_lower,
+            "x_c": x_c, "disc": disc, "angle": angle}
 
 
 def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: float = 1.0) -> dict[str, np.ndarray]:
@@ -335,7 +340,8 @@ def _point_slack(rows: dict, lin: dict, x: np.ndarray, top_index: np.ndarray) ->
 def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> bool:
     """The conditions that are not per data point: root placement and positivity, and stability
     (Re(conj(P_c) P) > 0 on every extension point; the denominator condition exactly)."""
-    return bool(np.all(linear @ x >= -1e-12) and np.all(lin["stab"] @ x > 0) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
+    stab_ok = np.where(lin["stab_lower"] > 0, lin["stab"] @ x > 0, lin["stab"] @ x >= lin["stab_lower"])
+    return bool(np.all(linear @ x >= -1e-12) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
 def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:
@@ -355,7 +361,7 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
         im=np.concatenate([c.imag for c in cone]),
         weight=np.concatenate([weights[name][k] for name, k in zip(work.names, keys)] + [top_weights]),
         linear=linear,
-        lower=np.r_[np.zeros(work.linear.shape[0]), np.full(stab.size, STABILITY_MARGIN)],
+        lower=np.r_[np.zeros(work.linear.shape[0]), lin["stab_lower"][stab]],
         s_cap=work.step_cap,
         basis=work.loop.solver_basis,
     )
@@ -407,7 +413,7 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
             x_new = np.maximum(x_new, 0.0)
         viol = {name: _violated_peaks(sl, loop.config_index) for name, sl in _kind_slack(rows, lin, x_new).items()}
         # stability rows outside the subproblem that the step takes below its margin
-        stab_viol = (lin["stab"] @ x_new < STABILITY_MARGIN) & ~(work.stab_base | work.stab_forced)
+        stab_viol = (lin["stab"] @ x_new < lin["stab_lower"]) & ~(work.stab_base | work.stab_forced)
         top_ok = np.all(lin["a_d"] @ x_new - np.abs(rows["rolloff"] @ x_new) >= 0)
         if not any(v.any() for v in viol.values()) and not stab_viol.any():
             return status, x_new, bool(top_ok) and _global_ok(loop, lin, work.linear, x_new), rounds

@@ -109,3 +109,49 @@ def test_a_pole_cannot_leave_the_disc_where_the_last_one_sat_on_its_edge(loops):
     assert loop.denominator_stays_stable(with_pole(0.5), with_pole(0.6), disc)
     assert not loop.denominator_stays_stable(with_pole(edge), with_pole(edge - 1e-4 * radius), disc)
     assert not loop.denominator_stays_stable(with_pole(0.5), with_pole(edge - 1e-3), disc)
+
+
+@pytest.fixture(scope="module")
+def continuous():
+    _, frf = benchmark_family(n_freq=30)
+    return LoopData.build(frf, Structure(qn=2, qd=2))
+
+
+def _with_denominator(loop: LoopData, roots: np.ndarray) -> np.ndarray:
+    """A coefficient vector whose free denominator has these roots (rad/s) and numerator 1."""
+    return loop.coefficients(Controller(np.array([1.0]), np.real(np.poly(roots))))
+
+
+def _pair(mag: float, damping: float) -> np.ndarray:
+    return mag * np.array([-damping + 1j * np.sqrt(1 - damping**2), -damping - 1j * np.sqrt(1 - damping**2)])
+
+
+def test_a_root_on_the_boundary_is_moved_in_for_the_rows_and_the_others_kept(continuous):
+    from fjrtune.solver.loop_data import BOUNDARY_GAP
+
+    loop = continuous
+    angle = 0.5 * np.pi + np.arcsin(0.1)  # the ray of damping ratio 0.1
+    qn1 = loop.structure.qn + 1
+    x_on = _with_denominator(loop, _pair(50.0, 0.1))
+    a = loop.reference_denominator(x_on, angle=angle)
+    moved = np.roots(a[::-1])
+    assert np.allclose(np.abs(moved), 50.0 / loop.omega_scale)  # the same magnitude (scaled s)
+    assert np.allclose(-moved.real / np.abs(moved), 0.1 + BOUNDARY_GAP)
+    x_far = _with_denominator(loop, _pair(50.0, 0.5))
+    assert np.array_equal(loop.reference_denominator(x_far, angle=angle), x_far[qn1:])
+
+
+def test_a_root_on_the_boundary_can_slide_along_it_but_not_cross(continuous):
+    # With Re(conj(D_c) D) > 0 as the exact check, a pole pair of D_c on the damping ray pinned
+    # the descent: that real part is 0 at the root for every D, and every step was rejected (seen
+    # on tests/test_synthesis_property.py's three_mass seed 14, order 4, from the model start:
+    # stuck at zeta 22.97, the reference formulation reaching 25.56). The roots are counted now.
+    loop = continuous
+    angle = 0.5 * np.pi + np.arcsin(0.1)
+    x_c = _with_denominator(loop, _pair(50.0, 0.1))
+    assert loop.denominator_stays_stable(x_c, _with_denominator(loop, _pair(51.0, 0.1)), angle=angle)
+    assert loop.denominator_stays_stable(x_c, _with_denominator(loop, _pair(50.0, 0.12)), angle=angle)
+    assert not loop.denominator_stays_stable(x_c, _with_denominator(loop, _pair(50.0, 0.099)), angle=angle)
+    # x_c meets the stability rows taken against the moved-in roots
+    rows, _ = loop.stability_rows(x_c, angle=angle)
+    assert np.all(rows @ x_c >= -1e-12)

@@ -397,3 +397,24 @@ def test_a_subproblem_clarabel_cannot_solve_is_reported(family, monkeypatch):
 def test_no_last_resort_warning_when_clarabel_solves_every_subproblem(result):
     assert all("SCS" not in h.status for h in result.history)
     assert not any(w.startswith("Clarabel could not solve") for w in result.warnings)
+
+
+def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
+    # tests/test_synthesis_property.py's three_mass seed 14 (order 4, integrator, sigma 1.1),
+    # from the model-based baseline's controller: its descent put a pole pair on its damping ray
+    # (0.05, half the start's) in the first iteration and then stopped at zeta 22.97 rad/s, every
+    # step rejected (measured at commit dd0b979), while the paper's formulation reached 25.56 from
+    # the same start. With the roots counted and the rows taken against roots moved in from the
+    # boundary it reaches 25.99 (measured); 25 is asked.
+    from fjrtune.solver.baselines import model_based
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+
+    rng = np.random.default_rng(14)
+    _, frf = random_family(rng, "three_mass", n_freq=100, ts_s=0.001)
+    spec = random_spec(rng, frf, sigma=1.1)
+    structure = DesignOptions(spec=spec, order=4, integrator=True, ts_s=0.001).structure
+    start = model_based(frf, spec, structure).controller
+    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    assert r.feasible and r.zeta_rad_s >= 25.0, [h.zeta_rad_s for h in r.history]
+    assert all(a.stable for a in r.analysis)
