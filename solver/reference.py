@@ -227,7 +227,8 @@ def synthesize_reference(
     # 18.9 on the type-0 family of fjrtune.solver.plants with seed 103 (order 2, 100 lines) with
     # a controller pole at z = -0.998 (fjrtune 17.7 there, its poles inside the disc; with the
     # disc the reference reaches 16.1); on the imaginary axis, 20.1 on the three-mass family with
-    # seed 101 (order 3) with a pole pair of damping 0.0026 (fjrtune 19.4, held at damping 0.1).
+    # seed 101 (order 3) with a pole pair of damping 0.0026 (fjrtune 19.4 then, its pair held at
+    # damping 0.1; 21.0 now, with the reference at 19.5).
     discrete = structure.ts_s is not None
     powers = loop.boundary_basis(loop.pole_disc(x_c), loop.pole_angle(x_c), BOUNDARY_POINTS)
     p_row = loop.d_row + loop.gn_row
