@@ -341,18 +341,16 @@ class LoopData:
         against A it is a half-space, and the root can slide along the boundary or move in.
         Discrete: the circle of ``disc``, the gap a fraction of its radius; continuous: the ray
         of ``angle``, the gap in damping ratio."""
-        qn1 = self.structure.qn + 1
-        t = np.asarray(x_c[qn1:], dtype=float)
-        tt = np.trim_zeros(t, "b")
-        if tt.size < 2:
+        t = np.asarray(x_c[self.structure.qn + 1:], dtype=float)
+        tt, roots = self._free_roots(x_c)
+        if roots.size == 0:
             return t
-        roots = np.roots(tt[::-1])
         if self.structure.ts_s is not None:
             rel = np.abs(roots - disc[0]) / disc[1]
             near = (rel > 1 - BOUNDARY_GAP) & (rel <= 1 + 10 * REGION_TOL)
             moved = np.where(near, disc[0] + (roots - disc[0]) * (1 - BOUNDARY_GAP) / np.maximum(rel, 1e-300), roots)
         else:
-            floor = float(np.sin(angle - 0.5 * np.pi))  # the ray's damping ratio
+            floor = _ray_damping(angle)
             mag = np.abs(roots)
             damping = -roots.real / np.maximum(mag, 1e-300)
             near = (mag > 0) & (damping >= floor - 10 * REGION_TOL) & (damping < floor + BOUNDARY_GAP)
@@ -371,10 +369,8 @@ class LoopData:
         the root touches it. (Only for the roots within BOUNDARY_GAP, the others' rows replaced
         by duplicates, this reached less on two of three random families tried.)"""
         st = self.structure
-        qn1 = st.qn + 1
         start = disc[0] + disc[1] if st.ts_s is not None else 0.0
-        t = np.trim_zeros(np.asarray(x_c[qn1:], dtype=float), "b")
-        roots = np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex)
+        roots = self._free_roots(x_c)[1]
         if st.ts_s is not None:
             b = disc[0] + disc[1] * np.exp(1j * np.abs(np.angle(roots - disc[0])))
         else:
@@ -385,16 +381,20 @@ class LoopData:
         """How many roots of x's free denominator lie in the region its condition holds them in:
         the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
         (continuous), both to REGION_TOL."""
-        qn1 = self.structure.qn + 1
+        return self._count_in_region(self._free_roots(x)[1], disc, angle)
+
+    def _count_in_region(self, roots: np.ndarray, disc: tuple[float, float], angle: float) -> int:
         if self.structure.ts_s is not None:
-            return _roots_inside(x[qn1:], disc)
-        t = np.trim_zeros(np.asarray(x[qn1:], dtype=float), "b")
-        if t.size < 2:
-            return 0
-        roots = np.roots(t[::-1])
+            return _roots_inside(roots, disc)
         mag = np.abs(roots)
-        floor = float(np.sin(angle - 0.5 * np.pi))
+        floor = _ray_damping(angle)
         return int(np.count_nonzero((mag > 0) & (-roots.real > (floor - REGION_TOL) * mag) & (roots.real < 0)))
+
+    def _free_roots(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x's free denominator with trailing zero coefficients dropped (lowest power first), and
+        its roots (none below degree 1)."""
+        t = np.trim_zeros(np.asarray(x[self.structure.qn + 1:], dtype=float), "b")
+        return t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
 
     def boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
         """Powers b^k (points, qd + 1) of the free denominator's basis on the boundary grid:
@@ -502,12 +502,11 @@ class LoopData:
         (Re(conj(D_c) D) > 0 on the boundary implies it, but says nothing where D_c has a root on
         the boundary: a pole held at the edge of a disc at -0.53349 stepped to -0.53358, then on
         to -0.99937. The zeros are held by :meth:`root_rows`, exactly.)"""
-        qn1 = self.structure.qn + 1
-        tc = np.trim_zeros(np.asarray(x_c[qn1:], dtype=float), "b")
-        t = np.trim_zeros(np.asarray(x[qn1:], dtype=float), "b")
+        tc, roots_c = self._free_roots(x_c)
+        t, roots = self._free_roots(x)
         if t.size != tc.size or t.size == 0 or np.sign(t[-1]) != np.sign(tc[-1]):
             return False
-        return self.roots_in_region(x, disc, angle) == self.roots_in_region(x_c, disc, angle)
+        return self._count_in_region(roots, disc, angle) == self._count_in_region(roots_c, disc, angle)
 
     def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """N, D and G N at every point, for x of shape (n,) -> (K,), or (M, n) -> (M, K)."""
@@ -544,13 +543,13 @@ class LoopData:
         return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.line]))
 
 
-def _roots_inside(p: np.ndarray, disc: tuple[float, float]) -> int:
-    """Roots of the real polynomial p (coefficients lowest power first) in the closed disc, to
-    REGION_TOL of its radius."""
-    p = np.trim_zeros(np.asarray(p, dtype=float), "b")
-    if p.size < 2:
-        return 0
-    roots = np.roots(p[::-1])
+def _ray_damping(angle: float) -> float:
+    """The damping ratio of the ray s = u exp(j angle), u >= 0."""
+    return float(np.sin(angle - 0.5 * np.pi))
+
+
+def _roots_inside(roots: np.ndarray, disc: tuple[float, float]) -> int:
+    """How many of ``roots`` lie in the closed disc, to REGION_TOL of its radius."""
     # the tolerance only where it cannot reach the unit circle (the unit disc itself is used for
     # a start with roots on or outside it)
     tol = REGION_TOL if abs(disc[0]) + disc[1] * (1 + REGION_TOL) < 1.0 else 1e-9
