@@ -353,16 +353,16 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     defaults = default_controllers(request.method, cancel) if missing else {}
     raise_if_cancelled(cancel)
     controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in ARM_JOINTS}
-    check = check_arm(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS])
+    check = check_arm(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS], cancel)
     return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0)
 
 
-def check_arm(matrix: ArmMatrix, controllers: Mapping[int, Controller], specs: list | None = None) -> CoupledCheck:
+def check_arm(matrix: ArmMatrix, controllers: Mapping[int, Controller], specs: list | None = None, cancel: Any = None) -> CoupledCheck:
     """The arm's joint controllers (joint -> discrete Controller, joints 1..7) closed together on
     ``matrix``: :func:`fjrtune.solver.coupled.check_decentralized` in joint order, with each loop's
-    spec when given (for its margin-circle distance)."""
+    spec when given (for its margin-circle distance); ``cancel`` stops it between configurations."""
     return check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], specs,
-                               labels=[str(j) for j in ARM_JOINTS], source=matrix.source)
+                               labels=[str(j) for j in ARM_JOINTS], source=matrix.source, cancel=cancel)
 
 
 # --- text ------------------------------------------------------------------------------------

@@ -363,6 +363,9 @@ class ClientSession:
                 self.confirm_controls()
                 raise
             self.worker.submit(self._with_closed(request))
+            # The whole-arm check of the designs so far is stale now and, in this process, would
+            # take the CPU the new design's first answer needs; the design's end asks for a new one.
+            self.coupled_worker.withdraw()
 
     def _with_closed(self, request: DesignRequest) -> DesignRequest:
         """``request`` with the loops that close the other joints, when it designs with them closed:

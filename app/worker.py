@@ -87,6 +87,21 @@ class LatestWorker(Generic[Req, Res]):
             self._cond.notify_all()
             return self._ticket
 
+    def withdraw(self) -> None:
+        """Cancel the running request and drop the pending one; the worker stays up for the next.
+
+        Neither delivers a result nor an error: the withdrawn request counts as superseded.
+        """
+        with self._cond:
+            if self._stopped:
+                return
+            self._ticket += 1  # what runs now is no longer the newest: its outcome is dropped
+            self._pending = None
+            self._cancel.set()
+            if self._running is None:
+                self._done_ticket = self._ticket  # nothing left to finish
+            self._cond.notify_all()
+
     @property
     def busy(self) -> bool:
         """True while a request runs or waits."""

@@ -24,6 +24,7 @@ import numpy as np
 
 from .analysis import (LOW_EXTENSION_DECADES, LOW_EXTENSION_POINTS, ConfigAnalysis, analyze_config,
                        nyquist_unstable_poles)
+from .cancel import CancelToken, raise_if_cancelled
 from .controller import Controller
 from .frf import FRFConfig
 from .specs import Spec
@@ -427,7 +428,8 @@ class CoupledCheck:
 
 
 def check_decentralized(configs: Iterable, controllers: Sequence[Controller], spec: Spec | Sequence[Spec | None] | None = None,
-                        labels: Sequence[str] | None = None, source: str | None = None) -> CoupledCheck:
+                        labels: Sequence[str] | None = None, source: str | None = None,
+                        cancel: CancelToken | None = None) -> CoupledCheck:
     """Check a decentralized controller on matrix FRF data: all loops together, and each loop alone.
 
     Parameters
@@ -441,6 +443,11 @@ def check_decentralized(configs: Iterable, controllers: Sequence[Controller], sp
         For each loop's margin-circle distance (one for all, or one per loop).
     labels : sequence of str, optional
         Joint names; default "1".."n".
+    source : str, optional
+        Where the matrix data came from (recorded in the result).
+    cancel : CancelToken, optional
+        Checked before each configuration; when set, :class:`~fjrtune.solver.cancel.Cancelled`
+        is raised (the dashboard withdraws a stale check when the next design starts).
 
     Returns
     -------
@@ -455,6 +462,7 @@ def check_decentralized(configs: Iterable, controllers: Sequence[Controller], sp
         raise ValueError(f"the controllers must share one sample time, got {sorted(map(str, ts))}")
     out = []
     for cfg in configs:
+        raise_if_cancelled(cancel)
         freq, G, _ = _check(cfg.freq_hz, cfg.response)
         if G.shape[1] != n:
             raise ValueError(f"configuration '{cfg.name}': {G.shape[1]} x {G.shape[1]} matrix for {n} controllers")

@@ -154,6 +154,24 @@ def test_a_newer_request_cancels_the_running_one():
     assert fn.finished == [2] and results == [(2, 2)] and errors == []
 
 
+def test_withdraw_cancels_the_running_request_and_the_worker_serves_the_next():
+    fn = Cancellable()
+    worker, results, errors, busy = make(fn)
+    try:
+        worker.withdraw()  # idle: nothing to cancel, and nothing left to wait for
+        assert worker.wait_idle(5.0) and not worker.busy
+        worker.submit(5)
+        assert fn.started.wait(5.0)
+        worker.withdraw()  # 5 is running: it stops, and neither a result nor an error is delivered
+        assert worker.wait_idle(5.0)
+        assert worker.cancelled == 1 and fn.finished == [] and results == [] and errors == []
+        worker.submit(4)
+        assert worker.wait_idle(5.0)
+    finally:
+        worker.stop()
+    assert results == [(4, 4)] and errors == [] and busy[-1] is False
+
+
 def test_stop_cancels_the_running_request_and_the_thread_ends():
     fn = Cancellable()
     worker, results, errors, busy = make(fn)

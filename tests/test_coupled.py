@@ -127,3 +127,20 @@ def test_check_decentralized_reports_each_loop():
     assert doc["stable"] and doc["configs"][0]["loops"]["2"]["stable"]
     worse = coupled.check_decentralized([Config], bad)
     assert not worse.stable and worse.configs[0].stability.unstable_poles == python_control_rhp_poles(3000.0, 1500.0)
+
+
+def test_check_decentralized_stops_when_cancelled():
+    # the dashboard withdraws a stale whole-arm check when the next design starts
+    import threading
+
+    from fjrtune.solver.cancel import Cancelled
+
+    class Config:
+        name, freq_hz, response = "c", FREQ_HZ, arm_frf()
+
+    _, ok = responses(20.0, 10.0)
+    cancel = threading.Event()
+    assert coupled.check_decentralized([Config], ok, cancel=cancel).stable  # not set: runs
+    cancel.set()
+    with pytest.raises(Cancelled):
+        coupled.check_decentralized([Config], ok, cancel=cancel)
