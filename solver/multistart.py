@@ -229,6 +229,20 @@ def _lead_recipes(loop: LoopData, spec: Spec, initial: Controller | None, plant_
     return out, note
 
 
+def _lead_job(packed: tuple, spec: Spec, structure: Structure, initial: Controller | None, plant_unstable_poles: int,
+              max_pole_rad_s: float | None) -> tuple[list[Recipe], str]:
+    """:func:`_lead_recipes` in a worker process, on FRF data packed by :func:`_pack`."""
+    frf = FRFData.from_arrays(*packed[:2], names=packed[2], thetas=packed[3], metadata=packed[4], source=packed[5])
+    return _lead_recipes(LoopData.build(frf, structure), spec, initial, plant_unstable_poles, max_pole_rad_s)
+
+
+def _result(future: cf.Future, cancel: CancelToken | None):
+    """The future's result, waited for with ``cancel`` looked at every 50 ms."""
+    while not cf.wait([future], timeout=0.05).done:
+        raise_if_cancelled(cancel)
+    return future.result()
+
+
 def _with_caps(starts: list[Recipe]) -> list[Recipe]:
     return starts + [replace(r, step_cap=cap) for cap in STEP_CAPS for r in starts]
 
@@ -326,14 +340,14 @@ def search(
         # first answer after a slider step comes as fast as one descent from the last design
         first = Recipe("last design", initial)
         take(first, _run(first, frf, spec, structure, here, -1, deadline))
-    # the lead starts are screened on the lines; built after the given start's descent, which
-    # gives the dashboard's first answer
-    loop = LoopData.build(frf, structure)
     bases = _baseline_recipes(structure, baselines)
-    leads, note = (None, "") if bases else _lead_recipes(loop, spec, initial, pup, max_pole)
-    if not bases and not leads:
-        seconds = time.perf_counter() - t0
-        return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
+    leads, note = None, ""
+    if not bases and not (parallel and initial is not None):
+        # the lead starts are screened on the lines, after the given start's descent
+        leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
+        if not leads:
+            seconds = time.perf_counter() - t0
+            return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
     pool = _get_pool() if parallel else None
     slot = -1
     if pool is not None:
@@ -343,6 +357,7 @@ def search(
             _shared[2 * slot + 1] = 0.0
     futures: dict[cf.Future, Recipe] = {}
     workers = pool is not None and slot >= 0
+    lead_job = None
     try:
         if workers:
             packed = _pack(frf)
@@ -352,12 +367,20 @@ def search(
                 futures[f] = recipe
                 return f
 
-            # the baselines first: their design is the costliest part of a start, and the
-            # workers run it while this process searches the lead starts
+            # With a given start, its descent has given the first answer, and the lead starts are
+            # screened in a worker: here the screen (60-140 ms of small numpy steps on the
+            # dashboard's 8-configuration joint) held the GIL while the dashboard's server sent
+            # that answer to the page, and delayed it by as much.
+            lead_job = pool.submit(_lead_job, packed, spec, structure, initial, pup, max_pole) if leads is None and initial is not None else None
+            # the baselines next: their design is the costliest part of a start, and the
+            # workers run it while the lead starts are searched
             for r in bases:
                 submit(r)
         if leads is None:
-            leads, note = _lead_recipes(loop, spec, initial, pup, max_pole)
+            if lead_job is not None:
+                leads, note = _result(lead_job, cancel)
+            else:
+                leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
         plan = _with_caps(leads + bases)
         if workers:
             # This process descends from the first lead start (the first answer as fast as one

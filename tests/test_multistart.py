@@ -147,10 +147,15 @@ def test_first_answer_is_the_given_start_then_only_better_ones(frf, found):
     last = synthesize(frf, SPEC, Structure()).controller
     tighter = Spec(gm=2.0, pm_deg=28.955, mt=1.25)
     seen = []
-    result = search(frf, tighter, Structure(), initial=last, on_result=lambda r: seen.append(r.zeta_rad_s))
+    result = search(frf, tighter, Structure(), initial=last, on_result=lambda r: seen.append(r.zeta_rad_s), budget_s=600.0)
     assert result.starts[0].name == "last design"
     assert seen and seen[0] == pytest.approx(result.starts[0].zeta_rad_s, rel=1e-7)
     assert all(b > a for a, b in zip(seen, seen[1:])) and seen[-1] == pytest.approx(result.zeta_rad_s, rel=1e-7)
+    # with a given start the lead starts are screened in a worker process: the same starts and
+    # winner as when everything runs here
+    here = search(frf, tighter, Structure(), initial=last, parallel=False, budget_s=600.0)
+    assert [o.name for o in here.starts] == [o.name for o in result.starts]
+    assert here.zeta_rad_s == pytest.approx(result.zeta_rad_s, rel=1e-4)
 
 
 def test_design_records_every_start_in_the_gains_file(frf):
