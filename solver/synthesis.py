@@ -68,6 +68,12 @@ _TIGHTEN = 1e-6
 # The final verification of the spec on every point (lines and between them) allows this much
 # (solver rounding; each subproblem is solved with _TIGHTEN in hand).
 _VERIFY_TOL = 1e-6
+# A linear row (root placement, positivity) may be missed by this much, relative to its norm: a
+# solver tolerance. From a start on a row's bound (a root kept at its own level) each step missed
+# it by about that, and with a bound of zero every step was cut to nothing (the heuristic start
+# of benchmarks/bench_synthesis.py with step cap 2 stopped at zeta 3.9 of 16.1). Holding the rows
+# with slack in the subproblem instead (as the cones, _TIGHTEN) lost zeta on discrete designs.
+_ROW_TOL = 1e-7
 # Gain factors tried on a start that misses the spec, before the convex restore.
 GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
 # Rounds of constraint generation per linearization before a step is shortened instead.
@@ -341,7 +347,7 @@ def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> 
     """The conditions that are not per data point: root placement and positivity, and stability
     (Re(conj(P_c) P) > 0 on every extension point; the denominator condition exactly)."""
     stab_ok = np.where(lin["stab_lower"] > 0, lin["stab"] @ x > 0, lin["stab"] @ x >= lin["stab_lower"])
-    return bool(np.all(linear @ x >= -1e-12) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
+    return bool(np.all(linear @ x >= -_ROW_TOL * np.linalg.norm(linear, axis=1)) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
 def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:

@@ -401,12 +401,12 @@ def test_no_last_resort_warning_when_clarabel_solves_every_subproblem(result):
 
 def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
     # tests/test_synthesis_property.py's three_mass seed 14 (order 4, integrator, sigma 1.1),
-    # from the model-based baseline's controller: its descent put a pole pair on its damping ray
-    # (0.05, half the start's) in the first iteration and then stopped at zeta 22.97 rad/s, every
-    # step rejected (measured at commit dd0b979), while the paper's formulation reached 25.56 from
-    # the same start. With the roots counted and the rows taken against roots moved in from the
-    # boundary it reaches 25.99 (measured); 25 is asked.
-    from fjrtune.solver.baselines import model_based
+    # from the model-based baseline's controller (its coefficients below, as designed at commit
+    # d0f3e5c, so that the test does not move with the baseline's own synthesis): its descent put
+    # a pole pair on its damping ray (0.05, half the start's) in the first iteration and then
+    # stopped at zeta 22.97 rad/s, every step rejected (measured at commit dd0b979), while the
+    # paper's formulation reached 25.56 from the same start. With the roots counted and the rows
+    # taken against roots moved in from the boundary it reaches 25.99 (measured); 25 is asked.
     from fjrtune.solver.design import DesignOptions
     from fjrtune.solver.plants import random_family, random_spec
 
@@ -414,7 +414,31 @@ def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
     _, frf = random_family(rng, "three_mass", n_freq=100, ts_s=0.001)
     spec = random_spec(rng, frf, sigma=1.1)
     structure = DesignOptions(spec=spec, order=4, integrator=True, ts_s=0.001).structure
-    start = model_based(frf, spec, structure).controller
+    start = Controller(np.array([907274207.1822963, 129195504873.98605, 983905434732.7855, 1172520984525.8394, 736716662666.4884]),
+                       np.array([1.0, 716.8887338963586, 9869604.39775419, 887338855.2373375, 4913240633.366959, 0.0]))
     r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
     assert r.feasible and r.zeta_rad_s >= 25.0, [h.zeta_rad_s for h in r.history]
     assert all(a.stable for a in r.analysis)
+
+
+def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
+    # benchmarks/bench_ratio.py's three_mass seed 102 (order 4), from the model-based baseline's
+    # controller (coefficients below, as designed at commit d0f3e5c): a pole of the start lies
+    # beyond the pole bound, so its root row is held at the start's own level, and a step that
+    # missed that row by a solver tolerance (~1e-9 of the row) was cut to nothing. At d0f3e5c the
+    # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reaches
+    # 67.57 now (measured), and the design holds on the true plants.
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+    from fjrtune.solver.verify import true_check
+
+    rng = np.random.default_rng(102)
+    plants, frf = random_family(rng, "three_mass", n_freq=100, ts_s=0.001)
+    spec = random_spec(rng, frf)
+    structure = DesignOptions(spec=spec, order=4, integrator=False, ts_s=0.001).structure
+    start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
+                       np.array([1.0, 3141.59264805131, 5993835.882379585, 34218548.29018869, 4276742536.798787]))
+    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    assert r.feasible and r.zeta_rad_s >= 60.0, [h.zeta_rad_s for h in r.history]
+    assert all(a.stable for a in r.analysis)
+    assert true_check(r.controller, plants, spec, frf, noise=0.01).ok
