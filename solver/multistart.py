@@ -6,7 +6,9 @@ lead controllers with their crossover in the low, middle and high parts of the b
 heuristic and model-based baselines' controllers, and for a discrete design the Tustin version of
 the continuous optimum; each also with the larger step caps of ``STEP_CAPS``. The first start runs
 in the calling process (so the first answer comes as fast as a single descent); the others run
-meanwhile in worker processes, one per core, each to convergence or the time budget. A baseline's
+meanwhile in worker processes, one per core, each to convergence or the time budget. After a
+given start's descent the lead starts are screened in a worker as well, so that the calling
+process (the dashboard's server) is free to send that first answer. A baseline's
 start is designed once and handed to its step-cap variants. Every subproblem is solved afresh, so a
 descent does not depend on which process ran it or what it solved before, and the winner is chosen
 from the results alone: the result is reproducible.
