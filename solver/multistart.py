@@ -372,7 +372,8 @@ def search(
             # With a given start, its descent has given the first answer, and the lead starts are
             # screened in a worker: here the screen (60-140 ms of small numpy steps on the
             # dashboard's 8-configuration joint) held the GIL while the dashboard's server sent
-            # that answer to the page, and delayed it by as much.
+            # that answer to the page (in benchmarks/bench_app.py the plot was often drawn just
+            # after the screen ended).
             lead_job = pool.submit(_lead_job, packed, spec, structure, initial, pup, max_pole) if leads is None and initial is not None else None
             # the baselines next: their design is the costliest part of a start, and the
             # workers run it while the lead starts are searched

@@ -69,10 +69,11 @@ _TIGHTEN = 1e-6
 # (solver rounding; each subproblem is solved with _TIGHTEN in hand).
 _VERIFY_TOL = 1e-6
 # A linear row (root placement, positivity) may be missed by this much, relative to its norm: a
-# solver tolerance. From a start on a row's bound (a root kept at its own level) each step missed
-# it by about that, and with a bound of zero every step was cut to nothing (the heuristic start
-# of benchmarks/bench_synthesis.py with step cap 2 stopped at zeta 3.9 of 16.1). Holding the rows
-# with slack in the subproblem instead (as the cones, _TIGHTEN) lost zeta on discrete designs.
+# solver tolerance. From a start on a row's bound (a pole kept at its own level) each step missed
+# it by about 1e-9, and with a bound of zero every step was cut to nothing (benchmarks/
+# bench_ratio.py's three_mass seed 102 from the model start stopped at zeta 40.00; it reaches
+# 67.57). Holding the rows with slack in the subproblem instead, as the cones (_TIGHTEN), lost
+# zeta on type0 seed 105 (4.51 -> 3.22) and the only design of two_mass seed 105.
 _ROW_TOL = 1e-7
 # Gain factors tried on a start that misses the spec, before the convex restore.
 GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
