@@ -14,6 +14,15 @@ benchmark's subproblem (8 variables, 150 cones, 584 rows; Clarabel itself 5.4 ms
 is written here directly, in Clarabel's form: minimize q'z subject to A z + slack = b,
 slack in K, with z = [x; s] and K the nonnegative orthant of the linear rows followed by the
 second-order cones. tests/test_conic.py checks it against the same problem written in cvxpy.
+
+Tried and not taken: solving in coordinates whose columns are scaled to unit norm over the data
+rows, with Clarabel's equilibration off and its iterative refinement stopped at 1e-10, cut a
+solve from 6.1 to 3.6 ms on the benchmark's subproblems (19.3 to 11.1 ms on one of the dashboard's
+8-configuration joint), ended none of them "AlmostSolved" (26 of 174 before), and would let a
+solver set up once take new numbers with the same bits as a new one (with equilibration on, 4 of
+174 came out bit-equal). But the descents then took other paths, and on benchmarks/bench_ratio.py
+(--cases 6 --n-freq 100) fjrtune's zeta was lower on 7 of 17 cases, by up to half (two_mass seed
+105: 11.38 -> 5.83 rad/s; three_mass seed 102: 67.57 -> 32.73), and higher on 3 (by up to 6 %).
 """
 
 from __future__ import annotations
