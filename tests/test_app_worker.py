@@ -272,3 +272,61 @@ def test_closing_the_tab_cancels_its_running_design(monkeypatch):
         for t in tokens:
             t.go_on.set()
         app.stop()
+
+
+def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
+    # The whole-arm check of the last designs runs in the server's process; when the next design
+    # starts it is stale, and it would take the CPU that design's first answer needs. Here each
+    # check is held until it is cancelled, so it is surely running when the design starts.
+    from fjrtune.app import coupled
+
+    calls: list = []
+    cancelled: list = []  # (which check, the tab's redraws when it was cancelled)
+    sessions: list = []
+
+    def run_coupled_held(request, cancel=None):
+        calls.append(request)
+        if cancel.wait(60):
+            cancelled.append((len(calls), sessions[0].draws if sessions else None))
+            raise Cancelled("cancelled")
+        raise AssertionError("the whole-arm check was not cancelled")
+
+    monkeypatch.setattr(coupled, "run_coupled", run_coupled_held)  # the tab's coupled worker runs this
+    data = load_datasets()
+    fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
+    app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
+    try:
+        async def serve_tab_until(predicate, timeout: float):
+            protocol = f"viser-v{viser.__version__}"
+            url = f"ws://127.0.0.1:{app.server.get_port()}"
+            async with connect(url, subprotocols=[protocol], max_size=None) as ws:
+                await ws.send(msgspec.msgpack.encode(CAMERA))
+                end = time.monotonic() + timeout
+                while not predicate():
+                    assert time.monotonic() < end, f"timed out; checks requested {len(calls)}, cancelled {cancelled}"
+                    try:  # read what the server sends, as a browser would
+                        await asyncio.wait_for(ws.recv(), 0.05)
+                    except TimeoutError:
+                        pass
+
+        state: dict = {}
+
+        def scenario() -> bool:
+            if not app.sessions or not calls:
+                return False  # the tab's first design, then its whole-arm check, running (held)
+            session = next(iter(app.sessions.values()))
+            if "draws" not in state:
+                sessions.append(session)
+                state["draws"] = session.draws
+                session.mt.value = round(session.mt.value + 0.05, 2)  # a spec no design has had
+                session.request_design()  # the next design: the running check is withdrawn at once
+            # and a new one asked for when that design has ended
+            return bool(cancelled) and len(calls) >= 2 and not session.worker.busy
+
+        asyncio.run(serve_tab_until(scenario, 120))
+        # withdrawn before the new design drew anything (a check superseded only by the next
+        # one, at the design's end, would be cancelled after that design's redraws)
+        assert cancelled[0] == (1, state["draws"])
+        assert sessions[0].draws > state["draws"]  # and the new design was drawn
+    finally:
+        app.stop()
