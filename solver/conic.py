@@ -23,6 +23,7 @@ solver set up once take new numbers with the same bits as a new one (with equili
 174 came out bit-equal). But the descents then took other paths, and on benchmarks/bench_ratio.py
 (--cases 6 --n-freq 100) fjrtune's zeta was lower on 7 of 17 cases, by up to half (two_mass seed
 105: 11.38 -> 5.83 rad/s; three_mass seed 102: 67.57 -> 32.73), and higher on 3 (by up to 6 %).
+The scaled coordinates are kept as the retry when Clarabel fails (:func:`solve`).
 """
 
 from __future__ import annotations
@@ -84,13 +85,17 @@ class ConeProgram:
     s_cap: float
     basis: np.ndarray | None = None
 
-    def standard_form(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, int, list[int]]:
+    def standard_form(self, coordinates: np.ndarray | None = None) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, int, list[int]]:
         """(A, b, q, rows of the nonnegative cone, dimensions of the second-order cones) of
-        minimize q'z, A z + slack = b, slack in K, z = [x; s]."""
+        minimize q'z, A z + slack = b, slack in K, z = [y; s], with x = M y for M the
+        ``coordinates`` (default: the basis, or the identity)."""
         k, n = self.rhs.shape
         p = self.linear.shape[0]
-        m = np.eye(n) if self.basis is None else self.basis
-        rhs, re, im, linear = (a if self.basis is None else a @ m for a in (self.rhs, self.re, self.im, self.linear))
+        m = coordinates if coordinates is not None else np.eye(n) if self.basis is None else self.basis
+        if coordinates is None and self.basis is None:
+            rhs, re, im, linear = self.rhs, self.re, self.im, self.linear
+        else:
+            rhs, re, im, linear = (a @ m for a in (self.rhs, self.re, self.im, self.linear))
         # nonnegative rows, slack = b - A z >= 0: linear x - lower, then s_cap - s
         lin = np.zeros((p + 1, n + 1))
         lin[:p, :n] = -linear
@@ -114,7 +119,8 @@ class ConeProgram:
 
 
 def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
-    """Solve with Clarabel; on trouble retry with looser settings, then with SCS.
+    """Solve with Clarabel; on trouble retry with looser settings, then in scaled coordinates,
+    then with SCS.
 
     Returns
     -------
@@ -127,16 +133,43 @@ def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
     a, b, q, n_lin, soc = program.standard_form()
     if not (np.all(np.isfinite(a.data)) and np.all(np.isfinite(b))):
         return "non-finite data", None
-    status, y = _solve_standard(a, b, q, n_lin, soc)
-    return status, (y if y is None or program.basis is None else program.basis @ y)
+    status, y = _solve_clarabel(a, b, q, n_lin, soc)
+    if y is not None:
+        return status, (y if program.basis is None else program.basis @ y)
+    m = np.eye(program.rhs.shape[1]) if program.basis is None else program.basis
+    # Before SCS: the same program in coordinates whose columns have unit norm over the data rows.
+    # On the discrete designs where Clarabel stopped with InsufficientProgress (36 subproblems of
+    # three order-4 descents on type0 families, seeds 100, 101, 103) it solved every one this way,
+    # in ~20 ms each; SCS took ~0.4 s each and answered less accurately. Only a retry: as the
+    # first attempt it changed every descent's path and lost zeta on benchmarks/bench_ratio.py
+    # (module docstring).
+    if not status.startswith("infeasible"):  # an infeasibility certificate holds in any coordinates
+        scaled = m / _column_norms(program, m)
+        a2, b2, q2, _, _ = program.standard_form(scaled)
+        status2, y = _solve_clarabel(a2, b2, q2, n_lin, soc, _CLARABEL_ATTEMPTS[:1])
+        if y is not None:
+            return f"{status2} (scaled)", scaled @ y
+    status, y = _solve_scs(a, b, q, n_lin, soc, status)
+    return status, (None if y is None else m @ y)
 
 
-def _solve_standard(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int]) -> tuple[str, np.ndarray | None]:
+def _column_norms(program: ConeProgram, m: np.ndarray) -> np.ndarray:
+    """The norm of each column of the data rows (cones and linear rows) in coordinates ``m``
+    (1 for a column no row sees)."""
+    norms = np.linalg.norm(np.vstack([program.rhs, program.re, program.im, program.linear]) @ m, axis=0)
+    return np.where(norms > 0, norms, 1.0)
+
+
+def _solve_clarabel(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int],
+                    attempts: tuple[dict, ...] | None = None) -> tuple[str, np.ndarray | None]:
+    """Clarabel with each of ``attempts``' settings in turn (default ``_CLARABEL_ATTEMPTS``):
+    (status, y) of the first that solves, or (why the last failed, None)."""
+    attempts = _CLARABEL_ATTEMPTS if attempts is None else attempts
     n = q.size - 1
     p = sp.csc_matrix((n + 1, n + 1))
     cones = [clarabel.NonnegativeConeT(n_lin)] + [clarabel.SecondOrderConeT(d) for d in soc]
     last = "solver_failed"
-    for options in _CLARABEL_ATTEMPTS:
+    for options in attempts:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         for key, value in options.items():
@@ -150,7 +183,7 @@ def _solve_standard(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, 
         if word.startswith("optimal"):
             return word, np.asarray(solution.x[:n], dtype=float)
         last = word
-    return _solve_scs(a, b, q, n_lin, soc, last)
+    return last, None
 
 
 def _solve_scs(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int], last: str) -> tuple[str, np.ndarray | None]:

@@ -717,7 +717,8 @@ def synthesize(
         # solved in delta-operator coordinates (LoopData.solver_basis): in a search on the type-0
         # family of fjrtune.solver.plants with seed 102, order 4, Clarabel failed on 160 of 347
         # subproblems, and SCS's answers there were inaccurate and took ~0.4 s each. Rarer since,
-        # but not gone (a pole held at the edge of its disc), so it is said.
+        # and rarer again with Clarabel's retry in scaled coordinates (fjrtune.solver.conic.solve),
+        # but not ruled out, so it is said.
         warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
                     f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "
                     f"solved {work.scs_solved} of them, less accurately and much more slowly")

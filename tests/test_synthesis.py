@@ -442,3 +442,23 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     assert r.feasible and r.zeta_rad_s >= 60.0, [h.zeta_rad_s for h in r.history]
     assert all(a.stable for a in r.analysis)
     assert true_check(r.controller, plants, spec, frf, noise=0.01).ok
+
+
+def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
+    # A type0 family of fjrtune.solver.plants (seed 100), discrete order 4 with the integrator:
+    # on 4 subproblems of this descent Clarabel stopped with InsufficientProgress, in both of its
+    # attempts, and SCS stood in (measured at commit 5b2374a). The same programs in coordinates
+    # whose columns have unit norm are solved by Clarabel (fjrtune.solver.conic.solve), so SCS,
+    # slow and less accurate, is not needed and no warning is given.
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+
+    rng = np.random.default_rng(100)
+    _, frf = random_family(rng, "type0", n_freq=60, ts_s=0.001)
+    spec = random_spec(rng, frf)
+    structure = DesignOptions(spec=spec, order=4, integrator=True, discrete=True, ts_s=0.001).structure
+    r = synthesize(frf, spec, structure, max_pole_rad_s=0.5 * np.pi / 0.001)
+    statuses = [h.status for h in r.history]
+    assert any(s.endswith("(scaled)") for s in statuses), statuses
+    assert not any("SCS" in s for s in statuses) and not any(w.startswith("Clarabel could not solve") for w in r.warnings)
+    assert r.feasible and all(a.stable for a in r.analysis)
