@@ -230,7 +230,8 @@ def synthesize_reference(
     # seed 101 (order 3) with a pole pair of damping 0.0026 (fjrtune 19.4 then, its pair held at
     # damping 0.1; 21.0 now, with the reference at 19.5).
     discrete = structure.ts_s is not None
-    powers = loop.boundary_basis(loop.pole_disc(x_c), loop.pole_angle(x_c), BOUNDARY_POINTS)
+    x_start, disc, angle = x_c, loop.pole_disc(x_c), loop.pole_angle(x_c)
+    powers = loop.boundary_basis(disc, angle, BOUNDARY_POINTS)
     p_row = loop.d_row + loop.gn_row
     x_row = loop.gn_row + spec.sigma * loop.d_row
     p_low = loop.low_d_row + loop.low_g[:, None] * loop.low_n_row
@@ -304,8 +305,14 @@ def synthesize_reference(
         gain = (zeta_new - zeta_c) / zeta_c if np.isfinite(zeta_new) else 0.0
         # The exact optimum of the inner approximation meets every constraint; an inaccurate one
         # need not, and is taken only if it does (spec on every point, Nyquist test on the data).
-        if gain > 0 and not _meets_on_data(loop, spec, x_new, frf):
-            history.append(ReferenceIteration(it, zeta_c, time.perf_counter() - t0, f"{status}, step misses the spec or stability on the data"))
+        # The boundary rows are held on samples of the boundary, and a root can cross it between
+        # two: the poles' region is checked on the roots, as fjrtune's exact check does. Without
+        # it the reference reached 22.17 rad/s on benchmarks/bench_ratio.py's two_mass seed 100
+        # (order 2) from the model start with a pole pair of damping 1e-4 at 500 Hz, where the ray
+        # asks 0.05 (fjrtune 21.80 there, its pair at damping 0.1).
+        if gain > 0 and not (_meets_on_data(loop, spec, x_new, frf) and loop.denominator_stays_stable(x_start, x_new, disc, angle)):
+            history.append(ReferenceIteration(it, zeta_c, time.perf_counter() - t0,
+                                              f"{status}, step misses the spec, stability or the poles' region on the data"))
             break
         if gain > 0:
             x_c, zeta_c = x_new / np.linalg.norm(x_new), zeta_new

@@ -462,3 +462,30 @@ def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     assert any(s.endswith("(scaled)") for s in statuses), statuses
     assert not any("SCS" in s for s in statuses) and not any(w.startswith("Clarabel could not solve") for w in r.warnings)
     assert r.feasible and all(a.stable for a in r.analysis)
+
+
+def test_the_reference_keeps_its_poles_in_the_region_between_boundary_samples():
+    # benchmarks/bench_ratio.py's two_mass seed 100 (order 2, integrator), from the model start
+    # (coefficients below, as designed at commit 3bc6c6b): the reference holds the damping ray's
+    # rows on samples of the ray, and its step put the pole pair between two samples at damping
+    # 1e-4 (at 500 Hz), reaching 22.17 rad/s against fjrtune's 21.80 (measured at 3bc6c6b). Its
+    # steps are now checked on the roots, as fjrtune's are.
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+    from fjrtune.solver.reference import synthesize_reference
+
+    rng = np.random.default_rng(100)
+    _, frf = random_family(rng, "two_mass", n_freq=100, ts_s=0.001)
+    spec = random_spec(rng, frf)
+    structure = DesignOptions(spec=spec, order=2, integrator=True, ts_s=0.001).structure
+    start = Controller(np.array([410276993.84171045, 526366730.21114933, 330725970.55996495]),
+                       np.array([1.0, 628.350116527601, 9869604.400857685, 0.0]))
+    ref = synthesize_reference(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    assert ref.valid
+    loop = LoopData.build(frf, structure)
+    x0 = loop.coefficients(start) / np.linalg.norm(loop.coefficients(start))
+    x = loop.coefficients(ref.controller) / np.linalg.norm(loop.coefficients(ref.controller))
+    assert loop.denominator_stays_stable(x0, x, loop.pole_disc(x0), loop.pole_angle(x0))
+    free = np.roots(ref.controller.den[:-1])  # the integrator's root left out
+    ray_damping = np.sin(loop.pole_angle(x0) - 0.5 * np.pi)  # 0.05 here: half the start's 0.1
+    assert np.min(-free.real / np.abs(free)) >= ray_damping * (1 - 1e-9)
