@@ -107,3 +107,20 @@ def test_a_change_of_coordinates_solves_the_same_problem(seed):
     assert status.startswith("optimal")
     assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), rel=1e-5, abs=1e-7)
     assert np.linalg.norm(x) <= 1 + 1e-7 and np.all(p.linear @ x >= p.lower - 1e-7)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_scaled_coordinates_of_the_retry_solve_the_same_problem(seed):
+    # conic.solve's retry before SCS: the program in coordinates x = M y whose columns have unit
+    # norm over the data rows is the same program: mapped back, its solution reaches cvxpy's
+    # optimum on the original one and satisfies its rows
+    p = _random_program(seed)
+    p = ConeProgram(p.rhs * [1e-3, 1e-2, 1.0, 1.0, 1e2, 1e3], p.re, p.im, p.weight, p.linear, p.lower, p.s_cap)  # uneven columns
+    scaled = np.eye(6) / conic._column_norms(p, np.eye(6))
+    assert not np.allclose(scaled, np.eye(6))
+    a, b, q, n_lin, soc = p.standard_form(scaled)
+    status, y = conic._solve_clarabel(a, b, q, n_lin, soc)
+    assert status.startswith("optimal")
+    x = scaled @ y
+    assert np.linalg.norm(x) <= 1 + 1e-7 and np.all(p.linear @ x >= p.lower - 1e-7)
+    assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), rel=1e-5, abs=1e-7)
