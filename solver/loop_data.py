@@ -377,13 +377,10 @@ class LoopData:
             b = np.abs(roots) * np.exp(1j * angle)
         return np.r_[b, np.full(st.qd - b.size, start)]
 
-    def roots_in_region(self, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> int:
-        """How many roots of x's free denominator lie in the region its condition holds them in:
-        the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
-        (continuous), both to REGION_TOL."""
-        return self._count_in_region(self._free_roots(x)[1], disc, angle)
-
     def _count_in_region(self, roots: np.ndarray, disc: tuple[float, float], angle: float) -> int:
+        """How many of a free denominator's ``roots`` lie in the region its condition holds them
+        in: the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
+        (continuous), both to REGION_TOL."""
         if self.structure.ts_s is not None:
             return _roots_inside(roots, disc)
         mag = np.abs(roots)
@@ -497,7 +494,7 @@ class LoopData:
 
     def denominator_stays_stable(self, x_c: np.ndarray, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> bool:
         """Exact check that x's free denominator has as many roots in the region of its condition
-        (:meth:`roots_in_region`) as x_c's, with the same degree and the sign of its leading
+        (the disc ``disc``, or left of the ray of ``angle``) as x_c's, with the same degree and the sign of its leading
         coefficient (so no root escapes through infinity), counted from the roots themselves.
         (Re(conj(D_c) D) > 0 on the boundary implies it, but says nothing where D_c has a root on
         the boundary: a pole held at the edge of a disc at -0.53349 stepped to -0.53358, then on

@@ -184,13 +184,18 @@ def _pack(frf: FRFData) -> tuple:
             [c.theta for c in frf.configs], dict(frf.metadata), frf.source)
 
 
+def _unpack(packed: tuple) -> FRFData:
+    """The FRF data :func:`_pack` took apart."""
+    return FRFData.from_arrays(*packed[:2], names=packed[2], thetas=packed[3], metadata=packed[4], source=packed[5])
+
+
 def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> tuple[SynthesisResult, Controller | None]:
     """One descent (in a worker process, ``frf`` packed by :func:`_pack`, or in the caller), and
     the controller it started from (None when it could not be made): a baseline's start is
     designed once per search and handed to its step-cap variants as a controller."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
-        frf = FRFData.from_arrays(*frf[:2], names=frf[2], thetas=frf[3], metadata=frf[4], source=frf[5])
+        frf = _unpack(frf)
     # the descent's points (lines and between them) built once; the start is made on the lines
     full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
     loop = full.lines_only()
@@ -234,8 +239,7 @@ def _lead_recipes(loop: LoopData, spec: Spec, initial: Controller | None, plant_
 def _lead_job(packed: tuple, spec: Spec, structure: Structure, initial: Controller | None, plant_unstable_poles: int,
               max_pole_rad_s: float | None) -> tuple[list[Recipe], str]:
     """:func:`_lead_recipes` in a worker process, on FRF data packed by :func:`_pack`."""
-    frf = FRFData.from_arrays(*packed[:2], names=packed[2], thetas=packed[3], metadata=packed[4], source=packed[5])
-    return _lead_recipes(LoopData.build(frf, structure), spec, initial, plant_unstable_poles, max_pole_rad_s)
+    return _lead_recipes(LoopData.build(_unpack(packed), structure), spec, initial, plant_unstable_poles, max_pole_rad_s)
 
 
 def _result(future: cf.Future, cancel: CancelToken | None):

@@ -11,7 +11,8 @@ coefficients for a continuous start with positive coefficients, and the denomina
 docs/method.md ("Stable at every iterate"), Re(conj(D_c) D) > 0 on a dense grid of a boundary,
 ends included, the boundary fjrtune holds it on: the circle of :meth:`LoopData.pole_disc`
 (discrete), the ray of :meth:`LoopData.pole_angle` (continuous), so that the controller's poles
-stay in the same region as fjrtune's.
+stay in the same region as fjrtune's; as the grid alone lets a root cross between two of its
+points, each step is also checked on the roots (:meth:`LoopData.denominator_stays_stable`).
 
 It works in s and in z, with and without the integrator, for any order. Its result says whether the
 final controller stabilizes every configuration and meets the spec on the data
