@@ -209,6 +209,23 @@ def wait_until(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+async def serve_tab_until(app: Dashboard, predicate, timeout: float):
+    """Open a tab on the dashboard's websocket as viser's client does, read what the server sends
+    (as a browser would) until ``predicate()`` holds, and close the tab; the tab's session then."""
+    protocol = f"viser-v{viser.__version__}"
+    url = f"ws://127.0.0.1:{app.server.get_port()}"
+    async with connect(url, subprotocols=[protocol], max_size=None) as ws:
+        await ws.send(msgspec.msgpack.encode(CAMERA))
+        end = time.monotonic() + timeout
+        while not predicate():
+            assert time.monotonic() < end, f"timed out after {timeout} s"
+            try:
+                await asyncio.wait_for(ws.recv(), 0.05)
+            except TimeoutError:
+                pass
+        return next(iter(app.sessions.values()), None)
+
+
 class PausingToken:
     """A cancel token for the real solver that holds the design at its third check (after the
     first subproblem) until the test lets it go on, so the tab closes while its design runs."""
@@ -246,19 +263,8 @@ def test_closing_the_tab_cancels_its_running_design(monkeypatch):
     fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)
     app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
     try:
-        async def open_tab_and_close_it_mid_design():
-            protocol = f"viser-v{viser.__version__}"
-            url = f"ws://127.0.0.1:{app.server.get_port()}"
-            async with connect(url, subprotocols=[protocol], max_size=None) as ws:
-                await ws.send(msgspec.msgpack.encode(CAMERA))
-                while not (tokens and tokens[0].mid_design.is_set()):
-                    try:  # read what the server sends, as a browser would
-                        await asyncio.wait_for(ws.recv(), 0.05)
-                    except TimeoutError:
-                        pass
-                return next(iter(app.sessions.values()))
-
-        session = asyncio.run(asyncio.wait_for(open_tab_and_close_it_mid_design(), 60))
+        # the tab closes (its websocket) once its design is held mid-way
+        session = asyncio.run(serve_tab_until(app, lambda: tokens and tokens[0].mid_design.is_set(), 60))
         wait_until(lambda: session.closing.is_set(), 30, "the disconnect callback")
         assert not app.sessions
         assert tokens[0].inner.is_set(), "closing the tab did not cancel its design"
@@ -296,19 +302,6 @@ def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
     fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
     app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
     try:
-        async def serve_tab_until(predicate, timeout: float):
-            protocol = f"viser-v{viser.__version__}"
-            url = f"ws://127.0.0.1:{app.server.get_port()}"
-            async with connect(url, subprotocols=[protocol], max_size=None) as ws:
-                await ws.send(msgspec.msgpack.encode(CAMERA))
-                end = time.monotonic() + timeout
-                while not predicate():
-                    assert time.monotonic() < end, f"timed out; checks requested {len(calls)}, cancelled {cancelled}"
-                    try:  # read what the server sends, as a browser would
-                        await asyncio.wait_for(ws.recv(), 0.05)
-                    except TimeoutError:
-                        pass
-
         state: dict = {}
 
         def scenario() -> bool:
@@ -323,7 +316,7 @@ def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
             # and a new one asked for when that design has ended
             return bool(cancelled) and len(calls) >= 2 and not session.worker.busy
 
-        asyncio.run(serve_tab_until(scenario, 120))
+        asyncio.run(serve_tab_until(app, scenario, 120))
         # withdrawn before the new design drew anything (a check superseded only by the next
         # one, at the design's end, would be cancelled after that design's redraws)
         assert cancelled[0] == (1, state["draws"])

@@ -51,6 +51,18 @@ def _spec_activity(controller: Controller, frf: FRFData, spec: Spec) -> float:
     return worst
 
 
+def _random_case(kind: str, seed: int, order: int, integrator: bool, *, n_freq: int = 100, discrete: bool = False, **spec_kwargs):
+    """A random plant family of fjrtune.solver.plants (1 ms drive), its random spec and the
+    controller structure: (true plants, FRF, spec, structure)."""
+    from fjrtune.solver.design import DesignOptions
+    from fjrtune.solver.plants import random_family, random_spec
+
+    rng = np.random.default_rng(seed)
+    plants, frf = random_family(rng, kind, n_freq=n_freq, ts_s=0.001)
+    spec = random_spec(rng, frf, **spec_kwargs)
+    return plants, frf, spec, DesignOptions(spec=spec, order=order, integrator=integrator, discrete=discrete, ts_s=0.001).structure
+
+
 def test_converges_with_paper_margins(result):
     assert result.feasible and result.status == "converged"
     assert result.zeta_rad_s > 2 * result.history[0].zeta_rad_s
@@ -353,13 +365,7 @@ def test_stability_rows_left_out_of_the_subproblem_still_hold():
     # on this type-0 family (the property tests' type0 seed 11) steps take ~100 of them below the
     # margin; every iterate must still hold every row and meet the spec, and the result stabilize.
     from fjrtune.solver.baselines import heuristic
-    from fjrtune.solver.design import DesignOptions
-    from fjrtune.solver.plants import random_family, random_spec
-
-    rng = np.random.default_rng(11)
-    _, frf = random_family(rng, "type0", n_freq=100, ts_s=0.001)
-    spec = random_spec(rng, frf, sigma=1.25)
-    structure = DesignOptions(spec=spec, order=2, integrator=True, discrete=True, ts_s=0.001).structure
+    _, frf, spec, structure = _random_case("type0", 11, 2, True, discrete=True, sigma=1.25)
     loop = LoopData.build(frf, structure, between=0.025)
     _, base = loop.stability_rows(np.ones(loop.n_params))
     assert np.count_nonzero(~base) > 0
@@ -407,13 +413,7 @@ def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
     # stopped at zeta 22.97 rad/s, every step rejected (measured at commit dd0b979), while the
     # paper's formulation reached 25.56 from the same start. With the roots counted and the rows
     # taken against roots moved in from the boundary it reaches 25.99 (measured); 25 is asked.
-    from fjrtune.solver.design import DesignOptions
-    from fjrtune.solver.plants import random_family, random_spec
-
-    rng = np.random.default_rng(14)
-    _, frf = random_family(rng, "three_mass", n_freq=100, ts_s=0.001)
-    spec = random_spec(rng, frf, sigma=1.1)
-    structure = DesignOptions(spec=spec, order=4, integrator=True, ts_s=0.001).structure
+    _, frf, spec, structure = _random_case("three_mass", 14, 4, True, sigma=1.1)
     start = Controller(np.array([907274207.1822963, 129195504873.98605, 983905434732.7855, 1172520984525.8394, 736716662666.4884]),
                        np.array([1.0, 716.8887338963586, 9869604.39775419, 887338855.2373375, 4913240633.366959, 0.0]))
     r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
@@ -428,14 +428,9 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # missed that row by a solver tolerance (~1e-9 of the row) was cut to nothing. At d0f3e5c the
     # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reaches
     # 67.57 now (measured), and the design holds on the true plants.
-    from fjrtune.solver.design import DesignOptions
-    from fjrtune.solver.plants import random_family, random_spec
     from fjrtune.solver.verify import true_check
 
-    rng = np.random.default_rng(102)
-    plants, frf = random_family(rng, "three_mass", n_freq=100, ts_s=0.001)
-    spec = random_spec(rng, frf)
-    structure = DesignOptions(spec=spec, order=4, integrator=False, ts_s=0.001).structure
+    plants, frf, spec, structure = _random_case("three_mass", 102, 4, False)
     start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
                        np.array([1.0, 3141.59264805131, 5993835.882379585, 34218548.29018869, 4276742536.798787]))
     r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
@@ -450,13 +445,7 @@ def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     # attempts, and SCS stood in (measured at commit 5b2374a). The same programs in coordinates
     # whose columns have unit norm are solved by Clarabel (fjrtune.solver.conic.solve), so SCS,
     # slow and less accurate, is not needed and no warning is given.
-    from fjrtune.solver.design import DesignOptions
-    from fjrtune.solver.plants import random_family, random_spec
-
-    rng = np.random.default_rng(100)
-    _, frf = random_family(rng, "type0", n_freq=60, ts_s=0.001)
-    spec = random_spec(rng, frf)
-    structure = DesignOptions(spec=spec, order=4, integrator=True, discrete=True, ts_s=0.001).structure
+    _, frf, spec, structure = _random_case("type0", 100, 4, True, n_freq=60, discrete=True)
     r = synthesize(frf, spec, structure, max_pole_rad_s=0.5 * np.pi / 0.001)
     statuses = [h.status for h in r.history]
     assert any(s.endswith("(scaled)") for s in statuses), statuses
@@ -470,14 +459,7 @@ def test_the_reference_keeps_its_poles_in_the_region_between_boundary_samples():
     # rows on samples of the ray, and its step put the pole pair between two samples at damping
     # 1e-4 (at 500 Hz), reaching 22.17 rad/s against fjrtune's 21.80 (measured at 3bc6c6b). Its
     # steps are now checked on the roots, as fjrtune's are.
-    from fjrtune.solver.design import DesignOptions
-    from fjrtune.solver.plants import random_family, random_spec
-    from fjrtune.solver.reference import synthesize_reference
-
-    rng = np.random.default_rng(100)
-    _, frf = random_family(rng, "two_mass", n_freq=100, ts_s=0.001)
-    spec = random_spec(rng, frf)
-    structure = DesignOptions(spec=spec, order=2, integrator=True, ts_s=0.001).structure
+    _, frf, spec, structure = _random_case("two_mass", 100, 2, True)
     start = Controller(np.array([410276993.84171045, 526366730.21114933, 330725970.55996495]),
                        np.array([1.0, 628.350116527601, 9869604.400857685, 0.0]))
     ref = synthesize_reference(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
