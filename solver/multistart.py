@@ -4,14 +4,16 @@ the best feasible controller wins.
 Starts: the given one (in the dashboard, the last design), the automatic lead controller, the best
 lead controllers with their crossover in the low, middle and high parts of the band, the
 heuristic and model-based baselines' controllers, and for a discrete design the Tustin version of
-the continuous optimum; each also with the larger step caps of ``STEP_CAPS``. The first start runs
+the continuous optimum; each also with the larger step cap of ``STEP_CAPS``. The first start runs
 in the calling process (so the first answer comes as fast as a single descent); the others run
 meanwhile in worker processes, one per core, each to convergence or the time budget. After a
 given start's descent the lead starts are screened in a worker as well, so that the calling
-process (the dashboard's server) is free to send that first answer. A baseline's
-start is designed once and handed to its step-cap variants. Every subproblem is solved afresh, so a
-descent does not depend on which process ran it or what it solved before, and the winner is chosen
-from the results alone: the result is reproducible.
+process (the dashboard's server) is free to send that first answer. A baseline's start is
+designed once, as a job of its own, and its descents (every step cap) follow. Descents are sent
+to the workers as they come free, those from the lowest start first: those climb furthest and take
+longest, and the last one sent would otherwise end the search alone. Every subproblem is solved
+afresh, so a descent does not depend on which process ran it, when, or what it solved before, and
+the winner is chosen from the results alone: the result is reproducible.
 """
 
 from __future__ import annotations
@@ -38,10 +40,16 @@ from .threads import single_blas_thread
 
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
-# Each start also descends with these larger step caps: longer first steps reach other basins
-# (on two of the property tests' random families only such a descent finds the best optimum).
+# Each start also descends with these larger step caps: longer first steps reach other basins.
+# Without the cap-2 descents benchmarks/bench_ratio.py's type0 seed 100 (--cases 6 --n-freq 100)
+# falls from 8.467 to 7.264 rad/s, 0.98 x the reference; with cap 2 alone (no cap-0.5 descents)
+# two_mass seed 102 falls from 41.15 to 40.12. A cap-1 descent too (as until commit 2f37c78)
+# changed no result of that sweep's 17 designs or the property tests' six, tied with cap 2 on the
+# benchmark's family, and made the search 15 descents instead of 10
+# (benchmarks/bench_synthesis.py's multi-start: 0.59 s, 0.41 s without it and with the dispatch
+# order of :func:`search`).
 DEFAULT_STEP_CAP = 0.5
-STEP_CAPS = (1.0, 2.0)
+STEP_CAPS = (2.0,)
 _SLOTS = 64  # concurrent searches sharing the worker processes
 
 
@@ -138,8 +146,9 @@ class _Cancelled:
     - a variant that passes within 1e-6 of another descent's iterate can end elsewhere: the same
       case's step-cap 1 and 2 descents from the model start equal its default descent's first
       iterate and end at 36.5 rad/s against 28.2, the best of all 15 descents;
-    - every subset of the step caps loses on some family (up to 17 %), and running the variants
-      only when the default-cap descents disagree would need a tolerance below their spread on
+    - every subset of the step caps 0.5, 1, 2 lost on some family (up to 17 %; at 2f37c78 no
+      longer the one without cap 1, see ``STEP_CAPS``), and running the variants only when the
+      default-cap descents disagree would need a tolerance below their spread on
       static_data/frf/joint1.csv (order 2, g_m 2: 0.15 %, while a band-1 variant is 1.7 % higher;
       the same at 3ffc30d and with the points between lines) but above the benchmark's (0.004 %
       at 3ffc30d, 0.02 % with the points between lines, where the variants then gain nothing).
@@ -154,9 +163,7 @@ class _Cancelled:
 
 def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Structure, loop: LoopData, max_pole_rad_s: float | None,
                       plant_unstable_poles: int, deadline: float | None = None) -> Controller:
-    """The controller a recipe starts from (a baseline is designed here, in the worker)."""
-    if recipe.controller is not None:
-        return recipe.controller
+    """The controller a baseline's recipe starts from."""
     from . import baselines
 
     if recipe.name == "heuristic":
@@ -189,30 +196,50 @@ def _unpack(packed: tuple) -> FRFData:
     return FRFData.from_arrays(*packed[:2], names=packed[2], thetas=packed[3], metadata=packed[4], source=packed[5])
 
 
-def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> tuple[SynthesisResult, Controller | None]:
-    """One descent (in a worker process, ``frf`` packed by :func:`_pack`, or in the caller), and
-    the controller it started from (None when it could not be made): a baseline's start is
-    designed once per search and handed to its step-cap variants as a controller."""
+def _loops(frf: FRFData, structure: Structure, kwargs: dict) -> tuple[LoopData, LoopData]:
+    """A descent's points (lines and between them), and the lines alone, where starts are made."""
+    full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
+    return full, full.lines_only()
+
+
+def _failed(recipe: Recipe, structure: Structure, message: str, seconds: float) -> SynthesisResult:
+    """The record of a start that could not be made."""
+    return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, message, [], [], seconds, None, structure,
+                           starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, message)])
+
+
+def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, deadline: float) -> tuple[Controller | None, str, float]:
+    """A baseline's start, designed once for all its step caps (in a worker process, ``frf``
+    packed by :func:`_pack`, or in the caller): (controller or None, why not, seconds)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = _unpack(frf)
-    # the descent's points (lines and between them) built once; the start is made on the lines
-    full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
-    loop = full.lines_only()
-    controller = None
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
-        pup = kwargs.get("plant_unstable_poles", 0)
-        controller = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), pup, deadline)
-        start = assess(loop, spec, controller, recipe.name, pup)
+        loop = _loops(frf, structure, kwargs)[1]
+        c = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0), deadline)
+        return c, "", time.perf_counter() - t0
     except (InitialError, ValueError) as exc:
-        seconds = time.perf_counter() - t0
-        return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, str(exc), [], [], seconds, None, structure,
-                               starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, str(exc))]), controller
+        return None, str(exc), time.perf_counter() - t0
+
+
+def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> SynthesisResult:
+    """One descent from the recipe's controller (in a worker process, ``frf`` packed by
+    :func:`_pack`, or in the caller)."""
+    t0 = time.perf_counter()
+    if isinstance(frf, tuple):
+        frf = _unpack(frf)
+    full, loop = _loops(frf, structure, kwargs)
+    try:
+        if time.monotonic() > deadline:
+            raise InitialError(f"{recipe.label}: not started, the time budget was spent")
+        start = assess(loop, spec, recipe.controller, recipe.name, kwargs.get("plant_unstable_poles", 0))
+    except (InitialError, ValueError) as exc:
+        return _failed(recipe, structure, str(exc), time.perf_counter() - t0)
     if _cancelled(slot):
         raise Cancelled("cancelled")
-    return synthesize(frf, spec, structure, start, loop=full, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs), controller
+    return synthesize(frf, spec, structure, start, loop=full, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs)
 
 
 def _baseline_recipes(structure: Structure, baselines: bool) -> list[Recipe]:
@@ -263,6 +290,15 @@ def recipes(frf: FRFData, spec: Spec, structure: Structure, initial: Controller 
     return _with_caps(leads + _baseline_recipes(structure, baselines)), note
 
 
+def _start_zeta(loop: LoopData, controller: Controller) -> float:
+    """The start's zeta on the lines (0 for a controller that does not fit the structure: its
+    descent fails at once)."""
+    try:
+        return loop.zeta(loop.coefficients(controller))
+    except ValueError:
+        return 0.0
+
+
 def _key(recipe: Recipe) -> tuple[str, float]:
     return recipe.name, recipe.step_cap
 
@@ -285,8 +321,8 @@ def search(
 
     Every recipe's descent runs to convergence (or the time budget), wherever and whenever it
     runs, so the result does not depend on the machine's load. A baseline's start (heuristic,
-    model, Tustin) is designed once, by the worker that runs its first descent, and then handed
-    to its step-cap variants: the same controller they would design again.
+    model, Tustin) is designed once, as a job of its own, and then handed to its descents (one
+    per step cap): the same controller each would design again.
 
     Parameters
     ----------
@@ -318,27 +354,23 @@ def search(
     pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")
     here = {**kwargs, "cancel": cancel}
     results: dict[tuple[str, float], SynthesisResult] = {}
-    made: dict[str, Controller | None] = {}  # a baseline's start, once designed (None: it could not be)
     best: list[SynthesisResult] = []
 
-    def take(recipe: Recipe, out: tuple[SynthesisResult, Controller | None]) -> None:
-        r, controller = out
+    def take(recipe: Recipe, r: SynthesisResult) -> None:
         results[_key(recipe)] = r
-        if recipe.controller is None:
-            made[recipe.name] = controller
         if r.feasible and (not best or r.zeta_rad_s > best[0].zeta_rad_s):
             best[:] = [r]
             if on_result is not None:
                 on_result(r)
 
-    def variants(name: str) -> list[Recipe]:
-        """A baseline's step-cap variants from its designed start; when it could not be made,
-        they are recorded with the same reason (designing it again would fail the same way)."""
-        if made[name] is not None:
-            return [Recipe(name, made[name], cap) for cap in STEP_CAPS]
-        first = results[(name, DEFAULT_STEP_CAP)]
-        for cap in STEP_CAPS:
-            results[(name, cap)] = replace(first, seconds=0.0, starts=[replace(o, seconds=0.0) for o in first.starts])
+    def designed(recipe: Recipe, out: tuple[Controller | None, str, float]) -> list[Recipe]:
+        """A baseline's descents, one per step cap, from the start designed once; when it could
+        not be made, each is recorded with the reason (designing it again would fail the same way)."""
+        controller, message, seconds = out
+        if controller is not None:
+            return [Recipe(recipe.name, controller, cap) for cap in (DEFAULT_STEP_CAP, *STEP_CAPS)]
+        for k, cap in enumerate((DEFAULT_STEP_CAP, *STEP_CAPS)):
+            results[(recipe.name, cap)] = _failed(recipe, structure, message, seconds if k == 0 else 0.0)
         return []
 
     if initial is not None:
@@ -361,17 +393,29 @@ def search(
             slot = _free_slots.pop() if _free_slots else -1
         if slot >= 0:
             _shared[2 * slot + 1] = 0.0
-    futures: dict[cf.Future, Recipe] = {}
+    futures: dict[cf.Future, Recipe] = {}  # descents (and baseline designs) sent to the workers
     workers = pool is not None and slot >= 0
-    lead_job = None
     try:
         if workers:
             packed = _pack(frf)
+            lines = LoopData.build(frf, structure)
+            waiting: list[Recipe] = []  # descents not yet sent
 
-            def submit(recipe: Recipe) -> cf.Future:
-                f = pool.submit(_run, recipe, packed, spec, structure, kwargs, slot, deadline)
-                futures[f] = recipe
-                return f
+            def send(fn, recipe: Recipe, *args) -> None:
+                futures[pool.submit(fn, recipe, packed, spec, structure, kwargs, *args, deadline)] = recipe
+
+            start_zeta: dict[int, float] = {}
+
+            def dispatch(limit: int) -> None:
+                """Send waiting descents until ``limit`` jobs are in flight, those starting lowest
+                first: they climb furthest, so the longest run while the others fill the gaps (the
+                slowest descent sent last would end the search alone)."""
+                for r in waiting:
+                    if id(r.controller) not in start_zeta:
+                        start_zeta[id(r.controller)] = _start_zeta(lines, r.controller)
+                waiting.sort(key=lambda r: start_zeta[id(r.controller)])
+                while waiting and sum(not f.done() for f in futures) < limit:
+                    send(_run, waiting.pop(0), slot)
 
             # With a given start, its descent has given the first answer, and the lead starts are
             # screened in a worker: here the screen (60-140 ms of small numpy steps on the
@@ -379,48 +423,54 @@ def search(
             # that answer to the page (in benchmarks/bench_app.py the plot was often drawn just
             # after the screen ended).
             lead_job = pool.submit(_lead_job, packed, spec, structure, initial, pup, max_pole) if leads is None and initial is not None else None
-            # the baselines next: their design is the costliest part of a start, and the
-            # workers run it while the lead starts are searched
+            # the baselines' designs first: they are the costliest part of a start, and the
+            # workers make them while the lead starts are searched here
             for r in bases:
-                submit(r)
-        if leads is None:
-            if lead_job is not None:
-                leads, note = _result(lead_job, cancel)
-            else:
-                leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
-        plan = _with_caps(leads + bases)
-        if workers:
+                send(_design, r)
+            if leads is None:
+                leads, note = _result(lead_job, cancel) if lead_job is not None else _lead_recipes(lines, spec, initial, pup, max_pole)
+            plan = _with_caps(leads + bases)
             # This process descends from the first lead start (the first answer as fast as one
-            # descent); the workers take the others, and a baseline's variants once it is designed.
+            # descent); the workers take the others, and a baseline's once it is designed. Jobs are
+            # sent only as workers come free, so that the order is chosen when the costliest are
+            # known; while this process descends it cannot send, so two jobs per worker wait then.
             own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in results else None
-            for r in plan:
-                if r.controller is not None and r is not own and _key(r) not in results:
-                    submit(r)
+            waiting += [r for r in plan if r.controller is not None and r is not own and _key(r) not in results]
+            dispatch(2 * _workers())
             if own is not None:
                 take(own, _run(own, frf, spec, structure, here, -1, deadline))
-            pending = set(futures)
-            while pending:
-                done, pending = cf.wait(pending, timeout=0.05)
+            collected: set[cf.Future] = set()
+            while True:
+                dispatch(_workers())
+                pending = [f for f in futures if f not in collected]
+                if not pending:
+                    break
+                done, _ = cf.wait(pending, timeout=0.05, return_when=cf.FIRST_COMPLETED)
                 for f in done:
+                    collected.add(f)
                     recipe = futures[f]
                     try:
-                        take(recipe, f.result())
+                        out = f.result()
                     except Cancelled:
                         continue
                     if recipe.controller is None:
-                        pending.update(submit(v) for v in variants(recipe.name))
+                        waiting += designed(recipe, out)
+                    else:
+                        take(recipe, out)
                 raise_if_cancelled(cancel)
         else:
-            for r in plan:
+            if leads is None:
+                leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
+            plan = _with_caps(leads + bases)
+            for r in leads + bases:
                 raise_if_cancelled(cancel)
-                if _key(r) in results:
-                    continue
-                if r.controller is None and r.step_cap != DEFAULT_STEP_CAP:
-                    continue  # run below, from the start its first descent designed
-                take(r, _run(r, frf, spec, structure, here, -1, deadline))
                 if r.controller is None:
-                    for v in variants(r.name):
-                        raise_if_cancelled(cancel)
+                    todo = designed(r, _design(r, frf, spec, structure, kwargs, deadline))
+                else:
+                    todo = [r] + [replace(r, step_cap=cap) for cap in STEP_CAPS]
+                for v in todo:
+                    raise_if_cancelled(cancel)
+                    if _key(v) not in results:
                         take(v, _run(v, frf, spec, structure, here, -1, deadline))
     except BaseException:
         if slot >= 0:

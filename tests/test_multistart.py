@@ -117,16 +117,17 @@ def test_a_tie_goes_to_the_first_start_in_plan_order(frf, monkeypatch):
     # that finished first (here a baseline's variant, run right after its first descent).
     def fake_run(recipe, frf, spec, structure, kwargs, slot, deadline):
         zeta = 2.0 if recipe.step_cap == STEP_CAPS[0] and recipe.name in ("automatic", "heuristic") else 1.0
-        controller = recipe.controller or baselines.heuristic(frf, spec, structure).controller
+        controller = recipe.controller  # a baseline's start is designed before its descents
         outcome = StartOutcome(recipe.name, controller, zeta, Status.CONVERGED, 0.0)
-        return SynthesisResult(controller, zeta, True, Status.CONVERGED, None, [], [], 0.0, controller, structure, starts=[outcome]), controller
+        return SynthesisResult(controller, zeta, True, Status.CONVERGED, None, [], [], 0.0, controller, structure, starts=[outcome])
 
     monkeypatch.setattr(multistart, "_run", fake_run)
     result = search(frf, SPEC, Structure(), parallel=False, baselines=True)
     order = [o.name for o in result.starts]
-    assert order.index("automatic, steps 1") < order.index("heuristic, steps 1")
+    cap = f"steps {STEP_CAPS[0]:g}"
+    assert order.index(f"automatic, {cap}") < order.index(f"heuristic, {cap}")
     assert result.zeta_rad_s == 2.0
-    assert result.controller is result.starts[order.index("automatic, steps 1")].initial
+    assert result.controller is result.starts[order.index(f"automatic, {cap}")].initial
 
 
 def test_cancel_stops_the_search_and_the_workers_stay_usable(frf, found):
