@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import atexit
 import concurrent.futures as cf
+import heapq
+import itertools
 import multiprocessing as mp
 import os
 import threading
@@ -399,23 +401,22 @@ def search(
         if workers:
             packed = _pack(frf)
             lines = LoopData.build(frf, structure)
-            waiting: list[Recipe] = []  # descents not yet sent
+            waiting: list[tuple[float, int, Recipe]] = []  # descents not yet sent: (start's zeta, order, recipe)
+            order = itertools.count()  # ties in the order they came
 
             def send(fn, recipe: Recipe, *args) -> None:
                 futures[pool.submit(fn, recipe, packed, spec, structure, kwargs, *args, deadline)] = recipe
 
-            start_zeta: dict[int, float] = {}
+            def wait_for_worker(descents: list[Recipe]) -> None:
+                for r in descents:
+                    heapq.heappush(waiting, (_start_zeta(lines, r.controller), next(order), r))
 
             def dispatch(limit: int) -> None:
                 """Send waiting descents until ``limit`` jobs are in flight, those starting lowest
                 first: they climb furthest, so the longest run while the others fill the gaps (the
                 slowest descent sent last would end the search alone)."""
-                for r in waiting:
-                    if id(r.controller) not in start_zeta:
-                        start_zeta[id(r.controller)] = _start_zeta(lines, r.controller)
-                waiting.sort(key=lambda r: start_zeta[id(r.controller)])
                 while waiting and sum(not f.done() for f in futures) < limit:
-                    send(_run, waiting.pop(0), slot)
+                    send(_run, heapq.heappop(waiting)[2], slot)
 
             # With a given start, its descent has given the first answer, and the lead starts are
             # screened in a worker: here the screen (60-140 ms of small numpy steps on the
@@ -435,7 +436,7 @@ def search(
             # sent only as workers come free, so that the order is chosen when the costliest are
             # known; while this process descends it cannot send, so two jobs per worker wait then.
             own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in results else None
-            waiting += [r for r in plan if r.controller is not None and r is not own and _key(r) not in results]
+            wait_for_worker([r for r in plan if r.controller is not None and r is not own and _key(r) not in results])
             dispatch(2 * _workers())
             if own is not None:
                 take(own, _run(own, frf, spec, structure, here, -1, deadline))
@@ -454,7 +455,7 @@ def search(
                     except Cancelled:
                         continue
                     if recipe.controller is None:
-                        waiting += designed(recipe, out)
+                        wait_for_worker(designed(recipe, out))
                     else:
                         take(recipe, out)
                 raise_if_cancelled(cancel)
