@@ -10,13 +10,15 @@ designed in s (Tustin at 1 kHz) and directly in z.
 
 Run: ``python benchmarks/bench_limits.py``. Before the limits, 200 configurations x 2000 points
 took 71 s and 12.7 GB, and 60000 x 5 ended in a traceback after asking for 671 GiB. At the limits,
-with the multi-start synthesis (5 s budget; 2 cores shared with other jobs, load ~2.7)::
+with the multi-start synthesis (5 s budget; 2 cores, load ~1.8 before; 10-12 descents)::
 
      configs  points  domain  file MiB  read s  design s  peak RSS MB  (after read)
-          32     250       s      0.66    0.06      5.45          363           135
-          32     250       z      0.66    0.06      9.21          468           135
-           4    2000       s      0.61    0.05      5.30          363           135
-           4    2000       z      0.61    0.05      6.92          468           135
+          32     250       s      0.66    0.03      2.91          345           116
+          32     250       z      0.66    0.03      5.06          450           116
+           4    2000       s      0.61    0.03      1.24          345           115
+           4    2000       z      0.61    0.03      2.44          450           115
+
+(With three step caps per start, 15-18 descents, at load ~2.7: 5.45, 9.21, 5.30 and 6.92 s.)
 
 ru_maxrss is the calling process's; the worker processes (one per core) hold their own copy of the
 data. Most of the caller's peak is the initial-controller search,

@@ -5,9 +5,9 @@ convex subproblems on working sets of 12 or more points per configuration per co
 each subproblem grows with the number of configurations, and the initial-controller search
 and the exact checks evaluate every candidate on every point, so memory grows with the total number
 of points. The multi-start runs ~10-12 descents within a 5 s budget, so the limits are set where a
-design stays near that budget. Measured with ``benchmarks/bench_limits.py`` on 2 cores (load ~2.7,
-other jobs running): a file at the limits (32 configurations x 250 points, or 4 x 2000) designs in
-5.3-5.5 s in s and 6.9-9.2 s in z, with a peak of ~360-470 MB resident in the calling process;
+design stays near that budget. Measured with ``benchmarks/bench_limits.py`` on 2 cores (load ~1.8):
+a file at the limits (32 configurations x 250 points, or 4 x 2000) designs in 1.2-2.9 s in s and
+2.4-5.1 s in z, with a peak of ~350-450 MB resident in the calling process;
 before any limit, 200 configurations x 2000 points took 71 s and 12.7 GB.
 """
 
