@@ -58,6 +58,12 @@ def test_result_does_not_depend_on_scheduling(frf, found):
     winner = [o.name for o in found.starts if o.zeta_rad_s == found.zeta_rad_s]
     assert [o.name for o in again.starts if o.zeta_rad_s == again.zeta_rad_s] == winner
     assert [o.name for o in again.starts] == [o.name for o in found.starts]
+    # in the workers too, each of a baseline's descents starts from its design (not another's)
+    by_name = {o.name: o for o in found.starts}
+    for name in ("heuristic", "model"):
+        for cap in STEP_CAPS:
+            np.testing.assert_array_equal(by_name[f"{name}, steps {cap:g}"].initial.num, by_name[name].initial.num)
+    assert not np.array_equal(by_name["heuristic"].initial.num, by_name["model"].initial.num)
 
 
 def test_every_start_reaches_what_its_descent_alone_reaches():
