@@ -270,9 +270,13 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float,
     stab, _ = loop.stability_rows(x_c, disc, angle)
     # each row's bound: the margin, or less where x_c itself is closer (a denominator row taken
     # against a root moved in from the boundary, LoopData.reference_denominator), so that x_c
-    # stays feasible
-    stab_lower = np.minimum(STABILITY_MARGIN, 0.5 * (stab @ x_c))
-    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "stab_lower": stab_lower,
+    # stays feasible: half its value at x_c, or that value itself where it is not positive (a row
+    # taken against a root on the region's edge is zero at x_c up to rounding, and half of a
+    # negative value lies above it)
+    stab_c = stab @ x_c
+    stab_lower = np.minimum(STABILITY_MARGIN, np.where(stab_c > 0, 0.5 * stab_c, stab_c))
+    stab_tol = _ROW_TOL * np.linalg.norm(stab, axis=1)
+    return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "stab_lower": stab_lower, "stab_tol": stab_tol,
             "x_c": x_c, "disc": disc, "angle": angle}
 
 
@@ -347,7 +351,8 @@ def _point_slack(rows: dict, lin: dict, x: np.ndarray, top_index: np.ndarray) ->
 def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> bool:
     """The conditions that are not per data point: root placement and positivity, and stability
     (Re(conj(P_c) P) > 0 on every extension point; the denominator condition exactly)."""
-    stab_ok = np.where(lin["stab_lower"] > 0, lin["stab"] @ x > 0, lin["stab"] @ x >= lin["stab_lower"])
+    # a row held at or below zero (x_c on it) may be missed by a solver tolerance, as the linear rows
+    stab_ok = np.where(lin["stab_lower"] > 0, lin["stab"] @ x > 0, lin["stab"] @ x >= lin["stab_lower"] - lin["stab_tol"])
     return bool(np.all(linear @ x >= -_ROW_TOL * np.linalg.norm(linear, axis=1)) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 

@@ -439,6 +439,23 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     assert true_check(r.controller, plants, spec, frf, noise=0.01).ok
 
 
+def test_a_start_with_a_pole_on_the_regions_edge_is_not_stopped_by_its_stability_rows():
+    # benchmarks/bench_ratio.py's two_mass seed 104 (order 3), from the model-based baseline's
+    # controller (coefficients below, as designed at commit acf02b7): a pole pair of the start lies
+    # on the edge of its region, so two of the stability rows, taken against a root moved in from
+    # there, are zero at the start up to rounding (-1e-4 against a row norm of 1e6). Their bound
+    # was half their value at x_c, which for a negative value lies above it: no point of a step
+    # but its end held it, and the descent stopped at zeta 8.362 rad/s after three steps of
+    # length 0 (measured at acf02b7). It climbs on now, to 9.73 rad/s (measured).
+    plants, frf, spec, structure = _random_case("two_mass", 104, 3, False)
+    start = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
+                       np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
+    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    assert r.feasible and r.zeta_rad_s >= 9.0, [(h.zeta_rad_s, h.step) for h in r.history]
+    assert all(h.step > 0 for h in r.history[1:4]), [(h.zeta_rad_s, h.step) for h in r.history]
+    assert all(a.stable for a in r.analysis)
+
+
 def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     # A type0 family of fjrtune.solver.plants (seed 100), discrete order 4 with the integrator:
     # on 4 subproblems of this descent Clarabel stopped with InsufficientProgress, in both of its
