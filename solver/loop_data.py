@@ -377,15 +377,39 @@ class LoopData:
             b = np.abs(roots) * np.exp(1j * angle)
         return np.r_[b, np.full(st.qd - b.size, start)]
 
-    def _count_in_region(self, roots: np.ndarray, disc: tuple[float, float], angle: float) -> int:
-        """How many of a free denominator's ``roots`` lie in the region its condition holds them
-        in: the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
+    def _in_region(self, roots: np.ndarray, disc: tuple[float, float], angle: float) -> np.ndarray:
+        """Which of a free denominator's ``roots`` lie in the region its condition holds them in:
+        the closed disc ``disc`` (discrete), left of the ray of ``angle`` and its mirror image
         (continuous), both to REGION_TOL."""
         if self.structure.ts_s is not None:
-            return _roots_inside(roots, disc)
+            return _inside_disc(roots, disc)
         mag = np.abs(roots)
         floor = _ray_damping(angle)
-        return int(np.count_nonzero((mag > 0) & (-roots.real > (floor - REGION_TOL) * mag) & (roots.real < 0)))
+        return (mag > 0) & (-roots.real > (floor - REGION_TOL) * mag) & (roots.real < 0)
+
+    def _count_in_region(self, roots: np.ndarray, disc: tuple[float, float], angle: float) -> int:
+        """How many of ``roots`` lie in the region (:meth:`_in_region`)."""
+        return int(np.count_nonzero(self._in_region(roots, disc, angle)))
+
+    def escape_points(self, x: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
+        """The boundary points nearest the roots of x's free denominator that lie outside the
+        region (as :meth:`boundary_points_at_roots` maps roots; empty when none do): where a
+        step's denominator left the region, for the rows of :meth:`denominator_rows`."""
+        roots = self._free_roots(x)[1]
+        out = roots[~self._in_region(roots, disc, angle)]
+        if self.structure.ts_s is not None:
+            return disc[0] + disc[1] * np.exp(1j * np.abs(np.angle(out - disc[0])))
+        return np.abs(out) * np.exp(1j * angle)
+
+    def denominator_rows(self, x_c: np.ndarray, points: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
+        """Rows Re(conj(A) D) / |A|^2 at the boundary ``points`` (k,) -> (k, n), A the
+        :meth:`reference_denominator` at x_c (the free denominator's rows of
+        :meth:`stability_rows`)."""
+        powers = np.asarray(points)[:, None] ** np.arange(self.structure.qd + 1)[None, :]
+        a = powers @ self.reference_denominator(x_c, disc, angle)
+        rows = np.zeros((powers.shape[0], self.n_params))
+        rows[:, self.structure.qn + 1:] = (np.conj(a)[:, None] * powers).real / (np.abs(a) ** 2)[:, None]
+        return rows
 
     def _free_roots(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x's free denominator with trailing zero coefficients dropped (lowest power first), and
@@ -393,19 +417,21 @@ class LoopData:
         t = np.trim_zeros(np.asarray(x[self.structure.qn + 1:], dtype=float), "b")
         return t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
 
-    def boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
-        """Powers b^k (points, qd + 1) of the free denominator's basis on the boundary grid:
-        b = u exp(j angle) with u = w / omega_scale from w = 0 to three decades beyond the data
-        each way (the imaginary axis for angle = pi / 2), or b = centre + radius exp(j theta) on
-        the upper half of the ``disc``'s circle, both ends included."""
-        st = self.structure
-        if st.ts_s is None:
+    def boundary_grid(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
+        """The boundary grid b (points,): b = u exp(j angle) with u = w / omega_scale from w = 0
+        to three decades beyond the data each way (the imaginary axis for angle = pi / 2), or
+        b = centre + radius exp(j theta) on the upper half of the ``disc``'s circle, both ends
+        included."""
+        if self.structure.ts_s is None:
             lo = np.log10(self.omega_rad_s.min() / self.omega_scale) - 3
             hi = np.log10(self.omega_rad_s.max() / self.omega_scale) + 3
-            b = np.exp(1j * angle) * np.r_[0.0, np.logspace(lo, hi, points - 1)]
-        else:
-            b = disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, points))
-        return b[:, None] ** np.arange(st.qd + 1)[None, :]
+            return np.exp(1j * angle) * np.r_[0.0, np.logspace(lo, hi, points - 1)]
+        return disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, points))
+
+    def boundary_basis(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
+        """Powers b^k (points, qd + 1) of the free denominator's basis on the
+        :meth:`boundary_grid`."""
+        return self.boundary_grid(disc, angle, points)[:, None] ** np.arange(self.structure.qd + 1)[None, :]
 
     def stability_rows(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> tuple[np.ndarray, np.ndarray]:
         """Linear rows R with R @ x > 0 that keep every iterate's closed loops stable (docs/method.md,
@@ -431,12 +457,7 @@ class LoopData:
             LOW_STRIDE-th (the others enter by constraint generation).
         """
         st = self.structure
-        qn1 = st.qn + 1
-        at_roots = self.boundary_points_at_roots(x_c, disc, angle)
-        powers = np.vstack([self.boundary_basis(disc, angle), at_roots[:, None] ** np.arange(st.qd + 1)[None, :]])
-        d_c = powers @ self.reference_denominator(x_c, disc, angle)
-        rows_d = np.zeros((powers.shape[0], self.n_params))
-        rows_d[:, qn1:] = (np.conj(d_c)[:, None] * powers).real / (np.abs(d_c) ** 2)[:, None]
+        rows_d = self.denominator_rows(x_c, np.r_[self.boundary_grid(disc, angle), self.boundary_points_at_roots(x_c, disc, angle)], disc, angle)
         if st.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
             lead = np.zeros((1, self.n_params))
             lead[0, -1] = 1.0 / x_c[-1] if x_c[-1] != 0.0 else 0.0
@@ -545,11 +566,11 @@ def _ray_damping(angle: float) -> float:
     return float(np.sin(angle - 0.5 * np.pi))
 
 
-def _roots_inside(roots: np.ndarray, disc: tuple[float, float]) -> int:
-    """How many of ``roots`` lie in the closed disc, to REGION_TOL of its radius."""
+def _inside_disc(roots: np.ndarray, disc: tuple[float, float]) -> np.ndarray:
+    """Which of ``roots`` lie in the closed disc, to REGION_TOL of its radius."""
     # the tolerance only where it cannot reach the unit circle (the unit disc itself is used for
     # a start with roots on or outside it)
     tol = REGION_TOL if abs(disc[0]) + disc[1] * (1 + REGION_TOL) < 1.0 else 1e-9
-    return int(np.count_nonzero(np.abs(roots - disc[0]) <= disc[1] * (1 + tol)))
+    return np.abs(roots - disc[0]) <= disc[1] * (1 + tol)
 
 
