@@ -31,7 +31,9 @@ implies it; above them the roll-off |L| <= TOP_LOOP_GAIN holds), so the closed l
 windings cannot change between iterates. The extension's points enter the subproblem like the data
 points: every LOW_STRIDE-th (fjrtune.solver.loop_data) always, the others when a step takes them
 below the margin (constraint generation). Each step is checked exactly: the denominator condition
-as a polynomial on the whole boundary, the rest on every point. The final Nyquist test on the data
+as a polynomial on the whole boundary (a step whose denominator left its region between the
+boundary grid's points gets the rows at the boundary points nearest the escaped roots, and the
+subproblem is solved again), the rest on every point. The final Nyquist test on the data
 is a verification; if it ever rejects iterates, the result says so (status ``rejected``), never
 ``converged``.
 
@@ -79,6 +81,8 @@ _ROW_TOL = 1e-7
 GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
 # Rounds of constraint generation per linearization before a step is shortened instead.
 _ROUNDS = 6
+# Boundary points kept for the rows of a free denominator that left its region (the latest).
+_MAX_ESCAPE_POINTS = 32
 # A point added by constraint generation leaves the working set when its activity falls below this.
 _KEEP = 0.9
 # The convex restore stops as stalled when a full step lowers the spec activity by less than this.
@@ -232,6 +236,8 @@ class _Working:
         # (kept for the rest of the descent: few, and a long step finds them again)
         self.stab_base = loop.stability_rows(np.ones(loop.n_params))[1]
         self.stab_forced = np.zeros_like(self.stab_base)
+        # boundary points where a step's free denominator left the region (kept, like those rows)
+        self.escape = np.zeros(0, dtype=complex)
         # subproblems solved, those Clarabel could not solve, and those of them SCS solved
         self.solves = self.last_resort = self.scs_solved = 0
 
@@ -366,14 +372,14 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
     keys = [ws[name] for name in work.names]
     cone = [rows[name][k] for name, k in zip(work.names, keys)] + [rows["rolloff"]]
     rhs = [(lin["a_x"] if name == "margin" else lin["a_p"])[k] for name, k in zip(work.names, keys)] + [lin["a_d"]]
-    linear = np.vstack([work.linear, lin["stab"][stab]])
+    linear = np.vstack([work.linear, lin["stab"][stab], lin["escape"]])
     program = ConeProgram(
         rhs=np.concatenate(rhs) * (1 - _TIGHTEN),
         re=np.concatenate([c.real for c in cone]),
         im=np.concatenate([c.imag for c in cone]),
         weight=np.concatenate([weights[name][k] for name, k in zip(work.names, keys)] + [top_weights]),
         linear=linear,
-        lower=np.r_[np.zeros(work.linear.shape[0]), lin["stab_lower"][stab]],
+        lower=np.r_[np.zeros(work.linear.shape[0]), lin["stab_lower"][stab], lin["escape_lower"]],
         s_cap=work.step_cap,
         basis=work.loop.solver_basis,
     )
@@ -406,6 +412,15 @@ def _working_set(act: dict[str, np.ndarray], work: _Working, forced: dict[str, n
     return {name: np.sort(o[k]) for name, o, k in zip(act, order, keep)}
 
 
+def _escape_rows(loop: LoopData, lin: dict, points: np.ndarray) -> None:
+    """The free denominator's rows at boundary ``points`` where a step's roots left the region, put
+    in ``lin`` with their bounds (as the stability rows': the margin, or less where x_c is closer)."""
+    rows = loop.denominator_rows(lin["x_c"], points, lin["disc"], lin["angle"])
+    v_c = rows @ lin["x_c"]
+    lin["escape"] = rows
+    lin["escape_lower"] = np.minimum(STABILITY_MARGIN, np.where(v_c > 0, 0.5 * v_c, v_c))
+
+
 def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, top_weights: np.ndarray, x: np.ndarray, forced: dict[str, np.ndarray], positive: bool) -> tuple[str, np.ndarray | None, bool, int]:
     """Solve one linearization by constraint generation: solve on the working set, add the points
     the step violates (``forced``, updated in place), solve again, until the step holds on every
@@ -413,6 +428,7 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     subproblems solved)."""
     loop = work.loop
     status, x_new = "not solved", None
+    _escape_rows(loop, lin, work.escape)
     for rounds in range(1, _ROUNDS + 1):
         ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.names}, work, forced)
         status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set())
@@ -428,6 +444,14 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
         stab_viol = (lin["stab"] @ x_new < lin["stab_lower"]) & ~(work.stab_base | work.stab_forced)
         top_ok = np.all(lin["a_d"] @ x_new - np.abs(rows["rolloff"] @ x_new) >= 0)
         if not any(v.any() for v in viol.values()) and not stab_viol.any():
+            if top_ok and rounds < _ROUNDS and not loop.denominator_stays_stable(lin["x_c"], x_new, lin["disc"], lin["angle"]):
+                # the free denominator left its region between the boundary grid's points: its rows
+                # at the boundary points nearest the escaped roots join the subproblem
+                points = loop.escape_points(x_new, lin["disc"], lin["angle"])
+                if points.size:
+                    work.escape = np.r_[work.escape, points][-_MAX_ESCAPE_POINTS:]
+                    _escape_rows(loop, lin, work.escape)
+                    continue
             return status, x_new, bool(top_ok) and _global_ok(loop, lin, work.linear, x_new), rounds
         if not any(np.any(v & ~forced[name]) for name, v in viol.items()) and not stab_viol.any():
             break  # the violated points were in the working set: solver tolerance, shorten

@@ -456,6 +456,23 @@ def test_a_start_with_a_pole_on_the_regions_edge_is_not_stopped_by_its_stability
     assert all(a.stable for a in r.analysis)
 
 
+def test_a_denominator_that_leaves_its_region_between_grid_points_gets_rows_there():
+    # The same start: from its second iteration on, every step's free denominator left the
+    # damping ray's region between two points of the boundary grid, the exact check cut each step
+    # to 2-5 % of its length, and the descent crept to 9.73 rad/s in 20 iterations, 15 of them
+    # shortened (measured at the commit before this test). With the denominator's rows at the
+    # boundary points nearest the escaped roots added and the subproblem solved again, every
+    # step is whole: 9.73 in 5 iterations (measured).
+    plants, frf, spec, structure = _random_case("two_mass", 104, 3, False)
+    start = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
+                       np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
+    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    steps = [(h.zeta_rad_s, h.step) for h in r.history[1:]]
+    assert r.feasible and r.zeta_rad_s >= 9.5 and len(steps) <= 8, steps
+    assert all(step == 1.0 for _, step in steps), steps
+    assert all(a.stable for a in r.analysis)
+
+
 def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     # A type0 family of fjrtune.solver.plants (seed 100), discrete order 4 with the integrator:
     # on 4 subproblems of this descent Clarabel stopped with InsufficientProgress, in both of its
