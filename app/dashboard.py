@@ -123,6 +123,12 @@ class Dashboard:
         self.server.stop()
 
 
+def _tab_gone(exc: BaseException) -> bool:
+    """Whether ``exc`` is viser's warning (raised where warnings are errors, as in the tests) that a
+    write went to a tab that has disconnected: a late result drawn as the tab closed, nothing wrong."""
+    return isinstance(exc, UserWarning) and "on a closed connection" in str(exc)
+
+
 def _guarded(title: str) -> Callable:
     """Decorate a session callback: an exception becomes a notification, never a crash."""
 
@@ -132,7 +138,8 @@ def _guarded(title: str) -> Callable:
             try:
                 return fn(self, *args, **kwargs)
             except Exception as exc:  # noqa: BLE001 - shown to the user
-                self.notify_error(title, exc)
+                if not _tab_gone(exc):
+                    self.notify_error(title, exc)
                 return None
 
         return inner

@@ -323,3 +323,28 @@ def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
         assert sessions[0].draws > state["draws"]  # and the new design was drawn
     finally:
         app.stop()
+
+
+def test_a_draw_on_a_tab_that_has_gone_is_not_reported_as_an_error():
+    # viser warns when a handle writes to a disconnected client (viser/infra/_async_message_buffer.py,
+    # the text below); with warnings as errors (this suite) a late result drawn as its tab closed
+    # raised it from draw() and printed a traceback (seen once in .ci/run). Any other exception is
+    # still shown to the user.
+    shown = []
+
+    class Session:
+        def notify_error(self, title, exc):
+            shown.append((title, type(exc).__name__))
+
+    def raising(exc):
+        @dashboard_module._guarded("Drawing")
+        def draw(self):
+            raise exc
+        return draw
+
+    gone = UserWarning("Queued a GuiUpdateMessage on a closed connection (e.g. via a handle owned by a disconnected "
+                       "client, or after the server stopped); it will never be delivered.")
+    assert raising(gone)(Session()) is None and shown == []
+    raising(UserWarning("something else"))(Session())
+    raising(RuntimeError("boom"))(Session())
+    assert shown == [("Drawing", "UserWarning"), ("Drawing", "RuntimeError")]
