@@ -415,6 +415,9 @@ def _working_set(act: dict[str, np.ndarray], work: _Working, forced: dict[str, n
 def _escape_rows(loop: LoopData, lin: dict, points: np.ndarray) -> None:
     """The free denominator's rows at boundary ``points`` where a step's roots left the region, put
     in ``lin`` with their bounds (as the stability rows': the margin, or less where x_c is closer)."""
+    if points.size == 0:
+        lin["escape"], lin["escape_lower"] = np.zeros((0, loop.n_params)), np.zeros(0)
+        return
     rows = loop.denominator_rows(lin["x_c"], points, lin["disc"], lin["angle"])
     v_c = rows @ lin["x_c"]
     lin["escape"] = rows
