@@ -271,6 +271,24 @@ class Structure:
             num = np.polymul(num, pad)
         return Controller(num, np.polymul(den, pad), controller.ts_s)
 
+    def poles_within(self, controller: Controller, limit_rad_s: float) -> Controller:
+        """A continuous ``controller`` with its poles beyond ``limit_rad_s`` moved in to that
+        magnitude (their angles, so their damping, kept) and its numerator scaled so that the
+        gain below every pole is unchanged; the controller itself when no pole is beyond it (or
+        for a discrete one)."""
+        if self.ts_s is not None or controller.ts_s is not None:
+            return controller
+        poles = np.roots(controller.den)
+        mag = np.abs(poles)
+        far = mag > limit_rad_s
+        if not far.any():
+            return controller
+        moved = np.where(far, poles * (limit_rad_s / np.maximum(mag, 1e-300)), poles)
+        # (s - p) is -p below the pole: the gain there keeps its value if N takes prod(p' / p)
+        scale = float(np.real(np.prod(moved[far] / poles[far])))
+        den = np.real(np.poly(moved)) * controller.den[0]
+        return Controller(controller.num * scale, den, None)
+
     def coefficients(self, controller: Controller, omega_scale: float, gain_scale: float) -> tuple[np.ndarray, np.ndarray]:
         """Scaled (h, t) of a controller of this structure (inverse of :meth:`controller`)."""
         if (controller.ts_s is None) != (self.ts_s is None):

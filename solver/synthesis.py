@@ -545,6 +545,12 @@ def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold:
     return sorted(out, key=lambda b: -b.activity)
 
 
+def _pole_limit_rad_s(loop: LoopData, max_pole_rad_s: float | None) -> float:
+    """The bound on a continuous controller's poles (:meth:`LoopData.root_rows`'s default when
+    none is given), to which a start's poles beyond it are moved in."""
+    return 10 * float(loop.omega_rad_s.max()) if max_pole_rad_s is None else max_pole_rad_s
+
+
 def _pad_pole_rad_s(loop: LoopData, max_pole_rad_s: float | None) -> float:
     """Where a continuous start's missing poles go: a decade above the data, below the pole bound."""
     top = 10 * float(loop.omega_rad_s.max())
@@ -644,6 +650,10 @@ def synthesize(
         else:
             start = assess(loop, spec, initial, "initial", plant_unstable_poles)
         padded = structure.full_degree(start.controller, _pad_pole_rad_s(loop, max_pole_rad_s))
+        # a continuous start's poles beyond the pole bound are moved in (its root rows would
+        # otherwise hold them at their own level, beyond the bound, where nothing the data show
+        # can vouch for a lightly damped resonance)
+        padded = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
         if padded is not start.controller:
             start = assess(loop, spec, padded, start.name, plant_unstable_poles)
     except InitialError as exc:

@@ -426,49 +426,89 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # controller (coefficients below, as designed at commit d0f3e5c): a pole of the start lies
     # beyond the pole bound, so its root row is held at the start's own level, and a step that
     # missed that row by a solver tolerance (~1e-9 of the row) was cut to nothing. At d0f3e5c the
-    # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reaches
-    # 67.57 now (measured), and the design holds on the true plants.
+    # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reached
+    # 67.57 then. Since the start's poles beyond the bound are moved in to it (the next tests), the
+    # start still misses a pole-bound row, so the row is still at the start's own level: with a
+    # tolerance of zero the descent stops at 21.24 rad/s, three steps of length 0, and with it
+    # reaches 58.34 (both measured); the design holds on the true plants.
     from fjrtune.solver.verify import true_check
 
     plants, frf, spec, structure = _random_case("three_mass", 102, 4, False)
     start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
                        np.array([1.0, 3141.59264805131, 5993835.882379585, 34218548.29018869, 4276742536.798787]))
     r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
-    assert r.feasible and r.zeta_rad_s >= 60.0, [h.zeta_rad_s for h in r.history]
+    assert r.feasible and r.zeta_rad_s >= 50.0, [h.zeta_rad_s for h in r.history]
     assert all(a.stable for a in r.analysis)
     assert true_check(r.controller, plants, spec, frf, noise=0.01).ok
 
 
-def test_a_start_with_a_pole_on_the_regions_edge_is_not_stopped_by_its_stability_rows():
-    # benchmarks/bench_ratio.py's two_mass seed 104 (order 3), from the model-based baseline's
-    # controller (coefficients below, as designed at commit acf02b7): a pole pair of the start lies
-    # on the edge of its region, so two of the stability rows, taken against a root moved in from
-    # there, are zero at the start up to rounding (-1e-4 against a row norm of 1e6). Their bound
-    # was half their value at x_c, which for a negative value lies above it: no point of a step
-    # but its end held it, and the descent stopped at zeta 8.362 rad/s after three steps of
-    # length 0 (measured at acf02b7). It climbs on now, to 9.73 rad/s (measured).
+# benchmarks/bench_ratio.py's two_mass seed 104 (order 3): the model-based baseline's controller as
+# designed at commit acf02b7, a pole pair at 3129 rad/s, damping 0.1004, beyond design()'s pole bound
+# (half the drive's Nyquist frequency, 1571 rad/s), on the edge of its damping region.
+_SEED104_MODEL = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
+                            np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
+
+
+def test_every_stability_row_holds_at_the_point_it_is_taken_at():
+    # A pole pair exactly on the damping ray (where descents put them whenever the damping limits
+    # zeta): the rows at the boundary points nearest its roots are zero at x_c up to rounding,
+    # half of them slightly negative (seen at -1e-4 against a row norm of 1e6 in a descent from
+    # that start, at commit acf02b7). Their bound was half their value at x_c, which for a negative
+    # value lies above it: x_c was outside its own subproblem, no point of a step but its end held
+    # the rows, and that descent stopped at 8.362 rad/s after three steps of length 0. Every
+    # row's bound is now at most its value at x_c, and the exact check accepts x_c.
+    from fjrtune.solver import synthesis as syn
+
+    _, frf, spec, structure = _random_case("two_mass", 104, 3, False)
+    loop = LoopData.build(frf, structure)
+    x0 = loop.coefficients(_SEED104_MODEL)
+    disc, angle = loop.pole_disc(x0), loop.pole_angle(x0 / np.linalg.norm(x0))  # the descent's region
+    rng = np.random.default_rng(1)
+    at_zero = 0
+    for _ in range(30):
+        pole = rng.uniform(300.0, 3000.0) * np.exp(1j * angle)  # on the ray
+        den = np.real(np.poly([pole, np.conj(pole), -rng.uniform(20.0, 300.0)]))
+        x = loop.coefficients(Controller(_SEED104_MODEL.num, den))
+        x = x / np.linalg.norm(x)
+        lin = syn._linear_rows(loop, spec, x, disc, angle)
+        values = lin["stab"] @ x
+        at_zero += int(np.any(values <= 0))
+        assert np.all(values >= lin["stab_lower"])
+        assert syn._global_ok(loop, lin, loop.root_rows(x), x)
+    assert at_zero > 0, "no row at zero: the case tests nothing"
+
+
+def test_a_start_with_poles_beyond_the_bound_has_them_moved_in():
+    # From that start the descent held the pair at its own level (the root rows) and ended with it
+    # at 2542 rad/s, damping 0.1: the multi-start's winner, zeta 32.64 rad/s, was unstable on the
+    # true plants (fjrtune.solver.verify.true_check; bench_ratio.py at 150 lines, measured). The start's
+    # poles beyond the bound are now moved in to it (their damping and the low-frequency gain
+    # kept); the root rows then hold the coefficients at that start's level, which keeps every
+    # iterate's poles within 1 % of the bound (Fujiwara's bound on the coefficients is not tight;
+    # 0.43 % measured).
     plants, frf, spec, structure = _random_case("two_mass", 104, 3, False)
-    start = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
-                       np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
-    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
-    assert r.feasible and r.zeta_rad_s >= 9.0, [(h.zeta_rad_s, h.step) for h in r.history]
-    assert all(h.step > 0 for h in r.history[1:4]), [(h.zeta_rad_s, h.step) for h in r.history]
-    assert all(a.stable for a in r.analysis)
+    bound = 0.5 * np.pi / 0.001
+    moved = structure.poles_within(_SEED104_MODEL, bound)
+    np.testing.assert_allclose(np.abs(np.roots(moved.den)).max(), bound, rtol=1e-9)
+    w = np.array([1e-3, 1e-2])  # far below every pole: the gain is kept
+    np.testing.assert_allclose(np.abs(moved.evaluate(w)), np.abs(_SEED104_MODEL.evaluate(w)), rtol=1e-6)
+    r = synthesize(frf, spec, structure, _SEED104_MODEL, max_pole_rad_s=bound)
+    assert r.feasible
+    for h in r.history:
+        assert np.abs(np.roots(h.controller.den)).max() <= bound * 1.01, h
 
 
 def test_a_denominator_that_leaves_its_region_between_grid_points_gets_rows_there():
-    # The same start: from its second iteration on, every step's free denominator left the
-    # damping ray's region between two points of the boundary grid, the exact check cut each step
-    # to 2-5 % of its length, and the descent crept to 9.73 rad/s in 20 iterations, 15 of them
-    # shortened (measured at the commit before this test). With the denominator's rows at the
-    # boundary points nearest the escaped roots added and the subproblem solved again, every
-    # step is whole: 9.73 in 5 iterations (measured).
+    # The same start (its pair moved in to the bound): from the second iteration on, the steps'
+    # free denominators leave the damping ray's region between two points of the boundary grid.
+    # Cut by the exact check instead, the steps were 0.915, 0.005, 0.005, 0.005 of their length
+    # and the descent ended at 7.86 rad/s (measured, the escape rows switched off). With the
+    # denominator's rows at the boundary points nearest the escaped roots added and the
+    # subproblem solved again, every step is whole: 9.20 rad/s in 5 iterations (measured).
     plants, frf, spec, structure = _random_case("two_mass", 104, 3, False)
-    start = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
-                       np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
-    r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
+    r = synthesize(frf, spec, structure, _SEED104_MODEL, max_pole_rad_s=0.5 * np.pi / 0.001)
     steps = [(h.zeta_rad_s, h.step) for h in r.history[1:]]
-    assert r.feasible and r.zeta_rad_s >= 9.5 and len(steps) <= 8, steps
+    assert r.feasible and r.zeta_rad_s >= 9.0 and len(steps) <= 8, steps
     assert all(step == 1.0 for _, step in steps), steps
     assert all(a.stable for a in r.analysis)
 
