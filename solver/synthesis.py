@@ -652,8 +652,17 @@ def synthesize(
         padded = structure.full_degree(start.controller, _pad_pole_rad_s(loop, max_pole_rad_s))
         # a continuous start's poles beyond the pole bound are moved in (its root rows would
         # otherwise hold them at their own level, beyond the bound, where nothing the data show
-        # can vouch for a lightly damped resonance)
-        padded = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
+        # can vouch for a lightly damped resonance), when the start stays stabilizing and a lower
+        # gain brings it inside the spec; else it is taken as it is (bench_ratio's three_mass seed
+        # 105 at 150 lines has no other start, and its design meets the true plants)
+        moved = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
+        if moved is not padded:
+            try:
+                trial = assess(loop, spec, moved, start.name, plant_unstable_poles)
+                if trial.admissible or back_off_gain(loop, spec, moved, GAIN_BACKOFF, plant_unstable_poles) is not None:
+                    padded = moved
+            except InitialError:
+                pass
         if padded is not start.controller:
             start = assess(loop, spec, padded, start.name, plant_unstable_poles)
     except InitialError as exc:
