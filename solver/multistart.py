@@ -43,7 +43,7 @@ from .threads import single_blas_thread
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
 # Each start also descends with these larger step caps: longer first steps reach other basins.
-# Without the cap-2 descents benchmarks/bench_ratio.py's type0 seed 100 (--cases 6 --n-freq 100)
+# Measured at commit 2f37c78: without the cap-2 descents benchmarks/bench_ratio.py's type0 seed 100 (--cases 6 --n-freq 100)
 # falls from 8.467 to 7.264 rad/s, 0.98 x the reference; with cap 2 alone (no cap-0.5 descents)
 # two_mass seed 102 falls from 41.15 to 40.12. A cap-1 descent too (as until commit 2f37c78)
 # changed no result of that sweep's 17 designs or the property tests' six, tied with cap 2 on the
