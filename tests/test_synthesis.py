@@ -427,17 +427,17 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # beyond the pole bound, so its root row is held at the start's own level, and a step that
     # missed that row by a solver tolerance (~1e-9 of the row) was cut to nothing. At d0f3e5c the
     # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reached
-    # 67.57 then. Since the start's poles beyond the bound are moved in to it (the next tests), the
-    # start still misses a pole-bound row, so the row is still at the start's own level: with a
-    # tolerance of zero the descent stops at 21.24 rad/s, three steps of length 0, and with it
-    # reaches 58.34 (both measured); the design holds on the true plants.
+    # 67.57 then. (Its poles are not moved in to the bound, as the next tests' start's are: moved,
+    # no lower gain brings it inside the spec, so it is taken as it is.) With a tolerance of zero
+    # the descent now stops at 31.71 rad/s, three steps of length 0, and with it reaches 67.57
+    # (both measured); the design holds on the true plants.
     from fjrtune.solver.verify import true_check
 
     plants, frf, spec, structure = _random_case("three_mass", 102, 4, False)
     start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
                        np.array([1.0, 3141.59264805131, 5993835.882379585, 34218548.29018869, 4276742536.798787]))
     r = synthesize(frf, spec, structure, start, max_pole_rad_s=0.5 * np.pi / 0.001)
-    assert r.feasible and r.zeta_rad_s >= 50.0, [h.zeta_rad_s for h in r.history]
+    assert r.feasible and r.zeta_rad_s >= 60.0, [h.zeta_rad_s for h in r.history]
     assert all(a.stable for a in r.analysis)
     assert true_check(r.controller, plants, spec, frf, noise=0.01).ok
 
