@@ -43,9 +43,9 @@ from .threads import single_blas_thread
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
 # Each start also descends with these larger step caps: longer first steps reach other basins.
-# Measured at commit 2f37c78: without the cap-2 descents benchmarks/bench_ratio.py's type0 seed 100 (--cases 6 --n-freq 100)
-# falls from 8.467 to 7.264 rad/s, 0.98 x the reference; with cap 2 alone (no cap-0.5 descents)
-# two_mass seed 102 falls from 41.15 to 40.12. A cap-1 descent too (as until commit 2f37c78)
+# Measured at commit 2f37c78: without the cap-2 descents benchmarks/bench_ratio.py's type0 seed
+# 100 (--cases 6 --n-freq 100) falls from 8.467 to 7.264 rad/s, 0.98 x the reference; with cap 2
+# alone (no cap-0.5 descents) two_mass seed 102 falls from 41.15 to 40.12. A cap-1 descent too (as until commit 2f37c78)
 # changed no result of that sweep's 17 designs or the property tests' six, tied with cap 2 on the
 # benchmark's family, and made the search 15 descents instead of 10
 # (benchmarks/bench_synthesis.py's multi-start: 0.59 s, 0.41 s without it and with the dispatch
@@ -219,7 +219,7 @@ def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structu
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
-        loop = _loops(frf, structure, kwargs)[1]
+        loop = LoopData.build(frf, structure)  # the lines alone (as _loops' second, without the points between)
         c = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0), deadline)
         return c, "", time.perf_counter() - t0
     except (InitialError, ValueError) as exc:

@@ -259,6 +259,13 @@ class _Working:
                 self.per_config[name] = min(int(self.sizes.max()), 8 * int(np.ceil((need + 4) / 8)))
 
 
+def _row_bounds(values_c: np.ndarray) -> np.ndarray:
+    """Bounds of stability rows whose values at x_c are ``values_c``: the margin, or half the
+    value where that is lower, or the value itself where it is not positive (half of a negative
+    value lies above it), so that x_c meets every row."""
+    return np.minimum(STABILITY_MARGIN, np.where(values_c > 0, 0.5 * values_c, values_c))
+
+
 def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float, float], angle: float) -> dict[str, np.ndarray]:
     """Linearization rows at x_c, every point, each row scaled to be O(1) at x_c."""
     p_row = loop.d_row + loop.gn_row
@@ -274,13 +281,10 @@ def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float,
     abs_d = np.abs(d_c)
     a_d = (np.conj(d_c)[:, None] * loop.d_row[top]).real / (abs_d**2)[:, None]
     stab, _ = loop.stability_rows(x_c, disc, angle)
-    # each row's bound: the margin, or less where x_c itself is closer (a denominator row taken
-    # against a root moved in from the boundary, LoopData.reference_denominator), so that x_c
-    # stays feasible: half its value at x_c, or that value itself where it is not positive (a row
-    # taken against a root on the region's edge is zero at x_c up to rounding, and half of a
-    # negative value lies above it)
-    stab_c = stab @ x_c
-    stab_lower = np.minimum(STABILITY_MARGIN, np.where(stab_c > 0, 0.5 * stab_c, stab_c))
+    # x_c itself is closer than the margin on a denominator row taken against a root moved in from
+    # the boundary (LoopData.reference_denominator); on the region's edge such a row is zero at x_c
+    # up to rounding
+    stab_lower = _row_bounds(stab @ x_c)
     stab_tol = _ROW_TOL * np.linalg.norm(stab, axis=1)
     return {"a_p": a_p, "a_x": a_x, "abs_p": abs_p, "abs_x": abs_x, "a_d": a_d, "abs_d": abs_d, "stab": stab, "stab_lower": stab_lower, "stab_tol": stab_tol,
             "x_c": x_c, "disc": disc, "angle": angle}
@@ -419,9 +423,8 @@ def _escape_rows(loop: LoopData, lin: dict, points: np.ndarray) -> None:
         lin["escape"], lin["escape_lower"] = np.zeros((0, loop.n_params)), np.zeros(0)
         return
     rows = loop.denominator_rows(lin["x_c"], points, lin["disc"], lin["angle"])
-    v_c = rows @ lin["x_c"]
     lin["escape"] = rows
-    lin["escape_lower"] = np.minimum(STABILITY_MARGIN, np.where(v_c > 0, 0.5 * v_c, v_c))
+    lin["escape_lower"] = _row_bounds(rows @ lin["x_c"])
 
 
 def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, top_weights: np.ndarray, x: np.ndarray, forced: dict[str, np.ndarray], positive: bool) -> tuple[str, np.ndarray | None, bool, int]:
@@ -653,17 +656,22 @@ def synthesize(
         # a continuous start's poles beyond the pole bound are moved in (its root rows would
         # otherwise hold them at their own level, beyond the bound, where nothing the data show
         # can vouch for a lightly damped resonance), when the start stays stabilizing and a lower
-        # gain brings it inside the spec; else it is taken as it is (bench_ratio's three_mass seed
-        # 105 at 150 lines has no other start, and its design meets the true plants)
+        # gain brings it inside the spec; else it is taken as it is (the model start of bench_ratio's
+        # three_mass seed 102, moved in, meets the spec at no lower gain; as it is, its descent
+        # reaches 67.57 rad/s, within the spec on the true plants)
         moved = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
+        trial, backed = None, None  # the moved start, when taken, and its gain back-off
         if moved is not padded:
             try:
-                trial = assess(loop, spec, moved, start.name, plant_unstable_poles)
-                if trial.admissible or back_off_gain(loop, spec, moved, GAIN_BACKOFF, plant_unstable_poles) is not None:
-                    padded = moved
+                candidate = assess(loop, spec, moved, start.name, plant_unstable_poles)
+                backed = None if candidate.admissible else back_off_gain(loop, spec, moved, GAIN_BACKOFF, plant_unstable_poles)
+                if candidate.admissible or backed is not None:
+                    trial = candidate
             except InitialError:
                 pass
-        if padded is not start.controller:
+        if trial is not None:
+            start = trial
+        elif padded is not start.controller:
             start = assess(loop, spec, padded, start.name, plant_unstable_poles)
     except InitialError as exc:
         return _infeasible(str(exc), t0, structure, name=name, start=initial if isinstance(initial, Controller) else None)
@@ -672,7 +680,8 @@ def synthesize(
     if not start.admissible:
         # A lower gain often meets a slightly tighter spec at once (a slider step away from the
         # last design) and keeps most of its zeta; the convex restore below ignores zeta.
-        backed = back_off_gain(loop, spec, first, GAIN_BACKOFF, plant_unstable_poles)
+        if trial is None:  # the moved start's back-off is known already
+            backed = back_off_gain(loop, spec, first, GAIN_BACKOFF, plant_unstable_poles)
         if backed is not None:
             first = backed[0]
         else:
