@@ -25,7 +25,8 @@ def _spec_of(block) -> object | None:
     if not all(k in block for k in keys):
         return None
     try:
-        return Spec(**{k: block[k] for k in keys})
+        # files written before the stiffness bound have no "stiffness" key: no bound
+        return Spec(**{k: block[k] for k in keys}, stiffness=block.get("stiffness", 0.0))
     except (TypeError, ValueError):
         return None
 

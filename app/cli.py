@@ -47,6 +47,9 @@ def _add_synth(sub) -> None:
     p.add_argument("--alpha", type=float, default=0.0, help="bound |alpha U| <= 1 on the control effort, default 0 (off)")
     p.add_argument("--n", type=int, default=2, help="roll-off order of W_T, default 2")
     p.add_argument("--tau", type=float, default=0.0, help="roll-off time constant of W_T in s, default 0 (no roll-off)")
+    p.add_argument("--stiffness", type=float, default=0.0, metavar="K",
+                   help="dynamic stiffness bound |G S| <= 1/K in the data's input per output (Nm/rad for torque to angle): "
+                        "1 Nm of torque disturbance moves the link by at most 1/K rad at any frequency; default 0 (off)")
     p.add_argument("--order", type=int, default=2, help="controller order, default 2")
     p.add_argument("--integrator", action="store_true", help="fix an integrator in the controller")
     p.add_argument("--discrete", action="store_true", help="synthesize in z at --ts directly")
@@ -56,12 +59,21 @@ def _add_synth(sub) -> None:
     p.set_defaults(func=run_synth)
 
 
+def stiffness_text(a) -> str:
+    """A configuration's reached dynamic stiffness min 1/|G S| and where, as the tables show it."""
+    if a.stiffness_freq_hz is None or not a.min_stiffness < float("inf"):
+        return f"{'-':>10}{'-':>8}"
+    return f"{a.min_stiffness:>10.4g}{a.stiffness_freq_hz:>8.3g}"
+
+
+
 def _format_summary(d) -> str:
     lines = [
         f"method {d.options.method}: zeta = {d.zeta_rad_s:.4g} rad/s, "
         f"{d.iterations} iterations, {d.seconds:.2f} s"
         + (f" ({d.synthesis.status.value})" if d.synthesis is not None else ""),
-        f"{'configuration':<16}{'theta':>9}{'GM':>8}{'PM deg':>8}{'MM':>7}{'|S|max':>8}{'|T|max':>8}{'|U|max':>10}{'BW Hz':>8}  stable",
+        f"{'configuration':<16}{'theta':>9}{'GM':>8}{'PM deg':>8}{'MM':>7}{'|S|max':>8}{'|T|max':>8}{'|U|max':>10}{'BW Hz':>8}"
+        f"{'K min':>10}{'at Hz':>8}  stable",
     ]
     for a in d.analysis:
         theta = "" if a.theta is None else f"{a.theta:.4g}"
@@ -69,7 +81,8 @@ def _format_summary(d) -> str:
         pm = "inf" if a.phase_margin_deg == float("inf") else f"{a.phase_margin_deg:.1f}"
         bw = "-" if a.bandwidth_hz is None else f"{a.bandwidth_hz:.3g}"
         lines.append(
-            f"{a.name[:15]:<16}{theta:>9}{gm:>8}{pm:>8}{a.modulus_margin:>7.3f}{a.peak_s:>8.3f}{a.peak_t:>8.3f}{a.peak_u:>10.4g}{bw:>8}  {'yes' if a.stable else 'NO'}"
+            f"{a.name[:15]:<16}{theta:>9}{gm:>8}{pm:>8}{a.modulus_margin:>7.3f}{a.peak_s:>8.3f}{a.peak_t:>8.3f}{a.peak_u:>10.4g}{bw:>8}"
+            f"{stiffness_text(a)}  {'yes' if a.stable else 'NO'}"
         )
     if d.synthesis is not None and len(d.synthesis.starts) > 1:
         lines.append("starts: " + ", ".join(f"{o.name} {o.zeta_rad_s:.4g} ({o.status.value if hasattr(o.status, 'value') else o.status})" for o in d.synthesis.starts))
@@ -115,7 +128,7 @@ def run_synth(args: argparse.Namespace) -> int:
             )
         path = Path(args.frf) if args.frf else bundled_path(SAMPLE_FRF)
         frf = FRFData.from_csv(path)
-        spec = Spec(gm=args.gm, pm_deg=args.pm, mt=args.mt, alpha=args.alpha, n=args.n, tau_s=args.tau)
+        spec = Spec(gm=args.gm, pm_deg=args.pm, mt=args.mt, alpha=args.alpha, n=args.n, tau_s=args.tau, stiffness=args.stiffness)
         options = DesignOptions(spec=spec, order=args.order, integrator=args.integrator, discrete=args.discrete, ts_s=args.ts, method=args.method)
         result = design(frf, options)
     except DesignError as exc:

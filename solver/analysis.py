@@ -40,6 +40,13 @@ class ConfigAnalysis:
         Lowest frequency at which |L| falls through 1.
     stable : bool
         Closed-loop stability by the Nyquist criterion on the data.
+    min_stiffness : float
+        The dynamic stiffness reached: min of 1 / |G S| = |1/G + C| (the data's input per output,
+        Nm/rad for a torque-to-angle FRF; G S = G / (1 + L), the process sensitivity) over the
+        data, the plant's low-frequency asymptote below it (as the Nyquist test extends it) and,
+        for an integrating plant, w -> 0 (C(0)).
+    stiffness_freq_hz : float
+        Where that minimum lies (0 for w -> 0; below ``freq_hz[0]`` on the asymptote).
     closed_loop_unstable_poles : int
         Z = P - (winding of 1 + L around 0); 0 when stable; ``NYQUIST_NOT_EVALUATED`` (-1) when
         L is not finite somewhere, so that the criterion cannot be evaluated (then not stable).
@@ -63,6 +70,8 @@ class ConfigAnalysis:
     crossover_hz: float | None
     stable: bool
     closed_loop_unstable_poles: int
+    min_stiffness: float = float("inf")
+    stiffness_freq_hz: float | None = None
 
     @property
     def nyquist_evaluated(self) -> bool:
@@ -94,6 +103,8 @@ class ConfigAnalysis:
             "peak_u": self.peak_u,
             "bandwidth_hz": self.bandwidth_hz,
             "crossover_hz": self.crossover_hz,
+            "min_stiffness": _finite_or_none(self.min_stiffness),
+            "stiffness_freq_hz": self.stiffness_freq_hz,
             "stable": self.stable,
         }
 
@@ -128,7 +139,8 @@ LOW_EXTENSION_DECADES = 3.0
 LOW_EXTENSION_POINTS = 40
 
 
-def low_frequency_extension(config: FRFConfig, integrators: int) -> tuple[np.ndarray, np.ndarray]:
+def low_frequency_extension(config: FRFConfig, integrators: int, decades: float = LOW_EXTENSION_DECADES,
+                            points: int = LOW_EXTENSION_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies below the data and the plant's asymptote there.
 
     G(j w) ~ G(j w_0) (w_0 / w)^m (j^-m phase included) with m = ``integrators``: what the data's low
@@ -137,12 +149,12 @@ def low_frequency_extension(config: FRFConfig, integrators: int) -> tuple[np.nda
 
     Returns
     -------
-    omega_rad_s : ndarray (LOW_EXTENSION_POINTS,)
-        Increasing, all below the lowest data frequency.
+    omega_rad_s : ndarray (points,)
+        Increasing, all below the lowest data frequency, down to ``decades`` below it.
     response : ndarray, complex
     """
     w0 = config.omega_rad_s[0]
-    omega = w0 * np.logspace(-LOW_EXTENSION_DECADES, 0, LOW_EXTENSION_POINTS + 1)[:-1]
+    omega = w0 * np.logspace(-decades, 0, points + 1)[:-1]
     return omega, config.response[0] * (w0 / omega) ** integrators
 
 
@@ -261,6 +273,15 @@ def analyze_config(
         z = nyquist_unstable_poles(np.concatenate([L_ext, L]), plant_unstable_poles + controller.unstable_poles(), m_plant + controller.boundary_poles())
         circle = None if spec is None else float(np.min(np.abs(L + spec.sigma)) - spec.r_m)
         bandwidth = _bandwidth_hz(T, freq)
+        # 1 / |G S| = |1 / G + C| on the data and below it, on the asymptote the Nyquist test
+        # uses (an integrating plant's dip 1/G + C ~ 0 near sqrt(C(0) / J) can lie below the data),
+        # and its limit C(0) at w -> 0 (an integrating plant: G S -> 1 / C(0))
+        stiffness = np.abs(np.concatenate([1.0 / g_ext + controller.evaluate(omega_ext), 1.0 / config.response + C]))
+        at_hz = np.concatenate([omega_ext / (2 * np.pi), freq])
+        if m_plant > 0 and controller.boundary_poles() == 0:
+            stiffness = np.r_[abs(controller.evaluate(np.zeros(1))[0]), stiffness]
+            at_hz = np.r_[0.0, at_hz]
+        k_stiff = int(np.nanargmin(stiffness)) if np.any(np.isfinite(stiffness)) else 0
     return ConfigAnalysis(
         name=config.name,
         theta=config.theta,
@@ -280,6 +301,8 @@ def analyze_config(
         crossover_hz=crossover,
         stable=z == 0,
         closed_loop_unstable_poles=z,
+        min_stiffness=float(stiffness[k_stiff]),
+        stiffness_freq_hz=float(at_hz[k_stiff]),
     )
 
 

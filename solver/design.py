@@ -202,6 +202,9 @@ def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
             if wu.max() > 1 + _SPEC_TOL:
                 k = int(np.argmax(wu))
                 out.append(f"configuration '{a.name}': |alpha U| = {wu[k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
+        if spec.stiffness > 0 and a.min_stiffness < spec.stiffness * (1 - _SPEC_TOL):
+            out.append(f"configuration '{a.name}': dynamic stiffness 1/|G S| = {a.min_stiffness:.4g} < K = {spec.stiffness:.4g} "
+                       f"at {a.stiffness_freq_hz:.3g} Hz")
     return out
 
 

@@ -26,6 +26,7 @@ _NAMES = {
     "margin": "the margin circle |L + sigma| >= r_m",
     "T": "|W_T T| <= 1",
     "U": "|W_U U| <= 1",
+    "GS": "the dynamic stiffness |K G S| <= 1",
     "rolloff": f"the roll-off |L| <= {TOP_LOOP_GAIN} at the highest measured frequency",
 }
 
@@ -183,7 +184,7 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
         With the reason in words when no candidate stabilizes every configuration.
     """
     structure = loop.structure
-    f_lo, f_hi = float(loop.omega_rad_s.min() / (2 * np.pi)), float(loop.omega_rad_s.max() / (2 * np.pi))
+    f_lo, f_hi = float(loop.measured_min_rad_s / (2 * np.pi)), float(loop.omega_rad_s.max() / (2 * np.pi))
     # Below the bandwidth T -> 1 (the plant's rigid-body mode integrates): |W_T| must allow it.
     wt_low = float(np.abs(spec.w_t(np.array([2 * np.pi * f_lo])))[0])
     if wt_low > 1.0:

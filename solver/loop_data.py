@@ -52,6 +52,20 @@ BOUNDARY_GAP = 0.01
 # A root counts as in its region to this much beyond the boundary (relative radius, or damping):
 # a step that slides a root along the boundary leaves it there only to the solver's accuracy.
 REGION_TOL = 1e-6
+# The spec is also held this many decades below each configuration's lowest line, on the plant's
+# low-frequency asymptote (fjrtune.solver.analysis.low_frequency_extension), at this many points:
+# |W_S S| <= 1 is checked only where it is evaluated, and on data that start near or above the
+# heaviest configuration's crossover a loop with |L| << 1 everywhere scored zeta = the lowest
+# line (docs/method.md, "The low end of the data"). Two decades: a loop that does nothing then
+# scores 1 % of the lowest line, and the asymptote is not trusted further than the Nyquist test's.
+SPEC_EXTENSION_DECADES = 2.0
+SPEC_EXTENSION_POINTS = 80
+# With the spec held there, a controller's zeros may lie this many decades below the lowest line
+# (a decade above the extension's end, so that the loop's turn below its lowest zero is still
+# checked): on data that start near the heaviest configuration's crossover, a lead's zero held
+# at the lowest line leaves no design that meets the spec (the two-mass joints of docs/method.md,
+# "The low end of the data", from 0.5 Hz: the best design's zero lies at 0.01 Hz).
+ZERO_FLOOR_DECADES = 1.0
 
 
 @dataclass(frozen=True)
@@ -69,7 +83,17 @@ class LoopData:
     omega_scale, gain_scale : float
         The internal scalings of the s-basis and of the plant gain.
     line : ndarray (K,) of bool
-        True at the data lines, False at the points between them (plant estimated there).
+        True at the data lines and the extension points below them, False at the points between
+        lines (plant estimated there).
+    measured : ndarray (K,) of bool
+        True at the data lines and between them; False at the SPEC_EXTENSION_POINTS points of each
+        configuration below its lowest line (the plant's asymptote there), first in its order.
+    g : ndarray (K,), complex
+        The plant at every point, scaled by ``gain_scale`` (gn_row = g n_row).
+    s_point : ndarray (K,) of bool
+        Where |W_S S| <= 1 is held and zeta read: the data lines, and the extension points of a
+        configuration whose loop has an integrator (plant or controller; a type-0 loop's |S| tends
+        to a constant, which no zeta / w bounds).
     between : float
         The largest log-frequency step of the points held between neighbouring lines
         (:func:`fjrtune.solver.between.between_lines`; 0: the data lines only).
@@ -92,6 +116,9 @@ class LoopData:
     dc_d_row: np.ndarray
     dc_g: np.ndarray
     line: np.ndarray
+    measured: np.ndarray
+    g: np.ndarray
+    s_point: np.ndarray
     between: float = 0.0
 
     @cached_property
@@ -126,15 +153,22 @@ class LoopData:
         if not np.any(near):
             near = np.ones_like(omega, dtype=bool)
         gain_scale = float(np.exp(-np.mean(np.log(np.abs(g[near])))))
-        if between > 0:
-            # each configuration's lines and the points between them, in frequency order
-            parts = [between_lines(c.omega_rad_s, c.response, between) for c in frf.configs]
-            omega = np.concatenate([np.r_[c.omega_rad_s, w] for c, (w, _) in zip(frf.configs, parts)])
-            g = np.concatenate([np.r_[c.response, gm] for c, (_, gm) in zip(frf.configs, parts)])
-            line = np.concatenate([np.r_[np.ones(c.freq_hz.size, dtype=bool), np.zeros(w.size, dtype=bool)] for c, (w, _) in zip(frf.configs, parts)])
-            index = np.concatenate([np.full(c.freq_hz.size + w.size, i) for i, (c, (w, _)) in enumerate(zip(frf.configs, parts))])
-            order = np.lexsort((omega, index))
-            omega, g, line, index = omega[order], g[order], line[order], index[order]
+        integrators = [estimate_integrators(c) for c in frf.configs]
+        # each configuration's lines, the points between them and the extension below them
+        parts = [between_lines(c.omega_rad_s, c.response, between) if between > 0 else (np.zeros(0), np.zeros(0, dtype=complex))
+                 for c in frf.configs]
+        spec_ext = [low_frequency_extension(c, m, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS) for c, m in zip(frf.configs, integrators)]
+        omega = np.concatenate([np.r_[c.omega_rad_s, w, we] for c, (w, _), (we, _) in zip(frf.configs, parts, spec_ext)])
+        g = np.concatenate([np.r_[c.response, gm, ge] for c, (_, gm), (_, ge) in zip(frf.configs, parts, spec_ext)])
+        line = np.concatenate([np.r_[np.ones(c.freq_hz.size, dtype=bool), np.zeros(w.size, dtype=bool), np.ones(we.size, dtype=bool)]
+                               for c, (w, _), (we, _) in zip(frf.configs, parts, spec_ext)])
+        measured = np.concatenate([np.r_[np.ones(c.freq_hz.size + w.size, dtype=bool), np.zeros(we.size, dtype=bool)]
+                                   for c, (w, _), (we, _) in zip(frf.configs, parts, spec_ext)])
+        typed = np.array([m + int(structure.integrator) > 0 for m in integrators])
+        index = np.concatenate([np.full(c.freq_hz.size + w.size + we.size, i) for i, (c, (w, _), (we, _)) in enumerate(zip(frf.configs, parts, spec_ext))])
+        order = np.lexsort((omega, index))
+        omega, g, line, measured, index = omega[order], g[order], line[order], measured[order], index[order]
+        s_point = line & (measured | typed[index])
         bn, bd = structure.bases(omega, omega_scale)
         zn = np.zeros((omega.size, structure.qd + 1))
         zd = np.zeros((omega.size, structure.qn + 1))
@@ -142,7 +176,6 @@ class LoopData:
         d_row = np.hstack([zd, bd])
         gn_row = (g * gain_scale)[:, None] * n_row
         # Rows of the Nyquist test's extension below each configuration's data (analysis module).
-        integrators = [estimate_integrators(c) for c in frf.configs]
         ext = [low_frequency_extension(c, m) for c, m in zip(frf.configs, integrators)]
         low_bn, low_bd = structure.bases(np.concatenate([w for w, _ in ext]), omega_scale)
         low_n_row = np.hstack([low_bn, np.zeros((low_bn.shape[0], structure.qd + 1))])
@@ -156,7 +189,7 @@ class LoopData:
         dc_n_row = np.hstack([dc_bn, np.zeros((dc_bn.shape[0], structure.qd + 1))])
         dc_d_row = np.hstack([np.zeros((dc_bd.shape[0], structure.qn + 1)), dc_bd])
         return cls(structure, omega, index, list(frf.names), n_row, d_row, gn_row, omega_scale, gain_scale, low_n_row, low_d_row, low_g,
-                   integrators, dc_n_row, dc_d_row, dc_g, line, between)
+                   integrators, dc_n_row, dc_d_row, dc_g, line, measured, g * gain_scale, s_point, between)
 
     def lines_only(self) -> "LoopData":
         """The same data without the points between the lines (itself when it has none)."""
@@ -164,7 +197,28 @@ class LoopData:
             return self
         keep = self.line
         return replace(self, omega_rad_s=self.omega_rad_s[keep], config_index=self.config_index[keep], n_row=self.n_row[keep],
-                       d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], between=0.0)
+                       d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], measured=self.measured[keep],
+                       g=self.g[keep], s_point=self.s_point[keep], between=0.0)
+
+    @cached_property
+    def measured_min_rad_s(self) -> float:
+        """The lowest measured frequency (the extension below it excluded)."""
+        return float(self.omega_rad_s[self.measured].min())
+
+    @cached_property
+    def zero_floor_rad_s(self) -> float:
+        """The lowest frequency a controller zero may have: ZERO_FLOOR_DECADES below the lowest
+        line when every configuration's loop has an integrator (the spec is then held on the
+        extension below the data), else the lowest line."""
+        typed = all(m + int(self.structure.integrator) > 0 for m in self.integrators)
+        return self.measured_min_rad_s * (10.0 ** -ZERO_FLOOR_DECADES if typed else 1.0)
+
+    @cached_property
+    def lowest_s_point(self) -> np.ndarray:
+        """Index of each configuration's lowest point where |W_S S| <= 1 is held (``s_point``)."""
+        k = np.flatnonzero(self.s_point)
+        ci = self.config_index[k]
+        return k[np.r_[True, ci[1:] != ci[:-1]]]
 
     def nyquist_loops(self, x: np.ndarray) -> list[np.ndarray]:
         """Per configuration, L on the low-frequency extension then on the data lines, frequency on
@@ -175,7 +229,7 @@ class LoopData:
         out = []
         for i in range(len(self.names)):
             # the lines only: the test is the one fjrtune.solver.analysis runs on the data
-            rows = (self.config_index == i) & self.line
+            rows = (self.config_index == i) & self.line & self.measured
             ext = slice(i * LOW_EXTENSION_POINTS, (i + 1) * LOW_EXTENSION_POINTS)
             out.append(np.concatenate([low[..., ext], data[..., rows]], axis=-1).T)
         return out
@@ -251,7 +305,7 @@ class LoopData:
         qn1 = st.qn + 1
         rows = np.zeros((ROOT_ROWS, self.n_params))
         if st.ts_s is None:
-            r = float(self.omega_rad_s.min()) / self.omega_scale
+            r = self.zero_floor_rad_s / self.omega_scale
             pairs = [(k, k + 1) for k in range(st.qn)] + [(qn1 + k, qn1 + k + 1) for k in range(st.qd)]
             row = 0
             for k0, k1 in pairs[: ROOT_ROWS // 2]:  # a_k - r a_(k+1) >= 0
@@ -271,7 +325,7 @@ class LoopData:
                 rows[row, qn1 + st.qd - k] = -1.0
                 row += 1
         elif st.qd in (1, 2):
-            rho = float(np.exp(-self.omega_rad_s.min() * st.ts_s))
+            rho = float(np.exp(-self.measured_min_rad_s * st.ts_s))
             if st.qd == 1:  # |t_0| <= rho t_1
                 tt = [[-1.0, rho], [1.0, rho]]
             else:  # |t_0| <= rho^2 t_2 and |rho t_1| <= rho^2 t_2 + t_0
@@ -294,7 +348,7 @@ class LoopData:
         st = self.structure
         if st.ts_s is None:
             return 0.0, 1.0
-        right = float(np.exp(-self.omega_rad_s.min() * st.ts_s))
+        right = float(np.exp(-self.measured_min_rad_s * st.ts_s))
         left = -float(np.exp(-self.omega_rad_s.max() * st.ts_s))
         t = x_start[st.qn + 1:]
         roots = np.roots(np.trim_zeros(t[::-1], "f")) if np.count_nonzero(t) > 1 else np.zeros(0)
@@ -423,7 +477,7 @@ class LoopData:
         b = centre + radius exp(j theta) on the upper half of the ``disc``'s circle, both ends
         included."""
         if self.structure.ts_s is None:
-            lo = np.log10(self.omega_rad_s.min() / self.omega_scale) - 3
+            lo = np.log10(self.measured_min_rad_s / self.omega_scale) - 3
             hi = np.log10(self.omega_rad_s.max() / self.omega_scale) + 3
             return np.exp(1j * angle) * np.r_[0.0, np.logspace(lo, hi, points - 1)]
         return disc[0] + disc[1] * np.exp(1j * np.linspace(0.0, np.pi, points))
@@ -480,7 +534,7 @@ class LoopData:
         st = self.structure
         if st.ts_s is None:
             return None
-        return 1.0, 1.0 - float(np.exp(-self.omega_rad_s.min() * st.ts_s))
+        return 1.0, 1.0 - float(np.exp(-self.zero_floor_rad_s * st.ts_s))
 
     def _zero_rows(self, x_start: np.ndarray) -> np.ndarray:
         """Rows R (2^qn, n) with R @ x >= 0 that keep a discrete controller's zeros out of the
@@ -534,9 +588,11 @@ class LoopData:
         """Each constraint's left side over right side at x (<= 1 where it holds), at every point;
         x of shape (n,) gives arrays (K,), x of shape (M, n) arrays (M, K).
 
-        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|) at the lines, zero between them (zeta is
-        the data's figure, as the paper defines it); zeta(x) = 1 / max of it. ``rolloff`` is zero
-        but at each configuration's top frequency (a line).
+        ``S`` is returned for zeta = 1 rad/s: |D| / (w |P|) at the ``s_point`` (the lines and, for a
+        loop with an integrator, the extension below them), zero between the lines (zeta is the
+        data's figure, as the paper defines it); zeta(x) = 1 / max of it. ``GS`` (a spec with a
+        stiffness K): K |G S| = K |G| |D| / |P|. ``rolloff`` is zero but at each configuration's
+        top frequency (a line).
         """
         n, d, gn = self.values(x)
         abs_d = np.abs(d)
@@ -545,10 +601,12 @@ class LoopData:
         act = {
             "margin": spec.r_m * abs_d / np.abs(gn + spec.sigma * d),
             "T": np.abs(spec.w_t(self.omega_rad_s)) * abs_gn / abs_p,
-            "S": np.where(self.line, abs_d / (self.omega_rad_s * abs_p), 0.0),
+            "S": np.where(self.s_point, abs_d / (self.omega_rad_s * abs_p), 0.0),
         }
         if spec.alpha > 0:
             act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
+        if spec.stiffness > 0:
+            act["GS"] = (spec.stiffness / self.gain_scale) * np.abs(self.g) * abs_d / abs_p
         top = np.zeros_like(abs_p)
         k = self.top_index
         top[..., k] = abs_gn[..., k] / (TOP_LOOP_GAIN * abs_d[..., k])
@@ -556,9 +614,9 @@ class LoopData:
         return act
 
     def zeta(self, x: np.ndarray) -> float:
-        """The largest zeta with |zeta/(j w) S| <= 1 at every data line: min w |P| / |D|."""
+        """The largest zeta with |zeta/(j w) S| <= 1 at every ``s_point``: min w |P| / |D|."""
         n, d, gn = self.values(x)
-        return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.line]))
+        return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.s_point]))
 
 
 def _ray_damping(angle: float) -> float:

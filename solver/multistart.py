@@ -490,7 +490,9 @@ def search(
                         StartOutcome(r.name, None, 0.0, results[_key(r)].status, results[_key(r)].seconds), name=r.label) for r in ran]
     # the winner from the results alone, not from the order they came in: on a tie of zeta the
     # first start in the plan's order wins, so the design is the same however the starts ran
-    winner = max((results[_key(r)] for r in ran if results[_key(r)].feasible), key=lambda r: r.zeta_rad_s, default=None)
+    # a design the data's low end limits (its zeta measures the data's floor) only when no other is found
+    winner = max((results[_key(r)] for r in ran if results[_key(r)].feasible),
+                 key=lambda r: (r.status != Status.DATA_LIMITED, r.zeta_rad_s), default=None)
     seconds = time.perf_counter() - t0
     if winner is None:
         reasons = "; ".join(dict.fromkeys(f"{o.name}: {o.note}" for o in outcomes if o.note)) or note

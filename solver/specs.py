@@ -1,4 +1,5 @@
-"""Design specifications: margin circle, and the weights W_S, W_T, W_U (docs/method.md eqs. 8-17)."""
+"""Design specifications: margin circle, the weights W_S, W_T, W_U (docs/method.md eqs. 8-17) and
+the dynamic stiffness |G S| <= 1/K (the gang of four's fourth block)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ MIN_MT = 0.01
 MAX_ALPHA = 1e12  # |U| <= 1e-12 (Nm/rad for a torque-to-angle plant)
 MAX_N = 10
 MAX_TAU_S = 1000.0
+MAX_STIFFNESS = 1e12  # |G S| <= 1e-12 (rad/Nm for a torque-to-angle plant)
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,11 @@ class Spec:
         Roll-off order of W_T (>= 0).
     tau_s : float
         Time constant of W_T in s (>= 0): W_T = (tau s + 1)^n / M_t.
+    stiffness : float
+        Dynamic stiffness K (>= 0; 0 disables the bound), in the data's input per output unit
+        (Nm/rad for a torque-to-angle FRF): |G S| <= 1/K at every frequency, so that a torque
+        disturbance of 1 Nm moves the output by at most 1/K rad. With an integrating plant
+        G S -> 1/C(0), so it also asks C(0) >= K.
 
     Notes
     -----
@@ -49,13 +56,14 @@ class Spec:
     alpha: float = 0.0
     n: int = 2
     tau_s: float = 0.0
+    stiffness: float = 0.0
 
     def __post_init__(self) -> None:
         def need(ok: bool, message: str) -> None:
             if not ok:
                 raise ValueError(message)
 
-        for name in ("gm", "pm_deg", "mt", "alpha", "tau_s", "n"):
+        for name in ("gm", "pm_deg", "mt", "alpha", "tau_s", "n", "stiffness"):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             try:
@@ -81,6 +89,12 @@ class Spec:
             self.tau_s <= MAX_TAU_S,
             f"tau={self.tau_s:g} s is too large: use tau <= {MAX_TAU_S:g} s (W_T rolls off above 1/tau rad/s, "
             "which must lie in the measured band)",
+        )
+        need(self.stiffness >= 0.0, f"stiffness K={self.stiffness} must be >= 0 (0 disables the bound on G S)")
+        need(
+            self.stiffness <= MAX_STIFFNESS,
+            f"stiffness K={self.stiffness:g} is too large: use K <= {MAX_STIFFNESS:g} (|G S| <= 1/K, e.g. K = 500 Nm/rad "
+            "for at most 2 mrad per Nm of torque disturbance)",
         )
         object.__setattr__(self, "n", int(self.n))
         denom = self.gm * math.cos(math.radians(self.pm_deg)) - 1.0
@@ -128,7 +142,8 @@ class Spec:
 
     def to_dict(self) -> dict:
         """The spec as the gains file stores it."""
-        return {"gm": self.gm, "pm_deg": self.pm_deg, "mt": self.mt, "alpha": self.alpha, "n": self.n, "tau_s": self.tau_s}
+        return {"gm": self.gm, "pm_deg": self.pm_deg, "mt": self.mt, "alpha": self.alpha, "n": self.n, "tau_s": self.tau_s,
+                "stiffness": self.stiffness}
 
 
 def _short(value: object) -> str:

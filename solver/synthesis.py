@@ -101,6 +101,10 @@ class Status(str, enum.Enum):
     REJECTED = "rejected"  # the final Nyquist test rejected iterates; an earlier one is returned
     TIME_BUDGET = "time_budget"  # stopped at its time budget with the best so far
     ABANDONED = "abandoned"  # its caller stopped it (a cancelled multi-start)
+    # the data's low end limits the design: a configuration's loop crosses over below the lowest
+    # line (or not at all), or |W_S S| <= 1 binds at the lowest frequency it is held at, so that
+    # zeta measures the data's floor, not the loop (docs/method.md, "The low end of the data")
+    DATA_LIMITED = "data_limited"
 
 
 @dataclass(frozen=True)
@@ -134,6 +138,7 @@ class Binding:
             "margin": "margin circle",
             "T": "|W_T T| <= 1",
             "U": "|W_U U| <= 1",
+            "GS": "|K G S| <= 1 (dynamic stiffness)",
             "S": "|W_S S| <= 1 (bandwidth)",
             "rolloff": f"roll-off |L| <= {TOP_LOOP_GAIN} at the top of the data",
         }[self.constraint]
@@ -224,7 +229,7 @@ class _Working:
 
     def __init__(self, loop: LoopData, spec: Spec, per_config: int, linear: np.ndarray, step_cap: float, disc: tuple[float, float], angle: float) -> None:
         self.loop, self.spec, self.linear, self.step_cap, self.disc, self.angle = loop, spec, linear, step_cap, disc, angle
-        self.names = ("margin", "T", "S") + (("U",) if spec.alpha > 0 else ())
+        self.names = ("margin", "T", "S") + (("U",) if spec.alpha > 0 else ()) + (("GS",) if spec.stiffness > 0 else ())
         self.sizes = np.bincount(loop.config_index)
         self.first = np.r_[0, np.cumsum(self.sizes)[:-1]]  # each configuration's first point
         self.lines = np.flatnonzero(loop.line)
@@ -298,10 +303,12 @@ def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: floa
         "margin": (spec.r_m / relax) * loop.d_row / lin["abs_x"][:, None],
         "T": (np.abs(spec.w_t(w)) / (relax * lin["abs_p"]))[:, None] * loop.gn_row,
         # between the lines only Re(conj(P_c) P) >= 0 (zero left side): zeta is the data lines' figure
-        "S": (np.where(loop.line, zeta_c, 0.0) / (w * lin["abs_p"]))[:, None] * loop.d_row,
+        "S": (np.where(loop.s_point, zeta_c, 0.0) / (w * lin["abs_p"]))[:, None] * loop.d_row,
     }
     if spec.alpha > 0:
         rows["U"] = (spec.alpha * loop.gain_scale / (relax * lin["abs_p"]))[:, None] * loop.n_row
+    if spec.stiffness > 0:  # |G S| <= 1/K: K |G| |D| <= |P| (G = g / gain_scale)
+        rows["GS"] = (spec.stiffness * np.abs(loop.g) / (loop.gain_scale * relax * lin["abs_p"]))[:, None] * loop.d_row
     rows["rolloff"] = loop.gn_row[loop.top_index] / (relax * TOP_LOOP_GAIN * lin["abs_d"])[:, None]
     return rows
 
@@ -548,6 +555,60 @@ def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold:
     return sorted(out, key=lambda b: -b.activity)
 
 
+def low_end_findings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, analysis: list[ConfigAnalysis]) -> tuple[bool, list[str]]:
+    """What the data's low end says of a design: (limited, messages).
+
+    ``limited`` when a configuration's loop has no gain crossover in the measured band or crosses
+    below its lowest line (|L| < 1 there: the loop does nothing the data can see), or when
+    |W_S S| <= 1 binds at a configuration's lowest point where it is held (zeta is then the
+    floor of what was checked). The messages say so and what to measure; they also say when the
+    design relies on the plant's asymptote below the data (the binding |W_S S| or |K G S| point,
+    or a controller zero, below the lowest line), which is not a defect but is extrapolated.
+    """
+    msgs: list[str] = []
+    limited = False
+    lows = np.array([a.freq_hz[0] for a in analysis])
+    for i, a in enumerate(analysis):
+        if a.crossover_hz is None or abs(a.L[0]) < 1.0:
+            limited = True
+            if abs(a.L[0]) < 1.0:
+                msgs.append(f"the crossover of configuration '{a.name}' lies below the lowest measured frequency {lows[i]:.3g} Hz "
+                            f"(|L| = {abs(a.L[0]):.2g} there): measure down to {lows[i] / 10:.3g} Hz")
+            else:
+                msgs.append(f"the loop of configuration '{a.name}' has no gain crossover in the measured band: measure down to {lows[i] / 10:.3g} Hz")
+    act = loop.activities(x, spec)
+    s_act = act["S"] * zeta
+    floor = loop.lowest_s_point
+    at_floor = s_act[floor] >= 0.98
+    for i in np.flatnonzero(at_floor):
+        limited = True
+        f = loop.omega_rad_s[floor[i]] / (2 * np.pi)
+        msgs.append(f"|W_S S| <= 1 binds at {f:.3g} Hz on configuration '{loop.names[i]}', the lowest frequency it is held at: "
+                    f"zeta measures the data's floor; measure down to {f / 10:.3g} Hz")
+    below = ~loop.measured
+    for name, what in (("S", "|W_S S| <= 1"), ("GS", "the dynamic stiffness bound")):
+        a_k = s_act if name == "S" else act.get(name)
+        if a_k is None or not a_k.size:
+            continue
+        k = int(np.argmax(a_k))
+        if below[k] and a_k[k] >= 0.98 and not (name == "S" and at_floor.any()):
+            i = loop.config_index[k]
+            msgs.append(f"{what} binds at {loop.omega_rad_s[k] / (2 * np.pi):.3g} Hz on configuration '{loop.names[i]}', below its lowest "
+                        f"line {lows[i]:.3g} Hz, on the plant's low-frequency asymptote (extended from that line): measure down to "
+                        f"{loop.omega_rad_s[k] / (2 * np.pi) / 3:.3g} Hz to confirm it")
+    c = loop.controller(x)
+    roots = np.roots(c.num) if c.num.size > 1 else np.zeros(0, dtype=complex)
+    # a zero's frequency: |s|, or |ln z| / ts in z
+    zeros = np.abs(roots) if c.ts_s is None else np.abs(np.log(roots[roots != 0])) / c.ts_s
+    if zeros.size:
+        low = float(np.min(zeros))
+        if low < loop.measured_min_rad_s * (1 - 1e-6):
+            msgs.append(f"the controller's lowest zero, at {low / (2 * np.pi):.3g} Hz, lies below the lowest measured frequency "
+                        f"{loop.measured_min_rad_s / (2 * np.pi):.3g} Hz (the spec is held there on the plant's low-frequency "
+                        f"asymptote): measure down to {low / (2 * np.pi) / 3:.3g} Hz to confirm it")
+    return limited, msgs
+
+
 def _pole_limit_rad_s(loop: LoopData, max_pole_rad_s: float | None) -> float:
     """The bound on a continuous controller's poles (:meth:`LoopData.root_rows`'s default when
     none is given), to which a start's poles beyond it are moved in."""
@@ -787,6 +848,11 @@ def synthesize(
     worst = _worst_spec_point(loop, spec, x)
     if worst.activity > 1.0 + _VERIFY_TOL:
         warn.append(f"the result misses the spec by {100 * (worst.activity - 1):.2g}%: {worst.describe()}")
+    limited, low_end = low_end_findings(loop, spec, x, zeta, analysis)
+    warn.extend(low_end)
+    if limited and status in (Status.CONVERGED, Status.ITERATION_LIMIT, Status.TIME_BUDGET):
+        diagnosis = "the data's low end limits the design: " + low_end[0]
+        status = Status.DATA_LIMITED
     seconds = time.perf_counter() - t0
     return SynthesisResult(
         controller=controller,

@@ -68,7 +68,7 @@ def test_weights_known_values():
 def test_defaults_and_to_dict():
     spec = Spec(n=3.0)
     assert isinstance(spec.n, int) and spec.n == 3
-    assert spec.to_dict() == {"gm": 2.0, "pm_deg": 30.0, "mt": 1.3, "alpha": 0.0, "n": 3, "tau_s": 0.0}
+    assert spec.to_dict() == {"gm": 2.0, "pm_deg": 30.0, "mt": 1.3, "alpha": 0.0, "n": 3, "tau_s": 0.0, "stiffness": 0.0}
 
 
 @pytest.mark.parametrize(
