@@ -29,8 +29,9 @@ class TuneSettings:
 
     Parameters
     ----------
-    gm, pm_deg, mt, alpha, n, tau_s
-        The :class:`~fjrtune.solver.specs.Spec` (slider values).
+    gm, pm_deg, mt, alpha, n, tau_s, stiffness
+        The :class:`~fjrtune.solver.specs.Spec` (slider values; ``stiffness`` is the dynamic
+        stiffness K in Nm/rad, 0 for off).
     order : int
         Controller order (numerator and denominator).
     integrator : bool
@@ -50,6 +51,7 @@ class TuneSettings:
     alpha: float = 0.0
     n: int = 2
     tau_s: float = 0.0
+    stiffness: float = 0.0
     order: int = 2
     integrator: bool = False
     method: Method = "fjrtune"
@@ -64,7 +66,8 @@ class TuneSettings:
 
     def spec(self) -> Spec:
         """The specification; ValueError (with the reason) for impossible values."""
-        return Spec(gm=float(self.gm), pm_deg=float(self.pm_deg), mt=float(self.mt), alpha=float(self.alpha), n=int(self.n), tau_s=float(self.tau_s))
+        return Spec(gm=float(self.gm), pm_deg=float(self.pm_deg), mt=float(self.mt), alpha=float(self.alpha), n=int(self.n),
+                    tau_s=float(self.tau_s), stiffness=float(self.stiffness))
 
     def options(self, method: Method | None = None) -> Any:
         """The solver's ``DesignOptions`` for ``method`` (default: the active one)."""
@@ -427,9 +430,13 @@ class SessionState:
         return o is not None and o.request.frf is self.datasets[joint] and o.request.settings == self.settings[joint]
 
 
-# The grids of the dashboard's alpha and tau controls (alpha on a log10 scale, leftmost: off).
+# The grids of the dashboard's alpha, stiffness and tau controls (alpha and the stiffness K on
+# log10 scales, leftmost: off). K's first step above off is 10 ** -0.95 = 0.11 Nm/rad, its top 1e5.
 ALPHA_LOG10_STEP = 0.01
 ALPHA_OFF_LOG10 = -6.0
+STIFFNESS_LOG10_STEP = 0.05
+STIFFNESS_OFF_LOG10 = -1.0
+STIFFNESS_MAX_LOG10 = 5.0
 TAU_STEP_S = 0.0005
 
 
@@ -455,14 +462,65 @@ def alpha_from_control(value: float) -> float:
     return 10.0 ** round(value, 6)
 
 
+def stiffness_to_control(stiffness: float) -> float:
+    """The stiffness control's value: log10 K (K in Nm/rad), ``STIFFNESS_OFF_LOG10`` for 0 (the bound off).
+
+    Raises
+    ------
+    ValueError
+        For a K the control cannot show: negative or not a number, at or below 10 **
+        ``STIFFNESS_OFF_LOG10`` (it would read as off) or above 10 ** ``STIFFNESS_MAX_LOG10``.
+    """
+    stiffness = float(stiffness)
+    if stiffness == 0.0:
+        return STIFFNESS_OFF_LOG10
+    if not stiffness > 0.0:
+        raise ValueError(f"stiffness K = {stiffness:g} Nm/rad must be >= 0 (0: off)")
+    value = round(math.log10(stiffness), 6)
+    if not STIFFNESS_OFF_LOG10 < value <= STIFFNESS_MAX_LOG10:
+        raise ValueError(f"stiffness K = {stiffness:g} Nm/rad is outside the control's range "
+                         f"10^{STIFFNESS_OFF_LOG10:g} (off) to 10^{STIFFNESS_MAX_LOG10:g} Nm/rad")
+    return value
+
+
+def stiffness_from_control(value: float) -> float:
+    """K (Nm/rad) for the stiffness control's value (inverse of :func:`stiffness_to_control`:
+    exact on its grid); 0 (off) at its leftmost position.
+
+    Raises
+    ------
+    ValueError
+        For a value below the control's off position, above its top (5: K = 1e5 Nm/rad) or not a
+        number, which only a page other than the dashboard's can send.
+    """
+    value = float(value)
+    grid = round(value, 6) if math.isfinite(value) else value  # the page's float noise off the grid
+    if grid == STIFFNESS_OFF_LOG10:
+        return 0.0
+    if not STIFFNESS_OFF_LOG10 < grid <= STIFFNESS_MAX_LOG10:
+        raise ValueError(f"log10 K = {value:g} is outside the control's range {STIFFNESS_OFF_LOG10:g} (off) "
+                         f"to {STIFFNESS_MAX_LOG10:g} (K = 1e5 Nm/rad)")
+    return 10.0 ** grid
+
+
+def _stiffness_on_grid(stiffness: float) -> float:
+    """K on the stiffness control's grid (0 stays off; a K off the control's scale goes to its end)."""
+    if stiffness <= 0:
+        return 0.0
+    steps = round(math.log10(stiffness) / STIFFNESS_LOG10_STEP)
+    lo, hi = round(STIFFNESS_OFF_LOG10 / STIFFNESS_LOG10_STEP) + 1, round(STIFFNESS_MAX_LOG10 / STIFFNESS_LOG10_STEP)
+    return stiffness_from_control(round(min(max(steps, lo), hi) * STIFFNESS_LOG10_STEP, 6))
+
+
 def default_settings(joint: int, frf: FRFData) -> TuneSettings:
     """The settings a tab starts with, and Reset spec returns to, for ``joint``'s data ``frf``.
 
     For the bundled arm (:func:`is_bundled`) the robot's default spec
     (:func:`fjrtune.robot.controllers.robot_spec`: alpha from the drive's torque limit, the
-    roll-off of T from 40 Hz), on the controls' grids (alpha to 0.01 in log10, tau to 0.5 ms),
-    so that a tab designs for the spec the arm's default controllers meet; for other data the
-    margins alone (alpha and the roll-off off: nothing is known of its drive).
+    roll-off of T from 40 Hz, its dynamic stiffness K if it sets one), on the controls' grids
+    (alpha to 0.01 and K to 0.05 in log10, tau to 0.5 ms), so that a tab designs for the spec the
+    arm's default controllers meet; for other data the margins alone (alpha, K and the roll-off
+    off: nothing is known of its drive).
     """
     if not is_bundled(frf):
         return TuneSettings()
@@ -470,7 +528,7 @@ def default_settings(joint: int, frf: FRFData) -> TuneSettings:
 
     spec = robot_spec(joint)
     return TuneSettings(gm=spec.gm, pm_deg=spec.pm_deg, mt=spec.mt, alpha=alpha_from_control(round(math.log10(spec.alpha), 2)),
-                        n=spec.n, tau_s=round(spec.tau_s / TAU_STEP_S) * TAU_STEP_S)
+                        n=spec.n, tau_s=round(spec.tau_s / TAU_STEP_S) * TAU_STEP_S, stiffness=_stiffness_on_grid(spec.stiffness))
 
 
 def bundled_frf_paths() -> list[Path]:

@@ -47,6 +47,9 @@ class ConfigAnalysis:
         for an integrating plant, w -> 0 (C(0)).
     stiffness_freq_hz : float
         Where that minimum lies (0 for w -> 0; below ``freq_hz[0]`` on the asymptote).
+    zeta_rad_s : float
+        The largest zeta with |zeta / (j w) S| <= 1: min w |1 + L| over the data lines and, for a
+        loop with an integrator, the :func:`spec_extension` below them (as the synthesis holds it).
     closed_loop_unstable_poles : int
         Z = P - (winding of 1 + L around 0); 0 when stable; ``NYQUIST_NOT_EVALUATED`` (-1) when
         L is not finite somewhere, so that the criterion cannot be evaluated (then not stable).
@@ -72,6 +75,7 @@ class ConfigAnalysis:
     closed_loop_unstable_poles: int
     min_stiffness: float = float("inf")
     stiffness_freq_hz: float | None = None
+    zeta_rad_s: float = float("nan")
 
     @property
     def nyquist_evaluated(self) -> bool:
@@ -105,6 +109,7 @@ class ConfigAnalysis:
             "crossover_hz": self.crossover_hz,
             "min_stiffness": _finite_or_none(self.min_stiffness),
             "stiffness_freq_hz": self.stiffness_freq_hz,
+            "zeta_rad_s": _finite_or_none(self.zeta_rad_s),
             "stable": self.stable,
         }
 
@@ -137,6 +142,27 @@ NYQUIST_NOT_EVALUATED = -1
 # with the plant's low-frequency asymptote and the controller's exact response.
 LOW_EXTENSION_DECADES = 3.0
 LOW_EXTENSION_POINTS = 40
+
+
+# The spec is also held this many decades below each configuration's lowest line, on the plant's
+# low-frequency asymptote, at this many points, and zeta is read there too (for a loop with an
+# integrator): |W_S S| <= 1 is checked only where it is evaluated, and on data that start near or
+# above the heaviest configuration's crossover a loop with |L| << 1 everywhere scored zeta = the
+# lowest line (docs/method.md, "The low end of the data"). Two decades: a loop that does nothing
+# then scores 1 % of the lowest line. 40 points per decade: a loop crossing over there is followed
+# as closely as on typical data (with 8 a design's zeta on the true plants was 16 % below its figure).
+SPEC_EXTENSION_DECADES = 2.0
+SPEC_EXTENSION_POINTS = 80
+# The limit w -> 0 is taken this factor below each configuration's lowest line.
+DC_FACTOR = 1e-6
+
+
+def spec_extension(config: FRFConfig, integrators: int) -> tuple[np.ndarray, np.ndarray]:
+    """The points below the data where the spec is held (increasing): w -> 0 (DC_FACTOR below the
+    lowest line, where an integrating plant's G S -> 1 / C(0)) and SPEC_EXTENSION_POINTS up to the
+    lowest line, with the plant's asymptote (:func:`low_frequency_extension`)."""
+    w, g = low_frequency_extension(config, integrators, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS)
+    return np.r_[config.omega_rad_s[0] * DC_FACTOR, w], np.r_[config.response[0] * (1.0 / DC_FACTOR) ** integrators, g]
 
 
 def low_frequency_extension(config: FRFConfig, integrators: int, decades: float = LOW_EXTENSION_DECADES,
@@ -282,6 +308,10 @@ def analyze_config(
             stiffness = np.r_[abs(controller.evaluate(np.zeros(1))[0]), stiffness]
             at_hz = np.r_[0.0, at_hz]
         k_stiff = int(np.nanargmin(stiffness)) if np.any(np.isfinite(stiffness)) else 0
+        zeta = np.min(config.omega_rad_s * np.abs(1.0 + L))
+        if m_plant + controller.boundary_poles() > 0:
+            w_s, g_s = spec_extension(config, m_plant)
+            zeta = min(zeta, np.min(w_s * np.abs(1.0 + g_s * controller.evaluate(w_s))))
     return ConfigAnalysis(
         name=config.name,
         theta=config.theta,
@@ -303,6 +333,7 @@ def analyze_config(
         closed_loop_unstable_poles=z,
         min_stiffness=float(stiffness[k_stiff]),
         stiffness_freq_hz=float(at_hz[k_stiff]),
+        zeta_rad_s=float(zeta),
     )
 
 

@@ -245,6 +245,11 @@ def _max_pole_rad_s(ts_s: float) -> float:
     return 0.5 * np.pi / ts_s
 
 
+# The stiffness a continuous design to be Tustin-discretized is held at, in units of K: the first
+# gain back-off step of _meet_spec_by_gain (3 %) in hand.
+STIFFNESS_MARGIN = 1.0 / float(TUSTIN_GAIN_FACTORS[1]) * (1 + 1e-3)
+
+
 def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> tuple[Controller, float] | None:
     """Lower the gain of a discrete controller in 3 % steps (at most 25) until it is stabilizing
     and meets the spec on the data up to the Nyquist frequency; (controller, gain factor) or None."""
@@ -293,6 +298,11 @@ def design(
     if options.method == "fjrtune":
         raise_if_cancelled(cancel)
         kwargs = {"max_pole_rad_s": _max_pole_rad_s(options.ts_s)}
+        if not options.discrete and spec.stiffness > 0:
+            # Tustin keeps C(0) but warps T, U and the margin slightly; the drive's controller is then
+            # brought back inside them by a gain lower by the first back-off step (_meet_spec_by_gain),
+            # which a design with its stiffness binding at K could not take: it is held with that step in hand
+            spec = replace(spec, stiffness=spec.stiffness * STIFFNESS_MARGIN)
         if options.multistart:
             progress = None if on_progress is None else (lambda r: on_progress(_finish(frf, options, r.controller, r, r.analysis, t0)))
             synthesis = search(frf, spec, structure, initial, budget_s=options.budget_s, cancel=cancel, on_result=progress, **kwargs)
@@ -335,8 +345,9 @@ def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthe
             discrete_analysis = analyze(discrete, band_limited(frf, options.ts_s), spec)
             discrete_violations = violations(discrete_analysis, spec)
             notes += f"{'; ' if notes else ''}discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
-    # |zeta/(j w) S| <= 1 everywhere: zeta = min w |1 + L| over all configurations.
-    zeta = float(min(np.min(2 * np.pi * a.freq_hz * np.abs(1.0 + a.L)) for a in analysis))
+    # |zeta/(j w) S| <= 1 everywhere: the smallest of the configurations' (analysis: on the data
+    # and, for a loop with an integrator, on the asymptote below it, as the synthesis holds it)
+    zeta = float(min(a.zeta_rad_s for a in analysis))
     return Design(
         options=options,
         frf=frf,

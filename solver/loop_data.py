@@ -19,7 +19,8 @@ import numpy as np
 
 from .controller import Controller, Structure
 from .frf import FRFData
-from .analysis import LOW_EXTENSION_POINTS, estimate_integrators, low_frequency_extension
+from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS, estimate_integrators,
+                       low_frequency_extension, spec_extension)
 from .between import between_lines
 from .specs import Spec
 
@@ -38,8 +39,6 @@ BOUNDARY_POINTS = 64
 # takes all of them. Far from binding they cost the interior-point solver time (a quarter of a
 # solve on 8 configurations) and change nothing.
 LOW_STRIDE = 4
-# The w -> 0 end of the stability condition on P is taken this factor below each configuration's data.
-_DC_FACTOR = 1e-6
 # A continuous controller's poles keep at least this damping ratio (when its start has it): the
 # data cannot vouch for a lightly damped pole, above the band least of all.
 MIN_POLE_DAMPING = 0.1
@@ -52,14 +51,6 @@ BOUNDARY_GAP = 0.01
 # A root counts as in its region to this much beyond the boundary (relative radius, or damping):
 # a step that slides a root along the boundary leaves it there only to the solver's accuracy.
 REGION_TOL = 1e-6
-# The spec is also held this many decades below each configuration's lowest line, on the plant's
-# low-frequency asymptote (fjrtune.solver.analysis.low_frequency_extension), at this many points:
-# |W_S S| <= 1 is checked only where it is evaluated, and on data that start near or above the
-# heaviest configuration's crossover a loop with |L| << 1 everywhere scored zeta = the lowest
-# line (docs/method.md, "The low end of the data"). Two decades: a loop that does nothing then
-# scores 1 % of the lowest line, and the asymptote is not trusted further than the Nyquist test's.
-SPEC_EXTENSION_DECADES = 2.0
-SPEC_EXTENSION_POINTS = 80
 # With the spec held there, a controller's zeros may lie this many decades below the lowest line
 # (a decade above the extension's end, so that the loop's turn below its lowest zero is still
 # checked): on data that start near the heaviest configuration's crossover, a lead's zero held
@@ -87,7 +78,8 @@ class LoopData:
         lines (plant estimated there).
     measured : ndarray (K,) of bool
         True at the data lines and between them; False at the SPEC_EXTENSION_POINTS points of each
-        configuration below its lowest line (the plant's asymptote there), first in its order.
+        configuration below its lowest line (the plant's asymptote there) and its w -> 0 point,
+        first in its order.
     g : ndarray (K,), complex
         The plant at every point, scaled by ``gain_scale`` (gn_row = g n_row).
     s_point : ndarray (K,) of bool
@@ -157,7 +149,7 @@ class LoopData:
         # each configuration's lines, the points between them and the extension below them
         parts = [between_lines(c.omega_rad_s, c.response, between) if between > 0 else (np.zeros(0), np.zeros(0, dtype=complex))
                  for c in frf.configs]
-        spec_ext = [low_frequency_extension(c, m, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS) for c, m in zip(frf.configs, integrators)]
+        spec_ext = [spec_extension(c, m) for c, m in zip(frf.configs, integrators)]
         omega = np.concatenate([np.r_[c.omega_rad_s, w, we] for c, (w, _), (we, _) in zip(frf.configs, parts, spec_ext)])
         g = np.concatenate([np.r_[c.response, gm, ge] for c, (_, gm), (_, ge) in zip(frf.configs, parts, spec_ext)])
         line = np.concatenate([np.r_[np.ones(c.freq_hz.size, dtype=bool), np.zeros(w.size, dtype=bool), np.ones(we.size, dtype=bool)]
@@ -183,8 +175,8 @@ class LoopData:
         low_g = np.concatenate([gx for _, gx in ext]) * gain_scale
         # The limit w -> 0 (s = 0, z = 1), approached along the same asymptote six decades below
         # each configuration's data: there the sign of the loop's DC behaviour is decided.
-        dc_w = np.array([c.omega_rad_s[0] * _DC_FACTOR for c in frf.configs])
-        dc_g = np.array([c.response[0] * (1.0 / _DC_FACTOR) ** m for c, m in zip(frf.configs, integrators)]) * gain_scale
+        dc_w = np.array([c.omega_rad_s[0] * DC_FACTOR for c in frf.configs])
+        dc_g = np.array([c.response[0] * (1.0 / DC_FACTOR) ** m for c, m in zip(frf.configs, integrators)]) * gain_scale
         dc_bn, dc_bd = structure.bases(dc_w, omega_scale)
         dc_n_row = np.hstack([dc_bn, np.zeros((dc_bn.shape[0], structure.qd + 1))])
         dc_d_row = np.hstack([np.zeros((dc_bd.shape[0], structure.qn + 1)), dc_bd])

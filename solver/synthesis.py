@@ -142,7 +142,8 @@ class Binding:
             "S": "|W_S S| <= 1 (bandwidth)",
             "rolloff": f"roll-off |L| <= {TOP_LOOP_GAIN} at the top of the data",
         }[self.constraint]
-        return f"{what} at {self.freq_hz:.3g} Hz on configuration '{self.config}' ({100 * self.activity:.1f}% of bound)"
+        where = "w -> 0" if self.freq_hz == 0.0 else f"{self.freq_hz:.3g} Hz"
+        return f"{what} at {where} on configuration '{self.config}' ({100 * self.activity:.1f}% of bound)"
 
 
 @dataclass(frozen=True)
@@ -502,7 +503,13 @@ def _worst_spec_point(loop: LoopData, spec: Spec, x: np.ndarray) -> Binding:
     act.pop("S")
     name = max(act, key=lambda n: float(np.max(act[n])))
     k = int(np.argmax(act[name]))
-    return Binding(name, loop.names[loop.config_index[k]], float(loop.omega_rad_s[k] / (2 * np.pi)), float(act[name][k]))
+    return Binding(name, loop.names[loop.config_index[k]], _point_hz(loop, k), float(act[name][k]))
+
+
+def _point_hz(loop: LoopData, k: int) -> float:
+    """Point k's frequency in Hz as a binding reports it: 0 for a configuration's w -> 0 point."""
+    first = k == 0 or loop.config_index[k - 1] != loop.config_index[k]
+    return 0.0 if first and not loop.measured[k] else float(loop.omega_rad_s[k] / (2 * np.pi))
 
 
 def _spec_activity(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
@@ -544,14 +551,13 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
 def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold: float = 0.98) -> list[Binding]:
     act = loop.activities(x, spec)
     act["S"] = act["S"] * zeta
-    freq_hz = loop.omega_rad_s / (2 * np.pi)
     out = []
     for name, a in act.items():
         for i, cfg in enumerate(loop.names):
             idx = np.flatnonzero(loop.config_index == i)
             k = idx[np.argmax(a[idx])]
             if a[k] >= threshold:
-                out.append(Binding(name, cfg, float(freq_hz[k]), float(a[k])))
+                out.append(Binding(name, cfg, _point_hz(loop, int(k)), float(a[k])))
     return sorted(out, key=lambda b: -b.activity)
 
 
@@ -579,7 +585,10 @@ def low_end_findings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, ana
     act = loop.activities(x, spec)
     s_act = act["S"] * zeta
     floor = loop.lowest_s_point
-    at_floor = s_act[floor] >= 0.98
+    # binding there while the loop does little (|S| >= 0.5): a loop whose |S| / w tends to a
+    # constant (type 1: zeta is its velocity constant) binds at every low point, legitimately
+    _, d, gn = loop.values(x)
+    at_floor = (s_act[floor] >= 0.98) & (np.abs(d[floor]) >= 0.5 * np.abs(d[floor] + gn[floor]))
     for i in np.flatnonzero(at_floor):
         limited = True
         f = loop.omega_rad_s[floor[i]] / (2 * np.pi)
@@ -591,7 +600,11 @@ def low_end_findings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, ana
         if a_k is None or not a_k.size:
             continue
         k = int(np.argmax(a_k))
-        if below[k] and a_k[k] >= 0.98 and not (name == "S" and at_floor.any()):
+        # set below the data: binding there and not on the data (a type-1 loop's |S| / w is flat
+        # at the low end and binds on both), and not at w -> 0, where G S -> 1 / C(0) whatever
+        # the asymptote's inertia
+        on_data = float(np.max(a_k[loop.measured]))
+        if below[k] and k not in floor and a_k[k] >= 0.98 and on_data < 0.98 * a_k[k] and not (name == "S" and at_floor.any()):
             i = loop.config_index[k]
             msgs.append(f"{what} binds at {loop.omega_rad_s[k] / (2 * np.pi):.3g} Hz on configuration '{loop.names[i]}', below its lowest "
                         f"line {lows[i]:.3g} Hz, on the plant's low-frequency asymptote (extended from that line): measure down to "
