@@ -41,8 +41,9 @@ from . import coupled, effective, export, plots
 from .markup import literal
 from .origin import viser_server
 from .scene import RobotScene, load_drums, load_panda
-from .state import (ALPHA_LOG10_STEP, ALPHA_OFF_LOG10, METHODS, TAU_STEP_S, DesignOutcome, DesignRequest, SessionState, TuneSettings,
-                    alpha_from_control, alpha_to_control, default_settings, is_bundled, load_datasets, run_design)
+from .state import (ALPHA_LOG10_STEP, ALPHA_OFF_LOG10, METHODS, STIFFNESS_LOG10_STEP, STIFFNESS_MAX_LOG10, STIFFNESS_OFF_LOG10,
+                    TAU_STEP_S, DesignOutcome, DesignRequest, SessionState, TuneSettings, alpha_from_control, alpha_to_control,
+                    default_settings, is_bundled, load_datasets, run_design, stiffness_from_control, stiffness_to_control)
 from .worker import LatestWorker
 
 PLOT_PANEL_WIDTH_PX = 780
@@ -216,9 +217,15 @@ class ClientSession:
                 marks=((ALPHA_OFF_LOG10, "off"), (-4.0, "1e-4"), (-2.0, "0.01"), (0.0, "1")),
                 hint="bound |α U| <= 1 on the control effort (rad/Nm); leftmost: off. The bundled arm starts at "
                      "10 mrad / the drive's torque limit")
+            self.stiffness = gui.add_slider(
+                "log₁₀ K [Nm/rad]", min=STIFFNESS_OFF_LOG10, max=STIFFNESS_MAX_LOG10, step=STIFFNESS_LOG10_STEP,
+                initial_value=stiffness_to_control(s.stiffness),
+                marks=((STIFFNESS_OFF_LOG10, "off"), (0.0, "1"), (2.0, "100"), (4.0, "1e4"), (STIFFNESS_MAX_LOG10, "1e5")),
+                hint="dynamic stiffness: bound |G S| <= 1/K, the joint deflects at most 1/K rad per Nm of load torque "
+                     "at any frequency; leftmost: off")
             self.n = gui.add_slider("n", min=0, max=4, step=1, initial_value=s.n, hint="roll-off order of W_T")
             self.tau = gui.add_slider("τ", min=0.0, max=0.02, step=TAU_STEP_S, initial_value=s.tau_s, hint="W_T time constant (s)")
-            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the joint's default g_m, φ_m, M_t, α, n, τ (the robot's spec for the bundled arm)")
+            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the joint's default g_m, φ_m, M_t, α, K, n, τ (the robot's spec for the bundled arm)")
         with gui.add_folder("Controller"):
             self.order = gui.add_slider("order", min=1, max=4, step=1, initial_value=s.order, hint="numerator and denominator order")
             self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
@@ -251,7 +258,8 @@ class ClientSession:
         self.panel.dock_left()
         self.panel.set_width(PLOT_PANEL_WIDTH_PX)
 
-        for handle in (self.gm, self.pm, self.mt, self.alpha, self.n, self.tau, self.order, self.integrator, self.method, self.compare):
+        for handle in (self.gm, self.pm, self.mt, self.alpha, self.stiffness, self.n, self.tau, self.order, self.integrator,
+                       self.method, self.compare):
             handle.on_update(self._on_control)
         for handle in self.controls:
             handle.on_update(self._schedule_confirm)
@@ -326,7 +334,8 @@ class ClientSession:
     def settings_from_controls(self) -> TuneSettings:
         return TuneSettings(
             gm=float(self.gm.value), pm_deg=float(self.pm.value), mt=float(self.mt.value), alpha=alpha_from_control(self.alpha.value),
-            n=int(round(self.n.value)), tau_s=float(self.tau.value), order=int(round(self.order.value)),
+            n=int(round(self.n.value)), tau_s=float(self.tau.value), stiffness=stiffness_from_control(self.stiffness.value),
+            order=int(round(self.order.value)),
             integrator=bool(self.integrator.value), method=self.method.value, compare=bool(self.compare.value),
             closed=bool(self.closed_cb.value),
         )
@@ -335,6 +344,7 @@ class ClientSession:
         self._loading = True
         try:
             self.gm.value, self.pm.value, self.mt.value, self.alpha.value = s.gm, s.pm_deg, s.mt, alpha_to_control(s.alpha)
+            self.stiffness.value = stiffness_to_control(s.stiffness)
             self.n.value, self.tau.value, self.order.value = s.n, s.tau_s, s.order
             self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
             self.closed_cb.value = s.closed
@@ -345,7 +355,7 @@ class ClientSession:
         """The current controller structure and method with the joint's default spec
         (:func:`.state.default_settings`: the robot's for the bundled arm)."""
         s, d = self.settings_from_controls(), default_settings(self.state.joint, self.state.frf)
-        return dataclasses.replace(s, gm=d.gm, pm_deg=d.pm_deg, mt=d.mt, alpha=d.alpha, n=d.n, tau_s=d.tau_s)
+        return dataclasses.replace(s, gm=d.gm, pm_deg=d.pm_deg, mt=d.mt, alpha=d.alpha, n=d.n, tau_s=d.tau_s, stiffness=d.stiffness)
 
     def load_settings(self, settings: TuneSettings) -> None:
         """Set every control to ``settings`` and design with them (one request, not one per control)."""
@@ -412,7 +422,7 @@ class ClientSession:
     def controls(self) -> tuple:
         """The inputs a design depends on, and the data selectors."""
         return (
-            self.joint_dd, self.config_dd, self.closed_cb, self.gm, self.pm, self.mt, self.alpha, self.n, self.tau,
+            self.joint_dd, self.config_dd, self.closed_cb, self.gm, self.pm, self.mt, self.alpha, self.stiffness, self.n, self.tau,
             self.order, self.integrator, self.method, self.compare,
         )
 

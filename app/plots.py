@@ -297,6 +297,13 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return f"{value:.{digits}g}"
 
 
+def _fmt_hz(value: Any) -> str:
+    """A frequency of the table; 0 Hz (w -> 0, where the stiffness of a loop may be least) is DC."""
+    if value is not None and float(value) == 0.0:
+        return "DC"
+    return _fmt(value)
+
+
 TABLE_COLUMNS = (
     ("method", None),
     ("configuration", None),
@@ -310,19 +317,24 @@ TABLE_COLUMNS = (
     ("max|U|", "peak_u"),
     ("BW [Hz]", "bandwidth_hz"),
     ("f_c [Hz]", "crossover_hz"),
+    # the dynamic stiffness reached, min 1/|G S| (the data's input per output unit), and where
+    ("K min [Nm/rad]", "min_stiffness"),
+    ("K at [Hz]", "stiffness_freq_hz"),
     ("stable", "stable"),
 )
+_CELL_FORMAT = {"stiffness_freq_hz": _fmt_hz}
 
 
 def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, float | None] | None = None,
                        element_id: str = "fjrtune-margins") -> str:
-    """An HTML table of achieved margins, peaks and bandwidth per configuration and method
-    (``element_id``: the id of its ``div``, one per page)."""
+    """An HTML table of achieved margins, peaks, bandwidth and dynamic stiffness per configuration
+    and method (``element_id``: the id of its ``div``, one per page)."""
     head = "".join(f"<th style='padding:2px 6px;text-align:right'>{literal(c)}</th>" for c, _ in TABLE_COLUMNS)
     rows = []
     for method, analyses in curves.items():
         for a in analyses:
-            cells = [literal(method), literal(a.name)] + [_fmt(getattr(a, attr, None)) for _, attr in TABLE_COLUMNS[2:]]
+            cells = [literal(method), literal(a.name)] + [_CELL_FORMAT.get(attr, _fmt)(getattr(a, attr, None))
+                                                          for _, attr in TABLE_COLUMNS[2:]]
             bad = getattr(a, "stable", True) is False
             style = " style='color:#b00020'" if bad else ""
             rows.append("<tr" + style + ">" + "".join(f"<td style='padding:2px 6px;text-align:right'>{c}</td>" for c in cells) + "</tr>")

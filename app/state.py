@@ -431,10 +431,10 @@ class SessionState:
 
 
 # The grids of the dashboard's alpha, stiffness and tau controls (alpha and the stiffness K on
-# log10 scales, leftmost: off). K's first step above off is 10 ** -0.95 = 0.11 Nm/rad, its top 1e5.
+# log10 scales, leftmost: off). K's first step above off is 10 ** -0.99 = 0.10 Nm/rad, its top 1e5.
 ALPHA_LOG10_STEP = 0.01
 ALPHA_OFF_LOG10 = -6.0
-STIFFNESS_LOG10_STEP = 0.05
+STIFFNESS_LOG10_STEP = 0.01
 STIFFNESS_OFF_LOG10 = -1.0
 STIFFNESS_MAX_LOG10 = 5.0
 TAU_STEP_S = 0.0005
@@ -504,10 +504,11 @@ def stiffness_from_control(value: float) -> float:
 
 
 def _stiffness_on_grid(stiffness: float) -> float:
-    """K on the stiffness control's grid (0 stays off; a K off the control's scale goes to its end)."""
+    """K on the stiffness control's grid: the step at or below it, so that the controllers designed
+    for K meet it too (0 stays off; a K off the control's scale goes to its end)."""
     if stiffness <= 0:
         return 0.0
-    steps = round(math.log10(stiffness) / STIFFNESS_LOG10_STEP)
+    steps = math.floor(math.log10(stiffness) / STIFFNESS_LOG10_STEP + 1e-9)
     lo, hi = round(STIFFNESS_OFF_LOG10 / STIFFNESS_LOG10_STEP) + 1, round(STIFFNESS_MAX_LOG10 / STIFFNESS_LOG10_STEP)
     return stiffness_from_control(round(min(max(steps, lo), hi) * STIFFNESS_LOG10_STEP, 6))
 
@@ -517,9 +518,9 @@ def default_settings(joint: int, frf: FRFData) -> TuneSettings:
 
     For the bundled arm (:func:`is_bundled`) the robot's default spec
     (:func:`fjrtune.robot.controllers.robot_spec`: alpha from the drive's torque limit, the
-    roll-off of T from 40 Hz, its dynamic stiffness K if it sets one), on the controls' grids
-    (alpha to 0.01 and K to 0.05 in log10, tau to 0.5 ms), so that a tab designs for the spec the
-    arm's default controllers meet; for other data the margins alone (alpha, K and the roll-off
+    roll-off of T from 40 Hz, the dynamic stiffness K the drumming asks), on the controls' grids
+    (alpha to 0.01 in log10, tau to 0.5 ms, K to the 0.01-in-log10 step at or below it), so that a
+    tab designs for the spec the arm's default controllers meet; for other data the margins alone (alpha, K and the roll-off
     off: nothing is known of its drive).
     """
     if not is_bundled(frf):

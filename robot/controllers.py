@@ -90,7 +90,8 @@ def robot_spec(joint: int) -> "Spec":
     g_m = 2 and phi_m = 30 deg (the paper's margin circle sigma = 1, r_m = 0.5), M_t = 1.3,
     alpha = ``FULL_TORQUE_ERROR_RAD`` / the drive's torque limit (an error of 10 mrad at any
     frequency asks at most the drive's peak torque), and a second-order roll-off of T from
-    ``ROLL_OFF_HZ``.
+    ``ROLL_OFF_HZ``. No stiffness bound yet: what the strikes ask (docs/method.md, "Dynamic
+    stiffness") is beyond what the synthesis reaches from its starts on joints 2 and 6.
     """
     import math
 
@@ -103,15 +104,27 @@ def robot_spec(joint: int) -> "Spec":
                 tau_s=1.0 / (2 * math.pi * ROLL_OFF_HZ))
 
 
+
 def robot_options(method: str, ts_s: float = DRIVE_TS_S) -> dict:
-    """Per joint, the DesignOptions every method gets: :func:`robot_spec`, order 2, no integrator,
-    designed in s and Tustin-discretized at ``ts_s``, one descent (no multi-start)."""
+    """Per joint, the DesignOptions every method gets: :func:`robot_spec` (the baselines without its
+    stiffness bound), order 2, no integrator, designed in s and Tustin-discretized at ``ts_s``, one
+    descent (no multi-start)."""
     from fjrtune.solver.design import DesignOptions
 
     if method not in METHODS:
         raise ValueError(f"method {method!r} must be one of {', '.join(METHODS)}")
-    return {j: DesignOptions(spec=robot_spec(j), order=ROBOT_ORDER, integrator=False, discrete=False, ts_s=ts_s, method=method,
-                             multistart=False) for j in range(1, N_JOINTS + 1)}
+    from dataclasses import replace
+
+    def spec(j: int) -> "Spec":
+        # the baselines keep their own rules: neither tunes for a stiffness bound (their gains are
+        # lowered to meet the spec, which a stiffness bound would only refuse)
+        return robot_spec(j) if method == "fjrtune" else replace(robot_spec(j), stiffness=0.0)
+
+    from .coupled_design import DESIGN_BAND_MIN_HZ
+
+    # the controllers' zeros in the design band: the slowest closed-loop mode sits next to the lowest
+    return {j: DesignOptions(spec=spec(j), order=ROBOT_ORDER, integrator=False, discrete=False, ts_s=ts_s, method=method,
+                             multistart=False, min_zero_hz=DESIGN_BAND_MIN_HZ) for j in range(1, N_JOINTS + 1)}
 
 
 def design_arm(method: str = "fjrtune", fixed: Mapping[int, Controller] | None = None, ts_s: float = DRIVE_TS_S,

@@ -176,12 +176,18 @@ class Structure:
         Fix an integrator 1/s (1/(z-1) in discrete time) in the controller.
     ts_s : float or None
         Sample time for a discrete controller; None for continuous.
+    min_zero_rad_s : float or None
+        The lowest frequency the controller's zeros may have; None: the synthesis' default
+        (:attr:`fjrtune.solver.loop_data.LoopData.zero_floor_rad_s`, a decade below the data for a
+        loop with an integrator). A closed-loop pole sits next to the lowest zero, so a task that
+        needs every mode to decay fast gives its floor here.
     """
 
     qn: int = 2
     qd: int = 2
     integrator: bool = False
     ts_s: float | None = None
+    min_zero_rad_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("qn", "qd"):
@@ -195,6 +201,8 @@ class Structure:
             )
         if self.ts_s is not None and not self.ts_s > 0:
             raise ValueError(f"sample time ts={self.ts_s} s must be positive")
+        if self.min_zero_rad_s is not None and not (np.isfinite(self.min_zero_rad_s) and self.min_zero_rad_s > 0):
+            raise ValueError(f"lowest zero frequency {self.min_zero_rad_s} rad/s must be a positive number")
 
     @property
     def n_params(self) -> int:

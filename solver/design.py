@@ -58,6 +58,9 @@ class DesignOptions:
         descent from the given or automatic start.
     budget_s : float
         Wall-time budget of the multi-start search.
+    min_zero_hz : float, optional
+        The lowest frequency the controller's zeros may have (``Structure.min_zero_rad_s``; default
+        a decade below the data for a loop with an integrator).
     """
 
     spec: Spec = field(default_factory=Spec)
@@ -69,6 +72,7 @@ class DesignOptions:
     prewarp_hz: float | None = None
     multistart: bool = True
     budget_s: float = DEFAULT_BUDGET_S
+    min_zero_hz: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.order) != self.order or not 0 <= self.order <= 6:
@@ -82,7 +86,8 @@ class DesignOptions:
     def structure(self) -> Structure:
         """The controller structure these options ask for."""
         qn = self.order + (1 if (self.discrete and self.integrator) else 0)
-        return Structure(qn=qn, qd=self.order, integrator=self.integrator, ts_s=self.ts_s if self.discrete else None)
+        return Structure(qn=qn, qd=self.order, integrator=self.integrator, ts_s=self.ts_s if self.discrete else None,
+                         min_zero_rad_s=None if self.min_zero_hz is None else 2 * np.pi * self.min_zero_hz)
 
     def to_dict(self) -> dict:
         """The gains file's ``spec`` block."""

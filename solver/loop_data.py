@@ -199,9 +199,11 @@ class LoopData:
 
     @cached_property
     def zero_floor_rad_s(self) -> float:
-        """The lowest frequency a controller zero may have: ZERO_FLOOR_DECADES below the lowest
-        line when every configuration's loop has an integrator (the spec is then held on the
-        extension below the data), else the lowest line."""
+        """The lowest frequency a controller zero may have: the structure's ``min_zero_rad_s`` when
+        given, else ZERO_FLOOR_DECADES below the lowest line when every configuration's loop has an
+        integrator (the spec is then held on the extension below the data), else the lowest line."""
+        if self.structure.min_zero_rad_s is not None:
+            return float(self.structure.min_zero_rad_s)
         typed = all(m + int(self.structure.integrator) > 0 for m in self.integrators)
         return self.measured_min_rad_s * (10.0 ** -ZERO_FLOOR_DECADES if typed else 1.0)
 

@@ -63,3 +63,27 @@ def test_arrays_go_as_typed_arrays_and_non_finite_as_null():
     assert out["layout"]["width"] == 3.5 and out["layout"]["height"] is None
     # a typed array keeps non-finite values (plotly.js reads NaN as a gap)
     np.testing.assert_array_equal(_decoded(trace["y"]), [np.nan, np.inf])
+
+
+def test_margins_table_shows_the_dynamic_stiffness_and_where(curves):
+    from types import SimpleNamespace
+
+    data, _ = curves
+    html = plots.margins_table_html(data)
+    assert "K min &#91;Nm&#47;rad&#93;" in html and "K at &#91;Hz&#93;" in html  # the headers, escaped as all text
+    for a in data["fjrtune"]:
+        assert plots._fmt(a.min_stiffness) in html
+    # 0 Hz is w -> 0 (C(0) of an integrating plant): DC; unbounded stiffness: ∞ and no frequency
+    base = {attr: None for _, attr in plots.TABLE_COLUMNS[2:]}
+    rows = {"fjrtune": [SimpleNamespace(**{**base, "name": "<b>dc</b>", "min_stiffness": 23.61, "stiffness_freq_hz": 0.0}),
+                        SimpleNamespace(**{**base, "name": "inf", "min_stiffness": float("inf"), "stiffness_freq_hz": None}),
+                        SimpleNamespace(**{**base, "name": "mid", "min_stiffness": 150.0, "stiffness_freq_hz": 1.84})]}
+    html = plots.margins_table_html(rows)
+    cells = [row.split("</td>") for row in html.split("<tbody>")[1].split("</tr>")[:3]]
+    k = [c for c, _ in plots.TABLE_COLUMNS].index("K min [Nm/rad]")
+
+    def cell(row: int, col: int) -> str:
+        return cells[row][col].rsplit(">", 1)[1]
+
+    assert [(cell(r, k), cell(r, k + 1)) for r in range(3)] == [("23.6", "DC"), ("∞", "–"), ("150", "1.84")]
+    assert "<b>" not in html  # a configuration's name stays text

@@ -109,7 +109,8 @@ def test_a_cancelled_design_raises_and_caches_nothing(joint1):
 
 
 def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_margins_alone(joint1):
-    from fjrtune.app.state import alpha_from_control, alpha_to_control, default_settings
+    from fjrtune.app.state import (alpha_from_control, alpha_to_control, default_settings, stiffness_from_control,
+                                   stiffness_to_control)
     from fjrtune.robot.controllers import robot_spec
 
     data = load_datasets()
@@ -123,6 +124,13 @@ def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_
         assert s.tau_s == pytest.approx(0.004, abs=1e-15) and abs(s.tau_s - robot.tau_s) < 0.00025
         # the control shows log10 alpha and gives back exactly the settings' alpha
         assert alpha_from_control(alpha_to_control(s.alpha)) == s.alpha
+        # K as the robot sets it, on the control's 0.01-in-log10 grid at or below it (10 ** 0.01:
+        # within 2.3 %, never stricter than what the arm's default controllers are designed for), or off
+        if robot.stiffness > 0:
+            assert robot.stiffness / 10 ** 0.01 < s.stiffness <= robot.stiffness
+        else:
+            assert s.stiffness == 0.0
+        assert stiffness_from_control(stiffness_to_control(s.stiffness)) == s.stiffness
     # the same numbers read from a file are another's data: its drive is unknown, no alpha, no roll-off
     copy = FRFData.from_text(joint1.to_text(), source="upload.csv")
     assert default_settings(1, copy) == TuneSettings()
@@ -133,6 +141,62 @@ def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_
     for bad in (400.0, 0.5, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="outside the control's range"):
             alpha_from_control(bad)
+
+
+def test_the_stiffness_control_is_log10_k_exact_on_its_grid_and_off_at_the_left():
+    from fjrtune.app.state import (STIFFNESS_LOG10_STEP, STIFFNESS_MAX_LOG10, STIFFNESS_OFF_LOG10, stiffness_from_control,
+                                   stiffness_to_control)
+
+    # the slider: log10 K from off (-1) to 1e5 Nm/rad in 0.01 steps, covering 1 to 1e5 Nm/rad
+    assert (STIFFNESS_OFF_LOG10, STIFFNESS_MAX_LOG10, STIFFNESS_LOG10_STEP) == (-1.0, 5.0, 0.01)
+    assert stiffness_from_control(STIFFNESS_OFF_LOG10) == 0.0 and stiffness_to_control(0.0) == STIFFNESS_OFF_LOG10
+    # every position of the slider (as the page sends it, float noise and all) gives a K whose
+    # position is that one again, and the same K again: settings and page never drift apart
+    steps = round((STIFFNESS_MAX_LOG10 - STIFFNESS_OFF_LOG10) / STIFFNESS_LOG10_STEP)
+    for k in range(1, steps + 1):
+        value = round(STIFFNESS_OFF_LOG10 + k * STIFFNESS_LOG10_STEP, 6)
+        stiffness = stiffness_from_control(value)
+        assert stiffness > 0
+        assert stiffness_to_control(stiffness) == value
+        assert stiffness_from_control(stiffness_to_control(stiffness)) == stiffness
+        assert stiffness_from_control(STIFFNESS_OFF_LOG10 + k * STIFFNESS_LOG10_STEP) == stiffness
+    # known answers: 10 ** log10 K
+    assert stiffness_from_control(0.0) == 1.0
+    assert stiffness_from_control(2.0) == pytest.approx(100.0, rel=1e-15)
+    assert stiffness_from_control(5.0) == pytest.approx(1e5, rel=1e-15)
+    assert stiffness_to_control(500.0) == round(np.log10(500.0), 6)
+
+
+def test_the_stiffness_control_refuses_values_outside_its_range():
+    from fjrtune.app.state import stiffness_from_control, stiffness_to_control
+
+    # positions no slider of the page can send: a clear error, not a K (10 ** 400 would overflow)
+    for bad in (400.0, 5.01, -1.01, -7.0, float("nan"), float("inf"), float("-inf")):
+        with pytest.raises(ValueError, match="outside the control's range"):
+            stiffness_from_control(bad)
+    # a K the control cannot show: above its top, or so small it would read as off
+    for bad in (2e5, 1e12, 0.1, 1e-3):
+        with pytest.raises(ValueError, match="outside the control's range"):
+            stiffness_to_control(bad)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="must be >= 0"):
+            stiffness_to_control(bad)
+
+
+def test_the_settings_carry_the_stiffness_into_the_spec_the_design_and_the_gains(joint1):
+    assert TuneSettings().stiffness == 0.0 and TuneSettings().spec().stiffness == 0.0  # off unless set
+    settings = TuneSettings(stiffness=10.0)
+    assert settings.spec().stiffness == 10.0
+    assert settings.design_key("fjrtune") != TuneSettings().design_key("fjrtune")  # another design, not the cached one
+    with pytest.raises(ValueError, match="stiffness"):
+        TuneSettings(stiffness=-1.0).spec()
+    state = SessionState({1: joint1}, joint=1)
+    outcome = run_design(state.update_settings(dataclasses.replace(state.settings[1], stiffness=10.0)))
+    assert state.accept(outcome)
+    assert outcome.design.options.spec.stiffness == 10.0
+    # the design meets it: 1/|G S| >= K on every configuration (the table's "K min")
+    assert all(a.min_stiffness >= 10.0 * (1 - 1e-6) for a in outcome.curves["fjrtune"])
+    assert outcome.gains().to_dict()["spec"]["stiffness"] == 10.0  # the export says what was designed for
 
 
 def test_status_line_shows_the_synthesis_warnings_escaped(joint1):

@@ -285,6 +285,46 @@ def test_moving_a_slider_updates_plots_and_table(page):
     wait_first_trace(page, "Bode L", before_bode[0]["y"], same=True)
 
 
+def table_column(pg, header: str) -> list[str]:
+    """The cells of the margins table's column ``header``, one per row, as the page shows them."""
+    pg.get_by_role("tab", name="Margins").click()
+    k = pg.locator("#fjrtune-margins th").all_inner_texts().index(header)
+    return [row[k] for row in pg.eval_on_selector_all(
+        "#fjrtune-margins tbody tr", "rows => rows.map(r => Array.from(r.cells, c => c.innerText.trim()))")]
+
+
+def test_the_stiffness_slider_redesigns_for_k_and_the_table_shows_the_stiffness_reached(page):
+    from fjrtune.app.plots import _fmt
+    from fjrtune.app.state import stiffness_to_control
+
+    session = page.session
+    joint = session.state.joint
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    default = session.state.settings[joint].stiffness
+    # about K = 100 Nm/rad (the click lands on the step under the mouse): on joint 1 a bound its
+    # design without one (1/|G S| about 22 Nm/rad, at DC) does not meet, so the redesign stiffens it
+    click_slider(page, "log₁₀ K [Nm/rad]", 2.0)
+    wait_until(lambda: session.state.settings[joint].stiffness != default, 10, "the slider value on the server")
+    stiffness = session.state.settings[joint].stiffness
+    assert 10 ** 1.9 < stiffness < 10 ** 2.1
+    assert page_value(page, "log₁₀ K [Nm/rad]") == pytest.approx(stiffness_to_control(stiffness), abs=1e-9)
+    wait_until(lambda: not session.worker.busy and session.state.outcome.request.settings.stiffness == stiffness, 60, "the redesign")
+    outcome = session.state.outcome
+    assert outcome.design.options.spec.stiffness == stiffness
+    analyses = outcome.curves[outcome.request.settings.method]
+    assert all(a.min_stiffness >= stiffness * (1 - 1e-6) for a in analyses)
+    # the page's table shows this design's 1/|G S| and where it is least (DC: w -> 0)
+    shown = [_fmt(a.min_stiffness) for a in analyses]
+    wait_until(lambda: table_column(page, "K min [Nm/rad]") == shown, 20, "the table of the redesign")
+    assert all(float(v) >= stiffness * (1 - 5e-3) for v in shown)  # 3 significant digits
+    at = table_column(page, "K at [Hz]")
+    assert at == ["DC" if a.stiffness_freq_hz == 0.0 else _fmt(a.stiffness_freq_hz) for a in analyses]
+    # Reset spec returns K to the joint's default too
+    page.get_by_role("button", name="Reset spec").click()
+    wait_until(lambda: not session.worker.busy and session.state.outcome.request.settings.stiffness == default, 60, "the reset design")
+    expect(slider(page, "log₁₀ K [Nm/rad]")[0]).to_have_attribute("aria-valuenow", js_number(stiffness_to_control(default)))
+
+
 SPEC_SLIDERS = {"g_m": ("gm", (2.0, 2.1)), "φ_m": ("pm_deg", (30.0, 31.0)), "M_t": ("mt", (1.6, 1.7))}
 
 
