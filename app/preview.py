@@ -27,7 +27,7 @@ from plotly.subplots import make_subplots
 from fjrtune.solver.cancel import Cancelled, raise_if_cancelled
 
 from .markup import literal
-from .state import DesignRequest, design_one
+from .state import DesignRequest, design_one, zero_floor_hz
 from .worker import LatestWorker
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -143,7 +143,7 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
         errors = []
         for m in [method] + [x for x in ("heuristic", "model", "fjrtune") if x != method]:
             try:
-                d = design_one(req.frf, req.settings, m, cancel=cancel)
+                d = design_one(req.frf, req.settings, m, cancel=cancel, min_zero_hz=zero_floor_hz(req.frf, req.settings))
                 if req.settings.closed:
                     # as the tab's worker chose it: the redesign on the effective plant or the
                     # method's coupled-aware default carried over to it, the higher zeta

@@ -69,13 +69,14 @@ class TuneSettings:
         return Spec(gm=float(self.gm), pm_deg=float(self.pm_deg), mt=float(self.mt), alpha=float(self.alpha), n=int(self.n),
                     tau_s=float(self.tau_s), stiffness=float(self.stiffness))
 
-    def options(self, method: Method | None = None) -> Any:
-        """The solver's ``DesignOptions`` for ``method`` (default: the active one)."""
+    def options(self, method: Method | None = None, min_zero_hz: float | None = None) -> Any:
+        """The solver's ``DesignOptions`` for ``method`` (default: the active one), with the
+        controller zeros' floor ``min_zero_hz`` (default: the solver's, a decade below the data)."""
         from fjrtune.solver.design import DesignOptions
 
         return DesignOptions(
             spec=self.spec(), order=int(self.order), integrator=bool(self.integrator), discrete=False,
-            ts_s=DRIVE_TS_S, method=method or self.method,
+            ts_s=DRIVE_TS_S, method=method or self.method, min_zero_hz=min_zero_hz,
         )
 
     def design_key(self, method: Method) -> tuple:
@@ -218,7 +219,7 @@ CACHE = DesignCache()
 
 def design_one(
     frf: FRFData, settings: TuneSettings, method: Method, cache: DesignCache = CACHE, initial: Any = None,
-    cancel: Any = None, on_progress: Any = None,
+    cancel: Any = None, on_progress: Any = None, min_zero_hz: float | None = None,
 ) -> Any:
     """One design (cached). Raises the solver's DesignError, or ValueError, with the reason.
 
@@ -228,21 +229,23 @@ def design_one(
     raises :class:`~fjrtune.solver.cancel.Cancelled` at its next subproblem and nothing is cached.
     ``on_progress(design)`` (fjrtune only) gets the multi-start's first design (the descent from
     ``initial``, within a single descent's time) and every better one while the search goes on.
+    ``min_zero_hz``: the controller zeros' floor (:meth:`TuneSettings.options`).
     """
     from fjrtune.solver.design import DesignError, design
 
-    key = settings.design_key(method)
+    key = settings.design_key(method) + (min_zero_hz,)
+    options = settings.options(method, min_zero_hz)
     found = cache.get(frf, key)
     if found is not None:
         return found
     result = None
     if initial is not None and method == "fjrtune":
         try:
-            result = design(frf, settings.options(method), initial=initial, cancel=cancel, on_progress=on_progress)
+            result = design(frf, options, initial=initial, cancel=cancel, on_progress=on_progress)
         except DesignError:
             result = None
     if result is None:
-        result = design(frf, settings.options(method), cancel=cancel, on_progress=on_progress if method == "fjrtune" else None)
+        result = design(frf, options, cancel=cancel, on_progress=on_progress if method == "fjrtune" else None)
     cache.put(frf, key, result)
     return result
 
@@ -272,12 +275,16 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     t0 = time.perf_counter()
     settings = request.settings
     data = request.frf if frf is None else frf
-    cached = cache.get(data, settings.design_key(settings.method)) is not None
+    # the arm's own data (and its effective plants) keep the zeros in the arm's design band, as its
+    # default controllers do (fjrtune.robot.controllers.robot_options): its slowest mode sits next
+    # to the lowest zero
+    floor = zero_floor_hz(request.frf, settings)
+    cached = cache.get(data, settings.design_key(settings.method) + (floor,)) is not None
     on_progress = None
     if progress is not None:
         def on_progress(d: Any) -> None:
             progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf))
-    main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress)
+    main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
     choice = ""
     if incumbent is not None and frf is not None:
         from fjrtune.robot.coupled_design import better_on
@@ -294,7 +301,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
             if method == settings.method or method == "fjrtune":
                 continue
             try:
-                baselines[method] = design_one(data, settings, method, cache, cancel=cancel)
+                baselines[method] = design_one(data, settings, method, cache, cancel=cancel, min_zero_hz=floor)
             except ValueError as exc:
                 notes.append(f"baseline '{method}': {exc}")
     return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice)
@@ -540,6 +547,15 @@ def bundled_frf_paths() -> list[Path]:
 
 
 _BUNDLED_IDS: dict[int, FRFData] = {}  # id -> the bundled FRFs load_datasets read (kept alive so ids stay theirs)
+
+
+def zero_floor_hz(frf: FRFData, settings: TuneSettings) -> float | None:
+    """The lowest controller zero a design of ``frf`` with ``settings`` allows: the arm's design
+    band's lower end for the arm's own data (:func:`is_bundled`) and its effective plants
+    (``settings.closed``), else None (the solver's default, a decade below the data)."""
+    from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ
+
+    return DESIGN_BAND_MIN_HZ if is_bundled(frf) or settings.closed else None
 
 
 def is_bundled(frf: FRFData) -> bool:

@@ -26,6 +26,22 @@ if TYPE_CHECKING:
 FULL_TORQUE_ERROR_RAD = 0.01
 ROLL_OFF_HZ = 40.0
 ROBOT_ORDER = 2  # the arm's default controllers: order 2, no integrator (robot_options)
+# The drumming task's load on each joint (docs/method.md, "The drumming task's stiffness"): the
+# largest torque impulse of a strike on the joint, the integral of (J_tip^T f) dt over the contact,
+# N m s (scripts/strike_load.py: fjrtune's and the heuristic's default controllers, 0.4 s and 1.0 s
+# transitions, within 2 % of each other). Joint 1's axis is vertical and the tip lies on joint 7's
+# axis: a strike's normal force gives them no torque.
+STRIKE_IMPULSE_NMS = (0.0, 3.28, 0.28, 2.73, 0.022, 0.57, 0.0)
+# The error a strike may leave: its error-time area (I / C(0) for an integrating joint, the final
+# value of the integral of G S times the impulse) at most this error averaged over the beat.
+STRIKE_ERROR_RAD = FULL_TORQUE_ERROR_RAD
+# The stiffest design (Nm/rad) the synthesis reaches under the rest of the robot's spec on the
+# joint's bundled FRFs from 0.5 Hz (order 2, zeros in the band), where that is below what the strikes
+# ask: its continuation on K stops there (tests/test_robot_stiffness.py measures it again). None:
+# the strikes' K is reached.
+REACHED_STIFFNESS_NM_PER_RAD = (None, 213.0, None, 236.0, None, 51.0, None)
+# The share of the reach a default asks: the effective plants the sweeps design on move.
+REACH_SHARE = 0.9
 
 
 
@@ -89,9 +105,9 @@ def robot_spec(joint: int) -> "Spec":
 
     g_m = 2 and phi_m = 30 deg (the paper's margin circle sigma = 1, r_m = 0.5), M_t = 1.3,
     alpha = ``FULL_TORQUE_ERROR_RAD`` / the drive's torque limit (an error of 10 mrad at any
-    frequency asks at most the drive's peak torque), and a second-order roll-off of T from
-    ``ROLL_OFF_HZ``. No stiffness bound yet: what the strikes ask (docs/method.md, "Dynamic
-    stiffness") is beyond what the synthesis reaches from its starts on joints 2 and 6.
+    frequency asks at most the drive's peak torque), a second-order roll-off of T from
+    ``ROLL_OFF_HZ``, and the dynamic stiffness :func:`default_stiffness_nm_per_rad` (what the
+    strikes ask, as far as the margins allow).
     """
     import math
 
@@ -101,7 +117,25 @@ def robot_spec(joint: int) -> "Spec":
 
     limit = float(load_params().torque_limit_nm[int(joint) - 1])
     return Spec(gm=2.0, pm_deg=30.0, mt=1.3, alpha=FULL_TORQUE_ERROR_RAD / limit, n=2,
-                tau_s=1.0 / (2 * math.pi * ROLL_OFF_HZ))
+                tau_s=1.0 / (2 * math.pi * ROLL_OFF_HZ), stiffness=default_stiffness_nm_per_rad(joint))
+
+
+def strike_stiffness_nm_per_rad(joint: int) -> float:
+    """The dynamic stiffness K the drumming task asks of ``joint``: K = I / (e T), the strike's
+    torque impulse I (``STRIKE_IMPULSE_NMS``) over the error-time area it may leave, an error
+    e = ``STRIKE_ERROR_RAD`` averaged over the beat T = ``drumming.BEAT_S`` (0 for a joint no
+    strike loads: no bound)."""
+    from .drumming import BEAT_S
+
+    return STRIKE_IMPULSE_NMS[int(joint) - 1] / (STRIKE_ERROR_RAD * BEAT_S)
+
+
+def default_stiffness_nm_per_rad(joint: int) -> float:
+    """The stiffness bound of ``joint``'s default spec: what the strikes ask, or ``REACH_SHARE`` of
+    the stiffest design the synthesis reaches where that is less (joints 2, 4 and 6)."""
+    reach = REACHED_STIFFNESS_NM_PER_RAD[int(joint) - 1]
+    task = strike_stiffness_nm_per_rad(joint)
+    return task if reach is None else min(task, float(round(REACH_SHARE * reach)))
 
 
 

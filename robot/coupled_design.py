@@ -392,8 +392,14 @@ def design_coupled(configs: Sequence, options: DesignOptions | Mapping[int, Desi
                 continue  # its plant has not moved since its last design: the design would not either
             plants[j] = plant
             try:
-                # later sweeps start the synthesis from the joint's last design (the data moved a little)
-                d = design(frf, per_joint[j], initial=designs[j].controller if j in designs else None)
+                # later sweeps start the synthesis from the joint's last design (the data moved a little);
+                # where that does not stabilize its new effective plant, from the automatic start
+                try:
+                    d = design(frf, per_joint[j], initial=designs[j].controller if j in designs else None)
+                except ValueError:
+                    if j not in designs:
+                        raise
+                    d = design(frf, per_joint[j])
             except ValueError as exc:
                 if j in controllers:
                     notes.append(f"sweep {sweep + 1}: joint {j} kept its design, the redesign failed: {exc}")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -68,7 +68,7 @@ def nominal_config(frf: FRFData) -> FRFConfig:
 
 
 def _continuous(structure: Structure) -> Structure:
-    return Structure(structure.qn, structure.qd, structure.integrator, None)
+    return replace(structure, ts_s=None)
 
 
 def _to_structure(controller: Controller, structure: Structure) -> Controller:

@@ -7,7 +7,7 @@ steps), which then only improves on it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -248,6 +248,19 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
                 if pick.size:
                     starts.append(make(int(pick[np.argmax(zetas[pick])]), f"band {band + 1}"))
             return starts
+    if spec.stiffness > 0:
+        # none meets a stiffness bound: the best leads without it, which the synthesis brings to
+        # the bound by continuation (fjrtune.solver.synthesis._raise_stiffness) instead of the
+        # closest, which misses the other bounds by as much (the arm's joint 2 at K = 200 Nm/rad:
+        # |W_T T| at 136 %)
+        free = replace(spec, stiffness=0.0)
+        try:
+            starts = find_starts(loop, free, plant_unstable_poles, max_pole_rad_s, bands)
+        except InitialError:
+            starts = []
+        if starts and starts[0].activity <= 1.0:
+            note = f"no lead controller meets the stiffness bound K = {spec.stiffness:.4g}; the best without it"
+            return [replace(assess(loop, spec, s.controller, s.name, plant_unstable_poles), note=note) for s in starts]
     # None meets the spec: hand the closest stabilizing one to the synthesis, which can restore
     # feasibility from it; report the failures of those that came closest.
     order = np.argsort(peak, kind="stable")

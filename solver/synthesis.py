@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -89,6 +89,10 @@ _KEEP = 0.9
 _RESTORE_PROGRESS = 0.02
 # ... or after this many steps: a start that needs more is far from anything the spec allows.
 _RESTORE_ITERATIONS = 15
+# A start below the spec's stiffness K is brought to it in stages, each asking at most this factor
+# more (_raise_stiffness), at most this many (1.5^12 ~ 130: from a lead start's stiffness to K).
+_STIFFNESS_STEP = 1.5
+_STIFFNESS_STAGES = 20
 
 
 class Status(str, enum.Enum):
@@ -538,7 +542,8 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
         tau = 1.0 if clean else _max_step(loop, rows, lin, work.linear, x, x_new)
         x_try = x + tau * (x_new - x)
         relax_try = _spec_activity(loop, spec, x_try)
-        if not relax_try < relax * (1 - _RESTORE_PROGRESS):
+        # progress, or inside the spec (a start 0.1 % outside cannot gain 2 % and be in)
+        if not (relax_try < relax * (1 - _RESTORE_PROGRESS) or relax_try <= 1.0):
             if tau == 1.0 or not relax_try < relax:
                 return x, relax, f"it stalls {100 * (relax - 1):.1f}% short of the spec"
             continue
@@ -546,6 +551,45 @@ def _restore_feasibility(work: _Working, x: np.ndarray, relax: float, positive: 
         if relax <= 1.0:
             return x, relax, ""
     return x, relax, f"the iteration cap was reached {100 * (relax - 1):.1f}% short of the spec"
+
+
+def _stiffness_of(loop: LoopData, spec: Spec, x: np.ndarray) -> float:
+    """The dynamic stiffness x reaches over every point: min 1 / |G S| (the spec's K over its
+    largest |K G S|)."""
+    return spec.stiffness / float(np.max(loop.activities(x, spec)["GS"]))
+
+
+def _raise_stiffness(work: _Working, x: np.ndarray, positive: bool, per_config: int, max_iterations: int,
+                     cancel: CancelToken | None) -> tuple[np.ndarray, float, str]:
+    """Bring a stabilizing x inside a spec with a stiffness bound K by continuation on K: from the
+    stiffness x reaches, each stage asks at most _STIFFNESS_STEP times more and restores the spec at
+    that K (:func:`_restore_feasibility`; a stage that stalls is tried again at the square root of
+    its step, from the last controller inside the spec), until K. One restore from a start far below K relaxes
+    every cone by the stiffness' factor and stalls (seen: the arm's joint 2 with K = 200 Nm/rad,
+    whose automatic start reaches 145 with T at 136 % of its bound on the way); a step of 1.5 asks
+    little of the others at a time. Returns (x, the largest activity at K, message)."""
+    loop, spec = work.loop, work.spec
+    reached = min(_stiffness_of(loop, spec, x), spec.stiffness)
+    step, message = _STIFFNESS_STEP, ""
+    for _ in range(_STIFFNESS_STAGES):
+        target = min(spec.stiffness, reached * step)
+        stage = replace(spec, stiffness=target)
+        sub = _Working(loop, stage, per_config, work.linear, work.step_cap, work.disc, work.angle)
+        relax = _spec_activity(loop, stage, x)
+        x_stage = x
+        if relax > 1.0:
+            x_stage, relax, message = _restore_feasibility(sub, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
+        if relax > 1.0:
+            # a shorter stage from the last controller inside the spec
+            step = float(np.sqrt(step))
+            if step < 1.01:
+                break
+            continue
+        x = x_stage
+        if target >= spec.stiffness:
+            return x, _spec_activity(loop, spec, x), ""
+        reached = max(target, min(_stiffness_of(loop, spec, x), spec.stiffness))
+    return x, _spec_activity(loop, spec, x), f"{message or 'it stalls'}: the continuation on K reached {reached:.4g} of K = {spec.stiffness:.4g}"
 
 
 def _bindings(loop: LoopData, spec: Spec, x: np.ndarray, zeta: float, threshold: float = 0.98) -> list[Binding]:
@@ -770,7 +814,10 @@ def synthesize(
     history: list[IterationRecord] = []
     status, diagnosis = Status.ITERATION_LIMIT, f"stopped at the iteration cap of {max_iterations}"
     if relax > 1.0:
-        x, relax, message = _restore_feasibility(work, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
+        if spec.stiffness > 0:
+            x, relax, message = _raise_stiffness(work, x, positive, points_per_config, max_iterations, cancel)
+        else:
+            x, relax, message = _restore_feasibility(work, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
         if relax > 1.0:
             return _infeasible(f"{start.note}; restoring feasibility from the closest candidate failed: {message}", t0, structure, start=start.controller, name=name)
     zeta = loop.zeta(x)

@@ -3,9 +3,10 @@
 Outcomes: the RMS tracking errors and the acoustic consistency land in the table and the JSON,
 and the tracking order of the methods is pinned where it holds by a clear margin (fjrtune at
 least 5 % ahead of the heuristic on joints 1-3 with and without impact and on joint 4 without,
-ahead of the model-based design on joints 1 and 3 without impact). The paper's claim (Fig. 11: fjrtune lowest on joints 1-6, free and impact) does not hold
-on joints 2, 4-6 (README, "How the methods compare"); it is a strict xfail, so that it is noticed
-when it starts to hold. Designs come from the process cache of robot.controllers (made once).
+ahead of the model-based design on joints 1 and 3 without impact, ahead of the heuristic on joint 6
+without impact). The paper's claim (Fig. 11: fjrtune lowest on joints 1-6, free and impact) does
+not hold on joint 2 and, with impact, on joints 4 and 5 (README, "How the methods compare"); it is
+a strict xfail, so that it is noticed when it starts to hold. Designs come from the process cache of robot.controllers (made once).
 """
 
 from __future__ import annotations
@@ -50,13 +51,19 @@ def test_fjrtune_tracks_better_than_the_heuristic_on_joints_1_to_4(fast, joint, 
     assert rms(fast, "fjrtune", joint, key) < 0.95 * rms(fast, "heuristic", joint, key)
 
 
+def test_the_stiffness_bound_wins_joint_6_without_impact(fast):
+    # the strikes' recovery outside the windows: with the default spec's K = 46 Nm/rad fjrtune's
+    # joint 6 tracks at 26.0 mrad against the heuristic's 28.9 (README, measured; 39.7 without K)
+    assert rms(fast, "fjrtune", 6, "rms_no_impact_rad") < 0.95 * rms(fast, "heuristic", 6, "rms_no_impact_rad")
+
+
 @pytest.mark.parametrize("joint", [1, 3])
 def test_fjrtune_tracks_better_than_the_model_based_design(fast, joint):
     assert rms(fast, "fjrtune", joint, "rms_no_impact_rad") < rms(fast, "model", joint, "rms_no_impact_rad")
 
 
-@pytest.mark.xfail(strict=True, reason="joints 2, 4-6: the impacts' recovery is set by the controllers' "
-                                       "low-frequency gain, which fjrtune's objective does not reward (README)")
+@pytest.mark.xfail(strict=True, reason="joint 2 and, with impact, joints 4 and 5: the stiffness the strikes "
+                                       "ask is beyond what the margins allow on joints 2 and 4 (README)")
 def test_paper_claim_fjrtune_lowest_on_joints_1_to_6(fast):
     for joint in range(1, 7):
         for key in ("rms_no_impact_rad", "rms_impact_rad"):
