@@ -74,14 +74,20 @@ class TuneSettings:
         controller zeros' floor ``min_zero_hz`` (default: the solver's, a decade below the data)."""
         from fjrtune.solver.design import DesignOptions
 
+        method = method or self.method
+        spec = self.spec()
+        if method != "fjrtune":
+            # the baselines keep their own rules: no stiffness bound (as the arm's defaults,
+            # fjrtune.robot.controllers.robot_options); their tables still show what they reach
+            spec = replace(spec, stiffness=0.0)
         return DesignOptions(
-            spec=self.spec(), order=int(self.order), integrator=bool(self.integrator), discrete=False,
-            ts_s=DRIVE_TS_S, method=method or self.method, min_zero_hz=min_zero_hz,
+            spec=spec, order=int(self.order), integrator=bool(self.integrator), discrete=False,
+            ts_s=DRIVE_TS_S, method=method, min_zero_hz=min_zero_hz,
         )
 
     def design_key(self, method: Method) -> tuple:
         """What a design with ``method`` depends on (the compare flag does not count)."""
-        return (method, self.spec(), int(self.order), bool(self.integrator))
+        return (method, self.options(method).spec, int(self.order), bool(self.integrator))
 
 
 @dataclass(frozen=True)

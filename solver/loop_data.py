@@ -2,9 +2,10 @@
 
 For the coefficient vector x = [h; t] of a :class:`~fjrtune.solver.controller.Structure`, the
 complex values N, D, G N, P = D + G N and X = G N + sigma D at every point are ``row @ x``.
-The points are the data lines and, when built with ``between > 0``, points between neighbouring
-lines with the plant estimated there (fjrtune.solver.between), in frequency order per
-configuration; ``line`` tells them apart. Frequencies in rad/s; G is scaled by ``gain_scale`` so
+The points are the data lines, when built with ``between > 0`` points between neighbouring
+lines with the plant estimated there (fjrtune.solver.between), and below each configuration's
+lowest line the plant's asymptote (fjrtune.solver.analysis.spec_extension), in frequency order per
+configuration; ``line`` and ``measured`` tell them apart. Frequencies in rad/s; G is scaled by ``gain_scale`` so
 that |G N| and |D| are of the same order.
 """
 

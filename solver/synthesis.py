@@ -8,6 +8,11 @@ controller x_c so that each is an inner approximation:
 - |W_T T| <= 1   |W_T| |G N| <= Re(conj(P_c) P) / |P_c|,  P = D + G N
 - |W_U U| <= 1   alpha |N| <= Re(conj(P_c) P) / |P_c|
 - |W_S S| <= 1   zeta |D| / w <= Re(conj(P_c) P) / |P_c|
+- |G S| <= 1/K   K |G| |D| <= Re(conj(P_c) P) / |P_c|      (the dynamic stiffness, when K > 0)
+
+The points include the plant's asymptote two decades below each configuration's data and w -> 0
+(docs/method.md, "The low end of the data"), so that a loop crossing over below the lowest line
+is held to the spec there too; a design the data's low end limits is ``data_limited``.
 
 zeta multiplies |D|, so instead of the paper's gamma substitution (which caps the growth of zeta at
 sqrt(2) per iteration) each iteration takes one generalized Dinkelbach step: with zeta fixed at the
@@ -90,7 +95,8 @@ _RESTORE_PROGRESS = 0.02
 # ... or after this many steps: a start that needs more is far from anything the spec allows.
 _RESTORE_ITERATIONS = 15
 # A start below the spec's stiffness K is brought to it in stages, each asking at most this factor
-# more (_raise_stiffness), at most this many (1.5^12 ~ 130: from a lead start's stiffness to K).
+# more (_raise_stiffness), at most this many stages (1.5^12 ~ 130: from a lead start's stiffness to
+# K, with room for stages tried again at a shorter step).
 _STIFFNESS_STEP = 1.5
 _STIFFNESS_STAGES = 20
 
@@ -569,7 +575,8 @@ def _raise_stiffness(work: _Working, x: np.ndarray, positive: bool, per_config: 
     whose automatic start reaches 145 with T at 136 % of its bound on the way); a step of 1.5 asks
     little of the others at a time. Returns (x, the largest activity at K, message)."""
     loop, spec = work.loop, work.spec
-    reached = min(_stiffness_of(loop, spec, x), spec.stiffness)
+    # (from a thousandth of K at least: a start with G S unbounded somewhere reaches none)
+    reached = min(max(_stiffness_of(loop, spec, x), 1e-3 * spec.stiffness), spec.stiffness)
     step, message = _STIFFNESS_STEP, ""
     for _ in range(_STIFFNESS_STAGES):
         target = min(spec.stiffness, reached * step)

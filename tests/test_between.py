@@ -67,12 +67,16 @@ def test_points_between_lines_leave_the_data_lines_figures_alone():
 
 
 def test_synthesis_holds_the_margin_between_lines():
-    # A family on a coarse grid (30 lines over 0.1-100 Hz) whose design on the lines alone meets
-    # the margin circle at every line but slips through it between two lines near 16 Hz on the true
-    # plant (109 % of the bound with the tolerance of verify.true_check). Chosen for showing that:
-    # the mutation below (no points between the lines) must make this test fail.
-    rng = np.random.default_rng(1)
-    plants, frf = random_family(rng, "two_mass", n_freq=30)
+    # A family on a coarse grid (13 lines over 0.1-100 Hz, 4 a decade) whose design on the lines
+    # alone meets the margin circle at every line but slips through it between the lines at 31.6
+    # and 56.2 Hz, near 42-44 Hz, on the true plants of 4 of its 7 configurations (116 % of the
+    # bound, 107.9 % with the tolerance of verify.true_check); holding the spec between the lines
+    # passes the true check (96 % of the margin bound) at zeta 42.77 against 42.51 rad/s (measured
+    # after the spec extension below the data). Chosen for showing that: the mutation below (no
+    # points between the lines) must make this test fail. Since that extension no case on 20-40
+    # lines (seeds 0-300, two_mass and three_mass) went past 105 %; coarser grids still do.
+    rng = np.random.default_rng(175)
+    plants, frf = random_family(rng, "two_mass", n_freq=13)
     spec = random_spec(rng, frf)
     kwargs = dict(max_pole_rad_s=0.5 * np.pi / 0.001)
     result = synthesis.synthesize(frf, spec, Structure(), **kwargs)

@@ -514,12 +514,13 @@ def test_a_denominator_that_leaves_its_region_between_grid_points_gets_rows_ther
 
 
 def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
-    # A type0 family of fjrtune.solver.plants (seed 100), discrete order 4 with the integrator:
-    # on 4 subproblems of this descent Clarabel stopped with InsufficientProgress, in both of its
-    # attempts, and SCS stood in (measured at commit 5b2374a). The same programs in coordinates
-    # whose columns have unit norm are solved by Clarabel (fjrtune.solver.conic.solve), so SCS,
-    # slow and less accurate, is not needed and no warning is given.
-    _, frf, spec, structure = _random_case("type0", 100, 4, True, n_freq=60, discrete=True)
+    # A type0 family of fjrtune.solver.plants (seed 112), discrete order 4 with the integrator:
+    # on 32 of the 42 subproblems of this descent Clarabel stopped in both of its attempts and
+    # its retry in coordinates whose columns have unit norm solved them (fjrtune.solver.conic.solve;
+    # 14 iterations end on such a solve), so SCS, slow and less accurate, is not needed and no
+    # warning is given (measured after the spec extension below the data; before it seed 100 showed
+    # this, SCS standing in on 4 subproblems at commit 5b2374a).
+    _, frf, spec, structure = _random_case("type0", 112, 4, True, n_freq=60, discrete=True)
     r = synthesize(frf, spec, structure, max_pole_rad_s=0.5 * np.pi / 0.001)
     statuses = [h.status for h in r.history]
     assert any(s.endswith("(scaled)") for s in statuses), statuses
