@@ -50,14 +50,17 @@ def format_check(check, ts_s: float | None) -> str:
                                            + (f"  {c.mode.pole_radius(ts_s):.5f}" if ts_s else ""))
         lines.append(f"{c.name[:12]:<12}  {st:<25}  {mode}")
     lines += ["", "joint  on its effective plant, worst over the configurations:",
-              "joint     GM   PM deg     MM   |S|max   |T|max   stable"]
+              "joint     GM   PM deg     MM   |S|max   |T|max     K min   at Hz   stable"]
     for j, label in enumerate(check.labels):
         loops = [c.loops[j] for c in check.configs]
         gm = min(a.gain_margin for a in loops)
         pm = min(a.phase_margin_deg for a in loops)
         stable = all(a.stable for a in loops)
+        stiff = min(loops, key=lambda a: a.min_stiffness)  # the least stiff configuration, and where
+        at = "-" if stiff.stiffness_freq_hz is None else ("DC" if stiff.stiffness_freq_hz == 0 else f"{stiff.stiffness_freq_hz:.3g}")
         lines.append(f"{label:>5}  {_inf(gm, '5.2f'):>5}  {_inf(pm, '7.1f'):>7}  {min(a.modulus_margin for a in loops):5.3f}"
-                     f"  {max(a.peak_s for a in loops):7.3f}  {max(a.peak_t for a in loops):7.3f}   {'yes' if stable else 'NO'}")
+                     f"  {max(a.peak_s for a in loops):7.3f}  {max(a.peak_t for a in loops):7.3f}  {_inf(stiff.min_stiffness, '8.4g'):>8}"
+                     f"  {at:>6}   {'yes' if stable else 'NO'}")
     worst = check.least_damped
     lines.append("")
     if worst is not None:

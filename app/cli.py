@@ -63,7 +63,8 @@ def stiffness_text(a) -> str:
     """A configuration's reached dynamic stiffness min 1/|G S| and where, as the tables show it."""
     if a.stiffness_freq_hz is None or not a.min_stiffness < float("inf"):
         return f"{'-':>10}{'-':>8}"
-    return f"{a.min_stiffness:>10.4g}{a.stiffness_freq_hz:>8.3g}"
+    at = "DC" if a.stiffness_freq_hz == 0 else f"{a.stiffness_freq_hz:.3g}"
+    return f"{a.min_stiffness:>10.4g}{at:>8}"
 
 
 

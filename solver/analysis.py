@@ -152,7 +152,7 @@ LOW_EXTENSION_POINTS = 40
 # then scores 1 % of the lowest line. 40 points per decade: a loop crossing over there is followed
 # as closely as on typical data (with 8 a design's zeta on the true plants was 16 % below its figure).
 SPEC_EXTENSION_DECADES = 2.0
-SPEC_EXTENSION_POINTS = 80
+SPEC_EXTENSION_POINTS = 40
 # The limit w -> 0 is taken this factor below each configuration's lowest line.
 DC_FACTOR = 1e-6
 

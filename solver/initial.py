@@ -195,7 +195,11 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
     if structure.ts_s is not None:
         f_hi = min(f_hi, 0.5 / structure.ts_s)
     omega_cs = 2 * np.pi * np.geomspace(3 * f_lo, f_hi / 5, 12)
-    roots = loop.root_rows(max_pole_rad_s=max_pole_rad_s)
+    # the candidates' zeros in the measured band (the synthesis may move them below it, where the
+    # spec is held on the asymptote): below it, every spread's lead would be screened again for
+    # starts that descend to the same designs (the multi-start of benchmarks/bench_synthesis.py
+    # took 12 starts and 1.05 s instead of 10 and 0.58 s, for a zeta 0.02 % higher)
+    roots = loop.root_rows(max_pole_rad_s=max_pole_rad_s, floor_rad_s=max(loop.zero_floor_rad_s, loop.measured_min_rad_s))
     zero_disc = loop.zero_disc()
     candidates: list[tuple[Controller, float, int]] = []  # (unit controller, gain, crossover index)
     xs = []

@@ -277,7 +277,8 @@ class LoopData:
         m[qn1:, qn1:] = block(st.qd)
         return m
 
-    def root_rows(self, x_start: np.ndarray | None = None, max_pole_rad_s: float | None = None) -> np.ndarray:
+    def root_rows(self, x_start: np.ndarray | None = None, max_pole_rad_s: float | None = None,
+                  floor_rad_s: float | None = None) -> np.ndarray:
         """Rows R (ROOT_ROWS, n; discrete with ``x_start``, 2^qn more) with R @ x >= 0 that keep
         the controller's roots where the data can vouch for them.
 
@@ -292,6 +293,8 @@ class LoopData:
         no undamped resonance hides between grid points. Discrete, given ``x_start``: no zero in
         the :meth:`zero_disc` about z = 1 (:meth:`_zero_rows`).
 
+        ``floor_rad_s`` replaces :attr:`zero_floor_rad_s` as the lowest root (continuous).
+
         A starting point ``x_start`` that violates a low-band or a pole-bound row keeps its own
         level as the bound (so that its roots cannot move further out); one that violates another
         row drops that row, so that it stays admissible.
@@ -300,7 +303,7 @@ class LoopData:
         qn1 = st.qn + 1
         rows = np.zeros((ROOT_ROWS, self.n_params))
         if st.ts_s is None:
-            r = self.zero_floor_rad_s / self.omega_scale
+            r = (self.zero_floor_rad_s if floor_rad_s is None else floor_rad_s) / self.omega_scale
             pairs = [(k, k + 1) for k in range(st.qn)] + [(qn1 + k, qn1 + k + 1) for k in range(st.qd)]
             row = 0
             for k0, k1 in pairs[: ROOT_ROWS // 2]:  # a_k - r a_(k+1) >= 0
