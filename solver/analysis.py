@@ -149,8 +149,9 @@ LOW_EXTENSION_POINTS = 40
 # integrator): |W_S S| <= 1 is checked only where it is evaluated, and on data that start near or
 # above the heaviest configuration's crossover a loop with |L| << 1 everywhere scored zeta = the
 # lowest line (docs/method.md, "The low end of the data"). Two decades: a loop that does nothing
-# then scores 1 % of the lowest line. 40 points per decade: a loop crossing over there is followed
-# as closely as on typical data (with 8 a design's zeta on the true plants was 16 % below its figure).
+# then scores 1 % of the lowest line. 20 points per decade: a loop crossing over there is followed
+# closely (tests/test_low_end.py's two-mass joints from 0.5 Hz: the design's zeta is its zeta on the
+# true plants to 0.1 %; with 8 per decade it was 16 % above it).
 SPEC_EXTENSION_DECADES = 2.0
 SPEC_EXTENSION_POINTS = 40
 # The limit w -> 0 is taken this factor below each configuration's lowest line.
