@@ -17,18 +17,46 @@ from pathlib import Path
 EXIT_OK, EXIT_BAD_INPUT, EXIT_UNSTABLE = 0, 2, 3
 
 
-def _spec_of(block) -> object | None:
-    """The Spec a gains file's ``spec`` block describes, or None when it does not give one."""
+_SPEC_KEYS = ("gm", "pm_deg", "mt", "alpha", "n", "tau_s")
+
+
+def _warn(message: str) -> None:
+    print(f"fjrtune check: warning: {message}", file=sys.stderr)
+
+
+def _spec_of(block, where: str) -> object | None:
+    """The Spec a gains file's ``spec`` block describes, or None when it gives none (no block), or
+    one the check cannot use (keys missing, a bad value): then a warning names the key and value,
+    and the joint is checked without a spec."""
     from fjrtune.solver.specs import Spec
 
-    keys = ("gm", "pm_deg", "mt", "alpha", "n", "tau_s")
-    if not all(k in block for k in keys):
+    if not block:
         return None
+    ignored = "its loops are checked without a spec"
+    missing = [k for k in _SPEC_KEYS if k not in block]
+    if missing:
+        _warn(f"{where}: the spec block has no {', '.join(missing)}; {ignored}")
+        return None
+    # files written before the stiffness bound have no "stiffness" key: no bound
+    values = {k: block[k] for k in _SPEC_KEYS} | {"stiffness": block.get("stiffness", 0.0)}
     try:
-        # files written before the stiffness bound have no "stiffness" key: no bound
-        return Spec(**{k: block[k] for k in keys}, stiffness=block.get("stiffness", 0.0))
-    except (TypeError, ValueError):
-        return None
+        return Spec(**values)
+    except (TypeError, ValueError) as exc:
+        problem = str(exc)
+    # name the key: the first whose value alone (the others at their defaults) is refused
+    for key, value in values.items():
+        try:
+            Spec(**{key: value})
+        except (TypeError, ValueError):
+            _warn(f"{where}: spec.{key} is {_value_text(value)}: {problem}; {ignored}")
+            return None
+    _warn(f"{where}: the spec block is not valid: {problem}; {ignored}")
+    return None
+
+
+def _value_text(value) -> str:
+    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
 
 
 def _inf(x: float | None, fmt: str) -> str:
@@ -83,7 +111,11 @@ def run_check(args: argparse.Namespace) -> int:
     from fjrtune.solver.gains import GAINS_SET_FORMAT, gains_set_to_dict, read_gains_any
 
     try:
-        controllers = load_controllers(args.gains)
+        if args.output:  # before the check runs
+            from fjrtune.app.robot_commands import check_output
+
+            check_output(args.output, "-o", "checked.json")
+        controllers = load_controllers(args.gains, warn=_warn)
         gains = {}
         path = Path(args.gains)
         if path.is_file():
@@ -102,18 +134,17 @@ def run_check(args: argparse.Namespace) -> int:
         if missing:
             raise ValueError(f"'{args.gains}' has no controller for joint(s) {', '.join(missing)} of the matrix data "
                              f"(joints {', '.join(labels)}); give one per joint")
+        if args.output and set(gains) != {int(lab) for lab in labels}:
+            raise ValueError(f"-o needs a {GAINS_SET_FORMAT} file with every joint, '{args.gains}' is not one")
         order = [controllers[int(lab)] for lab in labels]
-        specs = [_spec_of(gains[int(lab)].spec) if int(lab) in gains else None for lab in labels]
+        specs = [_spec_of(gains[int(lab)].spec, f"gains file '{args.gains}', joint {lab}") if int(lab) in gains else None
+                 for lab in labels]
         check = check_decentralized(configs, order, specs, labels=labels, source=source)
     except ValueError as exc:
         print(f"fjrtune check: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(format_check(check, order[0].ts_s))
     if args.output:
-        if set(gains) != {int(lab) for lab in labels}:
-            print(f"fjrtune check: -o needs a {GAINS_SET_FORMAT} file with every joint, '{args.gains}' is not one",
-                  file=sys.stderr)
-            return EXIT_BAD_INPUT
         try:
             Path(args.output).write_text(json.dumps(gains_set_to_dict(gains, check.to_dict()), indent=2) + "\n",
                                          encoding="utf-8")

@@ -7,8 +7,11 @@ Bad input (files, arguments) is reported on stderr as one clear message with exi
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
+import stat
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -52,6 +55,34 @@ def _count(text: str) -> int:
     return value
 
 
+def check_output(path: str, option: str, example: str = "out.csv") -> None:
+    """Refuse an output path that cannot be written, before any design or simulation runs.
+
+    ``option`` names the argument in the message (``-o``, ``--json``), ``example`` is a file name
+    the message suggests for a folder. Raises ValueError for a folder, a missing or unwritable
+    folder, a symlink loop, or a file that may not be written. Nothing is created: a run that
+    fails later leaves no empty file behind.
+    """
+    target = Path(path)
+    where = f"cannot write {option} '{path}'"
+    try:
+        info = target.stat()
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ValueError(f"{where}: it is a symlink loop (its links lead back to themselves); give a file name") from None
+        info = None
+    if info is not None and stat.S_ISDIR(info.st_mode):
+        raise ValueError(f"{where}: it is a folder; give a file name in it, e.g. '{target / example}'")
+    folder = target.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise ValueError(f"{where}: folder '{folder}' {what}; create the folder or give another path")
+    if info is not None and not os.access(target, os.W_OK):
+        raise ValueError(f"{where}: the file exists and may not be written (permission denied); give another path")
+    if info is None and not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"{where}: folder '{folder}' may not be written (permission denied); give another path")
+
+
 def _write_json(path: str, doc: dict) -> None:
     try:
         Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
@@ -68,6 +99,9 @@ def cmd_measure(args: argparse.Namespace) -> int:
     if args.gains is not None:
         raise ValueError("--gains applies to --all-joints only; a single-joint measurement holds the other joints "
                          "with the 5 Hz holding loops")
+    check_output(args.output, "-o")  # before minutes of simulation
+    if args.seed < 0:  # as measure_coupled says it; numpy's own error would come after a configuration
+        raise ValueError(f"seed {args.seed} must be an integer >= 0")
     from fjrtune.robot.measurement import measure_joint
 
     m = measure_joint(args.joint, n_configs=args.configs, seed=args.seed)
@@ -86,9 +120,7 @@ def _measure_all_joints(args: argparse.Namespace) -> int:
     from fjrtune.robot import coupled_measurement
     from fjrtune.robot.controllers import load_controllers
 
-    folder = Path(args.output).resolve().parent
-    if not folder.is_dir():  # before minutes of simulation
-        raise ValueError(f"cannot write '{args.output}': folder '{folder}' does not exist")
+    check_output(args.output, "-o")  # before minutes of simulation
     controllers = load_controllers(args.gains) if args.gains is not None else None
     m = coupled_measurement.measure_coupled(n_configs=args.configs, seed=args.seed, controllers=controllers)
     try:
@@ -110,6 +142,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     """Estimate FRFs from a time-domain log (t, u, y[, config]) by periodic averaging."""
     from fjrtune.robot.estimate import estimate_log, read_log
 
+    check_output(args.output, "-o")
     log = read_log(args.log)
     frf = estimate_log(log, period_s=args.period, discard_periods=args.discard, joint=args.joint,
                        source=Path(args.log).name)
@@ -124,14 +157,26 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ simulate
-def _controllers(gains: str | None, method: str, quiet: bool = False) -> tuple[dict, object | None]:
-    """The controllers of all joints: those in ``gains``, the others designed coupled-aware with
-    ``method`` while the given ones stay closed. Returns them and the CoupledDesign (None when
-    ``gains`` covers every joint)."""
-    from fjrtune.robot.controllers import design_arm, load_controllers
+def _plan(transition_s: float):
+    """The drumming task's reference for ``transition_s``: planned first, as it checks the
+    transition (seconds of designs must not run for a transition the task refuses)."""
+    from fjrtune.robot.drumming import plan_drumming
+    from fjrtune.robot.drums import load_drums
+    from fjrtune.robot.model import build_arm
+    from fjrtune.robot.params import load_params
+
+    params = load_params()
+    return plan_drumming(build_arm(params), load_drums(), transition_s, params.ts_s)
+
+
+def _design_missing(controllers: dict, gains: str | None, method: str, quiet: bool = False) -> tuple[dict, object | None]:
+    """The controllers of all joints: ``controllers`` (read from ``gains``), the others designed
+    coupled-aware with ``method`` while the given ones stay closed. Returns them and the
+    CoupledDesign (None when ``controllers`` covers every joint)."""
+    from fjrtune.robot.controllers import design_arm
 
     progress = None if quiet else (lambda msg: print(msg, file=sys.stderr))
-    controllers = load_controllers(gains) if gains else {}
+    controllers = dict(controllers)
     missing = tuple(j for j in range(1, 8) if j not in controllers)
     arm = None
     if missing:
@@ -153,13 +198,22 @@ def _save_gains(path: str, arm) -> None:
 @_guard
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run the drumming task with the given or synthesized joint controllers."""
+    from fjrtune.robot.controllers import load_controllers
     from fjrtune.robot.drumming import format_report, run_drumming
 
+    # every argument before the designs and the simulation
     if args.save_gains and args.gains:
         raise ValueError("--save-gains writes the joints this run designs; leave out --gains")
-    controllers, arm = _controllers(args.gains, args.method)
+    for option, path, example in (("--json", args.json, "out.json"), ("--html", args.html, "replay.html"),
+                                  ("--save-gains", args.save_gains, "gains.json")):
+        if path:
+            check_output(path, option, example)
+    given = load_controllers(args.gains) if args.gains else {}
+    plan = _plan(args.transition)
+    controllers, arm = _design_missing(given, args.gains, args.method)
     label = "gains" if args.gains else args.method
-    result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label)
+    result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label,
+                          plan=plan)
     print(format_report(result))
     if args.json:
         _write_json(args.json, result.to_dict())
@@ -209,10 +263,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """Run the drumming task for every method and tabulate the RMS errors and the acoustic consistency."""
     from fjrtune.robot.drumming import run_drumming
 
+    if args.json:
+        check_output(args.json, "--json", "compare.json")
+    plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
     for method in METHODS:
-        controllers, arm = _controllers(None, method)
-        result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=method)
+        controllers, arm = _design_missing({}, None, method)
+        result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=method,
+                              plan=plan)
         rows.append((method, result.joints))
         sounds.append((method, result.consistency))
         docs.append({"method": method, "realtime_factor": result.realtime_factor,

@@ -7,12 +7,14 @@ whose ``frf.joint`` names the joint). The simulator runs each file's ``discrete`
 
 from __future__ import annotations
 
+import errno
 import re
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping
 
 from fjrtune.solver.controller import Controller
+from fjrtune.solver.frf import symlink_loop_message
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS
 from fjrtune.solver.gains import Gains, read_gains_any
 
@@ -53,8 +55,12 @@ def _check_discrete(gains: Gains, joint: int, where: str, ts_s: float) -> Contro
     return c
 
 
-def load_controllers(path: str | Path, ts_s: float = DRIVE_TS_S) -> dict[int, Controller]:
+def load_controllers(path: str | Path, ts_s: float = DRIVE_TS_S,
+                     warn: Callable[[str], None] | None = None) -> dict[int, Controller]:
     """Discrete controllers per joint from a gains file, gains set or folder.
+
+    ``warn``, when given, is called with one line per file block holding keys the gains format
+    does not know (they are ignored).
 
     Raises
     ------
@@ -67,7 +73,7 @@ def load_controllers(path: str | Path, ts_s: float = DRIVE_TS_S) -> dict[int, Co
     found: dict[int, tuple[Gains, str]] = {}
 
     def add(file: Path, name_joint: int | None) -> None:
-        for joint, gains in read_gains_any(file).items():
+        for joint, gains in read_gains_any(file, warn=warn).items():
             if joint is not None and name_joint is not None and joint != name_joint:
                 raise ValueError(f"gains file '{file}' is named for joint {name_joint} but holds the gains of joint "
                                  f"{joint} (frf.joint or the set's key); rename the file or fix the joint")
@@ -93,10 +99,16 @@ def load_controllers(path: str | Path, ts_s: float = DRIVE_TS_S) -> dict[int, Co
                                  "move or rename it")
             m = re.fullmatch(r"joint([0-9]{1,3})\.json", file.name)
             add(file, int(m.group(1)) if m else None)
-    elif path.exists():
-        add(path, None)
     else:
-        raise ValueError(f"gains path '{path}' does not exist; give a gains file, a gains set or a folder of them")
+        try:
+            path.stat()
+        except OSError as exc:  # Path.exists() says False for a symlink loop too
+            if exc.errno == errno.ELOOP:
+                raise ValueError(symlink_loop_message("gains path", str(path))) from None
+            if exc.errno not in (errno.ENOENT, errno.ENOTDIR):
+                raise ValueError(f"gains path '{path}': cannot be read ({exc.strerror})") from None
+            raise ValueError(f"gains path '{path}' does not exist; give a gains file, a gains set or a folder of them") from None
+        add(path, None)  # reads regular files only: a device or FIFO is refused unread
     return {j: _check_discrete(g, j, f"gains file '{src}'", ts_s) for j, (g, src) in sorted(found.items())}
 
 

@@ -13,9 +13,11 @@ write -> read gives bit-identical arrays.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import os
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -317,13 +319,14 @@ def size_text(n_bytes: int) -> str:
     return f"{n_bytes / 2**10:.3g} KiB" if n_bytes >= 2**10 else f"{n_bytes} bytes"
 
 
-def too_large_message(source: str, size: int, max_bytes: int = MAX_FRF_BYTES, what: str = "FRF file") -> str:
-    """The one message for an FRF file over the size limit (files and dashboard uploads alike)."""
+_FRF_FIX = "thin out the frequency grid or split the file"
+
+
+def too_large_message(source: str, size: int, max_bytes: int = MAX_FRF_BYTES, what: str = "FRF file",
+                      fix: str = _FRF_FIX) -> str:
+    """The one message for a file over its size limit (FRF files and dashboard uploads alike)."""
     exact = f" ({max_bytes} bytes)" if max_bytes >= 2**10 else ""
-    return (
-        f"{what} '{source}' is {size} bytes, over the {size_text(max_bytes)} limit{exact}; "
-        "thin out the frequency grid or split the file (not read)"
-    )
+    return f"{what} '{source}' is {size} bytes, over the {size_text(max_bytes)} limit{exact}; {fix} (not read)"
 
 
 def limited_contents(text_or_bytes, source: str, max_bytes: int, what: str = "FRF file") -> tuple[str | bytes, str]:
@@ -342,19 +345,69 @@ def limited_contents(text_or_bytes, source: str, max_bytes: int, what: str = "FR
     return text_or_bytes, stem or "c0"
 
 
-def read_limited(path: Path, max_bytes: int, what: str = "FRF file") -> bytes:
-    """The bytes of ``path``, refused (ValueError naming the file) when over ``max_bytes`` or unreadable."""
-    source = path.name
+def symlink_loop_message(what: str, source: str) -> str:
+    """The one message for a path whose symbolic links lead back to themselves (ELOOP), which
+    ``Path.exists()`` reports as missing."""
+    return (f"{what} '{source}' is a symlink loop (its links lead back to themselves and never reach a file); "
+            "point the link at the file itself")
+
+
+_NOT_REGULAR = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                (stat.S_ISSOCK, "a socket"))
+
+
+def read_limited(path: Path, max_bytes: int, what: str = "FRF file", *, source: str | None = None,
+                 fix: str = _FRF_FIX) -> bytes:
+    """The bytes of the regular file ``path``.
+
+    Only a regular file is read: a device such as /dev/zero has no size to check and never ends,
+    and a FIFO blocks until a writer comes. The file is opened without blocking (a FIFO's open
+    waits for a writer otherwise) and checked on the open descriptor, so it cannot be swapped
+    between the check and the read.
+
+    Parameters
+    ----------
+    path : Path
+    max_bytes : int
+        Refused when larger (checked before reading, and again on what was read).
+    what : str
+        The kind of file, for messages ("FRF file").
+    source : str, optional
+        The name messages give the file (default its base name).
+    fix : str
+        What to do about a file over ``max_bytes``.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: not a regular file (a folder, device, FIFO or socket), a symlink loop,
+        over ``max_bytes``, or unreadable (with the system's reason).
+    """
+    source = path.name if source is None else source
     try:
-        size = path.stat().st_size
-        if size > max_bytes:
-            raise ValueError(too_large_message(source, size, max_bytes, what))
-        with open(path, "rb") as f:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise ValueError(symlink_loop_message(what, source)) from None
+        raise ValueError(f"{what} '{source}': cannot read it ({err.strerror or err})") from None
+    try:
+        info = os.fstat(fd)
+        if stat.S_ISDIR(info.st_mode):
+            raise ValueError(f"{what} '{source}' is a folder, not a file: cannot read it; give the path of a {what}")
+        if not stat.S_ISREG(info.st_mode):
+            kind = next((name for test, name in _NOT_REGULAR if test(info.st_mode)), "not a regular file")
+            raise ValueError(f"{what} '{source}' is {kind}, not a regular file, so it is not read; give the path "
+                             f"of a saved {what}")
+        if info.st_size > max_bytes:
+            raise ValueError(too_large_message(source, info.st_size, max_bytes, what, fix))
+        with os.fdopen(fd, "rb", closefd=False) as f:
             data = f.read(max_bytes + 1)
     except OSError as err:
-        raise ValueError(f"{what} '{source}': cannot read it ({err.strerror or err})") from err
-    if len(data) > max_bytes:  # the file grew after stat
-        raise ValueError(too_large_message(source, len(data), max_bytes, what))
+        raise ValueError(f"{what} '{source}': cannot read it ({err.strerror or err})") from None
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:  # the file grew after fstat
+        raise ValueError(too_large_message(source, len(data), max_bytes, what, fix))
     return data
 
 

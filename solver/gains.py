@@ -6,22 +6,41 @@ on a drive at sample time ``ts`` (s).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from .controller import Controller
+from .frf import read_limited, symlink_loop_message
 
 GAINS_FORMAT = "fjrtune.gains/1"
 GAINS_SET_FORMAT = "fjrtune.gains-set/1"
 MAX_GAINS_BYTES = 5_000_000
 # Coefficients per polynomial: designs have at most 8 (order 6 plus the integrator).
 MAX_COEFFICIENTS = 16
+# The largest coefficient a controller in z may have once divided by den[0]. On the unit circle
+# |num(z)| <= sum |num_i|: a drive's coefficients are of the order of its gain (the sample's
+# designs, in s or z: ~1e5). The loop computations multiply the loops' gains (det(I + G C) over
+# 7 joints: |G C|^7), so gains past ~1e44 overflow a float there (1e308 coefficients gave numpy
+# RuntimeWarnings and an error blaming the FRF data); 1e30 keeps a wide margin to both.
+MAX_Z_COEFFICIENT = 1e30
+# The keys each block of a gains file has (README, "Gains file format"); others are reported by
+# read_gains_any's ``warn`` (a misspelt "gmm" would otherwise drop the spec without a word).
+# ``achieved`` and a set's ``coupled`` are results, free in form.
+_KNOWN_KEYS = {
+    "": ("format", "method", "controller", "discrete", "spec", "achieved", "frf"),
+    "controller": ("variable", "ts", "num", "den"),
+    "discrete": ("ts", "method", "num", "den"),
+    "spec": ("gm", "pm_deg", "mt", "alpha", "n", "tau_s", "stiffness", "order", "integrator", "discrete", "ts_s"),
+    "frf": ("source", "sha256", "configs", "joint"),
+}
+_SET_KEYS = ("format", "joints", "coupled")
 # Joint numbers are short decimal numbers ("3" or "03"); anything longer is not a joint.
 _JOINT_KEY = re.compile(r"[0-9]{1,3}")
 
@@ -75,12 +94,21 @@ class Gains:
         }
 
     @classmethod
-    def from_dict(cls, doc: Any, where: str = "gains") -> "Gains":
-        """Parse a JSON document; ValueError names ``where`` and the bad key."""
+    def from_dict(cls, doc: Any, where: str = "gains", warn: Callable[[str], None] | None = None) -> "Gains":
+        """Parse a JSON document; ValueError names ``where`` and the bad key.
+
+        ``warn``, when given, is called with one line per block that holds keys the format does not
+        know (they are ignored).
+        """
         if not isinstance(doc, dict):
             raise ValueError(f"{where}: expected a JSON object")
         if doc.get("format") != GAINS_FORMAT:
             raise ValueError(f"{where}: 'format' is {doc.get('format')!r}, expected {GAINS_FORMAT!r}")
+        if warn is not None:
+            for block, known in _KNOWN_KEYS.items():
+                keys = doc if not block else doc.get(block)
+                if isinstance(keys, dict):
+                    _warn_unknown(keys, known, f"{block}." if block else "", where, warn)
         ctrl = _block(doc, "controller", where)
         variable = ctrl.get("variable")
         if variable not in ("s", "z"):
@@ -98,6 +126,24 @@ class Gains:
             achieved=_optional_block(doc, "achieved", where),
             frf=_optional_block(doc, "frf", where),
         )
+
+
+def _warn_unknown(doc: dict, known: tuple[str, ...], prefix: str, where: str, warn: Callable[[str], None]) -> None:
+    """One line naming the keys of ``doc`` not in ``known`` (the first few), when there are any."""
+    unknown = [key for key in doc if key not in known]
+    if not unknown:
+        return
+    shown = ", ".join(f"'{prefix}{_key_text(key)}'" for key in unknown[:3])
+    more = f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
+    what = "key" if len(unknown) == 1 else "keys"
+    warn(f"{where}: unknown {what} {shown}{more} ignored; the known keys{' of ' + prefix[:-1] if prefix else ''} are "
+         f"{', '.join(known)} (check the spelling)")
+
+
+def _key_text(key: str) -> str:
+    """A JSON key for a one-line message: escaped (no newline gets through), cut short."""
+    text = json.dumps(key)[1:-1]
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
 
 
 def _block(doc: dict, key: str, where: str) -> dict:
@@ -162,6 +208,17 @@ def _controller(block: dict, ts: float | None, where: str) -> Controller:
     if not (np.all(np.isfinite(controller.num)) and np.all(np.isfinite(controller.den))):
         raise ValueError(f"{where}: the coefficients overflow when divided by den[0] = {next(d for d in den if d != 0):g}; "
                          "re-export the gains")
+    if ts is not None:
+        for key, poly in (("num", controller.num), ("den", controller.den)):
+            worst = float(np.max(np.abs(poly)))
+            if worst > MAX_Z_COEFFICIENT:
+                lead = next(d for d in den if d != 0)
+                scaled = "" if lead == 1.0 else f" (divided by den[0] = {lead:g})"
+                raise ValueError(
+                    f"{where}.{key} has the coefficient {worst:.3g}{scaled}, more than the {MAX_Z_COEFFICIENT:g} a "
+                    "controller in z may have: its response overflows a float in the loop computations; re-export "
+                    "the gains"
+                )
     return controller
 
 
@@ -175,17 +232,17 @@ def _ts(block: dict, where: str) -> float:
 def _load_json(path: str | Path) -> Any:
     path = Path(path)
     try:
-        size = path.stat().st_size
+        path.stat()
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ValueError(symlink_loop_message("gains file", str(path))) from None
         raise ValueError(f"gains file '{path}': cannot be read ({exc.strerror})") from None
-    if size > MAX_GAINS_BYTES:
-        raise ValueError(f"gains file '{path}': {size} bytes, over the {MAX_GAINS_BYTES} byte limit")
-    if path.is_dir():
-        raise ValueError(f"gains file '{path}' is a folder, not a file; give a gains file (or rename the folder)")
+    # read_limited refuses what is no regular file (a folder, /dev/zero, a FIFO) and what is over
+    # the limit, before reading it
+    data = read_limited(path, MAX_GAINS_BYTES, "gains file", source=str(path),
+                        fix="a gains file is a few kB: check that this is the gains file")
     try:
-        return json.loads(path.read_bytes().decode("utf-8"))
-    except OSError as exc:
-        raise ValueError(f"gains file '{path}': cannot be read ({exc.strerror})") from None
+        return json.loads(data.decode("utf-8"))
     except UnicodeDecodeError:
         raise ValueError(f"gains file '{path}': not UTF-8 text; save it as UTF-8 JSON") from None
     except json.JSONDecodeError as exc:
@@ -218,8 +275,15 @@ def gains_set_to_dict(joints: Mapping[int, Gains], coupled: Mapping[str, Any] | 
     return doc
 
 
-def read_gains_any(path: str | Path) -> dict[int | None, Gains]:
+def read_gains_any(path: str | Path, warn: Callable[[str], None] | None = None) -> dict[int | None, Gains]:
     """Read a single gains file or a gains set.
+
+    Parameters
+    ----------
+    path : str or Path
+    warn : callable, optional
+        Called with one line per block that holds keys the format does not know (ignored, e.g. a
+        misspelling).
 
     Returns
     -------
@@ -232,6 +296,8 @@ def read_gains_any(path: str | Path) -> dict[int | None, Gains]:
         joints = doc.get("joints")
         if not isinstance(joints, dict) or not joints:
             raise ValueError(f"{where}: 'joints' must be an object of joint number -> gains")
+        if warn is not None:
+            _warn_unknown(doc, _SET_KEYS, "", where, warn)
         out: dict[int | None, Gains] = {}
         keys: dict[int, str] = {}
         for key, value in joints.items():
@@ -241,15 +307,21 @@ def read_gains_any(path: str | Path) -> dict[int | None, Gains]:
             if j in keys:
                 raise ValueError(f"{where}: joint keys {_short(keys[j])} and {_short(key)} both mean joint {j}; keep one")
             keys[j] = key
-            out[j] = Gains.from_dict(value, where=f"{where}, joint {key}")
+            out[j] = Gains.from_dict(value, where=f"{where}, joint {key}", warn=warn)
         return out
-    gains = Gains.from_dict(doc, where=where)
+    frf = doc.get("frf") if isinstance(doc, dict) else None
+    joint = _joint_number(frf.get("joint")) if isinstance(frf, dict) else None
+    # a problem in the file names its joint, as in a set
+    gains = Gains.from_dict(doc, where=where if joint is None else f"{where}, joint {joint}", warn=warn)
     return {joint_of(gains): gains}
 
 
 def joint_of(gains: Gains) -> int | None:
     """The joint number in ``frf.joint`` (a short decimal number, or an integer), else None."""
-    joint = gains.frf.get("joint")
+    return _joint_number(gains.frf.get("joint"))
+
+
+def _joint_number(joint: Any) -> int | None:
     if isinstance(joint, int) and not isinstance(joint, bool) and 0 <= joint < 1000:
         return joint
     return int(joint) if isinstance(joint, str) and _JOINT_KEY.fullmatch(joint.strip()) else None

@@ -1,4 +1,5 @@
-"""Hostile input on the command line (issue 10, items 4-7): one reproduction per reported case.
+"""Hostile input on the command line (issue 10, items 4-7, and "Hardening, round 2", items 3, 4, 5
+and 7): one reproduction per reported case.
 
 Every bad input must give exit status 2 (3 for a design that fails on the data) and ONE line on
 stderr that says what is wrong, where, and how to fix it, without a traceback. The cases run the
@@ -9,9 +10,11 @@ synthesis runs, except the one heuristic design of the exit-3 case.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -338,3 +341,187 @@ def test_serve_busy_port_says_it_moves_on():
         finally:
             proc.kill()
             proc.communicate(timeout=30)
+
+
+# --- hardening, round 2 ---------------------------------------------------------------------------
+# Cases that can hang or eat memory when they regress (a FIFO, /dev/zero) and cases whose stderr
+# must show no numpy RuntimeWarning run the CLI in a subprocess with a timeout.
+
+
+def cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """``fjrtune args`` in a subprocess (killed on timeout: a hang fails the test instead of the run)."""
+    return subprocess.run([sys.executable, "-m", "fjrtune.app.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, "PYTHONWARNINGS": "default"})
+
+
+def gains_set_file(tmp_path, name: str = "set.json", edit=None) -> str:
+    """A gains set of the lag of ``gains_doc`` on all 7 joints; ``edit(doc)`` changes the document first."""
+    doc = gains_set_to_dict({j: Gains.from_dict(gains_doc(str(j))) for j in range(1, 8)})
+    if edit is not None:
+        edit(doc)
+    path = tmp_path / name
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    return str(path)
+
+
+# item 3: only regular files are read, within the size limit
+
+@pytest.mark.parametrize("command", [["check"], ["simulate", "--gains"]])
+@pytest.mark.parametrize("source", ["/dev/zero", "fifo"])
+def test_device_or_fifo_as_gains_is_refused_unread(tmp_path, command, source):
+    if source == "fifo":
+        source = str(tmp_path / "pipe.json")
+        os.mkfifo(source)  # no writer: opening it for reading the usual way waits forever
+        kind = "is a FIFO (named pipe), not a regular file"
+    else:
+        kind = "is a character device, not a regular file"
+    t0 = time.perf_counter()
+    proc = cli(*command, source, timeout=30)
+    assert time.perf_counter() - t0 < 20
+    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    one_line(proc.stderr, f"gains file '{source}' {kind}", "not read", "give the path of a saved gains file")
+
+
+def test_fifo_as_frf_matrix_is_refused_unread(tmp_path):
+    fifo = tmp_path / "matrix.csv"
+    os.mkfifo(fifo)
+    proc = cli("check", "--frf", str(fifo), gains_set_file(tmp_path), timeout=30)
+    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    one_line(proc.stderr, "FRF matrix file 'matrix.csv' is a FIFO (named pipe), not a regular file")
+
+
+# item 4: every argument and output path is checked before any design or simulation
+
+def quick(capsys, *argv: str) -> tuple[int, str, str]:
+    """``run``, which must return well within the time of a design (seconds) or a simulation."""
+    t0 = time.perf_counter()
+    code, out, err = run(capsys, *argv)
+    assert time.perf_counter() - t0 < 5, err
+    return code, out, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["simulate", "--transition", "0.05"], "transition 0.05 s must be a number in [0.1, 10] s"),
+        (["compare", "--transition", "1e9"], "s must be a number in [0.1, 10] s"),
+    ],
+)
+def test_transition_out_of_range_is_refused_before_the_designs(capsys, argv, words):
+    code, out, err = quick(capsys, *argv)
+    assert code == EXIT_BAD_INPUT and out == ""
+    one_line(err, f"fjrtune {argv[0]}: error: ", words)  # one line: no design's progress line came first
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["measure", "--all-joints", "--configs", "1", "-o"], "-o"),
+        (["measure", "--joint", "3", "--configs", "1", "-o"], "-o"),
+        (["simulate", "--json"], "--json"),
+        (["simulate", "--save-gains"], "--save-gains"),
+        (["compare", "--json"], "--json"),
+    ],
+)
+def test_output_folder_is_refused_before_any_work(tmp_path, capsys, argv, option):
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    code, out, err = quick(capsys, *argv, str(out_dir) + "/")
+    assert code == EXIT_BAD_INPUT and out == ""
+    one_line(err, f"cannot write {option} '{out_dir}/': it is a folder", "give a file name in it")
+
+
+def test_output_in_a_missing_folder_is_refused_before_any_work(tmp_path, capsys):
+    target = tmp_path / "nowhere" / "m.csv"
+    code, _, err = quick(capsys, "measure", "--joint", "3", "--configs", "1", "-o", str(target))
+    assert code == EXIT_BAD_INPUT
+    one_line(err, f"folder '{target.parent}' does not exist", "create the folder")
+
+
+def test_check_output_folder_is_refused_before_the_check(tmp_path, capsys):
+    code, out, err = quick(capsys, "check", gains_set_file(tmp_path), "-o", str(tmp_path))
+    assert code == EXIT_BAD_INPUT and out == ""
+    one_line(err, f"fjrtune check: cannot write -o '{tmp_path}': it is a folder")
+
+
+def test_negative_measure_seed_is_an_argument_error(capsys):
+    code, _, err = quick(capsys, "measure", "--joint", "3", "--seed", "-1", "-o", "m.csv")
+    assert code == EXIT_BAD_INPUT
+    one_line(err, "fjrtune measure: error: seed -1 must be an integer >= 0")
+
+
+# item 5: coefficients whose response overflows a float name the joint
+
+def huge_numerator(doc: dict) -> None:
+    doc["joints"]["2"]["discrete"]["num"] = [1e308, 1e308, 1e308]
+    doc["joints"]["2"]["discrete"]["den"] = [1.0, -0.5, 0.0]
+
+
+@pytest.mark.parametrize(
+    "command",
+    [["check"], ["measure", "--all-joints", "--configs", "1", "-o", "{tmp}/m.csv", "--gains"], ["simulate", "--gains"]],
+)
+def test_huge_coefficients_name_the_joint(tmp_path, command):
+    path = gains_set_file(tmp_path, edit=huge_numerator)
+    proc = cli(*[a.replace("{tmp}", str(tmp_path)) for a in command], path)
+    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    one_line(proc.stderr, f"gains file '{path}', joint 2: discrete.num has the coefficient 1e+308",
+             "a controller in z may have", "re-export the gains")
+    assert "RuntimeWarning" not in proc.stderr and "finite" not in proc.stderr
+    assert not (tmp_path / "m.csv").exists()
+
+
+def test_huge_coefficients_of_a_single_file_name_its_joint(tmp_path, capsys):
+    doc = gains_doc("5")
+    doc["discrete"]["num"] = [1e308, 1.0]
+    doc["discrete"]["den"] = [2.0, 1.0]
+    path = tmp_path / "j.json"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    code, err = simulate_with(capsys, path)
+    assert code == EXIT_BAD_INPUT
+    one_line(err, "j.json', joint 5: discrete.num has the coefficient 5e+307 (divided by den[0] = 2)")
+
+
+# item 7: check warns about what it ignores; a symlink loop is called one
+
+def test_check_warns_on_unknown_keys_and_unusable_specs(tmp_path, capsys):
+    spec = {"gm": 2.0, "pm_deg": 30.0, "mt": 1.3, "alpha": 0.0, "n": 2, "tau_s": 0.0}
+
+    def edit(doc):
+        doc["extra"] = 1
+        doc["joints"]["2"]["spec"] = {**spec, "gm": float("nan")}  # json.dumps writes NaN, as a hand-edited file may
+        doc["joints"]["3"]["spec"] = {**spec, "mt": -5, "gmm": 3}
+        doc["joints"]["4"]["discrete"]["Method"] = "tustin"
+
+    path = gains_set_file(tmp_path, edit=edit)
+    code, out, err = run(capsys, "check", path)
+    assert code in (0, 3) and "all loops together" in out  # warned, and went on
+    lines = err.splitlines()
+    assert len(lines) == 5 and "Traceback" not in err, err
+    assert all(line.startswith(f"fjrtune check: warning: gains file '{path}'") for line in lines), err
+    for words in ("unknown key 'extra' ignored; the known keys are format, joints, coupled",
+                  "joint 3: unknown key 'spec.gmm' ignored",
+                  "joint 4: unknown key 'discrete.Method' ignored",
+                  "joint 2: spec.gm is nan: gm=nan must be a finite number; its loops are checked without a spec",
+                  "joint 3: spec.mt is -5: M_t=-5 must be > 0"):
+        assert sum(words in line for line in lines) == 1, (words, err)
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["check", "{loop}"], "gains path '{loop}' is a symlink loop"),
+        (["simulate", "--gains", "{loop}"], "gains path '{loop}' is a symlink loop"),
+        (["check", "--frf", "{loop}", "{set}"], "FRF matrix file 'a.csv' is a symlink loop"),
+        (["synth", "{loop}"], "FRF file 'a.csv' is a symlink loop"),
+    ],
+)
+def test_symlink_loop_is_called_one(tmp_path, capsys, argv, words):
+    loop = tmp_path / "a.csv"
+    loop.symlink_to(tmp_path / "b.csv")
+    (tmp_path / "b.csv").symlink_to(loop)
+    fill = {"{loop}": str(loop), "{set}": gains_set_file(tmp_path)}
+    code, out, err = quick(capsys, *[fill.get(a, a) for a in argv])
+    assert code == EXIT_BAD_INPUT and out == ""
+    one_line(err, words.replace("{loop}", str(loop)), "point the link at the file itself")
+    assert "does not exist" not in err
