@@ -127,6 +127,10 @@ def run_synth(args: argparse.Namespace) -> int:
                 f"sample time --ts {args.ts:g} s is outside {MIN_TS_S:g} to {MAX_TS_S:g} s; give the drive's "
                 "sample time (0.001 for a 1 kHz drive)"
             )
+        if args.output:
+            from .robot_commands import check_output
+
+            check_output(args.output, "-o", "gains.json")  # before the design, not after it
         path = Path(args.frf) if args.frf else bundled_path(SAMPLE_FRF)
         frf = FRFData.from_csv(path)
         spec = Spec(gm=args.gm, pm_deg=args.pm, mt=args.mt, alpha=args.alpha, n=args.n, tau_s=args.tau, stiffness=args.stiffness)

@@ -421,6 +421,7 @@ def test_transition_out_of_range_is_refused_before_the_designs(capsys, argv, wor
         (["simulate", "--json"], "--json"),
         (["simulate", "--save-gains"], "--save-gains"),
         (["compare", "--json"], "--json"),
+        (["synth", "-o"], "-o"),
     ],
 )
 def test_output_folder_is_refused_before_any_work(tmp_path, capsys, argv, option):
