@@ -1,19 +1,27 @@
 """The ``fjrtune`` command line: ``synth`` here, the robot's commands and ``serve`` registered from their modules.
 
-Exit status: 0 success, 2 bad input or an impossible spec, 3 a spec that cannot be met.
+Exit status: 0 success, 2 bad input or an impossible spec, 3 a spec that cannot be met; stopped
+by a signal, 128 + its number (what a shell reports for a process the signal ended): 130 after
+Ctrl-C (SIGINT), 143 after SIGTERM, 129 after SIGHUP. Each of the three stops a command the same
+clean way (its searches cancelled, the worker processes shut down) with one line on stderr, no
+traceback; see :func:`main`.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import contextlib
 import errno
 import importlib.resources
 import ipaddress
+import os
 import re
+import signal
 import socket
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, NoReturn, Sequence
 
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS
 
@@ -279,11 +287,86 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Signals that stop a command as Ctrl-C does (a service manager's stop, a closed terminal).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def _stop_signals() -> Iterator[list[int]]:
+    """Turn the first of :data:`STOP_SIGNALS` into KeyboardInterrupt in the main thread and
+    record it in the list yielded.
+
+    Every path that stops cleanly on Ctrl-C (the multi-start's cancel in ``synth``, the
+    dashboard's serve loop) then does so on SIGTERM and SIGHUP too; without this SIGTERM would
+    end the process on the spot and leave its workers waiting for work. After the first, the
+    signals take their default action again: a second one ends the process at once (its workers
+    end with it, :func:`fjrtune.solver.cancel.end_with_parent`). The previous handlers come back
+    when no signal came (``main`` called in a test); outside the main thread nothing is changed.
+    """
+    received: list[int] = []
+    owner = os.getpid()
+
+    def stop(signum: int, _frame) -> None:
+        if os.getpid() != owner:  # a forked worker before its initializer set its own handlers
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)  # the signal's default action: a quiet end
+            return
+        received.append(signum)
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_DFL)
+        raise KeyboardInterrupt
+
+    try:
+        previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
+    except ValueError:  # not the main thread: signals are not ours to handle
+        yield received
+        return
+    try:
+        yield received
+    finally:
+        if not received:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``fjrtune`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    """Entry point of the ``fjrtune`` console script.
+
+    Ctrl-C, SIGTERM and SIGHUP stop the command cleanly: stderr has one line naming the signal
+    and the process ends with status 128 + the signal's number (130, 143, 129) without
+    returning (:func:`_exit_stopped`). Whatever the command raises while it stops (a worker pool
+    torn down under a search, say) is part of the stop, not an error of its own.
+    """
+    status = EXIT_OK
+    with _stop_signals() as received:
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            status = int(args.func(args) or 0)
+        except BaseException:
+            if not received:
+                raise
+    if received:
+        print(f"fjrtune: stopped by {signal.Signals(received[0]).name}", file=sys.stderr)
+        _exit_stopped(128 + received[0])
+    return status
+
+
+def _exit_stopped(status: int) -> NoReturn:
+    """End the process after a stop signal: the exit handlers run (the multi-start pool's
+    shutdown, multiprocessing's clean-up), the interpreter's finalization does not.
+
+    Finalization ends the daemon threads still running (the dashboard's coupled-aware defaults,
+    10-40 s of designs, or a design not yet back from its cancelled subproblem) with pthread_exit
+    as they come back from native code, and the unwinding through a solver extension's frames
+    then aborts the process ("FATAL: exception not rethrown", status -6, on 2 of 3 Ctrl-Cs to
+    ``fjrtune serve`` during the defaults).
+    """
+    sys.stdout.flush()
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
+from fjrtune.solver.cancel import end_with_parent
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.frf_matrix import FRFMatrixData
 
@@ -558,7 +559,7 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
     if workers == 1 or len(poses) == 1:
         results = [_measure_pose(*job) for job in jobs]
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=end_with_parent) as pool:
             results = list(pool.map(_measure_pose, *zip(*jobs)))
     data = arm.model.createData()
     names = [f"p{i + 1}" for i in range(len(poses))]

@@ -13,7 +13,9 @@ designed once, as a job of its own, and its descents (every step cap) follow. De
 to the workers as they come free, those from the lowest start first: those climb furthest and take
 longest, and the last one sent would otherwise end the search alone. Every subproblem is solved
 afresh, so a descent does not depend on which process ran it, when, or what it solved before, and
-the winner is chosen from the results alone: the result is reproducible.
+the winner is chosen from the results alone: the result is reproducible. The workers end with the
+process that started them, however it ends (:func:`~fjrtune.solver.cancel.end_with_parent`), and
+leave the terminal's Ctrl-C to it: it cancels their descents.
 """
 
 from __future__ import annotations
@@ -23,7 +25,10 @@ import concurrent.futures as cf
 import heapq
 import itertools
 import multiprocessing as mp
+import multiprocessing.forkserver
+import multiprocessing.resource_tracker
 import os
+import signal
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -31,7 +36,7 @@ from typing import Callable
 
 
 from .between import BETWEEN_LOG_SPACING
-from .cancel import Cancelled, CancelToken, raise_if_cancelled
+from .cancel import Cancelled, CancelToken, end_with_parent, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import TUSTIN_GAIN_FACTORS, InitialError, assess, back_off_gain, find_starts
@@ -76,10 +81,18 @@ _shared = None
 _pool: cf.ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
 _free_slots = list(range(_SLOTS))
+# The terminal sends Ctrl-C and its hang-up to the whole process group: the caller stops its
+# searches (the cancel flags) and the pool on them, and a worker's KeyboardInterrupt would only
+# print a traceback and come back as a job's result. The workers ignore them.
+_GROUP_SIGNALS = {signal.SIGINT, signal.SIGHUP}
 
 
 def _init_worker(shared) -> None:
     global _shared
+    end_with_parent()  # a worker left behind by a killed server would wait for work forever
+    for signum in _GROUP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _GROUP_SIGNALS)  # blocked in a forkserver's workers until now
     _shared = shared
     from threadpoolctl import threadpool_limits
 
@@ -107,7 +120,19 @@ def _get_pool():
                 method = "fork" if threading.active_count() == 1 else "forkserver"
                 ctx = mp.get_context(method)
                 if method == "forkserver":
-                    ctx.set_forkserver_preload(["fjrtune.solver.multistart"])
+                    # imported once, in the forkserver: each worker would import the baselines'
+                    # scipy.optimize (1.2 s on a loaded 2-core machine) on its first baseline design
+                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver.baselines"])
+                    # Started with the group's signals blocked, which its workers inherit: a Ctrl-C
+                    # while a worker starts waits until its initializer ignores it (else the
+                    # worker, with Python's default handler until then, prints a traceback). The
+                    # resource tracker first: starting it unblocks SIGINT in this thread.
+                    mp.resource_tracker.ensure_running()
+                    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _GROUP_SIGNALS)
+                    try:
+                        mp.forkserver.ensure_running()
+                    finally:
+                        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
                 _shared = ctx.RawArray("d", 2 * _SLOTS)
                 _pool = cf.ProcessPoolExecutor(_workers(), mp_context=ctx, initializer=_init_worker, initargs=(_shared,))
                 atexit.register(_shutdown)  # before the interpreter tears the executor's modules down
@@ -117,9 +142,12 @@ def _get_pool():
 
 
 def _shutdown() -> None:
+    """Stop every search's descents at their next iteration and the workers (at exit)."""
     global _pool
     with _pool_lock:
         if _pool is not None:
+            for slot in range(_SLOTS):
+                _shared[2 * slot + 1] = 1.0
             _pool.shutdown(wait=True, cancel_futures=True)
             _pool = None
 
@@ -164,8 +192,9 @@ class _Cancelled:
 
 
 def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Structure, loop: LoopData, max_pole_rad_s: float | None,
-                      plant_unstable_poles: int, deadline: float | None = None) -> Controller:
-    """The controller a baseline's recipe starts from."""
+                      plant_unstable_poles: int, deadline: float | None = None, keep_going: Callable | None = None) -> Controller:
+    """The controller a baseline's recipe starts from (``keep_going`` as for the Tustin start's
+    continuous design: the search's cancel)."""
     from . import baselines
 
     if recipe.name == "heuristic":
@@ -174,7 +203,7 @@ def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Struc
         c = baselines.model_based(frf, spec, structure).controller
     elif recipe.name == "tustin":  # the continuous optimum, discretized, its gain backed off
         cont = replace(structure, qn=structure.qd, ts_s=None)
-        r = synthesize(frf, spec, cont, max_pole_rad_s=max_pole_rad_s, deadline=deadline)
+        r = synthesize(frf, spec, cont, max_pole_rad_s=max_pole_rad_s, deadline=deadline, keep_going=keep_going)
         if not r.feasible:
             raise InitialError(f"tustin start: the continuous design failed ({r.diagnosis})")
         c = r.controller.discretize(structure.ts_s)
@@ -210,17 +239,21 @@ def _failed(recipe: Recipe, structure: Structure, message: str, seconds: float) 
                            starts=[StartOutcome(recipe.name, None, 0.0, Status.INFEASIBLE, seconds, message)])
 
 
-def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, deadline: float) -> tuple[Controller | None, str, float]:
+def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int,
+            deadline: float) -> tuple[Controller | None, str, float]:
     """A baseline's start, designed once for all its step caps (in a worker process, ``frf``
     packed by :func:`_pack`, or in the caller): (controller or None, why not, seconds)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = _unpack(frf)
+    if _cancelled(slot):
+        raise Cancelled("cancelled")
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
         loop = LoopData.build(frf, structure)  # the lines alone (as _loops' second, without the points between)
-        c = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0), deadline)
+        c = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0),
+                              deadline, _Cancelled(slot))
         return c, "", time.perf_counter() - t0
     except (InitialError, ValueError) as exc:
         return None, str(exc), time.perf_counter() - t0
@@ -427,7 +460,7 @@ def search(
             # the baselines' designs first: they are the costliest part of a start, and the
             # workers make them while the lead starts are searched here
             for r in bases:
-                send(_design, r)
+                send(_design, r, slot)
             if leads is None:
                 leads, note = _result(lead_job, cancel) if lead_job is not None else _lead_recipes(lines, spec, initial, pup, max_pole)
             plan = _with_caps(leads + bases)
@@ -466,7 +499,7 @@ def search(
             for r in leads + bases:
                 raise_if_cancelled(cancel)
                 if r.controller is None:
-                    todo = designed(r, _design(r, frf, spec, structure, kwargs, deadline))
+                    todo = designed(r, _design(r, frf, spec, structure, kwargs, -1, deadline))
                 else:
                     todo = [r] + [replace(r, step_cap=cap) for cap in STEP_CAPS]
                 for v in todo:

@@ -102,7 +102,7 @@ def test_unmeetable_spec_exits_3_with_diagnosis(capsys):
 
 
 def test_unwritable_output_exits_2(tmp_path, capsys):
-    # -o into a directory that does not exist: the design runs, the write fails cleanly.
+    # -o into a directory that does not exist: refused before the design, in one line
     frf = FRFData.from_csv(_sample_path())
     small = tmp_path / "small.csv"
     FRFData.from_arrays(
@@ -110,7 +110,7 @@ def test_unwritable_output_exits_2(tmp_path, capsys):
     ).to_csv(str(small))
     assert main(["synth", str(small), "-o", str(tmp_path / "no" / "such" / "dir" / "g.json")]) == 2
     err = capsys.readouterr().err
-    assert "cannot write gains file" in err and err.count("\n") == 1
+    assert "cannot write -o" in err and "does not exist" in err and err.count("\n") == 1
 
 
 def _sample_path():
