@@ -28,7 +28,7 @@ from fjrtune.solver.controller import Controller
 from fjrtune.solver.coupled import CoupledCheck, check_decentralized
 from fjrtune.solver.frf import MAX_FRF_BYTES
 from fjrtune.solver.frf_matrix import FRFMatrixData
-from fjrtune.solver.limits import MAX_CONFIGS, MAX_POINTS_PER_CONFIG
+from fjrtune.solver.limits import check_design_size
 
 from .markup import literal
 
@@ -91,16 +91,26 @@ def arm_matrix(matrix: FRFMatrixData) -> ArmMatrix:
     return ArmMatrix(configs, matrix.source or "matrix data")
 
 
-def is_matrix_csv(content: bytes) -> bool:
+# The header row as the parsers find it (solver.frf._read_preamble): the first line, after any
+# blank and '#' lines, that is neither. Searched after "\n" with every "\r" made "\n" (the
+# parsers' lines end at \n, \r or \r\n): a literal first character keeps the search fast even
+# through 20 MiB of comments.
+_HEADER_LINE = re.compile(r"\n[^\S\n]*([^#\s][^\n]*)")
+
+
+def is_matrix_csv(content: bytes, max_bytes: int = MAX_FRF_BYTES) -> bool:
     """True when an uploaded CSV's header row is the FRF matrix layout (has ``output`` and ``input``
-    columns, ``config,freq_hz,output,input,re,im``); single-joint FRF files have neither."""
-    text = bytes(content[:65536]).decode("utf-8", errors="replace").lstrip("\ufeff")
-    for line in text.splitlines():
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        columns = {c.strip().strip('"').lower() for c in line.split(",")}
-        return {"output", "input"} <= columns
-    return False
+    columns, ``config,freq_hz,output,input,re,im``); single-joint FRF files have neither.
+
+    The header is looked for past any number of comment lines, within the upload limit
+    (``max_bytes``; a larger file is refused by either parser for its size).
+    """
+    text = bytes(content[:max_bytes]).decode("utf-8", errors="replace").lstrip("\ufeff")
+    found = _HEADER_LINE.search("\n" + text.replace("\r", "\n"))
+    if found is None:
+        return False
+    columns = {c.strip().strip('"').lower() for c in found.group(1).split(",")}
+    return {"output", "input"} <= columns
 
 
 def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_BYTES) -> ArmMatrix:
@@ -122,21 +132,18 @@ def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_B
     ------
     ValueError
         Naming the file, and the line and problem of a malformed file
-        (:meth:`FRFMatrixData.from_text`), a size over the limits, or joints that are not the
-        arm's (:class:`NoMatrixData`).
+        (:meth:`FRFMatrixData.from_text`), a size over the limits (bytes, and the design limits of
+        :func:`fjrtune.solver.limits.check_design_size`), or joints that are not the arm's
+        (:class:`NoMatrixData`).
     """
     name = filename or "matrix.csv"
     if len(content) == 0:
         raise ValueError(f"FRF matrix file '{name}': the file is empty")
     matrix = FRFMatrixData.from_text(content, source=name, max_bytes=max_bytes)  # refuses it over max_bytes
-    # the check's cost grows with the lines like a design's: the same limits as single-joint data
-    if len(matrix.configs) > MAX_CONFIGS:
-        raise ValueError(f"FRF matrix file '{name}': {len(matrix.configs)} configurations, at most {MAX_CONFIGS}; "
-                         "keep the ones that span the range of poses")
-    worst = max(matrix.configs, key=lambda c: c.freq_hz.size)
-    if worst.freq_hz.size > MAX_POINTS_PER_CONFIG:
-        raise ValueError(f"FRF matrix file '{name}': configuration '{worst.name}' has {worst.freq_hz.size} frequency "
-                         f"points, at most {MAX_POINTS_PER_CONFIG}; resample to a few hundred log-spaced lines")
+    # The designs with the other joints closed run on this data's configurations and lines, so it
+    # meets the design limits of single-joint data (configurations, points per configuration and
+    # in all, frequency range): refused here, the previous matrix data stays the tab's.
+    check_design_size(matrix)
     return arm_matrix(matrix)
 
 

@@ -24,6 +24,7 @@ SISO loop).
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import functools
 import threading
@@ -34,6 +35,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 import viser
+from viser._messages import GuiUpdateMessage  # the page's control messages, as the websocket delivers them
 
 from fjrtune.solver.cancel import raise_if_cancelled
 
@@ -47,9 +49,10 @@ from .state import (ALPHA_LOG10_STEP, ALPHA_OFF_LOG10, METHODS, STIFFNESS_LOG10_
 from .worker import LatestWorker
 
 PLOT_PANEL_WIDTH_PX = 780
-# After the last control message the server received, it sends every control's value back this
-# much later (several of the client's 50 ms send windows): a move the client dropped is then undone
-# on the page even when no design follows it (ClientSession.confirm_controls).
+# The server sends every control's value back to the page (ClientSession.confirm_controls) only
+# once this long has passed without a control message (several of the client's 50 ms send
+# windows): a move the client dropped is then undone on the page even when no design follows it,
+# and a value read while the user is still moving a control is never written back over a newer one.
 CONFIRM_QUIET_S = 0.3
 
 
@@ -172,8 +175,10 @@ class ClientSession:
         self._closed = False
         self.closing = threading.Event()  # set when the tab closes: cancels its designs and exports
         self._request_lock = threading.Lock()
-        self._confirm_timer: threading.Timer | None = None
-        self._confirm_lock = threading.Lock()
+        # the confirmation (confirm_controls) runs on viser's event loop, which applies the control
+        # messages in the order they arrive; the pending quiet timer, None when the controls are quiet
+        self._loop: asyncio.AbstractEventLoop = app.server.get_event_loop()
+        self._confirm_timer: asyncio.TimerHandle | None = None
         self.worker: LatestWorker[DesignRequest, DesignOutcome] = LatestWorker(
             self._run_design, self._design_done, self._design_failed, self._design_busy, name=f"fjrtune-design-{client.client_id}"
         )
@@ -261,8 +266,10 @@ class ClientSession:
         for handle in (self.gm, self.pm, self.mt, self.alpha, self.stiffness, self.n, self.tau, self.order, self.integrator,
                        self.method, self.compare):
             handle.on_update(self._on_control)
-        for handle in self.controls:
-            handle.on_update(self._schedule_confirm)
+        # every control message the page sends, changed value or not (viser calls no update callback
+        # for an unchanged one, yet it is part of the user's burst): on the event loop, in order
+        self._control_uuids = frozenset(handle._impl.uuid for handle in self.controls)
+        self.client._websock_connection.register_handler(GuiUpdateMessage, self._control_message)
         self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
         self.joint_dd.on_update(self._on_joint)
         self.closed_cb.on_update(self._on_closed)
@@ -300,11 +307,8 @@ class ClientSession:
     def close(self) -> None:
         """The tab is gone: cancel its running designs (they stop at the next subproblem) and end
         its threads."""
-        self._closed = True
+        self._closed = True  # a quiet timer still pending then sends nothing
         self.closing.set()
-        with self._confirm_lock:
-            if self._confirm_timer is not None:
-                self._confirm_timer.cancel()
         self.worker.stop(timeout=0.1)
         self.coupled_worker.stop(timeout=0.1)
         if self.preview is not None:
@@ -427,7 +431,7 @@ class ClientSession:
         )
 
     def confirm_controls(self) -> None:
-        """Send the server's value of every control back to the page.
+        """Send the server's value of every control back to the page, once the controls are quiet.
 
         viser's client sends all inputs of a panel through one sender throttled to 50 ms that
         keeps only the newest message (``GuiComponentContextProvider`` with
@@ -435,33 +439,49 @@ class ClientSession:
         before another one is never sent, and the page goes on showing a value the server did
         not receive. Called after each design, this puts the page back to the values that were
         designed (and are exported).
+
+        The values are read and queued on viser's event loop, the thread that applies the
+        control messages, so what is sent is the newest value the server has; and not while
+        messages are still coming (a quiet timer is pending): a value read then may already be
+        older than a move on its way, and written back it would undo the user's last move on the
+        page. The quiet timer confirms instead, ``CONFIRM_QUIET_S`` after the newest message.
+        Safe to call from any thread.
         """
         if self._closed:
             return
-        with self.client.atomic():
-            for handle in self.controls:
-                # `handle.value = v` sends nothing when the server's value is already v
-                handle._queue_update("value", handle.value)
+        try:
+            self._loop.call_soon_threadsafe(self._confirm_unless_busy)
+        except RuntimeError:  # the server's loop has stopped: the tab is going
+            pass
 
-    def _schedule_confirm(self, _event: Any = None) -> None:
-        """Confirm the controls CONFIRM_QUIET_S after the newest control message (one timer, reset
-        by each message): the case that a design's confirmation cannot cover is the last move of a
-        burst dropped by the client, after which nothing new reaches the server."""
-        if self._closed:
+    def _control_message(self, _client_id: int, message: GuiUpdateMessage) -> None:
+        """A GUI message from the page, after viser applied it (event loop): confirm the controls
+        ``CONFIRM_QUIET_S`` after the newest control message."""
+        if message.uuid not in self._control_uuids:
             return
-        with self._confirm_lock:
-            if self._confirm_timer is not None:
-                self._confirm_timer.cancel()
-            timer = threading.Timer(CONFIRM_QUIET_S, self._confirm_when_quiet)
-            timer.daemon = True
-            timer.name = f"fjrtune-confirm-{self.client.client_id}"
-            self._confirm_timer = timer
-            timer.start()
+        if self._confirm_timer is not None:
+            self._confirm_timer.cancel()
+        self._confirm_timer = self._loop.call_later(CONFIRM_QUIET_S, self._confirm_when_quiet)
+
+    def _confirm_unless_busy(self) -> None:
+        if self._confirm_timer is None:  # else the pending quiet timer confirms the newer values
+            self._send_control_values()
 
     def _confirm_when_quiet(self) -> None:
+        self._confirm_timer = None
+        self._send_control_values()
+
+    def _send_control_values(self) -> None:
+        """Queue every control's value for the page (event loop only: no message is applied
+        between reading the values and queueing them)."""
+        if self._closed:
+            return
         try:
-            self.confirm_controls()
-        except Exception:  # noqa: BLE001 - the tab may have gone while the timer ran
+            with self.client.atomic():
+                for handle in self.controls:
+                    # `handle.value = v` sends nothing when the server's value is already v
+                    handle._queue_update("value", handle.value)
+        except Exception:  # noqa: BLE001 - the tab may have gone meanwhile
             if not self._closed:
                 traceback.print_exc()
 

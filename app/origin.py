@@ -13,7 +13,13 @@ GUI state. :func:`viser_server` starts the viser server with a check in front of
   127.0.0.1 (DNS rebinding) is refused as well;
 - a request without ``Origin`` is accepted: browsers always send one with a websocket, so it
   comes from a program on this machine (a test client, a script), which could read the server's
-  memory as well.
+  memory as well;
+- any request (page or websocket) that repeats ``Host``, ``Origin`` or ``Upgrade``, or whose
+  ``Host`` or ``Origin`` cannot be read as one, is refused with 403 too: a browser sends each
+  once, and which of two values counts is not for the server to guess (reading one such header
+  used to raise inside the check, which websockets answered with a bare 500).
+
+Every refusal is printed to stderr with its reason.
 
 Page and asset requests (no ``Upgrade: websocket``) are served as before; the browser keeps
 another site's pages from reading them.
@@ -30,6 +36,8 @@ from typing import Any, Callable, Iterator
 from urllib.parse import urlsplit
 
 LOOPBACK_NAMES = ("localhost",)
+# Headers a request must not repeat (RFC 9110: one Host; browsers send one Origin and one Upgrade).
+SINGLE_HEADERS = ("Host", "Origin", "Upgrade")
 
 _patch_lock = threading.Lock()
 
@@ -44,6 +52,25 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(name).is_loopback
     except ValueError:
         return False
+
+
+def repeated_header(headers: Any) -> str | None:
+    """Why a request is ambiguous (a header of ``SINGLE_HEADERS`` given more than once), or None.
+
+    Parameters
+    ----------
+    headers : mapping
+        The request's HTTP headers: websockets' ``Headers`` (whose ``get_all`` lists every value
+        of a name); a plain mapping holds one value per name.
+    """
+    get_all = getattr(headers, "get_all", None)
+    if get_all is None:
+        return None
+    for name in SINGLE_HEADERS:
+        values = get_all(name)
+        if len(values) > 1:
+            return f"the request has {len(values)} {name} headers ({', '.join(map(repr, values))}); a browser sends one"
+    return None
 
 
 def refusal(headers: Any, loopback_only: bool) -> str | None:
@@ -62,23 +89,38 @@ def refusal(headers: Any, loopback_only: bool) -> str | None:
     str or None
         The reason, in words, or None.
     """
+    repeated = repeated_header(headers)
+    if repeated is not None:
+        return repeated
     host = headers.get("Host") or ""
-    if loopback_only and not is_loopback(urlsplit(f"//{host}").hostname or ""):
+    try:
+        host_name = urlsplit(f"//{host}").hostname or ""
+    except ValueError:  # e.g. an unclosed IPv6 bracket
+        return f"Host {host!r} is not a host name"
+    if loopback_only and not is_loopback(host_name):
         return f"Host {host!r} is not a loopback name, and this server listens on loopback only"
     origin = headers.get("Origin")
     if origin is None:
         return None  # not a browser (browsers always send Origin with a websocket)
-    parts = urlsplit(origin)
+    try:
+        parts = urlsplit(origin)
+    except ValueError:
+        return f"Origin {origin!r} is not a URL"
     if parts.scheme not in ("http", "https") or parts.netloc.lower() != host.lower():
         return f"Origin {origin!r} is not this server's page (http://{host})"
     return None
 
 
 def _checked(process_request: Callable | None, loopback_only: bool) -> Callable:
-    """``process_request`` with the origin check in front (websocket requests only)."""
+    """``process_request`` with the checks in front: repeated headers (every request), then the
+    origin (websocket requests)."""
 
     def check(connection: Any, request: Any) -> Any:
-        if request.headers.get("Upgrade", "").lower() == "websocket":
+        why = repeated_header(request.headers)
+        if why is not None:
+            print(f"fjrtune: request refused: {why}", file=sys.stderr, flush=True)
+            return connection.respond(http.HTTPStatus.FORBIDDEN, f"Refused: {why}.\n")
+        if (request.headers.get("Upgrade") or "").lower() == "websocket":
             why = refusal(request.headers, loopback_only)
             if why is not None:
                 print(f"fjrtune: websocket refused: {why}", file=sys.stderr, flush=True)

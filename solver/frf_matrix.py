@@ -12,10 +12,10 @@ metadata lines, one header row, then one row per configuration, frequency, outpu
 
 (``mag_db,phase_deg`` or ``mag,phase_deg`` instead of ``re,im`` are read too). Every frequency
 of a configuration must carry all n x n elements. The metadata lines ``# theta.<config>: v1 ...
-vn`` (scheduling values, one per label, e.g. M(q)[j, j]) and ``# pose.<config>: q1 ... q7`` (the
-configuration's joint angles, rad) fill :attr:`FRFMatrixConfig.theta` and
-:attr:`FRFMatrixConfig.pose`. ``FRFMatrixData.to_text`` writes floats with ``repr`` so that
-write -> read gives bit-identical arrays. The checks and messages follow :mod:`.frf`: one
+vn`` (scheduling values, one per label: M(q)[j, j] in kg m^2, positive) and ``# pose.<config>: q1
+... q7`` (the arm's 7 joint angles in that configuration, rad, each within 4π either way) fill
+:attr:`FRFMatrixConfig.theta` and :attr:`FRFMatrixConfig.pose`. ``FRFMatrixData.to_text``
+writes floats with ``repr`` so that write -> read gives bit-identical arrays. The checks and messages follow :mod:`.frf`: one
 ValueError naming the file, the line, the problem and the fix.
 """
 
@@ -53,6 +53,33 @@ from .frf import (
 # metadata keys that hold per-configuration fields, not free metadata
 _RESERVED_PREFIXES = ("theta.", "pose.")
 HEADER = "config,freq_hz,output,input,re,im"
+# A pose is the arm's joint angles q1 ... q7 in rad (the Panda's 7 arm joints, whatever the size
+# of the matrix), each within two turns either way: a larger angle is no measured pose in rad
+# (degrees, or a unit slip), and the preview would draw the arm at it.
+POSE_JOINTS = 7
+MAX_POSE_RAD = 4.0 * np.pi
+
+
+def _theta_problem(theta: np.ndarray) -> str | None:
+    """Why finite scheduling values are not M(q)[j, j] (kg m^2, positive), or None."""
+    bad = np.flatnonzero(theta <= 0)
+    if bad.size == 0:
+        return None
+    k = int(bad[0])
+    return (f"value {k + 1} of {theta.size} is {float(theta[k])!r}; theta values are M(q)[j, j], link inertias in "
+            "kg m^2, and must be positive")
+
+
+def _pose_problem(pose: np.ndarray) -> str | None:
+    """Why finite joint angles are not a pose of the arm (POSE_JOINTS angles within MAX_POSE_RAD), or None."""
+    if pose.size != POSE_JOINTS:
+        return f"{pose.size} value(s), expected {POSE_JOINTS}: the arm's joint angles q1 ... q{POSE_JOINTS} in rad"
+    bad = np.flatnonzero(np.abs(pose) > MAX_POSE_RAD)
+    if bad.size == 0:
+        return None
+    k = int(bad[0])
+    return (f"q{k + 1} = {float(pose[k])!r} rad is outside -4π .. 4π (±{MAX_POSE_RAD:.5g} rad, two turns); give the "
+            "joint angles in rad")
 
 
 def _float_vector(values: object, what: str, size: int | None = None) -> np.ndarray:
@@ -85,10 +112,11 @@ class FRFMatrixConfig:
         ``response[k, out, in]``: output ``out`` per unit of input ``in`` at ``freq_hz[k]``.
         Entries may be zero (a decoupled pair); they must be finite.
     theta : ndarray, shape (n,), or None
-        Optional scheduling values, one per label (for the arm: M(q)[j, j] in kg m^2, the
-        link inertia joint j sees with the others locked).
-    pose : ndarray, shape (n_q,), or None
-        Optional joint angles of the configuration (rad).
+        Optional scheduling values, one per label: M(q)[j, j] in kg m^2, the link inertia joint
+        j sees with the others locked, so positive.
+    pose : ndarray, shape (7,), or None
+        Optional joint angles q1 ... q7 of the arm in this configuration (rad, within
+        ``MAX_POSE_RAD`` = 4π either way).
     """
 
     name: str
@@ -123,10 +151,15 @@ class FRFMatrixConfig:
         resp.setflags(write=False)
         object.__setattr__(self, "freq_hz", freq)
         object.__setattr__(self, "response", resp)
-        if self.theta is not None:
-            object.__setattr__(self, "theta", _float_vector(self.theta, f"{where}: theta", resp.shape[1]))
-        if self.pose is not None:
-            object.__setattr__(self, "pose", _float_vector(self.pose, f"{where}: pose"))
+        for name, vector, problem, size in (("theta", self.theta, _theta_problem, resp.shape[1]),
+                                            ("pose", self.pose, _pose_problem, None)):
+            if vector is None:
+                continue
+            vec = _float_vector(vector, f"{where}: {name}", size)
+            why = problem(vec)
+            if why is not None:
+                raise ValueError(f"{where}: {name}: {why}")
+            object.__setattr__(self, name, vec)
 
     @property
     def omega_rad_s(self) -> np.ndarray:
@@ -572,6 +605,9 @@ def _parse(data: str | bytes, source: str, default_name: str) -> FRFMatrixData:
             raise fail(line, f"metadata '{key}' has {vec.size} value(s), expected {n}, one per label ({', '.join(labels)})")
         if vec.size == 0 or not np.all(np.isfinite(vec)):
             raise fail(line, f"metadata '{key}' must hold finite numbers (no NaN or inf), got {value!r}")
+        why = (_theta_problem if prefix == "theta." else _pose_problem)(vec)
+        if why is not None:
+            raise fail(line, f"metadata '{key}': {why}")
         configs[by_name[name]][3 if prefix == "theta." else 4] = vec
 
     built = []

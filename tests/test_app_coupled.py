@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import json
 import re
 
 import numpy as np
@@ -139,6 +140,92 @@ def test_matrix_uploads_are_detected_checked_and_refused_with_their_line():
     three = FRFMatrixData.from_arrays(cfg.freq_hz, cfg.response[:, :3, :3], names=["a"], source="three.csv")
     with pytest.raises(NoMatrixData, match=r"'three\.csv'.*3 x 3.*no matrix data"):
         coupled.read_matrix_upload("three.csv", three.to_text().encode())
+
+
+# --- issue "Hardening, round 2", item 6: matrix uploads ------------------------------------------
+
+
+def test_a_matrix_file_with_more_than_64_kib_of_comments_is_taken_for_a_matrix():
+    # the sniffing looked at the first 64 KiB only: past them it found no header and took the file
+    # for single-joint data ("unknown column(s) 'output', 'input'")
+    text = small_matrix().to_text()
+    comments = "".join(f"# measured on the bench, run {k}: notes follow {'.' * 60}\n" for k in range(1500))
+    assert len(comments.encode()) > 64 * 1024
+    for data in (comments + text, "\r\n".join((comments + text).splitlines()) + "\r\n", "\ufeff\n  \n" + comments + text):
+        assert coupled.is_matrix_csv(data.encode())
+        assert coupled.read_matrix_upload("commented.csv", data.encode()).names == ["p1", "p2"]
+    assert not coupled.is_matrix_csv((comments + load_datasets()[JOINT].to_text()).encode())
+    assert not coupled.is_matrix_csv(comments.encode())  # no header at all: the single-joint reader says so
+
+
+def big_matrix_text(configs: int, lines: int) -> str:
+    """A valid 7 x 7 matrix file of ``configs`` configurations x ``lines`` frequencies (short numbers)."""
+    pairs = [f"{o},{i}" for o in range(1, 8) for i in range(1, 8)]
+    rows = [f"c{c},{f},{p},{0.001 if p[0] == p[2] else 0.0},0\n" for c in range(configs)
+            for f in range(1, lines + 1) for p in pairs]
+    return "config,freq_hz,output,input,re,im\n" + "".join(rows)
+
+
+def test_a_matrix_over_the_design_limits_is_refused_at_upload_and_the_previous_one_stays():
+    from types import SimpleNamespace
+
+    from fjrtune.app.dashboard import ClientSession
+    from fjrtune.solver.limits import MAX_TOTAL_POINTS
+
+    content = big_matrix_text(5, 2000).encode()  # 10 000 points in all, each configuration within 2000
+    # the tab's upload path (read_matrix_upload): refused with the limit, the previous matrix stays the tab's
+    previous = arm_matrix(small_matrix())
+    shown = []
+    tab = SimpleNamespace(matrix=previous, notify_error=lambda title, text: shown.append((title, text)),
+                          state=None, notify=None, _after_data_change=None)
+    ClientSession._on_matrix_upload(tab, "big.csv", content)
+    assert tab.matrix is previous
+    (title, text), = shown
+    assert title == "Upload refused: big.csv"
+    assert re.match(rf"FRF file 'big\.csv': 10000 frequency points in all \(5 configurations\), at most "
+                    rf"{MAX_TOTAL_POINTS}; resample to <= 1600 points per configuration", text), text
+    assert text.endswith("The previous matrix data stays active.")
+
+
+BAD_FIELDS = {  # the metadata line, the words of the message (file and line are checked too)
+    "negative theta": ("# theta.p1: 0.14 3.7 -0.5 1.0 0.04 0.07 0.007", "value 3 of 7 is -0.5", "must be positive"),
+    "zero theta": ("# theta.p1: 0.14 3.7 0.5 1.0 0.0 0.07 0.007", "value 5 of 7 is 0.0", "kg m^2"),
+    "short pose": ("# pose.p1: 0.1 -0.3 0.2", "3 value(s), expected 7", "joint angles q1 ... q7 in rad"),
+    "long pose": ("# pose.p1: 0 0 0 0 0 0 0 0", "8 value(s), expected 7", "in rad"),
+    "huge pose": ("# pose.p1: 0.1 1e308 0 0 0 0 0", "q2 = 1e+308 rad is outside -4π .. 4π", "give the joint angles in rad"),
+    "degrees": ("# pose.p1: 0 -20 0 -120 0 90 45", "q2 = -20.0 rad is outside", "two turns"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FIELDS))
+def test_a_bad_theta_or_pose_is_refused_with_file_line_and_fix(case, tmp_path, capsys):
+    # accepted without a word before: the checks are the parser's, so the CLI refuses them too
+    from fjrtune.app import cli
+    from fjrtune.solver.gains import gains_set_to_dict
+
+    meta, *words = BAD_FIELDS[case]
+    body = small_matrix().to_text().splitlines()
+    line = next(k for k, text in enumerate(body) if not text.startswith("#")) + 1  # the metadata line, before the header
+    text = "\n".join(body[: line - 1] + [meta] + body[line - 1:]) + "\n"
+    with pytest.raises(ValueError) as refused:
+        coupled.read_matrix_upload("poses.csv", text.encode())
+    message = str(refused.value)
+    assert message.startswith(f"FRF matrix file 'poses.csv', line {line}: metadata '{meta[2:].split(':')[0]}': "), message
+    assert all(w in message for w in words), message
+    path = tmp_path / "poses.csv"
+    path.write_text(text, encoding="utf-8")
+    gains = tmp_path / "set.json"
+    gains.write_text(json.dumps(gains_set_to_dict({j: d.gains() for j, d in design_arm(METHOD).designs.items()})))
+    assert cli.main(["check", str(gains), "--frf", str(path)]) != 0
+    err = capsys.readouterr().err
+    assert f"FRF matrix file 'poses.csv', line {line}: " in err and all(w in err for w in words), err
+
+
+def test_a_valid_theta_and_pose_are_read():
+    text = small_matrix().to_text()
+    meta = "# theta.p1: 0.1447 3.711 0.5068 1.046 0.04175 0.06777 0.006687\n# pose.p1: -0.5 -0.35 0 -2.6 0.07 1.95 12.5\n"
+    cfg = FRFMatrixData.from_text(meta + text).configs[0]
+    assert cfg.theta[1] == 3.711 and cfg.pose[-1] == 12.5
 
 
 def test_joint_labels_in_another_order_are_put_in_joint_order():

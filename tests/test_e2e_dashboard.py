@@ -344,7 +344,8 @@ def test_rapid_clicks_across_sliders_end_where_page_design_and_export_agree(page
     handles = {"g_m": session.gm, "φ_m": session.pm, "M_t": session.mt}
 
     def agreed():
-        if session.worker.busy or session.state.outcome is None:
+        # the server has confirmed the values (no control message for CONFIRM_QUIET_S, no timer pending)
+        if session.worker.busy or session.state.outcome is None or session._confirm_timer is not None:
             return False
         server = {label: float(h.value) for label, h in handles.items()}
         designed = session.state.outcome.request.settings
@@ -352,17 +353,69 @@ def test_rapid_clicks_across_sliders_end_where_page_design_and_export_agree(page
             return False
         return all(page_value(page, label) == pytest.approx(v, abs=1e-9) for label, v in server.items()) and server
 
-    server = wait_until(agreed, 120, "the page, the server's controls and the design to agree")
-    with page.expect_download(timeout=60_000) as info:
-        page.get_by_role("button", name="Download gains").click()
-    path = tmp_path / "gains.json"
-    info.value.save_as(path)
-    spec = json.loads(path.read_text())["spec"]
+    for _ in range(3):
+        server = wait_until(agreed, 120, "the page, the server's controls and the design to agree")
+        with page.expect_download(timeout=60_000) as info:
+            page.get_by_role("button", name="Download gains").click()
+        path = tmp_path / "gains.json"
+        info.value.save_as(path)
+        spec = json.loads(path.read_text())["spec"]
+        # A move the page sent late (its main thread stalled past the quiet time under load)
+        # arrives after the page showed the confirmed values, and wins: agree on it again.
+        if {label: float(h.value) for label, h in handles.items()} == server:
+            break
+    else:
+        raise AssertionError("the server's controls kept changing after the page, the server and the design agreed")
     for label, (key, _) in SPEC_SLIDERS.items():
         assert page_value(page, label) == pytest.approx(server[label], abs=1e-9), label
         assert spec[key] == pytest.approx(server[label], abs=1e-9), label
     page.get_by_role("button", name="Reset spec").click()
     wait_until(lambda: session.state.settings[joint].mt == pytest.approx(1.3) and not session.worker.busy, 60, "the reset")
+
+
+def test_the_last_move_of_a_burst_on_one_slider_wins(page, tmp_path):
+    # Issue "Hardening, round 2", item 8: in bursts of clicks ~90 ms apart the last move was
+    # sometimes undone (page, design and export agreed on an older value). The server writes the
+    # controls' values back only once no control message has come for CONFIRM_QUIET_S, reading
+    # them on the event loop that applies the messages, so it never writes back a value older than
+    # the newest move. The values repeat so that most designs come from the cache and finish
+    # within a burst: each finished design used to send the values back mid-burst.
+    session = page.session
+    joint = session.state.joint
+    aim = slider_aim(page, "g_m")
+    rng = np.random.default_rng(8)
+    values = (2.0, 2.2, 2.4)
+    for burst in range(6):
+        clicks = [float(v) for v in rng.choice(values, size=4 + burst % 2)]
+        if clicks[-1] == session.gm.value:  # the last move must move the slider
+            clicks.append(next(v for v in values if v != clicks[-1]))
+        for k, value in enumerate(clicks):
+            if k:
+                page.wait_for_timeout(int(rng.integers(60, 151)))  # the gap between clicks, the input under test
+            page.mouse.click(*aim(value))
+        last = clicks[-1]
+
+        def designed(last=last):
+            o = session.state.outcome
+            return (not session.worker.busy and o is not None and o.request.settings.gm == pytest.approx(last)
+                    and session.state.settings[joint].gm == pytest.approx(last))
+
+        try:
+            wait_until(designed, 60, f"the design of the burst's last value g_m = {last} (clicks {clicks})")
+        except AssertionError as exc:
+            o = session.state.outcome
+            raise AssertionError(f"{exc}: burst {burst} server g_m {session.gm.value}, page {page_value(page, 'g_m')}, designed "
+                                 f"{o and o.request.settings.gm}, worker busy {session.worker.busy}") from None
+        expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(last), timeout=10_000)
+        assert session.gm.value == pytest.approx(last), clicks
+    with page.expect_download(timeout=60_000) as info:
+        page.get_by_role("button", name="Download gains").click()
+    path = tmp_path / "gains.json"
+    info.value.save_as(path)
+    assert json.loads(path.read_text())["spec"]["gm"] == pytest.approx(last)
+    assert page_value(page, "g_m") == pytest.approx(last) and session.state.outcome.request.settings.gm == pytest.approx(last)
+    page.get_by_role("button", name="Reset spec").click()
+    wait_until(lambda: session.state.settings[joint].gm == pytest.approx(2.0) and not session.worker.busy, 60, "the reset")
 
 
 def test_whole_arm_verdict_follows_the_design_and_the_matrix_upload(page):

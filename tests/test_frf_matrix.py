@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fjrtune.solver.frf import MAX_FRF_BYTES, MIN_POINTS_PER_CONFIG, FRFData
-from fjrtune.solver.frf_matrix import FRFMatrixConfig, FRFMatrixData
+from fjrtune.solver.frf_matrix import MAX_POSE_RAD, FRFMatrixConfig, FRFMatrixData
 
 FREQ_A = np.array([0.5, 1.0, 2.0, 7.25, 31.0, 120.0])
 FREQ_B = np.array([1.0, 3.0, 10.0, 30.0, 100.0])
@@ -23,7 +23,7 @@ def _sample() -> FRFMatrixData:
     responses[1][0, 1, 1] = complex(-0.0, 2.0)  # the sign of a zero survives the round trip
     return FRFMatrixData.from_arrays(
         freqs, responses, names=["p1", "elbow_up.2"], labels=["j1", 'two, "2"', "drei ü"],
-        thetas=[np.array([0.5, 1e-300, -2.5e-7]), None], poses=[None, np.array([0.0, -1.5, 2.0, 1e-17])],
+        thetas=[np.array([0.5, 1e-300, 2.5e-7]), None], poses=[None, np.array([0.0, -1.5, 2.0, 1e-17, -12.5, 3.0, 0.25])],
         metadata={"units": "rad/Nm", "ts_s": "0.001", "closed_loops": "1..7: motor PD 5 Hz", "note": ""},
         source="m.csv")
 
@@ -66,8 +66,8 @@ def test_round_trip_is_exact(tmp_path):
     _assert_identical(data, FRFMatrixData.from_text(data.to_text().encode("utf-8")))
     lines = path.read_text(encoding="utf-8").splitlines()
     assert lines[:4] == ["# closed_loops: 1..7: motor PD 5 Hz", "# note:", "# ts_s: 0.001", "# units: rad/Nm"]
-    assert lines[4] == "# theta.p1: 0.5 1e-300 -2.5e-07"
-    assert lines[5] == "# pose.elbow_up.2: 0.0 -1.5 2.0 1e-17"
+    assert lines[4] == "# theta.p1: 0.5 1e-300 2.5e-07"
+    assert lines[5] == "# pose.elbow_up.2: 0.0 -1.5 2.0 1e-17 -12.5 3.0 0.25"
     assert lines[6] == "config,freq_hz,output,input,re,im"
     # first frequency, output j1, inputs in label order; labels quoted as the csv module reads them
     assert [ln.split(",")[:4] for ln in lines[7:9]] == [["p1", "0.5", "j1", "j1"], ["p1", "0.5", "j1", '"two']]
@@ -105,7 +105,7 @@ def test_element_and_column_views():
     np.testing.assert_array_equal(g.configs[1].response, data.configs[1].response[:, 2, 0])
     assert g.thetas == [0.5, None]  # theta of the input
     assert g.metadata["output"] == "drei ü" and g.metadata["input"] == "j1" and "joint" not in g.metadata
-    assert g.metadata["pose.elbow_up.2"] == "0.0 -1.5 2.0 1e-17"
+    assert g.metadata["pose.elbow_up.2"] == "0.0 -1.5 2.0 1e-17 -12.5 3.0 0.25"
     diag = data.element(1, 1)
     assert diag.joint == 'two, "2"' and diag.thetas == [1e-300, None]
     col = data.column("j1")
@@ -218,6 +218,8 @@ def test_size_limit_and_unreadable_path(tmp_path):
 # --- property tests ------------------------------------------------------------------------
 
 _finite = st.floats(allow_nan=False, allow_infinity=False)
+_positive = st.floats(min_value=0.0, exclude_min=True, allow_infinity=False)  # theta: M(q)[j, j] > 0
+_angles = st.floats(min_value=-MAX_POSE_RAD, max_value=MAX_POSE_RAD)  # a pose's joint angles, rad
 _labels = st.text(min_size=1, max_size=6).filter(lambda s: s == s.strip() and "\x00" not in s)
 _names = st.from_regex(r"[A-Za-z_][A-Za-z0-9_.\-]{0,8}", fullmatch=True)
 _meta_values = st.text(max_size=20).filter(lambda s: s == s.strip() and not set(s) & {"\r", "\n", "\x00"})
@@ -235,8 +237,8 @@ def _datasets(draw) -> FRFMatrixData:
         v = np.array(values).reshape(2, f.size, n, n)
         freqs.append(f)
         responses.append(v[0] + 1j * v[1])
-        thetas.append(draw(st.none() | st.lists(_finite, min_size=n, max_size=n)))
-        poses.append(draw(st.none() | st.lists(_finite, min_size=1, max_size=7)))
+        thetas.append(draw(st.none() | st.lists(_positive, min_size=n, max_size=n)))
+        poses.append(draw(st.none() | st.lists(_angles, min_size=7, max_size=7)))
     metadata = draw(st.dictionaries(st.from_regex(r"[A-Za-z_][A-Za-z0-9_\-]{0,8}", fullmatch=True), _meta_values, max_size=3))
     return FRFMatrixData.from_arrays(freqs, responses, names, labels, thetas, poses, metadata)
 

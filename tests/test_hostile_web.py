@@ -111,7 +111,7 @@ def test_a_foreign_origin_is_refused_before_any_message(app, capfd):
     with pytest.raises(InvalidStatus) as refused:
         asyncio.run(open_tab(app, "http://evil.example"))
     assert refused.value.response.status_code == 403
-    assert set(app.sessions) == before  # no tab was set up, so no GUI state was sent
+    assert not set(app.sessions) - before  # no tab was set up, so no GUI state was sent
     assert "websocket refused: Origin 'http://evil.example'" in capfd.readouterr().err
 
 
@@ -121,6 +121,61 @@ def test_the_pages_own_origin_and_a_non_browser_client_connect(app, origin):
         origin = f"http://127.0.0.1:{app.server.get_port()}"
     sessions, received = asyncio.run(open_tab(app, origin))
     assert sessions == 1 and received >= 10_000
+
+
+def test_refusal_of_repeated_and_unreadable_headers():
+    from websockets.datastructures import Headers
+
+    own = "http://127.0.0.1:8080"
+    twice = Headers([("Host", "127.0.0.1:8080"), ("Origin", own), ("Origin", own)])
+    assert "2 Origin headers" in refusal(twice, True)
+    assert "2 Host headers" in refusal(Headers([("Host", "127.0.0.1:8080"), ("Host", "127.0.0.1:8080")]), True)
+    assert refusal(Headers([("Host", "127.0.0.1:8080"), ("Origin", own)]), True) is None  # once each: as before
+    assert "is not a URL" in refusal({"Host": "127.0.0.1:8080", "Origin": "http://[::1"}, True)
+    assert "is not a host name" in refusal({"Host": "[::1"}, False)
+
+
+def raw_request(port: int, lines: list[str]) -> bytes:
+    """Send one HTTP/1.1 request (header lines after the request line) and return the status line."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+        sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        head = b""
+        while b"\r\n" not in head:
+            chunk = sock.recv(4096)
+            if not chunk:
+                break
+            head += chunk
+    return head.split(b"\r\n", 1)[0]
+
+
+UPGRADE = ["Upgrade: websocket", "Connection: Upgrade", "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+           "Sec-WebSocket-Version: 13"]
+
+
+@pytest.mark.parametrize("kind", ["websocket", "page"])
+@pytest.mark.parametrize("header", ["Origin", "Host", "Upgrade"])
+def test_a_repeated_header_is_refused_with_403_and_logged(app, capfd, header, kind):
+    # Issue "Hardening, round 2", item 7: two Origin headers raised inside the origin check, which
+    # websockets answered with 500 and nothing in the log.
+    port = app.server.get_port()
+    host = f"127.0.0.1:{port}"
+    headers = {"Host": [f"Host: {host}"], "Origin": [f"Origin: http://{host}"],
+               "Upgrade": UPGRADE[:1] if kind == "websocket" else []}
+    headers[header] = headers[header] * 2 or [f"{header}: websocket"] * 2
+    lines = ["GET / HTTP/1.1", *headers["Host"], *headers["Origin"], *headers["Upgrade"]]
+    if kind == "websocket" or header == "Upgrade":
+        lines += UPGRADE[1:]
+    before = set(app.sessions)
+    assert raw_request(port, lines) == b"HTTP/1.1 403 Forbidden"
+    assert not set(app.sessions) - before  # (an earlier test's tab may be closing meanwhile)
+    assert f"request refused: the request has 2 {header} headers" in capfd.readouterr().err
+
+
+def test_the_page_is_still_served_to_a_plain_request(app):
+    port = app.server.get_port()
+    assert raw_request(port, ["GET / HTTP/1.1", f"Host: 127.0.0.1:{port}"]) == b"HTTP/1.1 200 OK"
 
 
 # --- in Chromium ------------------------------------------------------------------------------
