@@ -223,22 +223,28 @@ def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress
 
 
 def _stable_start(configs, start: dict, fixed: Mapping[int, Controller]) -> tuple[dict | None, str]:
-    """The SISO designs as the start of the loop closing, their gains lowered together in 3 % steps
-    until all loops are stable together on every configuration (at most to 10 %); None (start from
-    open loops) when that does not happen. Also says what was done."""
+    """The SISO designs as the start of the loop closing, their gains lowered together by
+    :func:`fjrtune.solver.initial.back_off` until all loops are stable together on every
+    configuration; None (start from open loops) when that does not happen. Also says what was done."""
     from dataclasses import replace
 
     from fjrtune.solver import coupled
+    from fjrtune.solver.initial import back_off
 
-    for k in range(76):
-        factor = 0.97 ** k
-        scaled = {j: replace(d, discrete=Controller(d.discrete.num * factor, d.discrete.den, d.discrete.ts_s),
-                             discrete_gain_factor=d.discrete_gain_factor * factor) for j, d in start.items()}
-        together = [fixed[j] if j in fixed else scaled[j].discrete for j in range(1, N_JOINTS + 1)]
-        if all(coupled.closed_loop_stability(c.freq_hz, c.response, together).stable for c in configs):
-            return scaled, ("the SISO designs are stable together: refining them" if k == 0 else
+    def scaled(factor: float) -> dict:
+        return {j: replace(d, discrete=d.discrete.scaled(factor), discrete_gain_factor=d.discrete_gain_factor * factor)
+                for j, d in start.items()}
+
+    def stable(factor: float) -> bool:
+        designs = scaled(factor)
+        together = [fixed[j] if j in fixed else designs[j].discrete for j in range(1, N_JOINTS + 1)]
+        return all(coupled.closed_loop_stability(c.freq_hz, c.response, together).stable for c in configs)
+
+    factor = back_off(lambda factors: [stable(f) for f in factors])
+    if factor is None:
+        return None, "the SISO designs are not stable together even at 10 % gain: closing the loops one by one from open"
+    return scaled(factor), ("the SISO designs are stable together: refining them" if factor == 1.0 else
                             f"the SISO designs are stable together with their gains x{factor:.3f}: refining them")
-    return None, "the SISO designs are not stable together even at 10 % gain: closing the loops one by one from open"
 
 
 # design_arm's results without fixed joints, per (method, ts_s), for the process

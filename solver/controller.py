@@ -54,6 +54,10 @@ class Controller:
         if self.ts_s is not None:
             object.__setattr__(self, "ts_s", float(self.ts_s))
 
+    def scaled(self, factor: float) -> "Controller":
+        """The same controller with its gain multiplied by ``factor``."""
+        return Controller(self.num * factor, self.den, self.ts_s)
+
     @property
     def variable(self) -> Literal["s", "z"]:
         """``"s"`` for continuous, ``"z"`` for discrete time."""

@@ -18,7 +18,7 @@ from .frf import FRFData
 from .cancel import CancelToken, raise_if_cancelled
 from .gains import Gains
 from .specs import Spec
-from .initial import TUSTIN_GAIN_FACTORS, back_off_gain
+from .initial import BACKOFF_STEP, back_off_gain
 from .loop_data import LoopData
 from .limits import check_design_size
 from .methods import DRIVE_TS_S, METHODS, Method
@@ -252,14 +252,14 @@ def _max_pole_rad_s(ts_s: float) -> float:
 
 # The stiffness a continuous design to be Tustin-discretized is held at, in units of K: the first
 # gain back-off step of _meet_spec_by_gain (3 %) in hand.
-STIFFNESS_MARGIN = 1.0 / float(TUSTIN_GAIN_FACTORS[1]) * (1 + 1e-3)
+STIFFNESS_MARGIN = 1.0 / BACKOFF_STEP * (1 + 1e-3)
 
 
 def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> tuple[Controller, float] | None:
-    """Lower the gain of a discrete controller in 3 % steps (at most 25) until it is stabilizing
+    """Lower the gain of a discrete controller (initial.back_off) until it is stabilizing
     and meets the spec on the data up to the Nyquist frequency; (controller, gain factor) or None."""
     loop = LoopData.build(band_limited(frf, options.ts_s), replace(options, discrete=True).structure)
-    return back_off_gain(loop, options.spec, c, TUSTIN_GAIN_FACTORS)
+    return back_off_gain(loop, options.spec, c)
 
 
 def design(

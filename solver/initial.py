@@ -8,6 +8,7 @@ steps), which then only improves on it.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -139,33 +140,57 @@ def assess(loop: LoopData, spec: Spec, controller: Controller, name: str = "give
     return Start(name, controller, float(peak[0]), note)
 
 
-# Gain factors (3 % steps, 1 first) that bring a Tustin-discretized design back inside the spec
-# when warping near the Nyquist frequency broke it (the drive's controller, the Tustin start).
-TUSTIN_GAIN_FACTORS = 0.97 ** np.arange(25)
+# The gain back-off: factors in 3 % steps, 1 first, down to about 10 % (a Tustin-discretized
+# design that warping near the Nyquist frequency broke, a start just outside a tightened spec,
+# loops that are unstable together).
+BACKOFF_STEP = 0.97
+BACKOFF_FACTORS = BACKOFF_STEP ** np.arange(76)
 # Gain factors screened at a time by back_off_gain.
 _BACKOFF_CHUNK = 4
 
 
-def back_off_gain(loop: LoopData, spec: Spec, controller: Controller, factors: np.ndarray, plant_unstable_poles: int = 0) -> tuple[Controller, float] | None:
-    """The controller with its gain scaled by the first of ``factors`` (in their order) at which it
-    stabilizes every configuration and meets the spec on every data point, and that factor; None
-    if no factor does."""
-    x = loop.coefficients(controller)
-    factors = np.asarray(factors, dtype=float)
-    xs = np.tile(x, (factors.size, 1))
-    xs[:, : loop.structure.qn + 1] *= factors[:, None]
-    integ = [m + controller.boundary_poles() for m in loop.integrators]
-    # a few factors at a time, in order: after a slider step the first one or two meet the spec,
-    # and screening all of them (the Nyquist test on each) cost more than the rest of a descent
-    for chunk in np.array_split(np.arange(factors.size), max(1, int(np.ceil(factors.size / _BACKOFF_CHUNK)))):
-        _, peak, _ = _screen(loop, spec, xs[chunk])
-        ok = chunk[peak <= 1.0]
+def back_off(accepts: Callable[[np.ndarray], np.ndarray], batch: int = 1) -> float | None:
+    """The first factor of :data:`BACKOFF_FACTORS` (in their order) that ``accepts`` takes.
+
+    Parameters
+    ----------
+    accepts : callable
+        Given up to ``batch`` consecutive factors (an array), a boolean array of the same length:
+        True where the gain scaled by that factor is acceptable.
+    batch : int
+        How many factors ``accepts`` weighs at a time (a vectorized test weighs several).
+
+    Returns
+    -------
+    float or None
+        The first acceptable factor; None when none is.
+    """
+    for first in range(0, BACKOFF_FACTORS.size, batch):
+        factors = BACKOFF_FACTORS[first:first + batch]
+        ok = np.flatnonzero(np.asarray(accepts(factors), dtype=bool))
         if ok.size:
-            stable = ok[unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0]
-            if stable.size:
-                f = float(factors[stable[0]])
-                return Controller(controller.num * f, controller.den, controller.ts_s), f
+            return float(factors[ok[0]])
     return None
+
+
+def back_off_gain(loop: LoopData, spec: Spec, controller: Controller, plant_unstable_poles: int = 0) -> tuple[Controller, float] | None:
+    """The controller with its gain lowered by :func:`back_off` until it stabilizes every
+    configuration and meets the spec on every data point, and that factor; None if no factor does."""
+    x = loop.coefficients(controller)
+    integ = [m + controller.boundary_poles() for m in loop.integrators]
+
+    def accepts(factors: np.ndarray) -> np.ndarray:
+        xs = np.tile(x, (factors.size, 1))
+        xs[:, : loop.structure.qn + 1] *= factors[:, None]
+        ok = _screen(loop, spec, xs)[1] <= 1.0
+        # the Nyquist test costs most: only on those that meet the spec
+        ok[ok] = unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0
+        return ok
+
+    # a few factors at a time: after a slider step the first one or two meet the spec, and
+    # screening all of them (the Nyquist test on each) costs more than the rest of a descent
+    f = back_off(accepts, _BACKOFF_CHUNK)
+    return None if f is None else (controller.scaled(f), f)
 
 
 @single_blas_thread

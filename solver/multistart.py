@@ -39,7 +39,7 @@ from .between import BETWEEN_LOG_SPACING
 from .cancel import Cancelled, CancelToken, end_with_parent, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
-from .initial import TUSTIN_GAIN_FACTORS, InitialError, assess, back_off_gain, find_starts
+from .initial import InitialError, assess, back_off_gain, find_starts
 from .loop_data import LoopData
 from .specs import Spec
 from .synthesis import Status, StartOutcome, SynthesisResult, synthesize
@@ -207,7 +207,7 @@ def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Struc
         if not r.feasible:
             raise InitialError(f"tustin start: the continuous design failed ({r.diagnosis})")
         c = r.controller.discretize(structure.ts_s)
-        backed = back_off_gain(loop, spec, c, TUSTIN_GAIN_FACTORS, plant_unstable_poles)
+        backed = back_off_gain(loop, spec, c, plant_unstable_poles)
         c = c if backed is None else backed[0]
     else:
         raise ValueError(f"unknown start {recipe.name!r}")

@@ -82,8 +82,6 @@ _VERIFY_TOL = 1e-6
 # 67.57). Holding the rows with slack in the subproblem instead, as the cones (_TIGHTEN), lost
 # zeta on type0 seed 105 (4.51 -> 3.22) and the only design of two_mass seed 105.
 _ROW_TOL = 1e-7
-# Gain factors tried on a start that misses the spec, before the convex restore.
-GAIN_BACKOFF = 0.97 ** np.arange(1, 31)
 # Rounds of constraint generation per linearization before a step is shortened instead.
 _ROUNDS = 6
 # Boundary points kept for the rows of a free denominator that left its region (the latest).
@@ -789,7 +787,7 @@ def synthesize(
         if moved is not padded:
             try:
                 candidate = assess(loop, spec, moved, start.name, plant_unstable_poles)
-                backed = None if candidate.admissible else back_off_gain(loop, spec, moved, GAIN_BACKOFF, plant_unstable_poles)
+                backed = None if candidate.admissible else back_off_gain(loop, spec, moved, plant_unstable_poles)
                 if candidate.admissible or backed is not None:
                     trial = candidate
             except InitialError:
@@ -806,7 +804,7 @@ def synthesize(
         # A lower gain often meets a slightly tighter spec at once (a slider step away from the
         # last design) and keeps most of its zeta; the convex restore below ignores zeta.
         if trial is None:  # the moved start's back-off is known already
-            backed = back_off_gain(loop, spec, first, GAIN_BACKOFF, plant_unstable_poles)
+            backed = back_off_gain(loop, spec, first, plant_unstable_poles)
         if backed is not None:
             first = backed[0]
         else:

@@ -72,7 +72,7 @@ def test_gains_consistent_with_design(continuous, family80, tmp_path):
     tustin = d.controller.discretize(TS)
     # ... with its gain lowered (3 % steps) where Tustin's warping near Nyquist broke the spec
     factor = doc["achieved"]["discrete_gain_factor"]
-    assert factor == d.discrete_gain_factor and 0.97**24 <= factor <= 1.0
+    assert factor == d.discrete_gain_factor and 0.97**75 <= factor <= 1.0
     np.testing.assert_allclose(doc["discrete"]["num"], tustin.num * factor, rtol=1e-12)
     np.testing.assert_allclose(doc["discrete"]["den"], tustin.den, rtol=1e-12)
     assert doc["achieved"]["discrete_violations"] == [] or factor == 1.0

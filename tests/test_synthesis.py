@@ -157,7 +157,7 @@ def test_user_initial_controller_is_improved(family, result):
 
 def test_start_missing_a_tighter_spec_is_backed_off_in_gain(family, result):
     # A slider step from the last design: the optimum for M_t = 1.3 misses M_t = 1.25. Lowering its
-    # gain in 3 % steps (solver.synthesis.GAIN_BACKOFF) keeps most of its zeta; the start must be
+    # gain in 3 % steps (solver.initial.BACKOFF_FACTORS) keeps most of its zeta; the start must be
     # the first such factor that is admissible, found here independently from the analysis.
     from fjrtune.solver.loop_data import TOP_LOOP_GAIN
 
@@ -186,13 +186,13 @@ def test_start_missing_a_tighter_spec_is_backed_off_in_gain(family, result):
 def test_start_outside_the_spec_is_restored_by_convex_steps(family, result, monkeypatch):
     # Without the gain back-off, a start at twice the optimum's gain (stabilizing, the T bound
     # missed by a factor ~3) must be brought inside the spec by the convex restore steps.
-    from fjrtune.solver import synthesis
+    from fjrtune.solver import initial
 
     _, frf = family
     start = Controller(result.controller.num * 2.0, result.controller.den)
     assert all(a.stable for a in analyze(start, frf, PAPER_SPEC))
     assert _spec_activity(start, frf, PAPER_SPEC) > 2.0
-    monkeypatch.setattr(synthesis, "GAIN_BACKOFF", np.array([]))
+    monkeypatch.setattr(initial, "BACKOFF_FACTORS", np.array([]))
     r = synthesize(frf, PAPER_SPEC, initial=start)
     assert r.feasible
     assert _spec_activity(r.initial, frf, PAPER_SPEC) <= 1 + 1e-9
@@ -346,17 +346,16 @@ def test_gain_back_off_finds_the_first_admissible_factor_beyond_its_first_chunk(
     # optimum's gain the first admissible factor lies beyond the first chunk, and must be the one a
     # factor-by-factor assessment finds.
     from fjrtune.solver import initial
-    from fjrtune.solver.initial import assess, back_off_gain
-    from fjrtune.solver.synthesis import GAIN_BACKOFF
+    from fjrtune.solver.initial import BACKOFF_FACTORS, assess, back_off_gain
 
     _, frf = family
     loop = LoopData.build(frf, Structure(), between=0.025)
     start = Controller(result.controller.num * 1.4, result.controller.den)
-    found = back_off_gain(loop, PAPER_SPEC, start, GAIN_BACKOFF)
+    found = back_off_gain(loop, PAPER_SPEC, start)
     assert found is not None
-    k = next(k for k, f in enumerate(GAIN_BACKOFF) if assess(loop, PAPER_SPEC, Controller(start.num * f, start.den)).admissible)
+    k = next(k for k, f in enumerate(BACKOFF_FACTORS) if assess(loop, PAPER_SPEC, Controller(start.num * f, start.den)).admissible)
     assert k >= initial._BACKOFF_CHUNK
-    assert found[1] == GAIN_BACKOFF[k]
+    assert found[1] == BACKOFF_FACTORS[k]
 
 
 def test_stability_rows_left_out_of_the_subproblem_still_hold():
