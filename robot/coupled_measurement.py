@@ -4,58 +4,46 @@ All joints are excited at once while every joint is under a feedback loop (by de
 PD holding loops like :mod:`.measurement`'s; or the controllers of a gains set, on the link
 angles). What such a closed-loop experiment measures directly is the map from the excitation r
 to the plant input u (commanded torques) and output y (link angles); the plant follows from
-n >= 7 experiments per frequency line with independent excitation vectors (the multiple-input
-best linear approximation; Pintelon and Schoukens, *System Identification*, 2nd ed., ch. 3;
-Wernholt and Gunnarsson, IEEE Trans. Instrum. Meas. 57(4), 2008, for an industrial robot):
-
-    G = Y U^-1 = (Y R^-1)(U R^-1)^-1,   Y, U, R: n x n matrices, one column per experiment.
-
-Excitation: orthogonal random-phase multisines. Within a block of n experiments, joint i's
-multisine in experiment m has the block's random phases phi_i(k) + 2 pi i m / n, so that at every
-line R = diag(A e^(j phi)) F with F the n x n DFT matrix: R is perfectly conditioned and the
-columns of G separate. Blocks have independent random phases; (Y R^-1) and (U R^-1) are averaged
-over blocks before the division (the closed-loop indirect estimate, unbiased by the loop's
-noise), so the estimate converges to the best linear approximation through the residual Coulomb
-friction as :mod:`.measurement`'s does, and the spread of the per-block estimates gives its
-standard deviation.
+n >= 7 experiments per frequency line with independent excitation vectors, the orthogonal
+multisines of :mod:`.matrix_estimate` (Wernholt and Gunnarsson, IEEE Trans. Instrum. Meas.
+57(4), 2008, for an industrial robot). The estimate converges to the best linear approximation
+through the residual Coulomb friction as :mod:`.measurement`'s does.
 
 G is the open-loop plant: it does not depend on which loops were closed during the experiment
 (they only set the motion and the signal-to-noise ratio); the file records them (``loop.<j>``).
 The motor-angle matrix H (torques -> motor angles) comes out of the same experiment; with it,
-:func:`closed_loop_plant` closes any set of loops (motor- or link-side) on the data.
+:func:`.matrix_model.closed_loop_plant` closes any set of loops (motor- or link-side) on the data.
+The poses come from :mod:`.coupled_poses`; :mod:`.model_errors` compares the result with the
+linearized model.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_all_start_methods, get_context
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
-import pinocchio as pin
 
 from fjrtune.solver.cancel import end_with_parent
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.frf_matrix import FRFMatrixData
 
+from .coupled_poses import choose_coupled_configurations
 from .drives import DriveBank, JointDrive, pd_controller, pd_gains
-from .linearize import closed_loop_poles, linear_model, zoh
-from .measurement import EXCITATION_RMS_NM, HOLD_BANDWIDTH_HZ, LIMIT_MARGIN, MIN_TIP_HEIGHT_M
+from .linearize import closed_loop_poles
+from .matrix_estimate import MatrixEstimate, orthogonal_frf, orthogonal_multisines
+from .measurement import EXCITATION_RMS_NM, HOLD_BANDWIDTH_HZ
 from .model import Arm, build_arm, mass_matrix
-from .multisine import Multisine, random_phase_multisine
 from .params import N_JOINTS, RobotParams, load_params
 from .simulator import Simulator, equilibrium_state
 
 N = N_JOINTS
 LABELS = tuple(str(j) for j in range(1, N + 1))
-# Candidate poses: the drumming task's joint-space box widened by this much on each side (rad).
-WORKSPACE_MARGIN_RAD = 0.3
-MAX_CONFIGS = 64
 # The lead-in lasts at least this many of the slowest closed-loop time constants (e^-5 < 1 %).
 SETTLE_TIME_CONSTANTS = 5.0
 
@@ -125,26 +113,6 @@ class CoupledOptions:
         return tuple(self.excitation_rms_nm) if self.excitation_rms_nm is not None else tuple(EXCITATION_RMS_NM)
 
 
-@dataclass(frozen=True)
-class MatrixEstimate:
-    """The matrix FRF at the excited lines of one pose.
-
-    Attributes
-    ----------
-    freq_hz : ndarray (K,)
-    response : ndarray (K, p, n)
-        Output p per unit of input n.
-    std : ndarray (K, p, n)
-        Standard deviation of ``response`` from the spread of the per-block estimates (nan with
-        one block).
-    n_blocks : int
-    """
-
-    freq_hz: np.ndarray
-    response: np.ndarray
-    std: np.ndarray
-    n_blocks: int
-
 
 @dataclass
 class CoupledMeasurement:
@@ -177,229 +145,6 @@ class CoupledMeasurement:
     wall_s: float = 0.0
 
 
-# ----------------------------------------------------------------------------- excitation
-def orthogonal_multisines(rng: np.random.Generator, n_blocks: int, ts_s: float, period_s: float, f_min_hz: float,
-                          f_max_hz: float, n_lines: int, rms_nm: Sequence[float],
-                          boost_below_hz: float = 0.0) -> list[list[Multisine]]:
-    """Orthogonal random-phase multisines: per experiment, one multisine per input.
-
-    Parameters
-    ----------
-    rng : numpy Generator
-        Draws each block's phases.
-    n_blocks : int
-        Blocks of n = ``len(rms_nm)`` experiments.
-    rms_nm : sequence of float
-        Per input, the rms of :func:`.multisine.random_phase_multisine` (same lines and boost).
-
-    Returns
-    -------
-    list of list of Multisine
-        ``n_blocks * n`` experiments in recording order, each a list of n multisines; in block
-        b, experiment m, input i has phases phi_bi + 2 pi i m / n.
-    """
-    n = len(rms_nm)
-    out = []
-    for _ in range(int(n_blocks)):
-        base = [random_phase_multisine(rng, ts_s, period_s, f_min_hz, f_max_hz, n_lines, rms, boost_below_hz)
-                for rms in rms_nm]
-        for m in range(n):
-            out.append([dataclasses.replace(b, phases_rad=b.phases_rad + 2 * np.pi * i * m / n)
-                        for i, b in enumerate(base)])
-    return out
-
-
-def orthogonal_frf(u: np.ndarray, y: np.ndarray, experiments: Sequence[Sequence[Multisine]], n_periods: int,
-                   lead_samples: int, where: str = "record") -> MatrixEstimate:
-    """Matrix FRF from blocks of orthogonal multisine experiments recorded back to back.
-
-    Parameters
-    ----------
-    u : ndarray (T, n)
-        Plant inputs (the commanded torques).
-    y : ndarray (T, p)
-        Plant outputs.
-    experiments : sequence of sequences of Multisine
-        As :func:`orthogonal_multisines` returns them: blocks of n experiments, n multisines each.
-    n_periods, lead_samples : int
-        Per experiment: ``lead_samples`` of cyclic prefix (dropped) and ``n_periods`` periods.
-    where : str
-        Name of the record for error messages.
-
-    Returns
-    -------
-    MatrixEstimate
-        G = mean_b(Y_b R_b^-1) mean_b(U_b R_b^-1)^-1 at the excited lines.
-    """
-    u = np.asarray(u, dtype=float)
-    y = np.asarray(y, dtype=float)
-    n = len(experiments[0])
-    first = experiments[0][0]
-    n_per, lines = first.period_samples, first.lines
-    if len(experiments) % n or any(len(e) != n for e in experiments):
-        raise ValueError(f"{where}: {len(experiments)} experiments of {n} inputs; need whole blocks of {n} experiments")
-    if any(s.period_samples != n_per or not np.array_equal(s.lines, lines) for e in experiments for s in e):
-        raise ValueError(f"{where}: all multisines must share the period and the excited lines")
-    block = int(lead_samples) + int(n_periods) * n_per
-    n_exp = len(experiments)
-    if u.shape != (n_exp * block, n) or y.shape[0] != u.shape[0]:
-        raise ValueError(f"{where}: inputs {u.shape} and outputs {y.shape}; {n_exp} experiments of {lead_samples} + "
-                         f"{n_periods} x {n_per} samples and {n} inputs need ({n_exp * block}, {n})")
-
-    def spectra(x: np.ndarray) -> np.ndarray:
-        """(experiments, lines, channels): period-averaged spectra at the excited lines."""
-        seg = x.reshape(n_exp, block, -1)[:, int(lead_samples):]
-        mean = seg.reshape(n_exp, int(n_periods), n_per, -1).mean(axis=1)
-        return np.fft.rfft(mean, axis=1)[:, lines]
-
-    n_blocks = n_exp // n
-    # (blocks, K, channel, experiment in block)
-    us = spectra(u).reshape(n_blocks, n, lines.size, n).transpose(0, 2, 3, 1)
-    ys = spectra(y).reshape(n_blocks, n, lines.size, -1).transpose(0, 2, 3, 1)
-    rs = np.array([[s.line_spectrum for s in e] for e in experiments]).reshape(n_blocks, n, n, lines.size)
-    rs = rs.transpose(0, 3, 2, 1)
-
-    def right_divide(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """a b^-1 over the leading axes."""
-        return np.swapaxes(np.linalg.solve(np.swapaxes(b, -1, -2), np.swapaxes(a, -1, -2)), -1, -2)
-
-    u_r, y_r = right_divide(us, rs), right_divide(ys, rs)
-    if np.any(np.linalg.cond(u_r.mean(axis=0)) > 1e12):
-        raise ValueError(f"{where}: the inputs do not separate at some line (U R^-1 is singular); is every "
-                         "joint excited?")
-    g = right_divide(y_r.mean(axis=0), u_r.mean(axis=0))
-    if n_blocks > 1:
-        per_block = right_divide(y_r, u_r)
-        std = np.sqrt(np.sum(np.abs(per_block - per_block.mean(axis=0)) ** 2, axis=0) / ((n_blocks - 1) * n_blocks))
-    else:
-        std = np.full(g.shape, np.nan)
-    return MatrixEstimate(first.freq_hz, g, std, n_blocks)
-
-
-# ---------------------------------------------------------------------------------- model
-def model_frf_matrix(arm: Arm, params: RobotParams, q0: np.ndarray, freq_hz: np.ndarray, coulomb: bool = True,
-                     gravity_compensation: bool = True,
-                     motor_velocity_rms_rad_s: float | np.ndarray = 0.0) -> np.ndarray:
-    """The linearized arm's matrix FRF, commanded torques -> sampled [link angles; motor angles].
-
-    The same plant as :func:`.linearize.measured_frf` (exact ZOH discretization, the drive
-    delay, the drive's gravity compensation from the measured link angles as a static feedback,
-    Coulomb friction as its equivalent damping), with no joint loop closed.
-
-    Returns
-    -------
-    ndarray (K, 14, 7), complex
-        Rows 0-6: link angles (G); rows 7-13: motor angles (H).
-    """
-    q0 = np.asarray(q0, dtype=float)
-    a, b = linear_model(arm, params, q0, coulomb, motor_velocity_rms_rad_s)
-    ad, bd = zoh(a, b, params.ts_s)
-    z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * params.ts_s)
-    eye = np.eye(4 * N)
-    p = np.linalg.solve(z[:, None, None] * eye - ad, np.broadcast_to(bd, (z.size, 4 * N, N)))[:, :2 * N]
-    p = p * (z ** (-params.delay_samples))[:, None, None]
-    if not gravity_compensation:
-        return p
-    dg = pin.computeGeneralizedGravityDerivatives(arm.model, arm.model.createData(), q0)
-    feedback = np.zeros((N, 2 * N))
-    feedback[:, :N] = dg  # applied = commanded + dg/dq q_meas
-    # y = P (u + F y)  ->  y = (I - P F)^-1 P u
-    return np.linalg.solve(np.eye(2 * N) - p @ feedback, p)
-
-
-def closed_loop_plant(link: np.ndarray, motor: np.ndarray | None, bank: DriveBank, freq_hz: np.ndarray,
-                      joint: int) -> np.ndarray:
-    """Joint ``joint``'s plant, torque -> its link angle, with every other joint's loop of ``bank`` closed.
-
-    With u_o = -C_o m_o for the other joints o, m_o their fed-back angles (link: rows of G, motor:
-    rows of H) and u_j the joint's own input,
-
-        g_eff = g_jj - g_jo (I + C_o F_oo)^-1 C_o F_oj,   F = G or H row by row,
-
-    which is what a single-joint measurement with the others held measures (:mod:`.measurement`).
-
-    Parameters
-    ----------
-    link : ndarray (K, 7, 7)
-        G, torques -> link angles.
-    motor : ndarray (K, 7, 7) or None
-        H, torques -> motor angles; needed when a loop feeds back the motor angle.
-    bank : DriveBank
-        The loops (joint ``joint``'s own is ignored).
-    freq_hz : ndarray (K,)
-    joint : int
-        1..7.
-
-    Returns
-    -------
-    ndarray (K,), complex
-    """
-    j = int(joint) - 1
-    others = [o for o in range(N) if o != j]
-    rows = []
-    for o in others:
-        drive = bank.drives[o]
-        if drive.feedback == "motor" and motor is None:
-            raise ValueError(f"joint {o + 1}'s loop feeds back the motor angle: pass the motor-angle matrix H")
-        rows.append((motor if drive.feedback == "motor" else link)[:, o, :])
-    f = np.stack(rows, axis=1)  # (K, 6, 7): fed-back angles of the others per torque
-    omega = 2 * np.pi * np.asarray(freq_hz, dtype=float)
-    c = np.stack([bank.drives[o].controller.evaluate(omega) for o in others], axis=1)  # (K, 6)
-    c_f = c[:, :, None] * f  # C_o F_o.
-    lhs = np.eye(N - 1) + c_f[:, :, others]
-    x = np.linalg.solve(lhs, c_f[:, :, j:j + 1])[:, :, 0]  # (I + C_o F_oo)^-1 C_o F_oj
-    return link[:, j, j] - np.einsum("ko,ko->k", link[:, j, others], x)
-
-
-# ---------------------------------------------------------------------------------- poses
-def drumming_workspace(arm: Arm, margin_rad: float = WORKSPACE_MARGIN_RAD) -> tuple[np.ndarray, np.ndarray]:
-    """Joint-space box of the drumming task (both transition speeds), widened by ``margin_rad``,
-    inside the joint limits (a margin away from them)."""
-    from .drumming import plan_drumming
-    from .drums import load_drums
-
-    plan = plan_drumming(arm, load_drums(), 1.0, 0.01)
-    lo, hi = arm.lower_limits_rad, arm.upper_limits_rad
-    span = hi - lo
-    lo, hi = lo + LIMIT_MARGIN * span, hi - LIMIT_MARGIN * span
-    return np.maximum(plan.q.min(axis=0) - margin_rad, lo), np.minimum(plan.q.max(axis=0) + margin_rad, hi)
-
-
-def choose_coupled_configurations(arm: Arm, n_configs: int, seed: int = 0, n_samples: int = 3000) -> np.ndarray:
-    """``n_configs`` poses spreading the link inertias of joints 1-3 over the drumming workspace.
-
-    Candidates are drawn uniformly inside :func:`drumming_workspace` (stick tip above
-    :data:`.measurement.MIN_TIP_HEIGHT_M`); in the space of (log M11, log M22, log M33), each
-    axis scaled to unit range, the candidate of smallest M11 comes first and each next one is
-    the candidate farthest from those already chosen (maximin), which takes the corners of the
-    inertia range first. Returned sorted by M11, shape (n_configs, 7).
-    """
-    if isinstance(n_configs, bool) or int(n_configs) != n_configs or not 1 <= n_configs <= MAX_CONFIGS:
-        raise ValueError(f"number of configurations {n_configs!r} must be an integer 1..{MAX_CONFIGS}")
-    rng = np.random.default_rng(seed)
-    lo, hi = drumming_workspace(arm)
-    data = arm.model.createData()
-    poses, inertia = [], []
-    for q in lo + (hi - lo) * rng.random((n_samples, N)):
-        pin.framesForwardKinematics(arm.model, data, q)
-        if data.oMf[arm.tip_frame_id].translation[2] < MIN_TIP_HEIGHT_M:
-            continue
-        poses.append(q)
-        inertia.append(pin.crba(arm.model, data, q).diagonal()[:3])
-    poses_a = np.array(poses)
-    x = np.log(np.array(inertia))
-    x = (x - x.min(axis=0)) / np.maximum(np.ptp(x, axis=0), 1e-12)
-    chosen = [int(np.argmin(x[:, 0]))]
-    dist = np.linalg.norm(x - x[chosen[0]], axis=1)
-    for _ in range(int(n_configs) - 1):
-        pick = int(np.argmax(dist))
-        chosen.append(pick)
-        dist = np.minimum(dist, np.linalg.norm(x - x[pick], axis=1))
-    chosen.sort(key=lambda i: x[i, 0])
-    return poses_a[chosen]
-
-
-# ----------------------------------------------------------------------------- the measurement
 def holding_drives(arm: Arm, params: RobotParams, q0: np.ndarray, bandwidth_hz: float = HOLD_BANDWIDTH_HZ,
                    controllers: Mapping[int, Controller] | None = None) -> DriveBank:
     """The loops closed during the measurement: ``controllers`` on the link angles of the joints
@@ -508,6 +253,43 @@ def default_workers(n_configs: int) -> int:
     return max(1, min(int(n_configs), os.cpu_count() or 1))
 
 
+def _metadata(params: RobotParams, options: CoupledOptions, seed: int, names: list[str], results: list,
+              leads: list[float]) -> dict[str, str]:
+    """The matrix file's metadata: how it was measured, the loops closed, and per pose its motor
+    velocity rms and lead-in."""
+    ests = [r[0] for r in results]
+    freq = ests[0].freq_hz
+    meta = {
+        "units": "rad/Nm",
+        "ts_s": repr(params.ts_s),
+        "source": "fjrtune simulated flexible-joint Panda, coupled multisine measurement (all joints at once)",
+        "input": "commanded motor torques on top of the drive's gravity compensation (before the 1-sample delay and "
+                 "zero-order hold), columns",
+        "output": "link encoder angles, rows",
+        "theta": "per joint the reflected link inertia M(q)[j,j] in kg m^2 (other joints locked)",
+        "excitation": f"orthogonal random-phase multisines on all {N} joints, {freq.size} lines {options.f_min_hz}-"
+                      f"{options.f_max_hz} Hz, period {options.period_s} s, rms per joint "
+                      f"{' '.join(f'{v:g}' for v in options.rms_nm)} Nm flat spectrum, amplitude x "
+                      f"{options.boost_below_hz:g} Hz / f below {options.boost_below_hz:g} Hz; {options.n_blocks} "
+                      f"block(s) of {N} experiments (phases phi_i + 2 pi i m / {N}), each a discarded lead-in "
+                      f"(lead_in_s.<config>: {options.settle_s:g} s, or {SETTLE_TIME_CONSTANTS:g} slowest closed-loop "
+                      f"time constants if longer) + {options.n_periods} period(s)",
+        "estimate": "multiple-input best linear approximation: G = mean_b(Y R^-1) mean_b(U R^-1)^-1 over the blocks",
+        "closed_loops": "every joint's loop was closed during the measurement, see loop.<joint>; G is the open-loop "
+                        "plant (it does not depend on them)",
+        "seed": str(seed),
+        "noise_rel_std_median": ";".join(f"{n}={_noise(e):.3g}" for n, e in zip(names, ests))
+        if options.n_blocks > 1 else "unknown (one block)",
+        "motor_velocity_rms": "rms of the 7 motor velocities (rad/s) over the averaged periods, per configuration",
+    }
+    loops = _describe(results[0][2], options.hold_bandwidth_hz)
+    meta.update({f"loop.{lab}": text for lab, text in loops.items()})
+    for n, r, lead in zip(names, results, leads):
+        meta[f"motor_velocity_rms.{n}"] = " ".join(f"{x:.5g}" for x in r[1])
+        meta[f"lead_in_s.{n}"] = f"{lead:g}"
+    return meta
+
+
 def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int, Controller] | None = None,
                     options: CoupledOptions | None = None, params: RobotParams | None = None,
                     poses: np.ndarray | None = None, workers: int | None = None) -> CoupledMeasurement:
@@ -516,7 +298,7 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
     Parameters
     ----------
     n_configs : int
-        Poses from :func:`choose_coupled_configurations`.
+        Poses from :func:`.coupled_poses.choose_coupled_configurations`.
     seed : int
         Seeds the pose sampling, the phases and the torque noise.
     controllers : mapping joint (1..7) -> Controller, optional
@@ -566,34 +348,7 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
     thetas = [mass_matrix(arm, data, q).diagonal().copy() for q in poses]
     ests = [r[0] for r in results]
     freq = ests[0].freq_hz
-    meta = {
-        "units": "rad/Nm",
-        "ts_s": repr(params.ts_s),
-        "source": "fjrtune simulated flexible-joint Panda, coupled multisine measurement (all joints at once)",
-        "input": "commanded motor torques on top of the drive's gravity compensation (before the 1-sample delay and "
-                 "zero-order hold), columns",
-        "output": "link encoder angles, rows",
-        "theta": "per joint the reflected link inertia M(q)[j,j] in kg m^2 (other joints locked)",
-        "excitation": f"orthogonal random-phase multisines on all {N} joints, {freq.size} lines {options.f_min_hz}-"
-                      f"{options.f_max_hz} Hz, period {options.period_s} s, rms per joint "
-                      f"{' '.join(f'{v:g}' for v in options.rms_nm)} Nm flat spectrum, amplitude x "
-                      f"{options.boost_below_hz:g} Hz / f below {options.boost_below_hz:g} Hz; {options.n_blocks} "
-                      f"block(s) of {N} experiments (phases phi_i + 2 pi i m / {N}), each a discarded lead-in "
-                      f"(lead_in_s.<config>: {options.settle_s:g} s, or {SETTLE_TIME_CONSTANTS:g} slowest closed-loop "
-                      f"time constants if longer) + {options.n_periods} period(s)",
-        "estimate": "multiple-input best linear approximation: G = mean_b(Y R^-1) mean_b(U R^-1)^-1 over the blocks",
-        "closed_loops": "every joint's loop was closed during the measurement, see loop.<joint>; G is the open-loop "
-                        "plant (it does not depend on them)",
-        "seed": str(seed),
-        "noise_rel_std_median": ";".join(f"{n}={_noise(e):.3g}" for n, e in zip(names, ests))
-        if options.n_blocks > 1 else "unknown (one block)",
-        "motor_velocity_rms": "rms of the 7 motor velocities (rad/s) over the averaged periods, per configuration",
-    }
-    loops = _describe(results[0][2], options.hold_bandwidth_hz)
-    meta.update({f"loop.{lab}": text for lab, text in loops.items()})
-    for n, r, lead in zip(names, results, leads):
-        meta[f"motor_velocity_rms.{n}"] = " ".join(f"{x:.5g}" for x in r[1])
-        meta[f"lead_in_s.{n}"] = f"{lead:g}"
+    meta = _metadata(params, options, seed, names, results, leads)
     link = FRFMatrixData.from_arrays(freq, [e.response[:, :N] for e in ests], names, LABELS, thetas, list(poses),
                                      meta, "matrix")
     motor_meta = dict(meta, output="motor encoder angles, rows")
@@ -604,45 +359,3 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
         poses=poses, motor_velocity_rms_rad_s=[r[1] for r in results], drives=[r[2] for r in results],
         simulated_s=float(sum(r[3] for r in results)), wall_s=time.perf_counter() - t0)
 
-
-@dataclass(frozen=True)
-class ModelErrors:
-    """A measured matrix against the linearized model at one pose, per line.
-
-    Attributes
-    ----------
-    freq_hz : ndarray (K,)
-    diagonal : ndarray (K, 7)
-        |G_jj - G_jj,model| / |G_jj,model|.
-    coupling : ndarray (K, 7, 7)
-        |G_ij - G_ij,model| / sqrt(|G_ii,model G_jj,model|): every element's error on the scale
-        of its row's and column's diagonal (0 on the diagonal itself).
-    z : ndarray (K, 7, 7)
-        |G - G_model| / std: the error in units of the estimate's standard deviation.
-    """
-
-    freq_hz: np.ndarray
-    diagonal: np.ndarray
-    coupling: np.ndarray
-    z: np.ndarray
-
-
-def model_errors(measurement: CoupledMeasurement, params: RobotParams | None = None) -> list[ModelErrors]:
-    """Each pose's measured G against :func:`model_frf_matrix` at its pose and motor velocity rms.
-
-    The model's Coulomb friction is its best linear approximation at the measured motor
-    velocities (:func:`.linearize.coulomb_equivalent_damping`), which the estimate converges to.
-    """
-    params = params or load_params()
-    arm = build_arm(params)
-    out = []
-    for c, std, v in zip(measurement.frf.configs, measurement.std, measurement.motor_velocity_rms_rad_s):
-        g = model_frf_matrix(arm, params, c.pose, c.freq_hz, motor_velocity_rms_rad_s=v)[:, :N]
-        diff = np.abs(c.response - g)
-        diag = np.abs(np.diagonal(g, axis1=1, axis2=2))
-        coupling = diff / np.sqrt(diag[:, :, None] * diag[:, None, :])
-        coupling[:, np.arange(N), np.arange(N)] = 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = diff / std
-        out.append(ModelErrors(c.freq_hz, np.diagonal(diff, axis1=1, axis2=2) / diag, coupling, z))
-    return out

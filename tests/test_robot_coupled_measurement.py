@@ -12,10 +12,14 @@ from fjrtune.app import robot_commands
 from fjrtune.robot import coupled_measurement as cm
 from fjrtune.robot.bundled import load_frf
 from fjrtune.robot.configurations import pose
+from fjrtune.robot.coupled_poses import choose_coupled_configurations, drumming_workspace
 from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, pd_gains
 from fjrtune.robot.linearize import measured_frf
+from fjrtune.robot.matrix_estimate import orthogonal_frf, orthogonal_multisines
+from fjrtune.robot.matrix_model import closed_loop_plant, model_frf_matrix
 from fjrtune.robot.measurement import MeasurementOptions, measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm, mass_matrix
+from fjrtune.robot.model_errors import model_errors
 from fjrtune.robot.params import load_params
 from fjrtune.solver.frf_matrix import FRFMatrixData
 
@@ -28,7 +32,7 @@ CLEAN = dict(coulomb_friction_nm=np.zeros(7), torque_noise_nm=np.zeros(7), motor
 
 def test_orthogonal_multisines_make_every_line_perfectly_conditioned():
     """R R^H = n diag(|R_i|^2) at every line: R = diag(A e^(j phi)) F with F the DFT matrix."""
-    exps = cm.orthogonal_multisines(np.random.default_rng(0), 2, 0.001, 1.0, 1.0, 100.0, 30, [1.0, 2.0, 0.5])
+    exps = orthogonal_multisines(np.random.default_rng(0), 2, 0.001, 1.0, 1.0, 100.0, 30, [1.0, 2.0, 0.5])
     assert len(exps) == 6 and all(len(e) == 3 for e in exps)
     for b in range(2):
         r = np.array([[s.line_spectrum for s in e] for e in exps[3 * b:3 * b + 3]]).transpose(2, 1, 0)  # (K, in, exp)
@@ -45,16 +49,16 @@ def test_orthogonal_estimate_recovers_a_known_mimo_filter():
     (reference: scipy.signal.freqz), every column separated."""
     gains = np.array([[1.0, -0.3, 0.05], [0.2, 2.0, 0.0], [-0.7, 0.1, 0.5]])
     b, a = scipy.signal.butter(2, 40.0, fs=1000.0)
-    exps = cm.orthogonal_multisines(np.random.default_rng(1), 2, 0.001, 1.0, 1.0, 200.0, 40, [1.0, 1.0, 1.0])
+    exps = orthogonal_multisines(np.random.default_rng(1), 2, 0.001, 1.0, 1.0, 200.0, 40, [1.0, 1.0, 1.0])
     lead = 300
     u = np.concatenate([np.stack([s.signal(2, lead) for s in e], axis=1) for e in exps])
     y = scipy.signal.lfilter(b, a, u, axis=0) @ gains.T
-    est = cm.orthogonal_frf(u, y, exps, n_periods=2, lead_samples=lead)
+    est = orthogonal_frf(u, y, exps, n_periods=2, lead_samples=lead)
     _, h = scipy.signal.freqz(b, a, worN=est.freq_hz, fs=1000.0)
     np.testing.assert_allclose(est.response, h[:, None, None] * gains, atol=1e-9)
     assert est.n_blocks == 2 and np.all(est.std < 1e-9)
     with pytest.raises(ValueError, match="whole blocks"):
-        cm.orthogonal_frf(u, y, exps[:4], n_periods=2, lead_samples=lead)
+        orthogonal_frf(u, y, exps[:4], n_periods=2, lead_samples=lead)
 
 
 def test_closing_the_loops_on_the_model_matrix_gives_linearize_measured_frf():
@@ -63,15 +67,15 @@ def test_closing_the_loops_on_the_model_matrix_gives_linearize_measured_frf():
     rounding, for every joint."""
     p = load_params()
     arm = build_arm(p)
-    q0 = cm.choose_coupled_configurations(arm, 3, seed=2)[1]
+    q0 = choose_coupled_configurations(arm, 3, seed=2)[1]
     f = np.geomspace(0.1, 100.0, 60)
-    model = cm.model_frf_matrix(arm, p, q0, f)
+    model = model_frf_matrix(arm, p, q0, f)
     for joint in range(1, 8):
         bank = measurement_drives(arm, p, q0, joint)
-        eff = cm.closed_loop_plant(model[:, :7], model[:, 7:], bank, f, joint)
+        eff = closed_loop_plant(model[:, :7], model[:, 7:], bank, f, joint)
         np.testing.assert_allclose(eff, measured_frf(arm, p, q0, joint, bank, f), rtol=1e-9)
     with pytest.raises(ValueError, match="motor-angle matrix"):
-        cm.closed_loop_plant(model[:, :7], None, bank, f, 1)
+        closed_loop_plant(model[:, :7], None, bank, f, 1)
 
 
 def test_the_identity_holds_with_link_side_loops_too():
@@ -80,28 +84,28 @@ def test_the_identity_holds_with_link_side_loops_too():
     adds to the gravity term)."""
     p = load_params()
     arm = build_arm(p)
-    q0 = cm.choose_coupled_configurations(arm, 3, seed=2)[1]
+    q0 = choose_coupled_configurations(arm, 3, seed=2)[1]
     f = np.geomspace(0.1, 100.0, 40)
-    model = cm.model_frf_matrix(arm, p, q0, f)
+    model = model_frf_matrix(arm, p, q0, f)
     motor_side = measurement_drives(arm, p, q0, 2)
     bank = DriveBank.from_drives([JointDrive(d.controller, "link") for d in motor_side.drives])
-    eff = cm.closed_loop_plant(model[:, :7], model[:, 7:], bank, f, 2)
+    eff = closed_loop_plant(model[:, :7], model[:, 7:], bank, f, 2)
     np.testing.assert_allclose(eff, measured_frf(arm, p, q0, 2, bank, f), rtol=1e-9)
 
 
 def test_configurations_spread_the_inertias_of_joints_1_to_3_inside_the_drumming_workspace():
     p = load_params()
     arm = build_arm(p)
-    lo, hi = cm.drumming_workspace(arm)
-    poses = cm.choose_coupled_configurations(arm, 8, seed=0)
+    lo, hi = drumming_workspace(arm)
+    poses = choose_coupled_configurations(arm, 8, seed=0)
     assert poses.shape == (8, 7) and np.all((poses >= lo) & (poses <= hi))
     data = arm.model.createData()
     m = np.array([mass_matrix(arm, data, q).diagonal()[:3] for q in poses])
     assert np.all(np.diff(m[:, 0]) > 0)  # sorted by M11
     assert np.all(m.max(axis=0) / m.min(axis=0) > 2.5)  # each of M11, M22, M33 varies > 2.5x
-    np.testing.assert_array_equal(poses, cm.choose_coupled_configurations(arm, 8, seed=0))
+    np.testing.assert_array_equal(poses, choose_coupled_configurations(arm, 8, seed=0))
     with pytest.raises(ValueError, match="1..64"):
-        cm.choose_coupled_configurations(arm, 0)
+        choose_coupled_configurations(arm, 0)
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +113,7 @@ def clean():
     """Two poses, no Coulomb friction, noise or quantization, two worker processes."""
     p = load_params().with_values(**CLEAN)
     arm = build_arm(p)
-    poses = cm.choose_coupled_configurations(arm, 8, seed=0)[[0, 7]]
+    poses = choose_coupled_configurations(arm, 8, seed=0)[[0, 7]]
     m = cm.measure_coupled(poses=poses, params=p, options=cm.CoupledOptions(n_blocks=2, **SHORT), workers=2)
     return p, arm, m
 
@@ -120,7 +124,7 @@ def test_measured_matrix_matches_the_linearized_model(clean):
     p, arm, m = clean
     assert m.frf.labels == tuple("1234567") and m.frf.names == ["p1", "p2"]
     assert m.frf.configs[0].freq_hz[0] == pytest.approx(0.5) and m.frf.configs[0].freq_hz.size == 40
-    for err, c in zip(cm.model_errors(m, p), m.frf.configs):
+    for err, c in zip(model_errors(m, p), m.frf.configs):
         assert np.median(err.diagonal) < 0.003 and err.diagonal.max() < 0.03, err.diagonal.max(axis=0)
         assert np.median(err.coupling) < 0.002 and np.percentile(err.coupling, 99) < 0.03
         np.testing.assert_allclose(c.theta, mass_matrix(arm, arm.model.createData(), c.pose).diagonal())
@@ -139,7 +143,7 @@ def test_closing_the_holding_loops_on_the_measured_matrix_reproduces_the_single_
     for joint in (1, 3, 6):
         single = measure_joint(joint, params=p, poses=q0[None], options=opts).estimates[0]
         np.testing.assert_array_equal(single.freq_hz, m.frf.configs[1].freq_hz)
-        eff = cm.closed_loop_plant(g, h, measurement_drives(arm, p, q0, joint), single.freq_hz, joint)
+        eff = closed_loop_plant(g, h, measurement_drives(arm, p, q0, joint), single.freq_hz, joint)
         rel = np.abs(eff / single.response - 1)
         # both are ~0.1 % from linearize.measured_frf in the median; the short single-joint
         # measurement (one realization) itself is up to 4 % off at 100 Hz (joint 6), the matrix 1 %
@@ -162,7 +166,7 @@ def test_the_plant_does_not_depend_on_the_loops_closed_while_measuring(clean):
     assert other.frf.metadata["loop.3"].startswith("motor-angle PD holding loop")
     assert [d.feedback for d in other.drives[0].drives] == ["link", "link", "motor", "link"] + ["motor"] * 3
     # the softer link loops let joint 1 move 7x more (0.37 rad/s rms): 0.3 % / 0.2 % median here
-    err = cm.model_errors(other, p)[0]
+    err = model_errors(other, p)[0]
     assert np.median(err.diagonal) < 0.01 and np.median(err.coupling) < 0.005
     a, b = other.frf.configs[0].response, m.frf.configs[0].response
     diag = np.abs(np.diagonal(a / b, axis1=1, axis2=2) - 1)
@@ -178,9 +182,9 @@ def test_realistic_measurement_is_within_its_noise_of_the_model():
     at the measured motor velocities) are ~1 sigma in the median. Short protocol, one pose."""
     p = load_params()
     arm = build_arm(p)
-    q0 = cm.choose_coupled_configurations(arm, 8, seed=0)[3]
+    q0 = choose_coupled_configurations(arm, 8, seed=0)[3]
     m = cm.measure_coupled(poses=q0[None], params=p, options=cm.CoupledOptions(n_blocks=3, **SHORT), seed=4)
-    err = cm.model_errors(m, p)[0]
+    err = model_errors(m, p)[0]
     assert 0.5 < np.median(err.z) < 1.5 and np.percentile(err.z, 95) < 5.0
     assert np.median(err.diagonal) < 0.03 and np.median(err.coupling) < 0.03
 
@@ -217,7 +221,7 @@ def test_bundled_matrix_file():
         assert c.freq_hz.size == 200 and c.freq_hz[0] == pytest.approx(0.1) and c.freq_hz[-1] == pytest.approx(100.0)
         np.testing.assert_allclose(c.theta, mass_matrix(arm, mass, c.pose).diagonal(), rtol=1e-12)
         v = np.array(data.metadata[f"motor_velocity_rms.{c.name}"].split(), dtype=float)
-        g = cm.model_frf_matrix(arm, p, c.pose, c.freq_hz, motor_velocity_rms_rad_s=v)[:, :7]
+        g = model_frf_matrix(arm, p, c.pose, c.freq_hz, motor_velocity_rms_rad_s=v)[:, :7]
         diag = np.abs(np.diagonal(c.response / g, axis1=1, axis2=2) - 1)
         mid = (c.freq_hz >= 1.0) & (c.freq_hz <= 50.0)
         assert np.median(diag[mid]) < 0.01 and np.median(diag) < 0.02, (c.name, np.median(diag, axis=0))
