@@ -1,5 +1,5 @@
 """The documentation: every Python example in README.md and docs/*.md runs, every relative link
-and anchor resolves.
+and anchor resolves, and every module, function and file the pages cite exists.
 
 Examples run in a temporary folder holding a link to the repository's ``static_data``, so they
 may use the bundled files by the relative paths the README gives (as from the repository's root)
@@ -8,6 +8,7 @@ and write files without leaving them behind.
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 from pathlib import Path
@@ -112,6 +113,41 @@ def test_the_anchor_rule_is_githubs():
     assert _slug("Gains file (`fjrtune.gains/1`)") == "gains-file-fjrtunegains1"
     assert _slug("Search, not one descent") == "search-not-one-descent"
     assert _slug("fjrtune synth") == "fjrtune-synth"
+
+
+def _cited(path: Path) -> tuple[set[str], set[str]]:
+    """The dotted ``fjrtune.`` names in code spans and the repository paths a page cites."""
+    prose, _ = _split(path.read_text(encoding="utf-8"))
+    text = "\n".join(prose)
+    names = {m.group(0) for span in re.findall(r"`([^`]+)`", text)
+             for m in re.finditer(r"\bfjrtune(?:\.\w+)+(?![\w/-])", span)}  # not format names (fjrtune.gains/1)
+    paths = {m.group(1).rstrip(".,;:)") for m in
+             re.finditer(r"(?<![\w/.])((?:solver|robot|app|tests|benchmarks|scripts|static_data|docs)/[\w./<>-]+)", text)}
+    return names, {p for p in paths if "<" not in p and ".." not in p}
+
+
+def _resolves(name: str) -> bool:
+    parts = name.split(".")
+    for k in range(len(parts), 0, -1):  # the longest importable prefix, then attributes
+        try:
+            obj = importlib.import_module(".".join(parts[:k]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[k:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_cited_name_and_file_exists(path: Path):
+    # The docs name modules, functions and files; a rename must take the docs with it.
+    names, paths = _cited(path)
+    missing = sorted(n for n in names if not _resolves(n)) + sorted(p for p in paths if not (ROOT / p).exists())
+    assert not missing, f"{path.name} cites what does not exist: {', '.join(missing)}"
 
 
 @pytest.mark.parametrize(("path", "code"), _examples())
