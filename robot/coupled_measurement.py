@@ -101,6 +101,7 @@ class CoupledOptions:
 
     @property
     def n_experiments(self) -> int:
+        """Experiments per pose: ``n_blocks`` blocks of one per joint."""
         return self.n_blocks * N
 
     @property
@@ -110,6 +111,7 @@ class CoupledOptions:
 
     @property
     def rms_nm(self) -> tuple[float, ...]:
+        """The multisine rms per joint in Nm (the default's when not given)."""
         return tuple(self.excitation_rms_nm) if self.excitation_rms_nm is not None else tuple(EXCITATION_RMS_NM)
 
 

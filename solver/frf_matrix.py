@@ -15,39 +15,37 @@ of a configuration must carry all n x n elements. The metadata lines ``# theta.<
 vn`` (scheduling values, one per label: M(q)[j, j] in kg m^2, positive) and ``# pose.<config>: q1
 ... q7`` (the arm's 7 joint angles in that configuration, rad, each within 4π either way) fill
 :attr:`FRFMatrixConfig.theta` and :attr:`FRFMatrixConfig.pose`. ``FRFMatrixData.to_text``
-writes floats with ``repr`` so that write -> read gives bit-identical arrays. The checks and messages follow :mod:`.frf`: one
-ValueError naming the file, the line, the problem and the fix.
+writes floats with ``repr`` so that write -> read gives bit-identical arrays. The CSV syntax, checks
+and messages are :mod:`.frf_csv`'s, shared with :mod:`.frf`: one ValueError naming the file, the line,
+the problem and the fix. :func:`parse_pose` reads a pose wherever one is given.
 """
 
 from __future__ import annotations
 
-import csv
 import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .frf import (
-    _META_KEY,
+from .frf import MIN_POINTS_PER_CONFIG, ConfigSet, FRFData
+from .frf_csv import (
     MAX_FRF_BYTES,
-    MIN_POINTS_PER_CONFIG,
+    META_KEY,
     Fail,
-    FRFData,
-    _check_writable,
-    _csv_field,
-    _decode,
-    _is_number,
-    _read_preamble,
-    _read_rows,
-    _response,
-    _to_floats,
-    ConfigSet,
+    Layout,
+    Table,
+    check_writable,
+    csv_field,
+    first_appearance,
+    is_number,
     limited_contents,
     read_limited,
+    read_table,
+    write_metadata,
 )
 
 # metadata keys that hold per-configuration fields, not free metadata
@@ -96,6 +94,70 @@ def _float_vector(values: object, what: str, size: int | None = None) -> np.ndar
         raise ValueError(f"{what} must be finite numbers (no NaN or inf), got {vec.tolist()}")
     vec.setflags(write=False)
     return vec
+
+
+def _checked(values: object, what: str, problem: Callable[[np.ndarray], str | None], size: int | None = None) -> np.ndarray:
+    """``values`` as a finite read-only vector (:func:`_float_vector`) that ``problem`` finds no fault with."""
+    vec = _float_vector(values, what, size)
+    why = problem(vec)
+    if why is not None:
+        raise ValueError(f"{what}: {why}")
+    return vec
+
+
+def _numbers(text: str, what: str) -> np.ndarray:
+    """The space-separated numbers of a metadata value."""
+    cells = text.split()
+    bad = next((s for s in cells if not is_number(s)), None)
+    if bad is not None:
+        raise ValueError(f"{what}: {bad!r} is not a number; give space-separated numbers")
+    return np.array([float(s) for s in cells])
+
+
+def _checked_text(vec: np.ndarray, text: str, what: str, problem: Callable[[np.ndarray], str | None]) -> np.ndarray:
+    """Numbers read from ``text``, refused when none, not finite, or faulted by ``problem``."""
+    if vec.size == 0 or not np.all(np.isfinite(vec)):
+        raise ValueError(f"{what} must hold finite numbers (no NaN or inf), got {text!r}")
+    why = problem(vec)
+    if why is not None:
+        raise ValueError(f"{what}: {why}")
+    vec.setflags(write=False)
+    return vec
+
+
+def parse_pose(value: str | Sequence[float] | np.ndarray, what: str = "pose") -> np.ndarray:
+    """A pose of the arm, checked: its ``POSE_JOINTS`` joint angles in rad, finite and within
+    ``MAX_POSE_RAD`` either way.
+
+    Parameters
+    ----------
+    value : str or sequence of float or ndarray
+        Space-separated numbers, as a ``pose.<config>`` metadata line holds them, or the numbers.
+    what : str
+        How messages name the pose, e.g. ``"metadata 'pose.p1'"``.
+
+    Returns
+    -------
+    ndarray, shape (POSE_JOINTS,)
+        Read-only.
+
+    Raises
+    ------
+    ValueError
+        Starting with ``what``: not numbers, not finite, not ``POSE_JOINTS`` of them, or an angle
+        outside ``MAX_POSE_RAD``.
+    """
+    if isinstance(value, str):
+        return _checked_text(_numbers(value, what), value, what, _pose_problem)
+    return _checked(value, what, _pose_problem)
+
+
+def _parse_theta(text: str, what: str, labels: Sequence[str]) -> np.ndarray:
+    """Scheduling values from a ``theta.<config>`` metadata value: one per label, checked."""
+    vec = _numbers(text, what)
+    if vec.size != len(labels):
+        raise ValueError(f"{what} has {vec.size} value(s), expected {len(labels)}, one per label ({', '.join(labels)})")
+    return _checked_text(vec, text, what, _theta_problem)
 
 
 @dataclass(frozen=True)
@@ -151,15 +213,10 @@ class FRFMatrixConfig:
         resp.setflags(write=False)
         object.__setattr__(self, "freq_hz", freq)
         object.__setattr__(self, "response", resp)
-        for name, vector, problem, size in (("theta", self.theta, _theta_problem, resp.shape[1]),
-                                            ("pose", self.pose, _pose_problem, None)):
-            if vector is None:
-                continue
-            vec = _float_vector(vector, f"{where}: {name}", size)
-            why = problem(vec)
-            if why is not None:
-                raise ValueError(f"{where}: {name}: {why}")
-            object.__setattr__(self, name, vec)
+        if self.theta is not None:
+            object.__setattr__(self, "theta", _checked(self.theta, f"{where}: theta", _theta_problem, resp.shape[1]))
+        if self.pose is not None:
+            object.__setattr__(self, "pose", _checked(self.pose, f"{where}: pose", _pose_problem))
 
     @property
     def omega_rad_s(self) -> np.ndarray:
@@ -433,11 +490,7 @@ class FRFMatrixData(ConfigSet):
             If a name, label or metadata entry cannot be written so that it reads back unchanged.
         """
         out = io.StringIO()
-        for key in sorted(self.metadata):
-            _check_key(key, f"metadata key {key!r}")
-            value = self.metadata[key]
-            _check_writable(value, f"metadata value for {key!r}", allow_empty=True)
-            out.write(f"# {key}: {value}\n" if value else f"# {key}:\n")
+        write_metadata(out, self.metadata, lambda key: _check_key(key, f"metadata key {key!r}"))
         for c in self.configs:
             for prefix, vec in (("theta", c.theta), ("pose", c.pose)):
                 if vec is not None:
@@ -445,12 +498,12 @@ class FRFMatrixData(ConfigSet):
                     out.write(f"# {prefix}.{c.name}: {' '.join(map(repr, vec.tolist()))}\n")
         out.write(HEADER + "\n")
         for lab in self.labels:
-            _check_writable(lab, "label")
+            check_writable(lab, "label")
         n = self.size
-        pairs = [f"{_csv_field(o)},{_csv_field(i)}" for o in self.labels for i in self.labels]
+        pairs = [f"{csv_field(o)},{csv_field(i)}" for o in self.labels for i in self.labels]
         for c in self.configs:
-            _check_writable(c.name, "configuration name")
-            name = _csv_field(c.name)
+            check_writable(c.name, "configuration name")
+            name = csv_field(c.name)
             freq = np.repeat(np.array(list(map(repr, c.freq_hz.tolist())), dtype=object), n * n)
             flat = c.response.reshape(-1)
             real = map(repr, flat.real.tolist())
@@ -467,19 +520,21 @@ class FRFMatrixData(ConfigSet):
 
 # --- CSV format -----------------------------------------------------------------------------
 
-_RESPONSE_SETS: tuple[tuple[str, str], ...] = (("re", "im"), ("mag_db", "phase_deg"), ("mag", "phase_deg"))
-_RESPONSE_COLUMNS = {"re", "im", "mag_db", "mag", "phase_deg"}
-_KNOWN_COLUMNS = ("config", "freq_hz", "output", "input", "re", "im", "mag_db", "mag", "phase_deg")
-_ACCEPTED = " or ".join(f"'config,freq_hz,output,input,{a},{b}'" for a, b in _RESPONSE_SETS) + (
-    " (the config column is optional, any order)"
+_LAYOUT = Layout(
+    header=HEADER,
+    keys=("freq_hz", "output", "input"),
+    known=("config", "freq_hz", "output", "input", "re", "im", "mag_db", "mag", "phase_deg"),
+    note="the config column is optional, any order",
+    unknown_hints={"theta": " (theta goes into '# theta.<config>: v1 ... vn' metadata lines, one value per label)"},
+    other_type_columns=("output", "input"),
+    other_type_hint=" (a single-joint FRF file? read it with FRFData)",
+    numbers_anywhere=True,
 )
-
-
 _WHAT_FILE = "FRF matrix file"  # how messages name a file of this format
 
 
 def _check_key(key: str, what: str) -> None:
-    if not _META_KEY.fullmatch(key):
+    if not META_KEY.fullmatch(key):
         raise ValueError(
             f"{what} cannot be written to an FRF matrix file's metadata: use letters, digits, '_', '.', '-' "
             "and start with a letter or '_'"
@@ -492,34 +547,14 @@ def _parse(data: str | bytes, source: str, default_name: str) -> FRFMatrixData:
     def fail(line: int, message: str) -> ValueError:
         return ValueError(f"FRF matrix file '{source}', line {line}: {message}")
 
-    stream = io.StringIO(_decode(data, fail, HEADER), newline="")
-    metadata, meta_lines, header_line, header_no = _read_preamble(stream, fail, HEADER)
-    columns, response_set = _read_header(header_line, header_no, fail)
-    rows, lines = _read_rows(stream.read(), header_no, columns, fail)
-    table = dict(zip(columns, zip(*rows)))
-
-    values: dict[str, np.ndarray] = {}
-    bad_at: list[tuple[int, str]] = []
-    for col in ("freq_hz", *response_set):
-        arr, bad, message = _to_floats(table[col], col)
-        values[col] = arr
-        if bad is not None:
-            bad_at.append((bad, message))
-    if bad_at:
-        row, message = min(bad_at)
-        raise fail(lines[row], message)
-
-    def names_of(col: str, what: str) -> list[str]:
-        cells = [s.strip() for s in table[col]]
-        if "" in cells:
-            raise fail(lines[cells.index("")], f"empty {what} in column '{col}'; give every row one")
-        return cells
-
-    names = names_of("config", "configuration name") if "config" in table else [default_name] * len(rows)
-    outputs = names_of("output", "output label")
-    inputs = names_of("input", "input label")
-    codes, order, first = _codes(names)
-    out_codes, labels, _ = _codes(outputs)
+    table = read_table(data, fail, _LAYOUT)
+    lines = table.lines
+    give = "give every row one"
+    names = table.names("config", "configuration name", give) if "config" in table.cells else [default_name] * table.n_rows
+    outputs = table.names("output", "output label", give)
+    inputs = table.names("input", "input label", give)
+    codes, order, first = first_appearance(names)
+    out_codes, labels, _ = first_appearance(outputs)
     in_index = {lab: k for k, lab in enumerate(labels)}
     stray = [k for k, lab in enumerate(inputs) if lab not in in_index]
     if stray:
@@ -531,84 +566,19 @@ def _parse(data: str | bytes, source: str, default_name: str) -> FRFMatrixData:
         )
     in_codes = np.fromiter((in_index[lab] for lab in inputs), dtype=np.intp, count=len(inputs))
     n = len(labels)
-
-    freq = values["freq_hz"]
-    if np.any(freq <= 0):
-        k = int(np.argmax(freq <= 0))
-        raise fail(lines[k], f"frequency {float(freq[k])!r} Hz must be positive")
-    response = _response(values, response_set, lines, fail)
-
+    freq = table.frequencies()
+    response = table.response()
     # Per element of a configuration, in file order: strictly increasing frequencies.
-    group = (codes * n + out_codes) * n + in_codes
-    perm = np.argsort(group, kind="stable")
-    same = group[perm][1:] == group[perm][:-1]
-    step = np.diff(freq[perm])
-    bad = np.flatnonzero(same & (step <= 0))
-    if bad.size:
-        j = bad[np.argmin(perm[bad + 1])]
-        k, prev = perm[j + 1], perm[j]
-        element = f"output '{outputs[k]}', input '{inputs[k]}' of configuration '{names[k]}'"
-        if step[j] == 0:
-            raise fail(lines[k], f"frequency {float(freq[k])!r} Hz appears twice for {element} (also line {lines[prev]})")
-        raise fail(
-            lines[k],
-            f"frequencies of {element} must be strictly increasing, {float(freq[k])!r} Hz follows "
-            f"{float(freq[prev])!r} Hz (line {lines[prev]}); sort the rows by frequency",
-        )
+    table.increasing((codes * n + out_codes) * n + in_codes,
+                     lambda k: f"output '{outputs[k]}', input '{inputs[k]}' of configuration '{names[k]}'", "for")
 
-    # Per configuration: every element at every frequency of that configuration.
     configs = []
     for c, name in enumerate(order):
         rows_c = np.flatnonzero(codes == c)
-        grid, k_of = np.unique(freq[rows_c], return_inverse=True)
-        if grid.size < MIN_POINTS_PER_CONFIG:
-            raise fail(
-                lines[first[c]],
-                f"configuration '{name}' has {grid.size} frequency point(s), at least {MIN_POINTS_PER_CONFIG} are needed",
-            )
-        cell = (k_of * n + out_codes[rows_c]) * n + in_codes[rows_c]
-        if cell.size != grid.size * n * n:  # no duplicates (checked above), so some cell is missing
-            filled = np.zeros(grid.size * n * n, dtype=bool)
-            filled[cell] = True
-            missing = int(np.argmin(filled))
-            km, om, im = missing // (n * n), (missing // n) % n, missing % n
-            there = rows_c[int(np.argmax(k_of == km))]
-            raise fail(
-                lines[there],
-                f"configuration '{name}' has no row for output '{labels[om]}', input '{labels[im]}' at "
-                f"{float(grid[km])!r} Hz (this line has that frequency); every frequency needs all {n} x {n} elements",
-            )
-        matrix = np.empty(grid.size * n * n, dtype=complex)
-        matrix[cell] = response[rows_c]
-        configs.append([name, grid, matrix.reshape(grid.size, n, n), None, None])
-
-    # theta.<config> and pose.<config> metadata lines.
-    by_name = {name: c for c, name in enumerate(order)}
-    free: dict[str, str] = {}
-    for key, value in metadata.items():
-        prefix = next((p for p in _RESERVED_PREFIXES if key.startswith(p)), None)
-        if prefix is None:
-            free[key] = value
-            continue
-        line, name = meta_lines[key], key[len(prefix):]
-        if name not in by_name:
-            raise fail(
-                line,
-                f"metadata '{key}' names configuration '{name}', which has no rows; configurations: {', '.join(order)}",
-            )
-        cells = value.split()
-        bad = next((s for s in cells if not _is_number(s)), None)
-        if bad is not None:
-            raise fail(line, f"metadata '{key}': {bad!r} is not a number; give space-separated numbers")
-        vec = np.array([float(s) for s in cells])
-        if prefix == "theta." and vec.size != n:
-            raise fail(line, f"metadata '{key}' has {vec.size} value(s), expected {n}, one per label ({', '.join(labels)})")
-        if vec.size == 0 or not np.all(np.isfinite(vec)):
-            raise fail(line, f"metadata '{key}' must hold finite numbers (no NaN or inf), got {value!r}")
-        why = (_theta_problem if prefix == "theta." else _pose_problem)(vec)
-        if why is not None:
-            raise fail(line, f"metadata '{key}': {why}")
-        configs[by_name[name]][3 if prefix == "theta." else 4] = vec
+        grid, matrix = _matrix(name, freq[rows_c], response[rows_c], out_codes[rows_c], in_codes[rows_c], labels,
+                               lambda i: lines[rows_c[i]], lines[first[c]], fail)
+        configs.append([name, grid, matrix, None, None])
+    free = _per_config_metadata(table, configs, order, labels)
 
     built = []
     for c, args in enumerate(configs):
@@ -619,53 +589,52 @@ def _parse(data: str | bytes, source: str, default_name: str) -> FRFMatrixData:
     return FRFMatrixData(tuple(built), tuple(labels), free, source)
 
 
-def _codes(names: list[str]) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Integer code of each entry by order of first appearance, the distinct values, their first rows."""
-    _, first_u, inverse = np.unique(np.asarray(names), return_index=True, return_inverse=True)
-    by_first = np.argsort(first_u)
-    rank = np.empty_like(by_first)
-    rank[by_first] = np.arange(by_first.size)
-    first = first_u[by_first]
-    return rank[inverse.reshape(-1)], [names[k] for k in first], first
+def _matrix(name: str, freq: np.ndarray, response: np.ndarray, out_codes: np.ndarray, in_codes: np.ndarray,
+            labels: list[str], line_of: Callable[[int], int], first_line: int, fail: Fail) -> tuple[np.ndarray, np.ndarray]:
+    """One configuration's rows as its grid and (K, n, n) matrices, every element at every frequency."""
+    n = len(labels)
+    grid, k_of = np.unique(freq, return_inverse=True)
+    if grid.size < MIN_POINTS_PER_CONFIG:
+        raise fail(
+            first_line,
+            f"configuration '{name}' has {grid.size} frequency point(s), at least {MIN_POINTS_PER_CONFIG} are needed",
+        )
+    cell = (k_of * n + out_codes) * n + in_codes
+    if cell.size != grid.size * n * n:  # no duplicates (checked before), so some cell is missing
+        filled = np.zeros(grid.size * n * n, dtype=bool)
+        filled[cell] = True
+        missing = int(np.argmin(filled))
+        km, om, im = missing // (n * n), (missing // n) % n, missing % n
+        raise fail(
+            line_of(int(np.argmax(k_of == km))),
+            f"configuration '{name}' has no row for output '{labels[om]}', input '{labels[im]}' at "
+            f"{float(grid[km])!r} Hz (this line has that frequency); every frequency needs all {n} x {n} elements",
+        )
+    matrix = np.empty(grid.size * n * n, dtype=complex)
+    matrix[cell] = response
+    return grid, matrix.reshape(grid.size, n, n)
 
 
-def _read_header(header_line: str, header_no: int, fail: Fail) -> tuple[list[str], tuple[str, str]]:
-    """The column names (lower case) and the response column set they use."""
-    try:
-        header = next(csv.reader([header_line]))
-    except csv.Error as err:
-        raise fail(header_no, f"cannot read the header row ({err})") from None
-    columns = [h.strip().lower() for h in header]
-    if len(columns) == 1 and (";" in columns[0] or "\t" in columns[0]):
-        sep = "semicolon" if ";" in columns[0] else "tab"
-        raise fail(header_no, f"expected comma-separated columns, the header looks {sep}-separated; use ',' between columns")
-    if any(_is_number(c) for c in columns):
-        raise fail(header_no, f"expected a header row before the data, such as '{HEADER}'")
-    seen: set[str] = set()
-    for col in columns:
-        if col in seen:
-            raise fail(header_no, f"column '{col}' appears twice in the header")
-        seen.add(col)
-    unknown = [c for c in columns if c not in _KNOWN_COLUMNS]
-    if unknown:
-        hint = " (an empty column name: is there a trailing comma?)" if "" in unknown else ""
-        if "theta" in unknown:
-            hint += " (theta goes into '# theta.<config>: v1 ... vn' metadata lines, one value per label)"
-        raise fail(
-            header_no,
-            f"unknown column(s) {', '.join(repr(c) for c in unknown)}{hint}; accepted columns: "
-            f"{', '.join(_KNOWN_COLUMNS)}, as {_ACCEPTED}",
-        )
-    complete = [s for s in _RESPONSE_SETS if set(s) <= seen]
-    if not {"freq_hz", "output", "input"} <= seen or not complete:
-        best = max(_RESPONSE_SETS, key=lambda s: len(set(s) & seen))
-        missing = [c for c in ("freq_hz", "output", "input", *best) if c not in seen]
-        hint = " (a single-joint FRF file? read it with FRFData)" if not {"output", "input"} & seen else ""
-        raise fail(
-            header_no,
-            f"missing column(s) {', '.join(repr(c) for c in missing)}{hint}; accepted column sets: {_ACCEPTED}",
-        )
-    if len(complete) > 1 or (seen & _RESPONSE_COLUMNS) != set(complete[0]):
-        given = [c for c in columns if c in _RESPONSE_COLUMNS]
-        raise fail(header_no, f"the columns {', '.join(given)} mix response column sets; use exactly one of {_ACCEPTED}")
-    return columns, complete[0]
+def _per_config_metadata(table: Table, configs: list[list], order: list[str], labels: list[str]) -> dict[str, str]:
+    """Fill each configuration's theta and pose from its ``theta.<config>`` and ``pose.<config>``
+    metadata lines; return the other (free) metadata."""
+    by_name = {name: c for c, name in enumerate(order)}
+    free: dict[str, str] = {}
+    for key, value in table.metadata.items():
+        prefix = next((p for p in _RESERVED_PREFIXES if key.startswith(p)), None)
+        if prefix is None:
+            free[key] = value
+            continue
+        line, name = table.meta_lines[key], key[len(prefix):]
+        if name not in by_name:
+            raise table.fail(
+                line,
+                f"metadata '{key}' names configuration '{name}', which has no rows; configurations: {', '.join(order)}",
+            )
+        what = f"metadata '{key}'"
+        try:
+            vec = _parse_theta(value, what, labels) if prefix == "theta." else parse_pose(value, what)
+        except ValueError as err:
+            raise table.fail(line, str(err)) from None
+        configs[by_name[name]][3 if prefix == "theta." else 4] = vec
+    return free

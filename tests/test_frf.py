@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fjrtune.solver.frf import MAX_FRF_BYTES, MIN_POINTS_PER_CONFIG, FRFData, size_text, too_large_message
+from fjrtune.solver.frf import MAX_FRF_BYTES, MIN_POINTS_PER_CONFIG, FRFData
+from fjrtune.solver.frf_csv import size_text, too_large_message
 
 FREQ_A = np.array([0.5, 1.0, 2.0, 7.25, 31.0, 120.0])
 FREQ_B = np.array([1.0, 3.0, 10.0, 30.0, 100.0])
