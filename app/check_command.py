@@ -14,11 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_UNSTABLE = 0, 2, 3
-
-
-_SPEC_KEYS = ("gm", "pm_deg", "mt", "alpha", "n", "tau_s")
-
+from .exit_codes import ExitCode
 
 def _warn(message: str) -> None:
     print(f"fjrtune check: warning: {message}", file=sys.stderr)
@@ -32,31 +28,11 @@ def _spec_of(block, where: str) -> object | None:
 
     if not block:
         return None
-    ignored = "its loops are checked without a spec"
-    missing = [k for k in _SPEC_KEYS if k not in block]
-    if missing:
-        _warn(f"{where}: the spec block has no {', '.join(missing)}; {ignored}")
-        return None
-    # files written before the stiffness bound have no "stiffness" key: no bound
-    values = {k: block[k] for k in _SPEC_KEYS} | {"stiffness": block.get("stiffness", 0.0)}
     try:
-        return Spec(**values)
-    except (TypeError, ValueError) as exc:
-        problem = str(exc)
-    # name the key: the first whose value alone (the others at their defaults) is refused
-    for key, value in values.items():
-        try:
-            Spec(**{key: value})
-        except (TypeError, ValueError):
-            _warn(f"{where}: spec.{key} is {_value_text(value)}: {problem}; {ignored}")
-            return None
-    _warn(f"{where}: the spec block is not valid: {problem}; {ignored}")
+        return Spec.from_dict(block)
+    except ValueError as exc:
+        _warn(f"{where}: {exc}; its loops are checked without a spec")
     return None
-
-
-def _value_text(value) -> str:
-    text = json.dumps(value) if not isinstance(value, float) else repr(value)
-    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
 
 
 def _inf(x: float | None, fmt: str) -> str:
@@ -128,8 +104,8 @@ def run_check(args: argparse.Namespace) -> int:
         else:
             from fjrtune.robot.coupled_design import default_matrix
 
-            configs, source = default_matrix()
-            labels = [str(j) for j in range(1, len(configs[0].response[0]) + 1)]
+            matrix = default_matrix()
+            configs, labels, source = list(matrix.configs), list(matrix.labels), matrix.source
         missing = [lab for lab in labels if not lab.isdigit() or int(lab) not in controllers]
         if missing:
             raise ValueError(f"'{args.gains}' has no controller for joint(s) {', '.join(missing)} of the matrix data "
@@ -142,7 +118,7 @@ def run_check(args: argparse.Namespace) -> int:
         check = check_decentralized(configs, order, specs, labels=labels, source=source)
     except ValueError as exc:
         print(f"fjrtune check: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     print(format_check(check, order[0].ts_s))
     if args.output:
         try:
@@ -150,9 +126,9 @@ def run_check(args: argparse.Namespace) -> int:
                                          encoding="utf-8")
         except OSError as exc:
             print(f"fjrtune check: cannot write '{args.output}' ({exc.strerror})", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return ExitCode.BAD_INPUT
         print(f"-> {args.output}")
-    return EXIT_OK if check.stable else EXIT_UNSTABLE
+    return ExitCode.OK if check.stable else ExitCode.NOT_MET
 
 
 def register(sub) -> None:

@@ -25,7 +25,8 @@ from typing import Iterator, NoReturn, Sequence
 
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_INFEASIBLE = 0, 2, 3
+from .exit_codes import ExitCode
+
 SAMPLE_FRF = "sample_frf.csv"
 # Drive sample times synth accepts: 1 MHz to 10 Hz. Below ~1e-8 s the Tustin controller's
 # coefficients lose the digits that hold its low-frequency poles (at 1e-9 s the sample's design is
@@ -38,7 +39,7 @@ class _Parser(argparse.ArgumentParser):
     (argparse's usage block would make it several lines)."""
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}; see '{self.prog} --help'\n")
+        self.exit(ExitCode.BAD_INPUT, f"{self.prog}: error: {message}; see '{self.prog} --help'\n")
 
 
 def bundled_path(name: str) -> Path:
@@ -49,15 +50,7 @@ def bundled_path(name: str) -> Path:
 def _add_synth(sub) -> None:
     p = sub.add_parser("synth", help="tune one joint's controller on FRF data", description="Tune a fixed-order controller on every configuration of an FRF file at once.")
     p.add_argument("frf", nargs="?", help=f"FRF CSV file (default: the bundled {SAMPLE_FRF})")
-    p.add_argument("--gm", type=float, default=2.0, help="gain margin g_m (> 1), default 2")
-    p.add_argument("--pm", type=float, default=30.0, help="phase margin phi_m in degrees, in (0, 90), default 30")
-    p.add_argument("--mt", type=float, default=1.3, help="bound M_t on |T|, default 1.3")
-    p.add_argument("--alpha", type=float, default=0.0, help="bound |alpha U| <= 1 on the control effort, default 0 (off)")
-    p.add_argument("--n", type=int, default=2, help="roll-off order of W_T, default 2")
-    p.add_argument("--tau", type=float, default=0.0, help="roll-off time constant of W_T in s, default 0 (no roll-off)")
-    p.add_argument("--stiffness", type=float, default=0.0, metavar="K",
-                   help="dynamic stiffness bound |G S| <= 1/K in the data's input per output (Nm/rad for torque to angle): "
-                        "1 Nm of torque disturbance moves the link by at most 1/K rad at any frequency; default 0 (off)")
+    _add_spec_arguments(p)
     p.add_argument("--order", type=int, default=2, help="controller order, default 2")
     p.add_argument("--integrator", action="store_true", help="fix an integrator in the controller")
     p.add_argument("--discrete", action="store_true", help="synthesize in z at --ts directly")
@@ -65,6 +58,19 @@ def _add_synth(sub) -> None:
     p.add_argument("--method", choices=METHODS, default="fjrtune")
     p.add_argument("-o", "--output", help="gains file to write (JSON, fjrtune.gains/1)")
     p.set_defaults(func=run_synth)
+
+
+def _add_spec_arguments(p: argparse.ArgumentParser) -> None:
+    """One flag per field of :class:`~fjrtune.solver.specs.Spec`, from the field's description."""
+    from dataclasses import fields
+
+    from fjrtune.solver.specs import Spec
+
+    for f in fields(Spec):
+        m = f.metadata
+        default = f"default {f.default:g}" + (f" ({m['off']})" if "off" in m else "")
+        p.add_argument(f"--{m['flag']}", dest=f.name, type=type(f.default), default=f.default, metavar=m.get("metavar", m["flag"].upper()),
+                       help=f"{m['help']}{m.get('sep', ', ')}{default}")
 
 
 def stiffness_text(a) -> str:
@@ -94,7 +100,7 @@ def _format_summary(d) -> str:
             f"{stiffness_text(a)}  {'yes' if a.stable else 'NO'}"
         )
     if d.synthesis is not None and len(d.synthesis.starts) > 1:
-        lines.append("starts: " + ", ".join(f"{o.name} {o.zeta_rad_s:.4g} ({o.status.value if hasattr(o.status, 'value') else o.status})" for o in d.synthesis.starts))
+        lines.append("starts: " + ", ".join(f"{o.name} {o.zeta_rad_s:.4g} ({o.status.value})" for o in d.synthesis.starts))
     if d.notes:
         lines.append(d.notes)
     for v in ([] if d.synthesis is None else d.synthesis.warnings):
@@ -126,6 +132,8 @@ def run_synth(args: argparse.Namespace) -> int:
     """``fjrtune synth``."""
     from fjrtune.solver.design import DesignError, DesignOptions, design
     from fjrtune.solver.frf import FRFData
+    from dataclasses import fields
+
     from fjrtune.solver.gains import write_gains
     from fjrtune.solver.specs import Spec
 
@@ -141,15 +149,15 @@ def run_synth(args: argparse.Namespace) -> int:
             check_output(args.output, "-o", "gains.json")  # before the design, not after it
         path = Path(args.frf) if args.frf else bundled_path(SAMPLE_FRF)
         frf = FRFData.from_csv(path)
-        spec = Spec(gm=args.gm, pm_deg=args.pm, mt=args.mt, alpha=args.alpha, n=args.n, tau_s=args.tau, stiffness=args.stiffness)
+        spec = Spec(**{f.name: getattr(args, f.name) for f in fields(Spec)})
         options = DesignOptions(spec=spec, order=args.order, integrator=args.integrator, discrete=args.discrete, ts_s=args.ts, method=args.method)
         result = design(frf, options)
     except DesignError as exc:
         print(f"fjrtune synth: the spec cannot be met: {exc}", file=sys.stderr)
-        return EXIT_INFEASIBLE
+        return ExitCode.NOT_MET
     except ValueError as exc:
         print(f"fjrtune synth: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     print(f"FRF: {frf.source} ({len(frf.configs)} configurations{', joint ' + frf.joint if frf.joint else ''})")
     print(_format_summary(result))
     problem = _unmet(result)
@@ -158,15 +166,15 @@ def run_synth(args: argparse.Namespace) -> int:
         # controller used to be written with exit status 0).
         where = f"; '{args.output}' not written" if args.output else ""
         print(f"fjrtune synth: the spec cannot be met: {problem}{where}; relax the spec or change --ts", file=sys.stderr)
-        return EXIT_INFEASIBLE
+        return ExitCode.NOT_MET
     if args.output:
         try:
             write_gains(args.output, result.gains())
         except OSError as exc:
             print(f"fjrtune synth: cannot write gains file '{args.output}': {exc.strerror}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return ExitCode.BAD_INPUT
         print(f"gains written to {args.output}")
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _add_serve(sub) -> None:
@@ -254,7 +262,7 @@ def run_serve(args: argparse.Namespace) -> int:
                 check_design_size(FRFData.from_csv(path))
     except ValueError as exc:
         print(f"fjrtune serve: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     if port != args.port:
         print(f"fjrtune serve: port {args.port} is in use, serving on port {port} instead", flush=True)
     from fjrtune.app import dashboard
@@ -263,10 +271,10 @@ def run_serve(args: argparse.Namespace) -> int:
         dashboard.serve(args.host, port, args.frf, show_robot=args.robot)
     except ValueError as exc:
         print(f"fjrtune serve: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
         pass
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -337,7 +345,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     returning (:func:`_exit_stopped`). Whatever the command raises while it stops (a worker pool
     torn down under a search, say) is part of the stop, not an error of its own.
     """
-    status = EXIT_OK
+    status = ExitCode.OK
     with _stop_signals() as received:
         try:
             parser = build_parser()

@@ -16,7 +16,10 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.methods import METHODS
+
+from .exit_codes import ExitCode
 
 
 def _guard(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -27,7 +30,7 @@ def _guard(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Name
             return func(args)
         except ValueError as exc:
             print(f"fjrtune {args.command}: error: {exc}", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
 
     wrapped.__name__ = func.__name__
     wrapped.__doc__ = func.__doc__
@@ -112,7 +115,7 @@ def cmd_measure(args: argparse.Namespace) -> int:
     thetas = [t for t in m.frf.thetas if t is not None]
     print(f"joint {args.joint}: {len(m.frf.configs)} configurations, reflected link inertia "
           f"{min(thetas):.4g}-{max(thetas):.4g} kg m^2, {m.simulated_s:.0f} s simulated in {m.wall_s:.1f} s -> {args.output}")
-    return 0
+    return ExitCode.OK
 
 
 def _measure_all_joints(args: argparse.Namespace) -> int:
@@ -133,7 +136,7 @@ def _measure_all_joints(args: argparse.Namespace) -> int:
     count = len(m.frf.configs)
     print(f"all joints: {count} configuration{'s' if count != 1 else ''} ({spans} kg m^2), {closed}holding loops "
           f"elsewhere; {m.simulated_s:.0f} s simulated in {m.wall_s:.1f} s -> {args.output}")
-    return 0
+    return ExitCode.OK
 
 
 # ------------------------------------------------------------------------------ estimate
@@ -153,7 +156,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     for c in frf.configs:
         print(f"{c.name}: {c.freq_hz.size} lines {c.freq_hz[0]:.3g}-{c.freq_hz[-1]:.3g} Hz")
     print(f"-> {args.output}")
-    return 0
+    return ExitCode.OK
 
 
 # ------------------------------------------------------------------------------ simulate
@@ -177,7 +180,7 @@ def _design_missing(controllers: dict, gains: str | None, method: str, quiet: bo
 
     progress = None if quiet else (lambda msg: print(msg, file=sys.stderr))
     controllers = dict(controllers)
-    missing = tuple(j for j in range(1, 8) if j not in controllers)
+    missing = tuple(j for j in range(1, N_JOINTS + 1) if j not in controllers)
     arm = None
     if missing:
         if gains and not quiet:
@@ -229,7 +232,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ValueError(f"cannot write '{args.html}' ({exc.strerror})") from None
         print(f"-> {args.html}")
-    return 0
+    return ExitCode.OK
 
 
 # ------------------------------------------------------------------------------- compare
@@ -288,7 +291,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.json:
         _write_json(args.json, {"format": "fjrtune.drumming-compare/1", "transition_s": args.transition, "methods": docs})
         print(f"-> {args.json}")
-    return 0
+    return ExitCode.OK
 
 
 # ------------------------------------------------------------------------------ register
@@ -300,7 +303,7 @@ def register(subparsers) -> None:
                                           "of the 7 x 7 matrix G, torques -> link angles, at configurations spanning "
                                           "the inertias of joints 1-3 over the drumming workspace (FRF matrix CSV).")
     which = p.add_mutually_exclusive_group(required=True)
-    which.add_argument("--joint", type=int, choices=range(1, 8), metavar="J", help="joint 1..7")
+    which.add_argument("--joint", type=int, choices=range(1, N_JOINTS + 1), metavar="J", help="joint 1..7")
     which.add_argument("--all-joints", action="store_true",
                        help="the 7 x 7 FRF matrix (torques -> link angles), all joints excited at once")
     p.add_argument("--configs", type=int, default=8, metavar="N", help="number of configurations (default 8)")

@@ -30,7 +30,7 @@ import numpy as np
 from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.plants import FAMILY_KINDS, random_family, random_spec
 from fjrtune.solver.reference import synthesize_reference
-from fjrtune.solver.verify import true_check
+from fjrtune.solver.true_plant_check import true_check
 
 RATIO = 0.99  # the property tests' bound (issue 8, point 4)
 TS_S = 0.001

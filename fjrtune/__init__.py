@@ -24,7 +24,7 @@ from fjrtune.solver.frf_matrix import FRFMatrixConfig, FRFMatrixData
 from fjrtune.solver.gains import Gains, read_gains, write_gains
 from fjrtune.solver.interop import frf_from_control, frf_to_control, from_control, to_control
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import Status
+from fjrtune.solver.result import Status
 
 try:
     __version__ = _version("fjrtune")

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping
 
 from fjrtune.solver.controller import Controller
-from fjrtune.solver.frf import symlink_loop_message
+from fjrtune.solver.frf_csv import symlink_loop_message
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS
 from fjrtune.solver.gains import Gains, read_gains_any
 
@@ -202,11 +202,14 @@ def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress
     from fjrtune.solver.design import design
 
     from .bundled import load_frf
-    from .coupled_design import default_matrix, design_coupled
+    from fjrtune.solver.multiloop import design_coupled
+
+    from .coupled_design import DESIGN_BAND_MIN_HZ, default_matrix
 
     options = robot_options(method, ts_s)
     joints = tuple(j for j in range(1, N_JOINTS + 1) if j not in fixed)
-    configs, source = default_matrix()
+    matrix = default_matrix()
+    configs, source = matrix.configs, matrix.source
     start = {}
     for j in joints:
         t0 = time.perf_counter()
@@ -219,7 +222,7 @@ def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress
     start, how = _stable_start(configs, start, fixed)
     if progress is not None:
         progress(f"{method}: {how} on the matrix data ({source})")
-    return design_coupled(configs, options, joints, fixed=fixed, initial=start, source=source, progress=progress)
+    return design_coupled(matrix, options, joints, fixed=fixed, f_min_hz=DESIGN_BAND_MIN_HZ, initial=start, progress=progress)
 
 
 def _stable_start(configs, start: dict, fixed: Mapping[int, Controller]) -> tuple[dict | None, str]:

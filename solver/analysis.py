@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import spec_check
 from .controller import Controller
 from .frf import FRFConfig, FRFData
 from .specs import Spec
@@ -53,6 +54,8 @@ class ConfigAnalysis:
     closed_loop_unstable_poles : int
         Z = P - (winding of 1 + L around 0); 0 when stable; ``NYQUIST_NOT_EVALUATED`` (-1) when
         L is not finite somewhere, so that the criterion cannot be evaluated (then not stable).
+    C, G : ndarray (N,), complex, or None
+        The controller's and the plant's response on ``freq_hz`` (for :meth:`activities`).
     """
 
     name: str
@@ -76,6 +79,12 @@ class ConfigAnalysis:
     min_stiffness: float = float("inf")
     stiffness_freq_hz: float | None = None
     zeta_rad_s: float = float("nan")
+    C: np.ndarray | None = None
+    G: np.ndarray | None = None
+
+    def activities(self, spec: Spec) -> dict[str, np.ndarray]:
+        """Each spec term's activity on the data lines (:func:`fjrtune.solver.spec_check.activities`)."""
+        return spec_check.activities(spec, 2 * np.pi * self.freq_hz, 1.0, self.L, self.C, self.G)
 
     @property
     def nyquist_evaluated(self) -> bool:
@@ -309,10 +318,10 @@ def analyze_config(
             stiffness = np.r_[abs(controller.evaluate(np.zeros(1))[0]), stiffness]
             at_hz = np.r_[0.0, at_hz]
         k_stiff = int(np.nanargmin(stiffness)) if np.any(np.isfinite(stiffness)) else 0
-        zeta = np.min(config.omega_rad_s * np.abs(1.0 + L))
+        zeta = spec_check.zeta_rad_s(config.omega_rad_s, 1.0, L)
         if m_plant + controller.boundary_poles() > 0:
             w_s, g_s = spec_extension(config, m_plant)
-            zeta = min(zeta, np.min(w_s * np.abs(1.0 + g_s * controller.evaluate(w_s))))
+            zeta = min(zeta, spec_check.zeta_rad_s(w_s, 1.0, g_s * controller.evaluate(w_s)))
     return ConfigAnalysis(
         name=config.name,
         theta=config.theta,
@@ -335,6 +344,8 @@ def analyze_config(
         min_stiffness=float(stiffness[k_stiff]),
         stiffness_freq_hz=float(at_hz[k_stiff]),
         zeta_rad_s=float(zeta),
+        C=C,
+        G=config.response,
     )
 
 

@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import brentq
 
+from . import spec_check
 from .analysis import ConfigAnalysis, analyze
 from .controller import Controller, Structure
 from .frf import FRFConfig, FRFData
@@ -161,23 +162,38 @@ def _lead_phase(structure: Structure, nl: int, wc: float, ratio: float) -> float
     return float(np.angle(np.exp(1j * phase)))
 
 
+def _slack(act: dict[str, np.ndarray]) -> np.ndarray:
+    """The worst normalized slack of spec terms (>= 0 when all hold): the margin circle's distance in
+    units of r_m, 1 - activity for |W_T T| and |alpha U|; per candidate for activities (M, K)."""
+    slack = 1.0 / np.max(act["margin"], axis=-1) - 1.0
+    for name in ("T", "U"):
+        if name in act:
+            slack = np.minimum(slack, 1.0 - np.max(act[name], axis=-1))
+    return slack
+
+
+def _terms(act: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The terms the heuristic shapes the loop for: all but the stiffness (design() reports it)."""
+    return {k: v for k, v in act.items() if k != "GS"}
+
+
 def _violations(results: list[ConfigAnalysis], spec: Spec) -> tuple[list[str], float]:
-    """Spec violations in words, and a score (the worst normalized slack; >= 0 when all hold)."""
+    """Spec violations in words (to spec_check.SPEC_TOL), and a score (the worst :func:`_slack`)."""
     words = []
     slacks = []
     for a in results:
-        wt_t = float(np.max(np.abs(spec.w_t(2 * np.pi * a.freq_hz) * a.T)))
-        u = spec.alpha * a.peak_u
-        slack = [a.circle_distance / spec.r_m, 1.0 - wt_t] + ([1.0 - u] if spec.alpha > 0 else [])
+        act = _terms(a.activities(spec))
+        slack = [float(_slack(act))]
         if not a.stable:
             words.append(f"configuration '{a.name}': closed loop unstable ({a.closed_loop_unstable_poles} poles)")
             slack.append(-1.0 - a.closed_loop_unstable_poles)
-        if a.circle_distance < 0:
+        bad = spec_check.violated(act)
+        if "margin" in bad:
             words.append(f"configuration '{a.name}': margin circle entered by {-a.circle_distance:.3g}")
-        if wt_t > 1:
-            words.append(f"configuration '{a.name}': |W_T T| peaks at {wt_t:.3g} > 1 (|T| peak {a.peak_t:.3g}, M_t {spec.mt:g})")
-        if spec.alpha > 0 and u > 1:
-            words.append(f"configuration '{a.name}': |alpha U| peaks at {u:.3g} > 1")
+        if "T" in bad:
+            words.append(f"configuration '{a.name}': |W_T T| peaks at {act['T'][bad['T']]:.3g} > 1 (|T| peak {a.peak_t:.3g}, M_t {spec.mt:g})")
+        if "U" in bad:
+            words.append(f"configuration '{a.name}': |alpha U| peaks at {act['U'][bad['U']]:.3g} > 1")
         slacks.append(min(slack))
     return words, min(slacks)
 
@@ -236,8 +252,6 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
     if structure.ts_s is not None:
         w_res = min(w_res, 0.5 * np.pi / structure.ts_s)
 
-    omegas = [c.omega_rad_s for c in frf.configs]
-    w_t = [np.abs(spec.w_t(w)) for w in omegas]
     best: tuple[float, Controller, str] | None = None
     for divisor in _CROSSOVER_DIVISORS:
         wc = w_res / divisor
@@ -260,15 +274,13 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
             # margin circle, W_T T and alpha U, then confirm the survivors with analyze (Nyquist).
             unit_s = _to_structure(unit, structure)
             scores = np.full(gains.size, np.inf)
-            for c, w, wt in zip(frf.configs, omegas, w_t):
-                cu = unit_s.evaluate(w)
+            for c in frf.configs:
+                cu = unit_s.evaluate(c.omega_rad_s)
                 L = gains[:, None] * (c.response * cu)[None, :]
-                scores = np.minimum(scores, np.min(np.abs(L + spec.sigma), axis=1) / spec.r_m - 1.0)
-                scores = np.minimum(scores, 1.0 - np.max(wt * np.abs(L / (1.0 + L)), axis=1))
-                if spec.alpha > 0:
-                    scores = np.minimum(scores, 1.0 - spec.alpha * np.max(np.abs(gains[:, None] * cu / (1.0 + L)), axis=1))
+                act = spec_check.activities(spec, c.omega_rad_s, 1.0, L, gains[:, None] * cu[None, :], c.response)
+                scores = np.minimum(scores, _slack(_terms(act)))
             for step in range(_GAIN_STEPS):
-                if scores[step] < 0 and best is not None and scores[step] <= best[0]:
+                if scores[step] < -spec_check.SPEC_TOL and best is not None and scores[step] <= best[0]:
                     continue
                 controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
                 design = (
@@ -278,7 +290,7 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
                     f"{', PI zero at ' + format(_INTEGRAL_ZERO_FRACTION * wc / (2 * np.pi), '.3g') + ' Hz' if structure.integrator else ''}, "
                     f"gain {gains[step]:.4g} ({step} steps of -10% from |L|=1)"
                 )
-                if scores[step] >= 0:
+                if scores[step] >= -spec_check.SPEC_TOL:
                     words, score = _violations(analyze(controller, frf, spec), spec)
                     if not words:
                         notes = design + (f"; discretized (Tustin) at ts={structure.ts_s:g} s" if structure.ts_s is not None else "")

@@ -1,4 +1,4 @@
-"""One design from FRF data and options: synthesis (or a baseline), discretization, verification.
+"""One design from FRF data and options: synthesis (or a baseline), discretization, the check on the data.
 
 This is what the command line, the robot and the dashboard call. Times in s, frequencies in Hz.
 """
@@ -12,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import spec_check
 from .analysis import ConfigAnalysis, analyze
 from .controller import Controller, Structure
 from .frf import FRFData
@@ -20,13 +21,11 @@ from .gains import Gains
 from .specs import Spec
 from .initial import BACKOFF_STEP, back_off_gain
 from .loop_data import LoopData
-from .limits import check_design_size
+from .limits import MAX_ORDER, MIN_ORDER, check_design_size
 from .methods import DRIVE_TS_S, METHODS, Method
 from .multistart import DEFAULT_BUDGET_S, search
-from .synthesis import SynthesisResult, synthesize
-
-# Tolerance on the spec checks of a finished design (relative): solver accuracy, not slack.
-_SPEC_TOL = 1e-6
+from .result import SynthesisResult
+from .synthesis import synthesize
 
 
 class DesignError(ValueError):
@@ -75,8 +74,8 @@ class DesignOptions:
     min_zero_hz: float | None = None
 
     def __post_init__(self) -> None:
-        if int(self.order) != self.order or not 0 <= self.order <= 6:
-            raise ValueError(f"controller order {self.order} must be an integer from 0 to 6")
+        if int(self.order) != self.order or not MIN_ORDER <= self.order <= MAX_ORDER:
+            raise ValueError(f"controller order {self.order} must be an integer from {MIN_ORDER} to {MAX_ORDER}")
         if not (np.isfinite(self.ts_s) and self.ts_s > 0):
             raise ValueError(f"sample time ts={self.ts_s} s must be positive")
         if self.method not in METHODS:
@@ -188,26 +187,27 @@ def frf_digest(frf: FRFData) -> str:
 
 
 def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
-    """Spec and stability violations on the data, in words, one per configuration and kind."""
+    """Spec and stability violations on the data, in words, one per configuration and kind
+    (the terms of :func:`fjrtune.solver.spec_check.activities`, to its SPEC_TOL)."""
     out = []
     for a in analysis:
-        w = 2 * np.pi * a.freq_hz
         if not a.stable:
             out.append(f"configuration '{a.name}': closed loop unstable ({a.closed_loop_unstable_poles} unstable poles by the Nyquist criterion)")
             continue
-        if a.circle_distance is not None and a.circle_distance < -_SPEC_TOL * spec.r_m:
-            k = int(np.argmin(np.abs(a.L + spec.sigma)))
+        act = a.activities(spec)
+        # the stiffness's worst point may lie below the data, where the analysis follows it
+        act.pop("GS", None)
+        bad = spec_check.violated(act)
+        if "margin" in bad:
+            k = bad["margin"]
             out.append(f"configuration '{a.name}': L enters the margin circle at {a.freq_hz[k]:.3g} Hz (distance {a.circle_distance:.3g})")
-        wt = np.abs(spec.w_t(w) * a.T)
-        if wt.max() > 1 + _SPEC_TOL:
-            k = int(np.argmax(wt))
-            out.append(f"configuration '{a.name}': |W_T T| = {wt[k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
-        if spec.alpha > 0:
-            wu = spec.alpha * np.abs(a.U)
-            if wu.max() > 1 + _SPEC_TOL:
-                k = int(np.argmax(wu))
-                out.append(f"configuration '{a.name}': |alpha U| = {wu[k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
-        if spec.stiffness > 0 and a.min_stiffness < spec.stiffness * (1 - _SPEC_TOL):
+        if "T" in bad:
+            k = bad["T"]
+            out.append(f"configuration '{a.name}': |W_T T| = {act['T'][k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
+        if "U" in bad:
+            k = bad["U"]
+            out.append(f"configuration '{a.name}': |alpha U| = {act['U'][k]:.3g} > 1 at {a.freq_hz[k]:.3g} Hz")
+        if spec.stiffness > 0 and a.min_stiffness * (1 + spec_check.SPEC_TOL) < spec.stiffness:
             out.append(f"configuration '{a.name}': dynamic stiffness 1/|G S| = {a.min_stiffness:.4g} < K = {spec.stiffness:.4g} "
                        f"at {a.stiffness_freq_hz:.3g} Hz")
     return out
@@ -328,7 +328,7 @@ def design(
 
 def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthesis: SynthesisResult | None,
             analysis: list[ConfigAnalysis], t0: float, notes: str = "") -> Design:
-    """Discretize for the drive, verify on the data, and assemble the :class:`Design`."""
+    """Discretize for the drive, check on the data, and assemble the :class:`Design`."""
     spec = options.spec
     if synthesis is not None and synthesis.binding:
         notes = "binding: " + "; ".join(b.describe() for b in synthesis.binding[:4])

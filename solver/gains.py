@@ -17,7 +17,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from .controller import Controller
-from .frf import read_limited, symlink_loop_message
+from .frf_csv import read_limited, symlink_loop_message
 
 GAINS_FORMAT = "fjrtune.gains/1"
 GAINS_SET_FORMAT = "fjrtune.gains-set/1"

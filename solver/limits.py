@@ -24,6 +24,9 @@ MAX_TOTAL_POINTS = 8000
 # Frequencies a design can work with: the s-polynomials are scaled by the band's geometric centre
 # and the Nyquist test extends the data three decades down, which underflows near 1e-300 Hz.
 MIN_FREQ_HZ, MAX_FREQ_HZ = 1e-6, 1e9
+# Controller orders a design takes (numerator and denominator, without the integrator): above 6
+# the data rarely vouch for the extra poles and zeros.
+MIN_ORDER, MAX_ORDER = 0, 6
 
 
 def check_design_size(frf: FRFData) -> None:

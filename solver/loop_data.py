@@ -22,6 +22,7 @@ from .controller import Controller, Structure
 from .frf import FRFData
 from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS, estimate_integrators,
                        low_frequency_extension, spec_extension)
+from . import spec_check
 from .between import between_lines
 from .specs import Spec
 
@@ -593,28 +594,21 @@ class LoopData:
         top frequency (a line).
         """
         n, d, gn = self.values(x)
+        terms = spec_check.activities(spec, self.omega_rad_s, d, gn, n, self.g, self.gain_scale)
         abs_d = np.abs(d)
-        abs_p = np.abs(d + gn)
-        abs_gn = np.abs(gn)
-        act = {
-            "margin": spec.r_m * abs_d / np.abs(gn + spec.sigma * d),
-            "T": np.abs(spec.w_t(self.omega_rad_s)) * abs_gn / abs_p,
-            "S": np.where(self.s_point, abs_d / (self.omega_rad_s * abs_p), 0.0),
-        }
-        if spec.alpha > 0:
-            act["U"] = spec.alpha * self.gain_scale * np.abs(n) / abs_p
-        if spec.stiffness > 0:
-            act["GS"] = (spec.stiffness / self.gain_scale) * np.abs(self.g) * abs_d / abs_p
-        top = np.zeros_like(abs_p)
+        # S in the order the synthesis has always walked the terms in
+        act = {"margin": terms.pop("margin"), "T": terms.pop("T"),
+               "S": np.where(self.s_point, abs_d / (self.omega_rad_s * np.abs(d + gn)), 0.0), **terms}
+        top = np.zeros_like(abs_d)
         k = self.top_index
-        top[..., k] = abs_gn[..., k] / (TOP_LOOP_GAIN * abs_d[..., k])
+        top[..., k] = np.abs(gn[..., k]) / (TOP_LOOP_GAIN * abs_d[..., k])
         act["rolloff"] = top
         return act
 
     def zeta(self, x: np.ndarray) -> float:
         """The largest zeta with |zeta/(j w) S| <= 1 at every ``s_point``: min w |P| / |D|."""
-        n, d, gn = self.values(x)
-        return float(np.min((self.omega_rad_s * np.abs(d + gn) / np.abs(d))[..., self.s_point]))
+        _, d, gn = self.values(x)
+        return spec_check.zeta_rad_s(self.omega_rad_s[self.s_point], d[..., self.s_point], gn[..., self.s_point])
 
 
 def _ray_damping(angle: float) -> float:

@@ -42,7 +42,8 @@ from .frf import FRFData
 from .initial import InitialError, assess, back_off_gain, find_starts
 from .loop_data import LoopData
 from .specs import Spec
-from .synthesis import Status, StartOutcome, SynthesisResult, synthesize
+from .result import StartOutcome, Status, SynthesisResult
+from .synthesis import synthesize
 from .threads import single_blas_thread
 
 # Default wall-time budget of a search (s); most finish far sooner.

@@ -31,6 +31,7 @@ from typing import Iterator
 import cvxpy as cp
 import numpy as np
 
+from . import spec_check
 from .analysis import analyze
 from .controller import Controller, Structure
 from .frf import FRFData
@@ -43,8 +44,6 @@ from .threads import single_blas_thread
 # as Re(conj(P_c) P) / |P_c|^2 below the data (the values are 1 at x = x_c).
 BOUNDARY_POINTS = 256
 STABILITY_MARGIN = 1e-3
-# Relative tolerance of the spec check on the data: solver accuracy, not slack.
-SPEC_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -73,7 +72,7 @@ class ReferenceResult:
         Every configuration's closed loop is stable by the Nyquist criterion on the data.
     meets_spec : bool
         The margin circle, |W_T T| <= 1 and |W_U U| <= 1 hold on every data point (relative
-        tolerance SPEC_TOL).
+        tolerance spec_check.SPEC_TOL).
     violations : list of str
         What fails, in words.
     seconds : float
@@ -109,29 +108,21 @@ def data_violations(controller: Controller, frf: FRFData, spec: Spec) -> tuple[l
     """
     unstable, out = [], []
     for a in analyze(controller, frf, spec):
-        w = 2 * np.pi * a.freq_hz
         if not a.stable:
             unstable.append(f"configuration '{a.name}': closed loop unstable by the Nyquist criterion on the data")
-        checks = {
-            "margin circle": spec.r_m / np.abs(a.L + spec.sigma),
-            "|W_T T|": np.abs(spec.w_t(w) * a.T),
-        }
-        if spec.alpha > 0:
-            checks["|W_U U|"] = spec.alpha * np.abs(a.U)
-        for name, act in checks.items():
-            if np.max(act) > 1 + SPEC_TOL:
-                k = int(np.argmax(act))
-                out.append(f"configuration '{a.name}': {name} at {a.freq_hz[k]:.4g} Hz is {100 * act[k]:.2f}% of its bound")
+        act = {k: v for k, v in a.activities(spec).items() if k != "GS"}  # no stiffness in this formulation
+        for name, k in spec_check.violated(act).items():
+            out.append(f"configuration '{a.name}': {spec_check.TERM_NAMES[name]} at {a.freq_hz[k]:.4g} Hz is {100 * act[name][k]:.2f}% of its bound")
     return unstable, out
 
 
 def _meets_on_data(loop: LoopData, spec: Spec, x: np.ndarray, frf: FRFData) -> bool:
-    """x meets the spec (margin, T, U, roll-off; relative tolerance SPEC_TOL) on every data point
+    """x meets the spec (margin, T, U, roll-off; relative tolerance spec_check.SPEC_TOL) on every data point
     and stabilizes every configuration (Nyquist test on the data)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         act = loop.activities(x, spec)
     act.pop("S")
-    if not all(np.all(a <= 1 + SPEC_TOL) for a in act.values()):
+    if not spec_check.meets(act):
         return False
     unstable, _ = data_violations(loop.controller(x), frf, spec)
     return not unstable

@@ -3,8 +3,10 @@ the dynamic stiffness |G S| <= 1/K (the gang of four's fourth block)."""
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -50,13 +52,18 @@ class Spec:
     ``r_m = ((gm - 1)^2 + 2 gm (1 - cos pm)) / (2 gm (gm cos pm - 1))``.
     """
 
-    gm: float = 2.0
-    pm_deg: float = 30.0
-    mt: float = 1.3
-    alpha: float = 0.0
-    n: int = 2
-    tau_s: float = 0.0
-    stiffness: float = 0.0
+    # Each field's command-line flag and help ("off": what its default 0 means; "sep": before the
+    # default in the help); the CLI builds its flags from these.
+    gm: float = field(default=2.0, metadata={"flag": "gm", "help": "gain margin g_m (> 1)"})
+    pm_deg: float = field(default=30.0, metadata={"flag": "pm", "help": "phase margin phi_m in degrees, in (0, 90)"})
+    mt: float = field(default=1.3, metadata={"flag": "mt", "help": "bound M_t on |T|"})
+    alpha: float = field(default=0.0, metadata={"flag": "alpha", "help": "bound |alpha U| <= 1 on the control effort", "off": "off"})
+    n: int = field(default=2, metadata={"flag": "n", "help": "roll-off order of W_T"})
+    tau_s: float = field(default=0.0, metadata={"flag": "tau", "help": "roll-off time constant of W_T in s", "off": "no roll-off"})
+    stiffness: float = field(default=0.0, metadata={
+        "flag": "stiffness", "metavar": "K", "off": "off", "sep": "; ",
+        "help": "dynamic stiffness bound |G S| <= 1/K in the data's input per output (Nm/rad for torque to angle): "
+                "1 Nm of torque disturbance moves the link by at most 1/K rad at any frequency"})
 
     def __post_init__(self) -> None:
         def need(ok: bool, message: str) -> None:
@@ -142,8 +149,43 @@ class Spec:
 
     def to_dict(self) -> dict:
         """The spec as the gains file stores it."""
-        return {"gm": self.gm, "pm_deg": self.pm_deg, "mt": self.mt, "alpha": self.alpha, "n": self.n, "tau_s": self.tau_s,
-                "stiffness": self.stiffness}
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, block: Mapping[str, Any]) -> "Spec":
+        """The spec a gains file's ``spec`` block stores (the inverse of :meth:`to_dict`).
+
+        Keys beyond the spec's own (the design options a gains file stores beside them) are left
+        to the caller. A block without ``stiffness`` (written before that bound) has none.
+
+        Raises
+        ------
+        ValueError
+            Naming the missing keys, or the key whose value is refused, its value and why.
+        """
+        if not isinstance(block, Mapping):
+            raise ValueError(f"the spec block must be a JSON object, got {_short(block)}")
+        missing = [f.name for f in fields(cls) if f.name not in block and f.name != "stiffness"]
+        if missing:
+            raise ValueError(f"the spec block has no {', '.join(missing)}")
+        values = {f.name: block.get(f.name, 0.0) for f in fields(cls)}
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            problem = str(exc)
+        # name the key: the first whose value alone (the others at their defaults) is refused
+        for key, value in values.items():
+            try:
+                cls(**{key: value})
+            except (TypeError, ValueError):
+                raise ValueError(f"spec.{key} is {_value_text(value)}: {problem}") from None
+        raise ValueError(f"the spec block is not valid: {problem}")
+
+
+def _value_text(value: object) -> str:
+    """A JSON value for a message (a float as Python writes it), cut short."""
+    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
 
 
 def _short(value: object) -> str:

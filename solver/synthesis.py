@@ -39,7 +39,7 @@ below the margin (constraint generation). Each step is checked exactly: the deno
 as a polynomial on the whole boundary (a step whose denominator left its region between the
 boundary grid's points gets the rows at the boundary points nearest the escaped roots, and the
 subproblem is solved again), the rest on every point. The final Nyquist test on the data
-is a verification; if it ever rejects iterates, the result says so (status ``rejected``), never
+is a final check; if it ever rejects iterates, the result says so (status ``rejected``), never
 ``converged``.
 
 Also held at every iteration: |L| <= TOP_LOOP_GAIN at each configuration's top frequency, and the
@@ -50,14 +50,13 @@ same steps with a uniform margin s on every spec cone (:func:`_restore_feasibili
 
 from __future__ import annotations
 
-import enum
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 
-from . import conic
+from . import conic, spec_check
 from .analysis import ConfigAnalysis, analyze
 from .between import BETWEEN_LOG_SPACING
 from .cancel import CancelToken, raise_if_cancelled
@@ -66,15 +65,13 @@ from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, Start, assess, back_off_gain, find_initial, unstable_config
 from .loop_data import STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
+from .result import Binding, IterationRecord, StartOutcome, Status, SynthesisResult
 from .specs import Spec
 from .threads import single_blas_thread
 
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
-# The final verification of the spec on every point (lines and between them) allows this much
-# (solver rounding; each subproblem is solved with _TIGHTEN in hand).
-_VERIFY_TOL = 1e-6
 # A linear row (root placement, positivity) may be missed by this much, relative to its norm: a
 # solver tolerance. From a start on a row's bound (a pole kept at its own level) each step missed
 # it by about 1e-9, and with a bound of zero every step was cut to nothing (benchmarks/
@@ -97,139 +94,6 @@ _RESTORE_ITERATIONS = 15
 # K, with room for stages tried again at a shorter step).
 _STIFFNESS_STEP = 1.5
 _STIFFNESS_STAGES = 20
-
-
-class Status(str, enum.Enum):
-    """How a synthesis ended (a ``str``, so it compares and serializes as its value)."""
-
-    CONVERGED = "converged"  # a step valid on every point gained less than the tolerance
-    ITERATION_LIMIT = "iteration_limit"
-    SOLVER_FAILED = "solver_failed"  # a subproblem could not be solved; the best so far is kept
-    INFEASIBLE = "infeasible"  # no controller meeting the spec was found
-    REJECTED = "rejected"  # the final Nyquist test rejected iterates; an earlier one is returned
-    TIME_BUDGET = "time_budget"  # stopped at its time budget with the best so far
-    ABANDONED = "abandoned"  # its caller stopped it (a cancelled multi-start)
-    # the data's low end limits the design: a configuration's loop crosses over below the lowest
-    # line (or not at all), or |W_S S| <= 1 binds at the lowest frequency it is held at, so that
-    # zeta measures the data's floor, not the loop (docs/method.md, "The low end of the data")
-    DATA_LIMITED = "data_limited"
-
-
-@dataclass(frozen=True)
-class IterationRecord:
-    """One iteration: zeta reached, wall time, solver status, step length accepted, working-set
-    points per cone kind, the controller after the iteration, and the subproblems solved (more
-    than one when constraint generation added points)."""
-
-    iteration: int
-    zeta_rad_s: float
-    seconds: float
-    status: str
-    step: float
-    working_points: int
-    controller: Controller | None = None
-    solves: int = 1
-
-
-@dataclass(frozen=True)
-class Binding:
-    """A constraint at (or nearly at) its bound: activity = left side / right side."""
-
-    constraint: str
-    config: str
-    freq_hz: float
-    activity: float
-
-    def describe(self) -> str:
-        """One line in words."""
-        what = {
-            "margin": "margin circle",
-            "T": "|W_T T| <= 1",
-            "U": "|W_U U| <= 1",
-            "GS": "|K G S| <= 1 (dynamic stiffness)",
-            "S": "|W_S S| <= 1 (bandwidth)",
-            "rolloff": f"roll-off |L| <= {TOP_LOOP_GAIN} at the top of the data",
-        }[self.constraint]
-        where = "w -> 0" if self.freq_hz == 0.0 else f"{self.freq_hz:.3g} Hz"
-        return f"{what} at {where} on configuration '{self.config}' ({100 * self.activity:.1f}% of bound)"
-
-
-@dataclass(frozen=True)
-class StartOutcome:
-    """What one start of a multi-start reached.
-
-    Attributes
-    ----------
-    name : str
-        Where the start came from (``automatic``, ``band 2``, ``heuristic``, ``model``,
-        ``tustin``, ``last design``, ``given``).
-    initial : Controller or None
-        The start's controller (None when it could not be built).
-    zeta_rad_s : float
-        zeta reached from it (0 when infeasible).
-    status : str
-    seconds : float
-    note : str
-    """
-
-    name: str
-    initial: Controller | None
-    zeta_rad_s: float
-    status: str
-    seconds: float
-    note: str = ""
-
-    def to_dict(self) -> dict:
-        """The gains file's ``achieved.starts`` entry."""
-        return {"name": self.name, "zeta_rad_s": self.zeta_rad_s, "status": str(self.status.value if isinstance(self.status, Status) else self.status),
-                "seconds": self.seconds, **({"note": self.note} if self.note else {})}
-
-
-@dataclass(frozen=True)
-class SynthesisResult:
-    """Outcome of :func:`synthesize` (one start) or :func:`fjrtune.solver.multistart.search`.
-
-    Attributes
-    ----------
-    controller : Controller or None
-        Best feasible controller found (None when ``feasible`` is False).
-    zeta_rad_s : float
-        Sensitivity crossover zeta reached: |zeta/(j w) S| <= 1 on all data.
-    feasible : bool
-        False when no controller meeting the spec was found.
-    status : Status
-    diagnosis : str or None
-        In words: why it stopped early, why iterates were rejected, or why the spec cannot be met.
-    history : list of IterationRecord
-        Iteration 0 is the start (after any gain back-off or restore).
-    binding : list of Binding
-        Constraints within 2 % of their bound at the result, worst first.
-    seconds : float
-        Wall time of the whole synthesis.
-    initial : Controller or None
-        The start the winning descent began from.
-    structure : Structure
-    analysis : list of ConfigAnalysis
-        ``controller`` on every configuration (empty when infeasible).
-    starts : list of StartOutcome
-        Every start's outcome (one entry for a single start).
-    warnings : list of str
-        Things the user must know (e.g. iterates rejected by the final Nyquist test).
-    """
-
-    controller: Controller | None
-    zeta_rad_s: float
-    feasible: bool
-    status: Status
-    diagnosis: str | None
-    history: list[IterationRecord]
-    binding: list[Binding]
-    seconds: float
-    initial: Controller | None = None
-    structure: Structure = field(default_factory=Structure)
-    analysis: list[ConfigAnalysis] = field(default_factory=list)
-    starts: list[StartOutcome] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
 
 
 class _Working:
@@ -878,7 +742,7 @@ def synthesize(
             break
 
     # Every iterate keeps the closed loops stable by construction; the Nyquist test on the data
-    # verifies it, and a rejection is reported, never passed off as convergence.
+    # checks it, and a rejection is reported, never passed off as convergence.
     warn: list[str] = []
     if limited:
         warn.append(f"the Nyquist test on the data shortened {limited} of {len(history) - 1} steps although the grid "
@@ -908,10 +772,10 @@ def synthesize(
         warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
                     f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "
                     f"solved {work.scs_solved} of them, less accurately and much more slowly")
-    # Every accepted step holds the spec on the lines and between them by construction; verified
-    # here once more, and said if it ever did not (solver tolerance), never passed over.
+    # Every accepted step holds the spec on the lines and between them by construction; checked
+    # here once more (spec_check's tolerance), and said if it ever did not, never passed over.
     worst = _worst_spec_point(loop, spec, x)
-    if worst.activity > 1.0 + _VERIFY_TOL:
+    if worst.activity > 1.0 + spec_check.SPEC_TOL:
         warn.append(f"the result misses the spec by {100 * (worst.activity - 1):.2g}%: {worst.describe()}")
     limited, low_end = low_end_findings(loop, spec, x, zeta, analysis)
     warn.extend(low_end)

@@ -14,7 +14,7 @@ from fjrtune.solver.initial import find_initial
 from fjrtune.solver.loop_data import LoopData
 from fjrtune.solver.plants import benchmark_family
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import IterationRecord
+from fjrtune.solver.result import IterationRecord
 
 
 def _decoded(value):

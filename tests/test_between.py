@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 import fjrtune.solver.synthesis as synthesis
+from fjrtune.solver import spec_check
 from fjrtune.solver.between import BETWEEN_LOG_SPACING, between_lines
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.initial import find_initial
 from fjrtune.solver.loop_data import LoopData
 from fjrtune.solver.plants import benchmark_family, random_family, random_spec
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.verify import true_check
+from fjrtune.solver.true_plant_check import true_check
 
 
 def test_between_lines_is_exact_where_log_magnitude_and_phase_are_linear_in_log_frequency():
@@ -70,7 +71,7 @@ def test_synthesis_holds_the_margin_between_lines():
     # A family on a coarse grid (13 lines over 0.1-100 Hz, 4 a decade) whose design on the lines
     # alone meets the margin circle at every line but slips through it between the lines at 31.6
     # and 56.2 Hz, near 42-44 Hz, on the true plants of 4 of its 7 configurations (116 % of the
-    # bound, 107.9 % with the tolerance of verify.true_check); holding the spec between the lines
+    # bound, 107.9 % with the tolerance of true_plant_check.true_check); holding the spec between the lines
     # passes the true check (96 % of the margin bound) at zeta 42.77 against 42.51 rad/s (measured
     # after the spec extension below the data). Chosen for showing that: the mutation below (no
     # points between the lines) must make this test fail. Since that extension no case on 20-40
@@ -95,12 +96,12 @@ def test_synthesis_holds_the_margin_between_lines():
     assert result.zeta_rad_s >= 0.99 * lines_only.zeta_rad_s
 
 
-def test_the_final_verification_of_the_spec_between_lines_says_when_it_fails(monkeypatch):
-    # The spec holds on every point by construction, so the verification can only be seen to speak
+def test_the_final_check_of_the_spec_between_lines_says_when_it_fails(monkeypatch):
+    # The spec holds on every point by construction, so the final check can only be seen to speak
     # with a tolerance below the result's own activity (-50 %: anything above half the bound).
     _, frf = benchmark_family(n_freq=60)
     spec = Spec(gm=2.0, pm_deg=28.955, mt=1.3)
     assert not any("misses the spec" in w for w in synthesis.synthesize(frf, spec, Structure()).warnings)
-    monkeypatch.setattr(synthesis, "_VERIFY_TOL", -0.5)
+    monkeypatch.setattr(spec_check, "SPEC_TOL", -0.5)
     result = synthesis.synthesize(frf, spec, Structure())
     assert any(w.startswith("the result misses the spec by") and " Hz on configuration " in w for w in result.warnings), result.warnings

@@ -10,7 +10,8 @@ import sys
 
 import pytest
 
-from fjrtune.app.cli import EXIT_BAD_INPUT, EXIT_INFEASIBLE, EXIT_OK, main
+from fjrtune.app.cli import main
+from fjrtune.app.exit_codes import ExitCode
 from fjrtune.solver.frf import FRFData
 from fjrtune.solver.gains import read_gains
 
@@ -18,7 +19,7 @@ SAMPLE_CONFIGS = ["J0.60", "J0.87", "J1.86", "J5.50"]  # static_data/sample_frf.
 
 
 def test_exit_codes_are_the_issue_s():
-    assert (EXIT_OK, EXIT_BAD_INPUT, EXIT_INFEASIBLE) == (0, 2, 3)
+    assert (ExitCode.OK, ExitCode.BAD_INPUT, ExitCode.NOT_MET) == (0, 2, 3)
 
 
 def test_synth_on_bundled_sample_writes_gains(tmp_path, capsys):
@@ -172,7 +173,7 @@ def test_serve_refuses_frf_too_large_to_design_before_starting(tmp_path, capsys)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    assert main(["serve", "--port", str(port), "--frf", str(path)]) == EXIT_BAD_INPUT
+    assert main(["serve", "--port", str(port), "--frf", str(path)]) == ExitCode.BAD_INPUT
     out, err = capsys.readouterr()
     assert out == "" and err.count("\n") == 1
     assert f"fjrtune serve: FRF file 'many.csv': {MAX_CONFIGS + 1} configurations, at most {MAX_CONFIGS}" in err

@@ -19,7 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from fjrtune.app.cli import EXIT_BAD_INPUT, EXIT_INFEASIBLE, bundled_path, main
+from fjrtune.app.cli import bundled_path, main
+from fjrtune.app.exit_codes import ExitCode
 from fjrtune.solver.analysis import NYQUIST_NOT_EVALUATED, analyze_config, nyquist_unstable_poles
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.frf import FRFData
@@ -60,14 +61,14 @@ def frf_file(tmp_path, name: str, n_configs: int, n_points: int, scale_hz: float
 def test_too_many_configurations(tmp_path, capsys):
     path = frf_file(tmp_path, "many.csv", MAX_CONFIGS + 1, 5)
     code, out, err = run(capsys, "synth", path)
-    assert code == EXIT_BAD_INPUT and out == ""
+    assert code == ExitCode.BAD_INPUT and out == ""
     one_line(err, "'many.csv'", f"{MAX_CONFIGS + 1} configurations, at most {MAX_CONFIGS}", f"keep <= {MAX_CONFIGS}")
 
 
 def test_too_many_points_per_configuration(tmp_path, capsys):
     path = frf_file(tmp_path, "long.csv", 1, MAX_POINTS_PER_CONFIG + 1)
     code, _, err = run(capsys, "synth", path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'long.csv'", "configuration 'c0'", f"resample to <= {MAX_POINTS_PER_CONFIG} points")
 
 
@@ -76,7 +77,7 @@ def test_too_many_points_in_all(tmp_path, capsys):
     n = MAX_TOTAL_POINTS // n_configs + 1
     path = frf_file(tmp_path, "wide.csv", n_configs, n)
     code, _, err = run(capsys, "synth", path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, f"{n_configs * n} frequency points in all", f"at most {MAX_TOTAL_POINTS}",
              f"resample to <= {MAX_TOTAL_POINTS // n_configs} points per configuration")
 
@@ -85,21 +86,21 @@ def test_too_many_points_in_all(tmp_path, capsys):
 
 def test_synth_gm_1e308(capsys):
     code, _, err = run(capsys, "synth", "--gm", "1e308")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "g_m=1e+308 is too large", "use g_m <= 1000")
 
 
 @pytest.mark.parametrize("discrete", [[], ["--discrete"]])
 def test_synth_ts_1e300(capsys, discrete):
     code, _, err = run(capsys, "synth", "--ts", "1e-300", *discrete)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "--ts 1e-300 s is outside 1e-06 to 0.1 s", "0.001 for a 1 kHz drive")
 
 
 def test_frequencies_near_1e300_hz(tmp_path, capsys):
     path = frf_file(tmp_path, "tiny.csv", 2, 20, scale_hz=1e-301)
     code, _, err = run(capsys, "synth", path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'tiny.csv'", "within 1e-06 to 1e+09 Hz", "in Hz")
 
 
@@ -126,7 +127,7 @@ def test_simulate_gains_with_non_object_blocks(tmp_path, capsys, key, value, wor
     path = tmp_path / "g.json"
     path.write_text(json.dumps({**gains_doc(), key: value}), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "fjrtune simulate: error: gains file", words, f"remove the '{key}' entry")
 
 
@@ -136,7 +137,7 @@ def test_simulate_gains_400_digit_integer(tmp_path, capsys):
     path = tmp_path / "g.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "discrete.num", "(401 characters)", "coefficients must be finite numbers")
     assert len(err) < 300
 
@@ -145,7 +146,7 @@ def test_simulate_gains_nested_100000_deep(tmp_path, capsys):
     path = tmp_path / "g.json"
     path.write_text("[" * 100000, encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "g.json': JSON nested too deeply")
 
 
@@ -153,7 +154,7 @@ def test_simulate_gains_folder_holding_a_folder_named_json(tmp_path, capsys):
     (tmp_path / "joint1.json").write_text(json.dumps(gains_doc("1")), encoding="utf-8")
     (tmp_path / "sub.json").mkdir()
     code, err = simulate_with(capsys, tmp_path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'sub.json' is a folder, not a gains file", "move or rename it")
 
 
@@ -163,7 +164,7 @@ def test_estimate_u_y_near_1e300(tmp_path, capsys):
     rng = np.random.default_rng(0)
     u = np.tile(rng.standard_normal(100), 4)
     y = np.convolve(u, [0.5, 0.3], mode="same")
-    for name, su, sy, code_expected in (("big.csv", 1e300, 1e300, 0), ("ratio.csv", 1e-200, 1e200, EXIT_BAD_INPUT)):
+    for name, su, sy, code_expected in (("big.csv", 1e300, 1e300, 0), ("ratio.csv", 1e-200, 1e200, ExitCode.BAD_INPUT)):
         path = tmp_path / name
         rows = "".join(f"{k * 0.001!r},{a * su!r},{b * sy!r}\n" for k, (a, b) in enumerate(zip(u.tolist(), y.tolist())))
         path.write_text("t,u,y\n" + rows, encoding="utf-8")
@@ -179,7 +180,7 @@ def test_estimate_period_1e308(tmp_path, capsys):
     path = tmp_path / "log.csv"
     path.write_text("t,u,y\n" + "".join(f"{k * 0.001!r},{float(np.sin(k))!r},0.5\n" for k in range(64)), encoding="utf-8")
     code, _, err = run(capsys, "estimate", str(path), "-o", str(tmp_path / "o.csv"), "--period", "1e308")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "period 1e+308 s is longer than its record (0.064 s, 64 samples)", "give the excitation period")
 
 
@@ -206,7 +207,7 @@ def serve(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 )
 def test_serve_bad_port_or_host_exits_2_at_once(args, words):
     proc = serve(*args, "--port", str(free_port())) if "--port" not in args else serve(*args)
-    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    assert proc.returncode == ExitCode.BAD_INPUT and proc.stdout == ""
     one_line(proc.stderr, "fjrtune serve: ", *words)
 
 
@@ -214,14 +215,14 @@ def test_serve_bad_port_or_host_exits_2_at_once(args, words):
 
 def test_synth_alpha_1e308(capsys):
     code, _, err = run(capsys, "synth", "--alpha", "1e308")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "alpha=1e+308 is too large", "use alpha <= 1e+12")
     assert "Parameter value must be real" not in err
 
 
 def test_synth_huge_roll_off(capsys):
     code, _, err = run(capsys, "synth", "--n", "100000", "--tau", "1")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "roll-off order n=100000 is too large", "use n <= 10")
 
 
@@ -229,7 +230,7 @@ def test_simulate_spec_string(tmp_path, capsys):
     path = tmp_path / "g.json"
     path.write_text(json.dumps({**gains_doc(), "spec": "abc"}), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'spec' must be a JSON object {...}, got \"abc\"")
     assert "dictionary update sequence" not in err
 
@@ -238,7 +239,7 @@ def test_utf16_frf_file(tmp_path, capsys):
     path = tmp_path / "j16.csv"
     path.write_bytes(FRFData.from_csv(bundled_path("sample_frf.csv")).to_text().encode("utf-16"))
     code, _, err = run(capsys, "synth", str(path))
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'j16.csv', line 1: the file is UTF-16 text", "save it as UTF-8")
     assert "binary" not in err
 
@@ -249,14 +250,14 @@ def test_gains_error_names_the_file_once(tmp_path, capsys):
     path = tmp_path / "once.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "controller.num")
     assert err.count("once.json") == 1, err
 
 
 def test_estimate_negative_discard(tmp_path, capsys):
     code, _, err = run(capsys, "estimate", str(tmp_path / "log.csv"), "-o", "o.csv", "--discard", "-5")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "fjrtune estimate: error: argument --discard: -5 must be 0 or more", "--help")
     assert "reshape" not in err
 
@@ -266,7 +267,7 @@ def test_size_limit_is_20_mib_in_words(tmp_path, capsys):
     with open(path, "wb") as f:  # sparse: the size is checked before anything is read
         f.truncate(20 * 1024 * 1024 + 1)
     code, _, err = run(capsys, "synth", str(path))
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "'huge.csv' is 20971521 bytes, over the 20 MiB limit (20971520 bytes)", "thin out the frequency grid")
     assert "21 MB" not in err
 
@@ -277,7 +278,7 @@ def test_synth_ts_1e9_is_refused(capsys, tmp_path):
     # Wrote gains with a discrete controller flagged unstable; now outside the accepted range.
     out_path = tmp_path / "g.json"
     code, _, err = run(capsys, "synth", "--ts", "1e-9", "-o", str(out_path))
-    assert code == EXIT_BAD_INPUT and not out_path.exists()
+    assert code == ExitCode.BAD_INPUT and not out_path.exists()
     one_line(err, "--ts 1e-09 s is outside 1e-06 to 0.1 s")
 
 
@@ -297,7 +298,7 @@ def test_design_failing_on_the_data_is_not_written(tmp_path, capsys):
     # the diagnosis on stderr, and no gains file.
     out_path = tmp_path / "g.json"
     code, out, err = run(capsys, "synth", "--method", "heuristic", "--ts", "0.1", "-o", str(out_path))
-    assert code == EXIT_INFEASIBLE and not out_path.exists()
+    assert code == ExitCode.NOT_MET and not out_path.exists()
     assert "warning: discrete controller (tustin, ts=0.1 s)" in out  # the summary still lists the problems
     one_line(err, "the spec cannot be met: the discrete controller (tustin, ts=0.1 s) fails on the data",
              "closed loop unstable", "not written", "relax the spec or change --ts")
@@ -306,7 +307,7 @@ def test_design_failing_on_the_data_is_not_written(tmp_path, capsys):
 def test_joint_file_holding_another_joint(tmp_path, capsys):
     (tmp_path / "joint4.json").write_text(json.dumps(gains_doc("3")), encoding="utf-8")
     code, err = simulate_with(capsys, tmp_path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "joint4.json' is named for joint 4 but holds the gains of joint 3", "rename the file or fix the joint")
 
 
@@ -316,7 +317,7 @@ def test_gains_set_with_two_keys_for_one_joint(tmp_path, capsys):
     path = tmp_path / "set.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, 'joint keys "3" and "03" both mean joint 3; keep one')
 
 
@@ -378,7 +379,7 @@ def test_device_or_fifo_as_gains_is_refused_unread(tmp_path, command, source):
     t0 = time.perf_counter()
     proc = cli(*command, source, timeout=30)
     assert time.perf_counter() - t0 < 20
-    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    assert proc.returncode == ExitCode.BAD_INPUT and proc.stdout == ""
     one_line(proc.stderr, f"gains file '{source}' {kind}", "not read", "give the path of a saved gains file")
 
 
@@ -386,7 +387,7 @@ def test_fifo_as_frf_matrix_is_refused_unread(tmp_path):
     fifo = tmp_path / "matrix.csv"
     os.mkfifo(fifo)
     proc = cli("check", "--frf", str(fifo), gains_set_file(tmp_path), timeout=30)
-    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    assert proc.returncode == ExitCode.BAD_INPUT and proc.stdout == ""
     one_line(proc.stderr, "FRF matrix file 'matrix.csv' is a FIFO (named pipe), not a regular file")
 
 
@@ -409,7 +410,7 @@ def quick(capsys, *argv: str) -> tuple[int, str, str]:
 )
 def test_transition_out_of_range_is_refused_before_the_designs(capsys, argv, words):
     code, out, err = quick(capsys, *argv)
-    assert code == EXIT_BAD_INPUT and out == ""
+    assert code == ExitCode.BAD_INPUT and out == ""
     one_line(err, f"fjrtune {argv[0]}: error: ", words)  # one line: no design's progress line came first
 
 
@@ -428,26 +429,26 @@ def test_output_folder_is_refused_before_any_work(tmp_path, capsys, argv, option
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     code, out, err = quick(capsys, *argv, str(out_dir) + "/")
-    assert code == EXIT_BAD_INPUT and out == ""
+    assert code == ExitCode.BAD_INPUT and out == ""
     one_line(err, f"cannot write {option} '{out_dir}/': it is a folder", "give a file name in it")
 
 
 def test_output_in_a_missing_folder_is_refused_before_any_work(tmp_path, capsys):
     target = tmp_path / "nowhere" / "m.csv"
     code, _, err = quick(capsys, "measure", "--joint", "3", "--configs", "1", "-o", str(target))
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, f"folder '{target.parent}' does not exist", "create the folder")
 
 
 def test_check_output_folder_is_refused_before_the_check(tmp_path, capsys):
     code, out, err = quick(capsys, "check", gains_set_file(tmp_path), "-o", str(tmp_path))
-    assert code == EXIT_BAD_INPUT and out == ""
+    assert code == ExitCode.BAD_INPUT and out == ""
     one_line(err, f"fjrtune check: cannot write -o '{tmp_path}': it is a folder")
 
 
 def test_negative_measure_seed_is_an_argument_error(capsys):
     code, _, err = quick(capsys, "measure", "--joint", "3", "--seed", "-1", "-o", "m.csv")
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "fjrtune measure: error: seed -1 must be an integer >= 0")
 
 
@@ -465,7 +466,7 @@ def huge_numerator(doc: dict) -> None:
 def test_huge_coefficients_name_the_joint(tmp_path, command):
     path = gains_set_file(tmp_path, edit=huge_numerator)
     proc = cli(*[a.replace("{tmp}", str(tmp_path)) for a in command], path)
-    assert proc.returncode == EXIT_BAD_INPUT and proc.stdout == ""
+    assert proc.returncode == ExitCode.BAD_INPUT and proc.stdout == ""
     one_line(proc.stderr, f"gains file '{path}', joint 2: discrete.num has the coefficient 1e+308",
              "a controller in z may have", "re-export the gains")
     assert "RuntimeWarning" not in proc.stderr and "finite" not in proc.stderr
@@ -479,7 +480,7 @@ def test_huge_coefficients_of_a_single_file_name_its_joint(tmp_path, capsys):
     path = tmp_path / "j.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     code, err = simulate_with(capsys, path)
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     one_line(err, "j.json', joint 5: discrete.num has the coefficient 5e+307 (divided by den[0] = 2)")
 
 
@@ -523,6 +524,6 @@ def test_symlink_loop_is_called_one(tmp_path, capsys, argv, words):
     (tmp_path / "b.csv").symlink_to(loop)
     fill = {"{loop}": str(loop), "{set}": gains_set_file(tmp_path)}
     code, out, err = quick(capsys, *[fill.get(a, a) for a in argv])
-    assert code == EXIT_BAD_INPUT and out == ""
+    assert code == ExitCode.BAD_INPUT and out == ""
     one_line(err, words.replace("{loop}", str(loop)), "point the link at the file itself")
     assert "does not exist" not in err

@@ -21,7 +21,8 @@ from fjrtune.solver.design import DesignOptions, design
 from fjrtune.solver.frf import FRFData
 from fjrtune.solver.loop_data import LoopData
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import Status, low_end_findings, synthesize
+from fjrtune.solver.result import Status
+from fjrtune.solver.synthesis import low_end_findings, synthesize
 
 # A dense grid far below and above any data here (rad/s)
 TRUE_W = np.logspace(-4, 3.5, 30000)

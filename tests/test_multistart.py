@@ -19,7 +19,8 @@ from fjrtune.solver.loop_data import LoopData
 from fjrtune.solver.multistart import STEP_CAPS, recipes, search
 from fjrtune.solver.plants import benchmark_family, random_family, random_spec
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.synthesis import Status, StartOutcome, SynthesisResult, synthesize
+from fjrtune.solver.result import StartOutcome, Status, SynthesisResult
+from fjrtune.solver.synthesis import synthesize
 
 # The paper's margins (docs/method.md): g_m = 2, phi_m = 28.955 deg -> sigma = 1, r_m = 0.5.
 SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)

@@ -430,7 +430,7 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # no lower gain brings it inside the spec, so it is taken as it is.) With a tolerance of zero
     # the descent now stops at 31.71 rad/s, three steps of length 0, and with it reaches 67.57
     # (both measured); the design holds on the true plants.
-    from fjrtune.solver.verify import true_check
+    from fjrtune.solver.true_plant_check import true_check
 
     plants, frf, spec, structure = _random_case("three_mass", 102, 4, False)
     start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
@@ -480,7 +480,7 @@ def test_every_stability_row_holds_at_the_point_it_is_taken_at():
 def test_a_start_with_poles_beyond_the_bound_has_them_moved_in():
     # From that start the descent held the pair at its own level (the root rows) and ended with it
     # at 2542 rad/s, damping 0.1: the multi-start's winner, zeta 32.64 rad/s, was unstable on the
-    # true plants (fjrtune.solver.verify.true_check; bench_ratio.py at 150 lines, measured). The start's
+    # true plants (fjrtune.solver.true_plant_check.true_check; bench_ratio.py at 150 lines, measured). The start's
     # poles beyond the bound are now moved in to it (their damping and the low-frequency gain
     # kept); the root rows then hold the coefficients at that start's level, which keeps every
     # iterate's poles within 1 % of the bound (Fujiwara's bound on the coefficients is not tight;

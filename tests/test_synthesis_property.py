@@ -8,7 +8,7 @@ given margin-circle centre sigma in [1, 1.3], designs with fjrtune.solver.design
 - fjrtune's zeta >= 0.99 x the best zeta that the paper's formulation (fjrtune.solver.reference)
   reaches, as a valid result (stable and within the spec on the data), from the same starts
   (every start of a multi-start, ``result.starts``; the one start ``result.initial`` without them);
-- the design is stable and meets every spec on the true model (fjrtune.solver.verify.true_check:
+- the design is stable and meets every spec on the true model (fjrtune.solver.true_plant_check.true_check:
   python-control closed-loop poles, dense grid, tolerance for the 1 % noise and the grid).
 
 sigma reaches 1.3 because a synthesis that drops sigma from its linearized margin constraint is the
@@ -28,7 +28,7 @@ from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.plants import FlexibleJoint, random_family, random_spec
 from fjrtune.solver.reference import synthesize_reference
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.verify import closed_loop_margin, nyquist_unstable_count, spec_activities, true_check
+from fjrtune.solver.true_plant_check import closed_loop_margin, nyquist_unstable_count, spec_activities, true_check
 
 # Issue 8, point 4: fjrtune's zeta is at least this fraction of the best valid reference zeta.
 RATIO = 0.99

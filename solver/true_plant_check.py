@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import spec_check
 from .controller import Controller
 from .frf import FRFData
 from .plants import DiscretePlant, FlexibleJoint, Plant
@@ -38,8 +39,6 @@ NYQUIST_STEP_RAD = 0.2
 NOISE_SIGMAS = 4.0
 # Dense grid: this many log-spaced points per interval between neighbouring data frequencies.
 POINTS_PER_INTERVAL = 16
-# Float rounding on the activities.
-_ROUNDING = 1e-9
 
 
 @dataclass(frozen=True)
@@ -229,12 +228,14 @@ def spec_activities(c: np.ndarray, L: np.ndarray, spec: Spec, omega_rad_s: np.nd
     t = np.where(tol < 1.0, tol, 0.0)
     centre, radius = 1.0 / (1.0 - t**2), t / (1.0 - t**2)
     wt = np.abs(spec.w_t(omega_rad_s))
+    plain = spec_check.activities(spec, omega_rad_s, 1.0, L, c)
+    plain.pop("GS", None)  # the true-plant check holds the margin, T and U bounds
     out = {
-        "margin": (spec.r_m / np.abs(L + spec.sigma), spec.r_m / (np.abs(L + spec.sigma) + tol * np.abs(L))),
-        "T": (wt * np.abs(L / (1.0 + L)), np.where(tol < 1.0, wt * np.abs(L) / (np.abs(L + centre) + radius), 0.0)),
+        "margin": (plain["margin"], spec.r_m / (np.abs(L + spec.sigma) + tol * np.abs(L))),
+        "T": (plain["T"], np.where(tol < 1.0, wt * np.abs(L) / (np.abs(L + centre) + radius), 0.0)),
     }
     if spec.alpha > 0:
-        out["U"] = (spec.alpha * np.abs(c / (1.0 + L)), spec.alpha * np.abs(c) / (np.abs(1.0 + L) + tol * np.abs(L)))
+        out["U"] = (plain["U"], spec.alpha * np.abs(c) / (np.abs(1.0 + L) + tol * np.abs(L)))
     return out
 
 
@@ -311,12 +312,12 @@ def true_check(controller: Controller, plants: Sequence[Plant], spec: Spec, frf:
         for name, (plain, tolerant) in checks.items():
             raw[name] = max(raw[name], float(np.max(plain)))
             activity[name] = max(activity[name], float(np.max(tolerant)))
-            if np.max(tolerant) > 1.0 + _ROUNDING:
+            if np.max(tolerant) > 1.0 + spec_check.SPEC_TOL:
                 k = int(np.argmax(tolerant))
                 violations.append(
                     f"configuration '{config.name}': {name} at {dense[k]:.4g} Hz is {100 * plain[k]:.1f}% of its bound on the true plant "
                     f"({100 * tolerant[k]:.1f}% with the tolerance {100 * tol[k]:.1f}%)"
                 )
-        zeta = min(zeta, float(np.min(w * np.abs(1.0 + L))))
+        zeta = min(zeta, spec_check.zeta_rad_s(w, 1.0, L))
     worst = float(np.nanmax(margins)) if not np.all(np.isnan(margins)) else np.nan
     return TrueCheck(not unstable, worst, activity, raw, zeta, unstable + violations)
