@@ -388,32 +388,11 @@ def search(
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s
     pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")
-    here = {**kwargs, "cancel": cancel}
-    results: dict[tuple[str, float], SynthesisResult] = {}
-    best: list[SynthesisResult] = []
-
-    def take(recipe: Recipe, r: SynthesisResult) -> None:
-        results[_key(recipe)] = r
-        if r.feasible and (not best or r.zeta_rad_s > best[0].zeta_rad_s):
-            best[:] = [r]
-            if on_result is not None:
-                on_result(r)
-
-    def designed(recipe: Recipe, out: tuple[Controller | None, str, float]) -> list[Recipe]:
-        """A baseline's descents, one per step cap, from the start designed once; when it could
-        not be made, each is recorded with the reason (designing it again would fail the same way)."""
-        controller, message, seconds = out
-        if controller is not None:
-            return [Recipe(recipe.name, controller, cap) for cap in (DEFAULT_STEP_CAP, *STEP_CAPS)]
-        for k, cap in enumerate((DEFAULT_STEP_CAP, *STEP_CAPS)):
-            results[(recipe.name, cap)] = _failed(recipe, structure, message, seconds if k == 0 else 0.0)
-        return []
-
+    state = _Search(frf, spec, structure, kwargs, cancel, on_result, deadline)
     if initial is not None:
         # the given start first, before the other starts are even searched for: the dashboard's
         # first answer after a slider step comes as fast as one descent from the last design
-        first = Recipe("last design", initial)
-        take(first, _run(first, frf, spec, structure, here, -1, deadline))
+        state.descend_here(Recipe("last design", initial))
     bases = _baseline_recipes(structure, baselines)
     leads, note = None, ""
     if not bases and not (parallel and initial is not None):
@@ -423,113 +402,182 @@ def search(
             seconds = time.perf_counter() - t0
             return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
     pool = _get_pool() if parallel else None
-    slot = -1
-    if pool is not None:
-        with _pool_lock:
-            slot = _free_slots.pop() if _free_slots else -1
-        if slot >= 0:
-            _shared[2 * slot + 1] = 0.0
-    futures: dict[cf.Future, Recipe] = {}  # descents (and baseline designs) sent to the workers
-    workers = pool is not None and slot >= 0
+    slot = _take_slot() if pool is not None else -1
+    workers = None
     try:
-        if workers:
-            packed = _pack(frf)
-            lines = LoopData.build(frf, structure)
-            waiting: list[tuple[float, int, Recipe]] = []  # descents not yet sent: (start's zeta, order, recipe)
-            order = itertools.count()  # ties in the order they came
-
-            def send(fn, recipe: Recipe, *args) -> None:
-                futures[pool.submit(fn, recipe, packed, spec, structure, kwargs, *args, deadline)] = recipe
-
-            def wait_for_worker(descents: list[Recipe]) -> None:
-                for r in descents:
-                    heapq.heappush(waiting, (_start_zeta(lines, r.controller), next(order), r))
-
-            def dispatch(limit: int) -> None:
-                """Send waiting descents until ``limit`` jobs are in flight, those starting lowest
-                first: they climb furthest, so the longest run while the others fill the gaps (the
-                slowest descent sent last would end the search alone)."""
-                while waiting and sum(not f.done() for f in futures) < limit:
-                    send(_run, heapq.heappop(waiting)[2], slot)
-
-            # With a given start, its descent has given the first answer, and the lead starts are
-            # screened in a worker: here the screen (60-140 ms of small numpy steps on the
-            # dashboard's 8-configuration joint) held the GIL while the dashboard's server sent
-            # that answer to the page (in benchmarks/bench_app.py the plot was often drawn just
-            # after the screen ended).
-            lead_job = pool.submit(_lead_job, packed, spec, structure, initial, pup, max_pole) if leads is None and initial is not None else None
-            # the baselines' designs first: they are the costliest part of a start, and the
-            # workers make them while the lead starts are searched here
-            for r in bases:
-                send(_design, r, slot)
-            if leads is None:
-                leads, note = _result(lead_job, cancel) if lead_job is not None else _lead_recipes(lines, spec, initial, pup, max_pole)
-            plan = _with_caps(leads + bases)
-            # This process descends from the first lead start (the first answer as fast as one
-            # descent); the workers take the others, and a baseline's once it is designed. Jobs are
-            # sent only as workers come free, so that the order is chosen when the costliest are
-            # known; while this process descends it cannot send, so two jobs per worker wait then.
-            own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in results else None
-            wait_for_worker([r for r in plan if r.controller is not None and r is not own and _key(r) not in results])
-            dispatch(2 * _workers())
-            if own is not None:
-                take(own, _run(own, frf, spec, structure, here, -1, deadline))
-            collected: set[cf.Future] = set()
-            while True:
-                dispatch(_workers())
-                pending = [f for f in futures if f not in collected]
-                if not pending:
-                    break
-                done, _ = cf.wait(pending, timeout=0.05, return_when=cf.FIRST_COMPLETED)
-                for f in done:
-                    collected.add(f)
-                    recipe = futures[f]
-                    try:
-                        out = f.result()
-                    except Cancelled:
-                        continue
-                    if recipe.controller is None:
-                        wait_for_worker(designed(recipe, out))
-                    else:
-                        take(recipe, out)
-                raise_if_cancelled(cancel)
+        if slot >= 0:
+            workers = _Workers(state, pool, slot)
+            plan, note = workers.run(initial, leads, note, bases, pup, max_pole)
         else:
-            if leads is None:
-                leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
-            plan = _with_caps(leads + bases)
-            for r in leads + bases:
-                raise_if_cancelled(cancel)
-                if r.controller is None:
-                    todo = designed(r, _design(r, frf, spec, structure, kwargs, -1, deadline))
-                else:
-                    todo = [r] + [replace(r, step_cap=cap) for cap in STEP_CAPS]
-                for v in todo:
-                    raise_if_cancelled(cancel)
-                    if _key(v) not in results:
-                        take(v, _run(v, frf, spec, structure, here, -1, deadline))
+            plan, note = state.run_here(initial, leads, note, bases, pup, max_pole)
     except BaseException:
         if slot >= 0:
             _shared[2 * slot + 1] = 1.0  # every descent of this search stops at its next iteration
-        for f in futures:
+        for f in workers.futures if workers is not None else ():
             f.cancel()
         raise
     finally:
         if slot >= 0:
-            if futures:
-                cf.wait(list(futures))  # the slot is reused only when no descent reads it any more
+            if workers is not None and workers.futures:
+                cf.wait(list(workers.futures))  # the slot is reused only when no descent reads it any more
             with _pool_lock:
                 _free_slots.append(slot)
-    ran = [r for r in plan if _key(r) in results]
-    outcomes = [replace(results[_key(r)].starts[0] if results[_key(r)].starts else
-                        StartOutcome(r.name, None, 0.0, results[_key(r)].status, results[_key(r)].seconds), name=r.label) for r in ran]
-    # the winner from the results alone, not from the order they came in: on a tie of zeta the
-    # first start in the plan's order wins, so the design is the same however the starts ran
-    # a design the data's low end limits (its zeta measures the data's floor) only when no other is found
-    winner = max((results[_key(r)] for r in ran if results[_key(r)].feasible),
-                 key=lambda r: (r.status != Status.DATA_LIMITED, r.zeta_rad_s), default=None)
-    seconds = time.perf_counter() - t0
-    if winner is None:
-        reasons = "; ".join(dict.fromkeys(f"{o.name}: {o.note}" for o in outcomes if o.note)) or note
-        diagnosis = note or reasons or "no start led to a controller meeting the spec"
-        return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, diagnosis, [], [], seconds, None, structure, starts=outcomes)
-    return replace(winner, seconds=seconds, starts=outcomes)
+    return state.outcome(plan, note, t0)
+
+
+def _take_slot() -> int:
+    """A free slot of the shared cancel flags, cleared (-1 when all are taken)."""
+    with _pool_lock:
+        slot = _free_slots.pop() if _free_slots else -1
+    if slot >= 0:
+        _shared[2 * slot + 1] = 0.0
+    return slot
+
+
+class _Search:
+    """One search's state: every start's result and the best so far, reported as it comes."""
+
+    def __init__(self, frf: FRFData, spec: Spec, structure: Structure, kwargs: dict, cancel: CancelToken | None,
+                 on_result: Callable[[SynthesisResult], None] | None, deadline: float) -> None:
+        self.frf, self.spec, self.structure, self.kwargs = frf, spec, structure, kwargs
+        self.cancel, self.on_result, self.deadline = cancel, on_result, deadline
+        self.here = {**kwargs, "cancel": cancel}  # a descent in this process is stopped by the token itself
+        self.results: dict[tuple[str, float], SynthesisResult] = {}
+        self.best: SynthesisResult | None = None
+
+    def take(self, recipe: Recipe, r: SynthesisResult) -> None:
+        """Record a descent's result; report it when it is the best so far."""
+        self.results[_key(recipe)] = r
+        if r.feasible and (self.best is None or r.zeta_rad_s > self.best.zeta_rad_s):
+            self.best = r
+            if self.on_result is not None:
+                self.on_result(r)
+
+    def descend_here(self, recipe: Recipe) -> None:
+        """One descent in this process."""
+        self.take(recipe, _run(recipe, self.frf, self.spec, self.structure, self.here, -1, self.deadline))
+
+    def designed(self, recipe: Recipe, out: tuple[Controller | None, str, float]) -> list[Recipe]:
+        """A baseline's descents, one per step cap, from the start designed once; when it could
+        not be made, each is recorded with the reason (designing it again would fail the same way)."""
+        controller, message, seconds = out
+        if controller is not None:
+            return [Recipe(recipe.name, controller, cap) for cap in (DEFAULT_STEP_CAP, *STEP_CAPS)]
+        for k, cap in enumerate((DEFAULT_STEP_CAP, *STEP_CAPS)):
+            self.results[(recipe.name, cap)] = _failed(recipe, self.structure, message, seconds if k == 0 else 0.0)
+        return []
+
+    def run_here(self, initial: Controller | None, leads: list[Recipe] | None, note: str, bases: list[Recipe], pup: int,
+                 max_pole: float | None) -> tuple[list[Recipe], str]:
+        """Every start's descents one after the other in this process: (the plan, the lead note)."""
+        if leads is None:
+            leads, note = _lead_recipes(LoopData.build(self.frf, self.structure), self.spec, initial, pup, max_pole)
+        plan = _with_caps(leads + bases)
+        for r in leads + bases:
+            raise_if_cancelled(self.cancel)
+            if r.controller is None:
+                todo = self.designed(r, _design(r, self.frf, self.spec, self.structure, self.kwargs, -1, self.deadline))
+            else:
+                todo = [r] + [replace(r, step_cap=cap) for cap in STEP_CAPS]
+            for v in todo:
+                raise_if_cancelled(self.cancel)
+                if _key(v) not in self.results:
+                    self.descend_here(v)
+        return plan, note
+
+    def outcome(self, plan: list[Recipe], note: str, t0: float) -> SynthesisResult:
+        """The best result, with every start's outcome in the plan's order."""
+        results = self.results
+        ran = [r for r in plan if _key(r) in results]
+        outcomes = [replace(results[_key(r)].starts[0] if results[_key(r)].starts else
+                            StartOutcome(r.name, None, 0.0, results[_key(r)].status, results[_key(r)].seconds), name=r.label) for r in ran]
+        # the winner from the results alone, not from the order they came in: on a tie of zeta the
+        # first start in the plan's order wins, so the design is the same however the starts ran
+        # a design the data's low end limits (its zeta measures the data's floor) only when no other is found
+        winner = max((results[_key(r)] for r in ran if results[_key(r)].feasible),
+                     key=lambda r: (r.status != Status.DATA_LIMITED, r.zeta_rad_s), default=None)
+        seconds = time.perf_counter() - t0
+        if winner is None:
+            reasons = "; ".join(dict.fromkeys(f"{o.name}: {o.note}" for o in outcomes if o.note)) or note
+            diagnosis = note or reasons or "no start led to a controller meeting the spec"
+            return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, diagnosis, [], [], seconds, None, self.structure, starts=outcomes)
+        return replace(winner, seconds=seconds, starts=outcomes)
+
+
+class _Workers:
+    """A search's jobs in the worker processes: the baselines' designs, and the descents sent as
+    workers come free, those starting lowest first."""
+
+    def __init__(self, search: _Search, pool: cf.ProcessPoolExecutor, slot: int) -> None:
+        self.search, self.pool, self.slot = search, pool, slot
+        self.packed = _pack(search.frf)
+        self.lines = LoopData.build(search.frf, search.structure)
+        self.waiting: list[tuple[float, int, Recipe]] = []  # descents not yet sent: (start's zeta, order, recipe)
+        self.order = itertools.count()  # ties in the order they came
+        self.futures: dict[cf.Future, Recipe] = {}  # descents (and baseline designs) sent
+
+    def send(self, fn: Callable, recipe: Recipe) -> None:
+        s = self.search
+        self.futures[self.pool.submit(fn, recipe, self.packed, s.spec, s.structure, s.kwargs, self.slot, s.deadline)] = recipe
+
+    def queue(self, descents: list[Recipe]) -> None:
+        """Descents to send when a worker comes free."""
+        for r in descents:
+            heapq.heappush(self.waiting, (_start_zeta(self.lines, r.controller), next(self.order), r))
+
+    def dispatch(self, limit: int) -> None:
+        """Send waiting descents until ``limit`` jobs are in flight, those starting lowest
+        first: they climb furthest, so the longest run while the others fill the gaps (the
+        slowest descent sent last would end the search alone)."""
+        while self.waiting and sum(not f.done() for f in self.futures) < limit:
+            self.send(_run, heapq.heappop(self.waiting)[2])
+
+    def run(self, initial: Controller | None, leads: list[Recipe] | None, note: str, bases: list[Recipe], pup: int,
+            max_pole: float | None) -> tuple[list[Recipe], str]:
+        """Every start's descents, this process taking the first lead start's: (the plan, the lead note)."""
+        s = self.search
+        # With a given start, its descent has given the first answer, and the lead starts are
+        # screened in a worker: the screen (many small numpy steps) here held the GIL while the
+        # dashboard's server sent that answer to the page.
+        lead_job = (self.pool.submit(_lead_job, self.packed, s.spec, s.structure, initial, pup, max_pole)
+                    if leads is None and initial is not None else None)
+        # the baselines' designs first: they are the costliest part of a start, and the
+        # workers make them while the lead starts are searched here
+        for r in bases:
+            self.send(_design, r)
+        if leads is None:
+            leads, note = _result(lead_job, s.cancel) if lead_job is not None else _lead_recipes(self.lines, s.spec, initial, pup, max_pole)
+        plan = _with_caps(leads + bases)
+        # This process descends from the first lead start (the first answer as fast as one
+        # descent); the workers take the others, and a baseline's once it is designed. Jobs are
+        # sent only as workers come free, so that the order is chosen when the costliest are
+        # known; while this process descends it cannot send, so two jobs per worker wait then.
+        own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in s.results else None
+        self.queue([r for r in plan if r.controller is not None and r is not own and _key(r) not in s.results])
+        self.dispatch(2 * _workers())
+        if own is not None:
+            s.descend_here(own)
+        self.collect()
+        return plan, note
+
+    def collect(self) -> None:
+        """Take the jobs' results as they come, sending the waiting descents meanwhile."""
+        collected: set[cf.Future] = set()
+        while True:
+            self.dispatch(_workers())
+            pending = [f for f in self.futures if f not in collected]
+            if not pending:
+                break
+            done, _ = cf.wait(pending, timeout=0.05, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                collected.add(f)
+                recipe = self.futures[f]
+                try:
+                    out = f.result()
+                except Cancelled:
+                    continue
+                if recipe.controller is None:
+                    self.queue(self.search.designed(recipe, out))
+                else:
+                    self.search.take(recipe, out)
+            raise_if_cancelled(self.search.cancel)

@@ -51,7 +51,7 @@ same steps with a uniform margin s on every spec cone (:func:`_restore_feasibili
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -630,58 +630,16 @@ def synthesize(
         loop = LoopData.build(frf, structure, between=between)
     name = initial.name if isinstance(initial, Start) else ("automatic" if initial is None else "given")
     try:
-        if initial is None:
-            # screened on the lines (the screen weighs many candidates), then assessed between them
-            start = find_initial(loop.lines_only(), spec, plant_unstable_poles, max_pole_rad_s)
-            start = assess(loop, spec, start.controller, start.name, plant_unstable_poles)
-        elif isinstance(initial, Start):
-            # assessed again here: a start built on the lines alone may miss the spec between them
-            start = assess(loop, spec, initial.controller, initial.name, plant_unstable_poles)
-        else:
-            start = assess(loop, spec, initial, "initial", plant_unstable_poles)
-        padded = structure.full_degree(start.controller, _pad_pole_rad_s(loop, max_pole_rad_s))
-        # a continuous start's poles beyond the pole bound are moved in (its root rows would
-        # otherwise hold them at their own level, beyond the bound, where nothing the data show
-        # can vouch for a lightly damped resonance), when the start stays stabilizing and a lower
-        # gain brings it inside the spec; else it is taken as it is (the model start of bench_ratio's
-        # three_mass seed 102, moved in, meets the spec at no lower gain; as it is, its descent
-        # reaches 67.57 rad/s, within the spec on the true plants)
-        moved = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
-        trial, backed = None, None  # the moved start, when taken, and its gain back-off
-        if moved is not padded:
-            try:
-                candidate = assess(loop, spec, moved, start.name, plant_unstable_poles)
-                backed = None if candidate.admissible else back_off_gain(loop, spec, moved, plant_unstable_poles)
-                if candidate.admissible or backed is not None:
-                    trial = candidate
-            except InitialError:
-                pass
-        if trial is not None:
-            start = trial
-        elif padded is not start.controller:
-            start = assess(loop, spec, padded, start.name, plant_unstable_poles)
+        start, trial, backed = _assessed_start(loop, spec, structure, initial, plant_unstable_poles, max_pole_rad_s)
     except InitialError as exc:
         return _infeasible(str(exc), t0, structure, name=name, start=initial if isinstance(initial, Controller) else None)
-    first = start.controller
-    relax = 1.0
-    if not start.admissible:
-        # A lower gain often meets a slightly tighter spec at once (a slider step away from the
-        # last design) and keeps most of its zeta; the convex restore below ignores zeta.
-        if trial is None:  # the moved start's back-off is known already
-            backed = back_off_gain(loop, spec, first, plant_unstable_poles)
-        if backed is not None:
-            first = backed[0]
-        else:
-            relax = start.activity
-
+    first, relax = _backed_off(loop, spec, start, trial, backed, plant_unstable_poles)
     x = loop.coefficients(first)
     x = x / np.linalg.norm(x)
     # Positive coefficients (as in the paper) keep a continuous controller's poles and zeros stable.
     positive = structure.ts_s is None and bool(np.all(x >= 0))
     linear = np.vstack([loop.root_rows(x, max_pole_rad_s), np.eye(loop.n_params) if positive else np.zeros((loop.n_params, loop.n_params))])
     work = _Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(x), loop.pole_angle(x))
-    history: list[IterationRecord] = []
-    status, diagnosis = Status.ITERATION_LIMIT, f"stopped at the iteration cap of {max_iterations}"
     if relax > 1.0:
         if spec.stiffness > 0:
             x, relax, message = _raise_stiffness(work, x, positive, points_per_config, max_iterations, cancel)
@@ -689,20 +647,95 @@ def synthesize(
             x, relax, message = _restore_feasibility(work, x, relax, positive, min(max_iterations, _RESTORE_ITERATIONS), cancel)
         if relax > 1.0:
             return _infeasible(f"{start.note}; restoring feasibility from the closest candidate failed: {message}", t0, structure, start=start.controller, name=name)
-    zeta = loop.zeta(x)
-    first = loop.controller(x)  # the start inside the spec: backed off or restored
-    history.append(IterationRecord(0, zeta, time.perf_counter() - t0, "initial", 0.0, 0, first))
-    accepted = [x]
+    descent = _Descent(x, loop.zeta(x), loop.controller(x))  # the start inside the spec: backed off or restored
+    descent.history.append(IterationRecord(0, descent.zeta, time.perf_counter() - t0, "initial", 0.0, 0, descent.first))
+    _descend(work, descent, positive, plant_unstable_poles, max_iterations, rel_tol, cancel, deadline, keep_going)
+    return _result(frf, work, descent, structure, plant_unstable_poles, name, start, t0)
+
+
+def _assessed_start(loop: LoopData, spec: Spec, structure: Structure, initial: Controller | Start | None,
+                    plant_unstable_poles: int, max_pole_rad_s: float | None) -> tuple[Start, Start | None, tuple[Controller, float] | None]:
+    """``initial`` (or the automatic start) assessed on every point, at the structure's full degree;
+    also the start with its poles moved within the pole bound when that was taken (and its gain
+    back-off, when it needs one). Raises :class:`InitialError`."""
+    if initial is None:
+        # screened on the lines (the screen weighs many candidates), then assessed between them
+        start = find_initial(loop.lines_only(), spec, plant_unstable_poles, max_pole_rad_s)
+        start = assess(loop, spec, start.controller, start.name, plant_unstable_poles)
+    elif isinstance(initial, Start):
+        # assessed again here: a start built on the lines alone may miss the spec between them
+        start = assess(loop, spec, initial.controller, initial.name, plant_unstable_poles)
+    else:
+        start = assess(loop, spec, initial, "initial", plant_unstable_poles)
+    padded = structure.full_degree(start.controller, _pad_pole_rad_s(loop, max_pole_rad_s))
+    # a continuous start's poles beyond the pole bound are moved in (its root rows would
+    # otherwise hold them at their own level, beyond the bound, where nothing the data show
+    # can vouch for a lightly damped resonance), when the start stays stabilizing and a lower
+    # gain brings it inside the spec; else it is taken as it is (the model start of bench_ratio's
+    # three_mass seed 102, moved in, meets the spec at no lower gain, and as it is, its descent
+    # stays within the spec on the true plants)
+    moved = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
+    trial, backed = None, None  # the moved start, when taken, and its gain back-off
+    if moved is not padded:
+        try:
+            candidate = assess(loop, spec, moved, start.name, plant_unstable_poles)
+            backed = None if candidate.admissible else back_off_gain(loop, spec, moved, plant_unstable_poles)
+            if candidate.admissible or backed is not None:
+                trial = candidate
+        except InitialError:
+            pass
+    if trial is not None:
+        start = trial
+    elif padded is not start.controller:
+        start = assess(loop, spec, padded, start.name, plant_unstable_poles)
+    return start, trial, backed
+
+
+def _backed_off(loop: LoopData, spec: Spec, start: Start, trial: Start | None, backed: tuple[Controller, float] | None,
+                plant_unstable_poles: int) -> tuple[Controller, float]:
+    """The controller the descent starts from and the spec activity left for the convex restore
+    (1 when the start, or its gain backed off, meets the spec)."""
+    if start.admissible:
+        return start.controller, 1.0
+    # A lower gain often meets a slightly tighter spec at once (a slider step away from the
+    # last design) and keeps most of its zeta; the convex restore ignores zeta.
+    if trial is None:  # the moved start's back-off is known already
+        backed = back_off_gain(loop, spec, start.controller, plant_unstable_poles)
+    return (backed[0], 1.0) if backed is not None else (start.controller, start.activity)
+
+
+@dataclass
+class _Descent:
+    """The state of one descent: the iterate and its zeta, the start inside the spec, the
+    iterations so far, the accepted iterates, how it ended, and the steps the Nyquist test cut."""
+
+    x: np.ndarray
+    zeta: float
+    first: Controller
+    history: list[IterationRecord] = field(default_factory=list)
+    accepted: list[np.ndarray] = field(default_factory=list)
+    status: Status = Status.ITERATION_LIMIT
+    diagnosis: str | None = None
+    limited: int = 0
+
+
+def _descend(work: _Working, d: _Descent, positive: bool, plant_unstable_poles: int, max_iterations: int, rel_tol: float,
+             cancel: CancelToken | None, deadline: float | None, keep_going: Callable[[int, float], bool] | None) -> None:
+    """Iterate from ``d``'s start until it converges, or stops (``d`` updated in place)."""
+    loop, spec = work.loop, work.spec
+    d.accepted.append(d.x)
+    d.diagnosis = f"stopped at the iteration cap of {max_iterations}"
     forced = {name: np.zeros(loop.omega_rad_s.size, dtype=bool) for name in work.names}
     # the Nyquist test's counts, fixed by construction: the start's controller poles
-    nyquist = ([m + first.boundary_poles() for m in loop.integrators], first.unstable_poles(), plant_unstable_poles)
-    small = limited = 0
+    nyquist = ([m + d.first.boundary_poles() for m in loop.integrators], d.first.unstable_poles(), plant_unstable_poles)
+    small = 0
     for it in range(1, max_iterations + 1):
         raise_if_cancelled(cancel)
         if deadline is not None and time.monotonic() > deadline:
-            status, diagnosis = Status.TIME_BUDGET, f"stopped at the time budget after {it - 1} iterations"
+            d.status, d.diagnosis = Status.TIME_BUDGET, f"stopped at the time budget after {it - 1} iterations"
             break
         ti = time.perf_counter()
+        x, zeta = d.x, d.zeta
         lin = _linear_rows(loop, spec, x, work.disc, work.angle)
         rows = _cone_rows(loop, spec, lin, zeta)
         act = loop.activities(x, spec)
@@ -714,69 +747,69 @@ def synthesize(
         weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
         solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
         if x_new is None:
-            status, diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"
-            history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, 0.0, work.m, loop.controller(x), solves))
+            d.status, d.diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"
+            d.history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, 0.0, work.m, loop.controller(x), solves))
             break
-        tau = 1.0 if clean else _max_step(loop, rows, lin, linear, x, x_new)
-        if tau > 0 and unstable_config(loop, (x + tau * (x_new - x))[None, :], *nyquist)[0] >= 0:
-            # The conditions above hold on the grid; the Nyquist test on the data still sees
-            # the winding change (a grid too coarse for the loop's phase): a shorter step.
-            taus = tau * 0.5 ** np.arange(1, 13)
-            ok = unstable_config(loop, x[None, :] + taus[:, None] * (x_new - x)[None, :], *nyquist) < 0
-            tau = float(taus[ok][0]) if ok.any() else 0.0
-            limited += 1
+        tau = 1.0 if clean else _max_step(loop, rows, lin, work.linear, x, x_new)
+        tau = _nyquist_step(loop, x, x_new, tau, nyquist, d)
         x_try = x + tau * (x_new - x)
         zeta_try = loop.zeta(x_try) if tau > 0 else zeta
         gain = (zeta_try - zeta) / zeta
         if np.isfinite(zeta_try) and zeta_try > zeta:
-            x, zeta = x_try / np.linalg.norm(x_try), zeta_try
-            accepted.append(x)
-        history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, tau, work.m, loop.controller(x), solves))
+            d.x, d.zeta = x_try / np.linalg.norm(x_try), zeta_try
+            d.accepted.append(d.x)
+        d.history.append(IterationRecord(it, d.zeta, time.perf_counter() - ti, solver_status_, tau, work.m, loop.controller(d.x), solves))
         # Converged when a step valid on every point gains little (or three shortened ones do).
         small = small + 1 if gain < rel_tol else 0
         if gain < rel_tol and (tau == 1.0 or small >= 3):
-            status, diagnosis = Status.CONVERGED, None
+            d.status, d.diagnosis = Status.CONVERGED, None
             break
-        if keep_going is not None and not keep_going(it, zeta):
-            status, diagnosis = Status.ABANDONED, f"stopped by its caller after {it} iterations at zeta {zeta:.4g} rad/s"
+        if keep_going is not None and not keep_going(it, d.zeta):
+            d.status, d.diagnosis = Status.ABANDONED, f"stopped by its caller after {it} iterations at zeta {d.zeta:.4g} rad/s"
             break
 
+
+def _nyquist_step(loop: LoopData, x: np.ndarray, x_new: np.ndarray, tau: float, nyquist: tuple, d: _Descent) -> float:
+    """``tau``, or the longest of its halvings whose iterate the Nyquist test on the data accepts
+    (0 when none): the conditions of the step hold on the grid, and the test still sees the
+    winding change when the grid is too coarse for the loop's phase."""
+    if not (tau > 0 and unstable_config(loop, (x + tau * (x_new - x))[None, :], *nyquist)[0] >= 0):
+        return tau
+    taus = tau * 0.5 ** np.arange(1, 13)
+    ok = unstable_config(loop, x[None, :] + taus[:, None] * (x_new - x)[None, :], *nyquist) < 0
+    d.limited += 1
+    return float(taus[ok][0]) if ok.any() else 0.0
+
+
+def _result(frf: FRFData, work: _Working, d: _Descent, structure: Structure, plant_unstable_poles: int, name: str,
+            start: Start, t0: float) -> SynthesisResult:
+    """The descent's result: its last iterate that the Nyquist test on the data accepts, checked
+    once more, with what the user must know."""
+    loop, spec = work.loop, work.spec
     # Every iterate keeps the closed loops stable by construction; the Nyquist test on the data
     # checks it, and a rejection is reported, never passed off as convergence.
     warn: list[str] = []
-    if limited:
-        warn.append(f"the Nyquist test on the data shortened {limited} of {len(history) - 1} steps although the grid "
+    if d.limited:
+        warn.append(f"the Nyquist test on the data shortened {d.limited} of {len(d.history) - 1} steps although the grid "
                     "conditions held: the frequency grid may be too coarse for the loop's phase; measure more lines "
                     "near the resonances and the crossover")
-    for back, x_ok in enumerate(reversed(accepted)):
+    for back, x_ok in enumerate(reversed(d.accepted)):
         controller = loop.controller(x_ok)
         analysis = analyze(controller, frf, spec, plant_unstable_poles)
         if all(a.stable for a in analysis):
             break
     else:
-        return _infeasible(f"every iterate, the start included, failed the Nyquist test on the data ({len(accepted)} tried)", t0, structure, history, start.controller, name)
+        return _infeasible(f"every iterate, the start included, failed the Nyquist test on the data ({len(d.accepted)} tried)",
+                           t0, structure, d.history, start.controller, name)
+    x, zeta, status, diagnosis = d.x, d.zeta, d.status, d.diagnosis
     if back:
         zeta, x = loop.zeta(x_ok), x_ok
         status = Status.REJECTED
-        diagnosis = (f"the Nyquist test on the data rejected the last {back} of {len(accepted)} iterates; "
-                     f"returned iterate {len(accepted) - 1 - back} (zeta {zeta:.4g} rad/s). The data may be too coarse "
+        diagnosis = (f"the Nyquist test on the data rejected the last {back} of {len(d.accepted)} iterates; "
+                     f"returned iterate {len(d.accepted) - 1 - back} (zeta {zeta:.4g} rad/s). The data may be too coarse "
                      "between points or the plant's unstable poles not given")
         warn.append(diagnosis)
-    if work.last_resort:
-        # Seen on discrete designs of order 3-4 with an integrator before their subproblems were
-        # solved in delta-operator coordinates (LoopData.solver_basis): in a search on the type-0
-        # family of fjrtune.solver.plants with seed 102, order 4, Clarabel failed on 160 of 347
-        # subproblems, and SCS's answers there were inaccurate and took ~0.4 s each. Rarer since,
-        # and rarer again with Clarabel's retry in scaled coordinates (fjrtune.solver.conic.solve),
-        # but not ruled out, so it is said.
-        warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
-                    f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "
-                    f"solved {work.scs_solved} of them, less accurately and much more slowly")
-    # Every accepted step holds the spec on the lines and between them by construction; checked
-    # here once more (spec_check's tolerance), and said if it ever did not, never passed over.
-    worst = _worst_spec_point(loop, spec, x)
-    if worst.activity > 1.0 + spec_check.SPEC_TOL:
-        warn.append(f"the result misses the spec by {100 * (worst.activity - 1):.2g}%: {worst.describe()}")
+    warn.extend(_solver_and_spec_warnings(work, x))
     limited, low_end = low_end_findings(loop, spec, x, zeta, analysis)
     warn.extend(low_end)
     if limited and status in (Status.CONVERGED, Status.ITERATION_LIMIT, Status.TIME_BUDGET):
@@ -789,12 +822,31 @@ def synthesize(
         feasible=True,
         status=status,
         diagnosis=diagnosis,
-        history=history,
+        history=d.history,
         binding=_bindings(loop, spec, x, zeta),
         seconds=seconds,
-        initial=first,
+        initial=d.first,
         structure=structure,
         analysis=analysis,
-        starts=[StartOutcome(name, first, zeta, status, seconds, diagnosis or "")],
+        starts=[StartOutcome(name, d.first, zeta, status, seconds, diagnosis or "")],
         warnings=warn,
     )
+
+
+def _solver_and_spec_warnings(work: _Working, x: np.ndarray) -> list[str]:
+    """What the user must know of the subproblems' solves and of the result's final spec check."""
+    warn = []
+    if work.last_resort:
+        # Seen on discrete designs of order 3-4 with an integrator before their subproblems were
+        # solved in delta-operator coordinates (LoopData.solver_basis); rarer since, and rarer
+        # again with Clarabel's retry in scaled coordinates (fjrtune.solver.conic.solve), but not
+        # ruled out, so it is said.
+        warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
+                    f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "
+                    f"solved {work.scs_solved} of them, less accurately and much more slowly")
+    # Every accepted step holds the spec on the lines and between them by construction; checked
+    # here once more (spec_check's tolerance), and said if it ever did not, never passed over.
+    worst = _worst_spec_point(work.loop, work.spec, x)
+    if worst.activity > 1.0 + spec_check.SPEC_TOL:
+        warn.append(f"the result misses the spec by {100 * (worst.activity - 1):.2g}%: {worst.describe()}")
+    return warn
