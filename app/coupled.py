@@ -2,13 +2,13 @@
 
 A tab tunes one joint at a time on that joint's FRF, measured while the other joints were held by
 other loops; on the arm all seven loops close together and each joint sees its effective plant
-(METHOD.md, "Several joints together"). After every design a tab checks its *current set*:
+(docs/method.md, "Several joints together"). After every design a tab checks its *current set*:
 
 - the joints it has designed, as they are on its screen (each design's discrete controller);
 - every other joint: the coupled-aware default of the active method
   (:func:`fjrtune.robot.controllers.design_arm`, made once per process and shared by all tabs);
 
-with :func:`fjrtune.solver.coupled.check_decentralized` on the tab's matrix data (the bundled
+with :func:`fjrtune.solver.multiloop.check_controllers` on the tab's matrix data (the bundled
 ``static_data/frf/matrix.csv`` unless the tab uploaded another). The others are not redesigned
 around the tab's joints here: that takes 10-40 s per change, while the check takes a fraction of
 a second, and the set checked is the set the drumming preview runs (:mod:`.preview`), so the
@@ -23,72 +23,21 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from fjrtune.robot.coupled_design import MIN_DECAY_1_S, NoMatrixData, arm_matrix
+from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.cancel import raise_if_cancelled
 from fjrtune.solver.controller import Controller
-from fjrtune.solver.coupled import CoupledCheck, check_decentralized
+from fjrtune.solver.coupled import CoupledCheck
 from fjrtune.solver.frf import MAX_FRF_BYTES
 from fjrtune.solver.frf_matrix import FRFMatrixData
 from fjrtune.solver.limits import check_design_size
+from fjrtune.solver.multiloop import check_controllers
 
 from .markup import literal
 
-ARM_JOINTS = tuple(range(1, 8))  # the Panda's arm joints, the rows and columns of its matrix data
 # How long the tab's worker waits at a time for another tab's first design of the defaults before
 # it looks at its cancel token again.
 _LOCK_POLL_S = 0.2
-
-
-class NoMatrixData(ValueError):
-    """No matrix data applies to the tab's arm (absent, or for another number of joints)."""
-
-
-@dataclass(frozen=True)
-class ArmMatrix:
-    """Matrix FRF data of the arm: rows and columns in joint order 1..7.
-
-    Attributes
-    ----------
-    configs : tuple
-        Configurations with ``name``, ``freq_hz`` (K,) and ``response`` (K, 7, 7) (commanded motor
-        torques -> link angles, rad/Nm).
-    source : str
-        Where the data came from (a file name), for the verdict.
-    """
-
-    configs: tuple
-    source: str
-
-    @property
-    def names(self) -> list[str]:
-        """The configurations' names."""
-        return [c.name for c in self.configs]
-
-
-def _joint_of_label(label: str) -> int | None:
-    m = re.fullmatch(r"(?:joint|j)?\s*(\d+)", label.strip(), flags=re.IGNORECASE)
-    return int(m.group(1)) if m else None
-
-
-def arm_matrix(matrix: FRFMatrixData) -> ArmMatrix:
-    """The arm's view of matrix data: its labels must name the joints 1..7 (in any order).
-
-    Raises
-    ------
-    NoMatrixData
-        When the data is for another number of joints or its labels name other joints.
-    """
-    where = f"FRF matrix file '{matrix.source}'" if matrix.source else "FRF matrix data"
-    labels = list(matrix.labels)
-    joints = [_joint_of_label(lab) for lab in labels]
-    if len(labels) != len(ARM_JOINTS) or sorted(j for j in joints if j is not None) != list(ARM_JOINTS):
-        shown = ", ".join(labels[:10]) + (", ..." if len(labels) > 10 else "")
-        raise NoMatrixData(f"{where}: its {len(labels)} x {len(labels)} matrix has joints {shown}; the arm has "
-                           f"joints 1..{len(ARM_JOINTS)}, so no matrix data applies to it")
-    order = [joints.index(j) for j in ARM_JOINTS]
-    from fjrtune.robot.coupled_design import MatrixConfig
-
-    configs = tuple(MatrixConfig(c.name, c.freq_hz, c.response[:, order][:, :, order], c.pose) for c in matrix.configs)
-    return ArmMatrix(configs, matrix.source or "matrix data")
 
 
 # The header row as the parsers find it (solver.frf._read_preamble): the first line, after any
@@ -113,7 +62,7 @@ def is_matrix_csv(content: bytes, max_bytes: int = MAX_FRF_BYTES) -> bool:
     return {"output", "input"} <= columns
 
 
-def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_BYTES) -> ArmMatrix:
+def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_BYTES) -> FRFMatrixData:
     """Validate and parse an uploaded FRF matrix CSV for the arm.
 
     Parameters
@@ -126,7 +75,8 @@ def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_B
 
     Returns
     -------
-    ArmMatrix
+    FRFMatrixData
+        In the arm's joint order (:func:`fjrtune.robot.coupled_design.arm_matrix`).
 
     Raises
     ------
@@ -147,11 +97,11 @@ def read_matrix_upload(filename: str, content: bytes, max_bytes: int = MAX_FRF_B
     return arm_matrix(matrix)
 
 
-_BUNDLED: list = []  # [ArmMatrix or the reason there is none], loaded once per process
+_BUNDLED: list = []  # [FRFMatrixData or the reason there is none], loaded once per process
 _BUNDLED_LOCK = threading.Lock()
 
 
-def bundled_matrix() -> ArmMatrix:
+def bundled_matrix() -> FRFMatrixData:
     """The bundled matrix data (:func:`fjrtune.robot.coupled_design.default_matrix`), read once per process.
 
     Raises
@@ -164,11 +114,7 @@ def bundled_matrix() -> ArmMatrix:
             try:
                 from fjrtune.robot.coupled_design import default_matrix
 
-                configs, source = default_matrix()
-                n = configs[0].response.shape[1] if configs else 0
-                if n != len(ARM_JOINTS):
-                    raise NoMatrixData(f"the bundled matrix data ({source}) has {n} joints, the arm {len(ARM_JOINTS)}")
-                _BUNDLED.append(ArmMatrix(tuple(configs), source))
+                _BUNDLED.append(default_matrix())
             except (ImportError, OSError, ValueError) as exc:
                 _BUNDLED.append(f"no bundled matrix data ({exc})")
         found = _BUNDLED[0]
@@ -281,8 +227,8 @@ class CoupledRequest:
 
     Attributes
     ----------
-    matrix : ArmMatrix or None
-        The tab's matrix data; None: the bundled one (:func:`bundled_matrix`).
+    matrix : FRFMatrixData or None
+        The tab's matrix data, in the arm's joint order; None: the bundled one (:func:`bundled_matrix`).
     joint : int
         The tab's current joint (whose effective loop the tab draws).
     method : str
@@ -297,7 +243,7 @@ class CoupledRequest:
         The designed joints whose design was made on their effective plant (other joints closed).
     """
 
-    matrix: ArmMatrix | None
+    matrix: FRFMatrixData | None
     joint: int
     method: str
     designs: Mapping[int, Any]
@@ -313,7 +259,7 @@ class CoupledVerdict:
     Attributes
     ----------
     request : CoupledRequest
-    matrix : ArmMatrix
+    matrix : FRFMatrixData
     check : CoupledCheck
     controllers : dict joint -> Controller
         The set that was checked.
@@ -321,7 +267,7 @@ class CoupledVerdict:
     """
 
     request: CoupledRequest
-    matrix: ArmMatrix
+    matrix: FRFMatrixData
     check: CoupledCheck
     controllers: dict[int, Controller]
     seconds: float
@@ -333,7 +279,9 @@ class CoupledVerdict:
 
     def loops(self, joint: int) -> list:
         """Joint ``joint``'s loop on its effective plant, per configuration (ConfigAnalysis)."""
-        return [c.loops[ARM_JOINTS.index(joint)] for c in self.check.configs]
+        if not 1 <= joint <= N_JOINTS:
+            raise ValueError(f"joint {joint} is not one of the arm's joints 1..{N_JOINTS}")
+        return [c.loops[joint - 1] for c in self.check.configs]
 
 
 def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
@@ -351,25 +299,18 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     from fjrtune.robot.controllers import robot_spec
 
     t0 = time.perf_counter()
-    outside = sorted(set(request.designs) - set(ARM_JOINTS))
+    joints = range(1, N_JOINTS + 1)
+    outside = sorted(set(request.designs) - set(joints))
     if outside:
         raise NoMatrixData(f"the tab's data has joint(s) {', '.join(map(str, outside))}, which the arm's matrix data "
                            "does not have")
     matrix = request.matrix if request.matrix is not None else bundled_matrix()
-    missing = [j for j in ARM_JOINTS if j not in request.designs]
+    missing = [j for j in joints if j not in request.designs]
     defaults = default_controllers(request.method, cancel) if missing else {}
     raise_if_cancelled(cancel)
-    controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in ARM_JOINTS}
-    check = check_arm(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in ARM_JOINTS], cancel)
+    controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in joints}
+    check = check_controllers(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in joints], cancel)
     return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0)
-
-
-def check_arm(matrix: ArmMatrix, controllers: Mapping[int, Controller], specs: list | None = None, cancel: Any = None) -> CoupledCheck:
-    """The arm's joint controllers (joint -> discrete Controller, joints 1..7) closed together on
-    ``matrix``: :func:`fjrtune.solver.coupled.check_decentralized` in joint order, with each loop's
-    spec when given (for its margin-circle distance); ``cancel`` stops it between configurations."""
-    return check_decentralized(matrix.configs, [controllers[j] for j in ARM_JOINTS], specs,
-                               labels=[str(j) for j in ARM_JOINTS], source=matrix.source, cancel=cancel)
 
 
 # --- text ------------------------------------------------------------------------------------
@@ -392,7 +333,7 @@ def verdict_html(verdict: CoupledVerdict) -> str:
         head = f"<b>Whole arm: stable</b> on {literal(verdict.matrix.source)} ({n} configurations)"
     else:
         bad = [c.name for c in check.configs if not c.stability.stable]
-        loops = [j for j in ARM_JOINTS if not all(a.stable for a in verdict.loops(j))]
+        loops = [j for j in range(1, N_JOINTS + 1) if not all(a.stable for a in verdict.loops(j))]
         parts = []
         if bad:
             parts.append("all loops together unstable or unresolved on " + ", ".join(f"<code>{literal(b)}</code>" for b in bad))
@@ -405,13 +346,11 @@ def verdict_html(verdict: CoupledVerdict) -> str:
     else:
         name, m = worst
         radius = f", |z| = {m.pole_radius(check.ts_s):.5f} at {1.0 / check.ts_s:.4g} Hz" if check.ts_s else ""
-        from fjrtune.robot.coupled_design import MIN_DECAY_1_S
-
         slow = f" (slower than the {MIN_DECAY_1_S:g} 1/s the arm's defaults keep)" if m.decay_1_s < MIN_DECAY_1_S else ""
         mode = (f"least damped mode: <code>{literal(name)}</code> {m.freq_hz:.2f} Hz, decay {m.decay_1_s:.2f} 1/s"
                 f"{radius}{slow}")
     tab = sorted(req.designs)
-    others = [j for j in ARM_JOINTS if j not in req.designs]
+    others = [j for j in range(1, N_JOINTS + 1) if j not in req.designs]
     who = []
     if tab:
         who.append(f"joint(s) {_joint_list(tab)} as designed here")

@@ -1,29 +1,34 @@
 """A joint's design data on its effective plant: the arm's matrix FRF with the other joints closed.
 
 A joint's own FRF is measured while the other six joints are held by stiff holding loops; on the
-arm the tuned loops close together and the joint sees another plant (METHOD.md, "Several joints
+arm the tuned loops close together and the joint sees another plant (docs/method.md, "Several joints
 together"). With "other joints closed" (the default whenever the tab's matrix data applies to
 the arm) the dashboard designs each joint on that effective plant instead:
-:func:`fjrtune.robot.coupled_design.effective_frf` of the tab's matrix data, the other joints
+:func:`fjrtune.solver.multiloop.effective_frf` of the tab's matrix data, the other joints
 closed by the set the whole-arm check uses (:mod:`.coupled`): the tab's designs of the other
 joints, else the active method's coupled-aware defaults.
 
 The effective FRFs are cached per (matrix, joint, other controllers): a slider move changes only
 the joint's own design, so it finds its data here, and the same FRF object lets the design cache
-(:class:`~fjrtune.app.state.DesignCache`, keyed by data identity) answer repeated settings.
+(:class:`~fjrtune.app.design_service.DesignCache`, keyed by data identity) answer repeated settings.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
 
+from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, NoMatrixData
+from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.frf import FRFData
+from fjrtune.solver.frf_matrix import FRFMatrixData
+from fjrtune.solver.methods import DRIVE_TS_S
+from fjrtune.solver.multiloop import effective_frf, loop_responses
 
 from . import coupled
 
@@ -36,15 +41,15 @@ class ClosedLoops:
 
     Attributes
     ----------
-    matrix : ArmMatrix or None
-        The tab's matrix data; None: the bundled one.
+    matrix : FRFMatrixData or None
+        The tab's matrix data, in the arm's joint order; None: the bundled one.
     method : str
         The active method: its coupled-aware defaults close the joints the tab has not designed.
     designs : mapping joint -> Controller
         The tab's current discrete controllers of the other joints.
     """
 
-    matrix: coupled.ArmMatrix | None
+    matrix: FRFMatrixData | None
     method: str
     designs: Mapping[int, Controller] = field(default_factory=dict)
 
@@ -55,7 +60,7 @@ def other_controllers(joint: int, loops: ClosedLoops, cancel: Any = None) -> dic
     Waits (cancellable) for the method's defaults when some joint needs them and they are not
     made yet (:func:`.coupled.wait_defaults`).
     """
-    others = [k for k in coupled.ARM_JOINTS if k != joint]
+    others = [k for k in range(1, N_JOINTS + 1) if k != joint]
     missing = [k for k in others if k not in loops.designs]
     defaults = coupled.wait_defaults(loops.method, cancel) if missing else {}
     return {k: loops.designs[k] if k in loops.designs else defaults[k] for k in others}
@@ -65,11 +70,11 @@ def _controller_key(c: Controller) -> tuple:
     return (np.asarray(c.num, float).tobytes(), np.asarray(c.den, float).tobytes(), float(c.ts_s or 0.0))
 
 
-_CACHE: OrderedDict[tuple, tuple[coupled.ArmMatrix, FRFData]] = OrderedDict()
+_CACHE: OrderedDict[tuple, tuple[FRFMatrixData, FRFData]] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
 
 
-def effective_data(matrix: coupled.ArmMatrix, joint: int, others: Mapping[int, Controller]) -> FRFData:
+def effective_data(matrix: FRFMatrixData, joint: int, others: Mapping[int, Controller]) -> FRFData:
     """Joint ``joint``'s effective FRF on ``matrix`` with ``others`` closed (cached).
 
     The design band starts at :data:`fjrtune.robot.coupled_design.DESIGN_BAND_MIN_HZ` (0.5 Hz),
@@ -79,14 +84,15 @@ def effective_data(matrix: coupled.ArmMatrix, joint: int, others: Mapping[int, C
 
     Raises
     ------
+    NoMatrixData
+        When ``joint`` is not one of the matrix data's joints.
     ValueError
-        When ``joint`` is not one of the arm's joints or ``others`` lacks one.
+        When ``others`` lacks one of the other joints.
     """
-    from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, effective_frf
-
-    if joint not in coupled.ARM_JOINTS:
-        raise coupled.NoMatrixData(f"joint {joint} is not in the arm's matrix data (joints 1..{len(coupled.ARM_JOINTS)})")
-    missing = [k for k in coupled.ARM_JOINTS if k != joint and k not in others]
+    joints = range(1, matrix.size + 1)
+    if joint not in joints:
+        raise NoMatrixData(f"joint {joint} is not in the arm's matrix data (joints 1..{matrix.size})")
+    missing = [k for k in joints if k != joint and k not in others]
     if missing:
         raise ValueError(f"joint {joint}'s effective plant needs controllers for joints {missing}")
     key = (id(matrix), joint, tuple((k, _controller_key(others[k])) for k in sorted(others) if k != joint))
@@ -95,15 +101,9 @@ def effective_data(matrix: coupled.ArmMatrix, joint: int, others: Mapping[int, C
         if found is not None and found[0] is matrix:
             _CACHE.move_to_end(key)
             return found[1]
-    c = []
-    for cfg in matrix.configs:
-        w = 2 * np.pi * np.asarray(cfg.freq_hz, dtype=float)
-        # the joint's own column stays zero: its loop is the one left open
-        c.append(np.stack([others[k].evaluate(w) if k != joint else np.zeros(w.size, complex) for k in coupled.ARM_JOINTS], axis=1))
-    frf = effective_frf(matrix.configs, joint, c, DESIGN_BAND_MIN_HZ, matrix.source)
-    poses = {f"pose.{cfg.name}": " ".join(repr(float(v)) for v in q) for cfg in matrix.configs
-             if (q := config_pose(cfg)) is not None}
-    frf = replace(frf, metadata={**frf.metadata, **poses})
+    # the joint's own column stays zero: its loop is the one left open
+    c = loop_responses(matrix, {k: others[k] for k in joints if k != joint})
+    frf = effective_frf(matrix, joint, c, DESIGN_BAND_MIN_HZ, DRIVE_TS_S, with_poses=True)
     with _CACHE_LOCK:
         _CACHE[key] = (matrix, frf)  # the entry keeps the matrix alive, so its id stays its own
         _CACHE.move_to_end(key)
@@ -112,22 +112,12 @@ def effective_data(matrix: coupled.ArmMatrix, joint: int, others: Mapping[int, C
     return frf
 
 
-def config_pose(cfg: Any) -> np.ndarray | None:
-    """A matrix configuration's 7 joint angles (rad), when the data gives them."""
-    q = getattr(cfg, "pose", None)
-    if q is None:
-        q = getattr(cfg, "pose_rad", None)
-    if q is None:
-        return None
-    q = np.asarray(q, dtype=float).ravel()
-    return q if q.size == len(coupled.ARM_JOINTS) and np.all(np.isfinite(q)) else None
-
-
-def matrix_pose(matrix: coupled.ArmMatrix, name: str) -> np.ndarray | None:
-    """The pose of configuration ``name`` of ``matrix``, or None."""
+def matrix_pose(matrix: FRFMatrixData, name: str) -> np.ndarray | None:
+    """The pose (rad) of configuration ``name`` of ``matrix``, or None when it has none or no such
+    configuration."""
     for cfg in matrix.configs:
         if cfg.name == name:
-            return config_pose(cfg)
+            return cfg.pose
     return None
 
 
@@ -138,7 +128,7 @@ def default_design(joint: int, settings: Any, cancel: Any = None) -> Any:
     or when the defaults could not be made, None.
 
     The worker offers it next to the redesign on the effective plant
-    (:func:`fjrtune.robot.coupled_design.better_on`), as the arm's coupled procedure does in each
+    (:func:`fjrtune.solver.multiloop.better_on`), as the arm's coupled procedure does in each
     sweep: a baseline's rule does not look at zeta, and on the effective plant the other loops'
     modes look to it like resonances (the heuristic's redesigns of joints 1-4 place their crossover
     below them: zeta 2-2.5 rad/s there, against 6-16 rad/s for its default carried over).

@@ -5,35 +5,21 @@ from __future__ import annotations
 import numpy as np
 
 from fjrtune.solver.frf import FRFData
-
-from .params import N_JOINTS
+from fjrtune.solver.frf_matrix import parse_pose
 
 
 def pose(frf: FRFData, name: str) -> np.ndarray | None:
-    """The 7 joint angles (rad) of configuration ``name``, or None if the data does not say.
+    """The arm's joint angles (rad) in configuration ``name``, or None if the data does not say.
+
+    The metadata entry is read by the one pose parser, :func:`fjrtune.solver.frf_matrix.parse_pose`
+    (the one FRF matrix files are read with).
 
     Raises
     ------
     ValueError
-        If the metadata entry exists but does not hold seven numbers.
+        If the metadata entry exists but is not a pose of the arm (its message names the entry).
     """
     text = frf.metadata.get(f"pose.{name}")
     if text is None:
         return None
-    try:
-        values = [float(v) for v in text.replace(",", " ").split()]
-    except ValueError:
-        raise ValueError(f"FRF metadata 'pose.{name}': {text!r} is not a list of numbers") from None
-    if len(values) != N_JOINTS or not np.all(np.isfinite(values)):
-        raise ValueError(f"FRF metadata 'pose.{name}': needs {N_JOINTS} finite joint angles in rad, got {len(values)}")
-    return np.asarray(values)
-
-
-def poses(frf: FRFData) -> dict[str, np.ndarray]:
-    """All configurations' poses that the metadata gives."""
-    out = {}
-    for name in frf.names:
-        q = pose(frf, name)
-        if q is not None:
-            out[name] = q
-    return out
+    return parse_pose(text, f"FRF metadata 'pose.{name}'")

@@ -4,7 +4,7 @@ Plain arrays in, plain arrays out, so the same functions serve a measured FRF ma
 ``G[k, out, in]`` (K, n, n) complex, the plant from the n joints' commanded torques to their
 measured angles at frequency k; ``c[k, j]`` (K, n) complex, joint j's controller response at the
 same frequencies (``Controller.evaluate``). The loop is u = -C y with C = diag(c), so
-``det(I + G C)`` is the return difference of the whole arm (METHOD.md, "Several joints together").
+``det(I + G C)`` is the return difference of the whole arm (docs/method.md, "Several joints together").
 
 - :func:`return_difference` det(I + G C) per frequency, by batched LU.
 - :func:`generalized_nyquist` the closed-loop unstable pole count from its winding.

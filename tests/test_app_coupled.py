@@ -17,9 +17,13 @@ import numpy as np
 import pytest
 
 from fjrtune.app import coupled
-from fjrtune.app.coupled import CoupledRequest, NoMatrixData, arm_matrix, run_coupled, verdict_html
-from fjrtune.app.state import TuneSettings, design_one, load_datasets
+from fjrtune.app.coupled import CoupledRequest, run_coupled, verdict_html
+from fjrtune.app.datasets import load_datasets
+from fjrtune.app.design_service import design_one
+from fjrtune.app.settings import TuneSettings
 from fjrtune.robot.controllers import design_arm, robot_spec
+from fjrtune.robot.coupled_design import NoMatrixData, arm_matrix
+from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.coupled import check_decentralized
 from fjrtune.solver.frf_matrix import FRFMatrixData
@@ -49,8 +53,8 @@ def reference(design, spec):
     controllers = dict(design_arm(METHOD).controllers)
     controllers[JOINT] = design.discrete
     matrix = coupled.bundled_matrix()
-    specs = [spec if j == JOINT else robot_spec(j) for j in range(1, 8)]
-    return matrix, check_decentralized(matrix.configs, [controllers[j] for j in range(1, 8)], specs)
+    specs = [spec if j == JOINT else robot_spec(j) for j in range(1, N_JOINTS + 1)]
+    return matrix, check_decentralized(matrix.configs, [controllers[j] for j in range(1, N_JOINTS + 1)], specs)
 
 
 def plain(markup: str) -> str:
@@ -98,8 +102,8 @@ def test_the_effective_loop_is_the_closed_form_and_not_the_siso_loop(tab_design)
     j = JOINT - 1
     for cfg, loop in zip(verdict.matrix.configs, verdict.loops(JOINT)):
         w = 2 * np.pi * cfg.freq_hz
-        c = np.stack([verdict.controllers[k].evaluate(w) for k in range(1, 8)], axis=1)
-        # g_j = G_jj - G_jo C_o (I + G_oo C_o)^-1 G_oj (METHOD.md, "Several joints together")
+        c = np.stack([verdict.controllers[k].evaluate(w) for k in range(1, N_JOINTS + 1)], axis=1)
+        # g_j = G_jj - G_jo C_o (I + G_oo C_o)^-1 G_oj (docs/method.md, "Several joints together")
         o = [k for k in range(7) if k != j]
         G = cfg.response
         goo_co = G[:, o][:, :, o] * c[:, None, o]
@@ -160,7 +164,7 @@ def test_a_matrix_file_with_more_than_64_kib_of_comments_is_taken_for_a_matrix()
 
 def big_matrix_text(configs: int, lines: int) -> str:
     """A valid 7 x 7 matrix file of ``configs`` configurations x ``lines`` frequencies (short numbers)."""
-    pairs = [f"{o},{i}" for o in range(1, 8) for i in range(1, 8)]
+    pairs = [f"{o},{i}" for o in range(1, N_JOINTS + 1) for i in range(1, N_JOINTS + 1)]
     rows = [f"c{c},{f},{p},{0.001 if p[0] == p[2] else 0.0},0\n" for c in range(configs)
             for f in range(1, lines + 1) for p in pairs]
     return "config,freq_hz,output,input,re,im\n" + "".join(rows)
@@ -255,15 +259,15 @@ def test_the_preview_runs_the_checked_set(tab_design):
     # the drumming preview's controllers: the tab's joint at its settings, the method's
     # coupled-aware defaults elsewhere, the same set run_coupled checks; the notes give its verdict
     from fjrtune.app.preview import PreviewJob, preview_controllers
-    from fjrtune.app.state import DesignRequest
+    from fjrtune.app.design_service import DesignRequest
 
     design, spec = tab_design
     frf = load_datasets()[JOINT]
     job = PreviewJob({JOINT: DesignRequest(JOINT, frf, TuneSettings(method=METHOD))}, "model", METHOD)
     controllers, notes = preview_controllers(job, METHOD)
     verdict = run_coupled(CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec}))
-    assert sorted(controllers) == list(range(1, 8))
-    for j in range(1, 8):
+    assert sorted(controllers) == list(range(1, N_JOINTS + 1))
+    for j in range(1, N_JOINTS + 1):
         np.testing.assert_array_equal(controllers[j].num, verdict.controllers[j].num)
         np.testing.assert_array_equal(controllers[j].den, verdict.controllers[j].den)
     assert any("joints 1, 2, 4, 5, 6, 7 at the coupled-aware defaults, joint(s) 3 as designed in this tab" in n for n in notes)

@@ -14,12 +14,16 @@ import numpy as np
 import pytest
 
 from fjrtune.app import coupled, effective
-from fjrtune.app.state import DesignRequest, SessionState, TuneSettings, is_bundled, load_datasets, run_design
+from fjrtune.app.datasets import is_bundled, load_datasets
+from fjrtune.app.design_service import DesignRequest, run_design
+from fjrtune.app.settings import TuneSettings
+from fjrtune.app.state import SessionState
 from fjrtune.robot.controllers import robot_spec
 from fjrtune.robot.coupled_design import DESIGN_BAND_MIN_HZ, MIN_DECAY_1_S, task_pole_radii
-from fjrtune.solver.coupled import check_decentralized
+from fjrtune.robot.params import N_JOINTS
+from fjrtune.solver.multiloop import check_controllers
 
-ARM = coupled.ARM_JOINTS
+ARM = tuple(range(1, N_JOINTS + 1))
 
 
 def untouched_tab_design(joint: int, method: str):
@@ -40,8 +44,7 @@ def untouched_tab_design(joint: int, method: str):
 
 def whole_arm(controllers):
     matrix = coupled.bundled_matrix()
-    return check_decentralized(matrix.configs, [controllers[j] for j in ARM], [robot_spec(j) for j in ARM],
-                               labels=[str(j) for j in ARM], source=matrix.source)
+    return check_controllers(matrix, controllers, [robot_spec(j) for j in ARM])
 
 
 @pytest.mark.parametrize("joint", ARM)
