@@ -28,7 +28,8 @@ The scaled coordinates are kept as the retry when Clarabel fails (:func:`solve`)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import enum
+from dataclasses import dataclass, replace
 
 import clarabel
 import numpy as np
@@ -39,21 +40,62 @@ import scipy.sparse as sp
 _CLARABEL_ATTEMPTS = ({}, {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400})
 _SCS_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 2000}
 
-# Clarabel's statuses in the words the synthesis records (those of cvxpy's mapping, which the
-# records used before); a solution is taken from the first two only.
-_CLARABEL_WORDS = {
-    "Solved": "optimal",
-    "AlmostSolved": "optimal_inaccurate",
-    "PrimalInfeasible": "infeasible",
-    "AlmostPrimalInfeasible": "infeasible_inaccurate",
-    "DualInfeasible": "unbounded",
-    "AlmostDualInfeasible": "unbounded_inaccurate",
-    "MaxIterations": "user_limit",
-    "MaxTime": "user_limit",
+class SolverStatus(str, enum.Enum):
+    """How a subproblem's solve ended, in cvxpy's words (which the records used before): the
+    solvers' own statuses are mapped to these here, at the solver boundary."""
+
+    OPTIMAL = "optimal"
+    OPTIMAL_INACCURATE = "optimal_inaccurate"
+    INFEASIBLE = "infeasible"
+    INFEASIBLE_INACCURATE = "infeasible_inaccurate"
+    UNBOUNDED = "unbounded"
+    UNBOUNDED_INACCURATE = "unbounded_inaccurate"
+    USER_LIMIT = "user_limit"
+    SOLVER_ERROR = "solver_error"
+    NON_FINITE = "non-finite data"  # refused before any solver saw it
+    # the synthesis' own: a subproblem that was never handed to a solver
+    NON_FINITE_LINEARIZATION = "non-finite linearization"
+    NOT_SOLVED = "not solved"
+
+
+@dataclass(frozen=True)
+class Solve:
+    """What one solve reached: its status, the solver that gave it, whether in the scaled
+    coordinates of the retry, and the solver's own words when it failed unexpectedly."""
+
+    status: SolverStatus
+    solver: str | None = "CLARABEL"
+    scaled: bool = False
+    detail: str = ""
+
+    @property
+    def solved(self) -> bool:
+        """True when the solve gave a solution (optimal, or optimal but inaccurate)."""
+        return self.status in (SolverStatus.OPTIMAL, SolverStatus.OPTIMAL_INACCURATE)
+
+    @property
+    def by_scs(self) -> bool:
+        """True when SCS, the last resort, gave this status."""
+        return self.solver == "SCS"
+
+    def __str__(self) -> str:
+        text = self.status.value + (f" ({self.solver}: {self.detail})" if self.detail else "")
+        return text + (" (scaled)" if self.scaled else "") + (" (SCS)" if self.by_scs and not self.detail else "")
+
+
+_CLARABEL_STATUS = {
+    "Solved": SolverStatus.OPTIMAL,
+    "AlmostSolved": SolverStatus.OPTIMAL_INACCURATE,
+    "PrimalInfeasible": SolverStatus.INFEASIBLE,
+    "AlmostPrimalInfeasible": SolverStatus.INFEASIBLE_INACCURATE,
+    "DualInfeasible": SolverStatus.UNBOUNDED,
+    "AlmostDualInfeasible": SolverStatus.UNBOUNDED_INACCURATE,
+    "MaxIterations": SolverStatus.USER_LIMIT,
+    "MaxTime": SolverStatus.USER_LIMIT,
 }
 # SCS's status_val codes (its docs, "Exit flags")
-_SCS_WORDS = {1: "optimal", 2: "optimal_inaccurate", -2: "infeasible", -7: "infeasible_inaccurate", -1: "unbounded",
-              -6: "unbounded_inaccurate"}
+_SCS_STATUS = {1: SolverStatus.OPTIMAL, 2: SolverStatus.OPTIMAL_INACCURATE, -2: SolverStatus.INFEASIBLE,
+               -7: SolverStatus.INFEASIBLE_INACCURATE, -1: SolverStatus.UNBOUNDED, -6: SolverStatus.UNBOUNDED_INACCURATE}
 
 
 @dataclass(frozen=True)
@@ -118,21 +160,20 @@ class ConeProgram:
         return sp.csc_matrix(a), b, q, p + 1, [n + 1] + [3] * k
 
 
-def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
+def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
     """Solve with Clarabel; on trouble retry with looser settings, then in scaled coordinates,
     then with SCS.
 
     Returns
     -------
-    status : str
-        ``optimal`` or ``optimal_inaccurate`` with a solution; otherwise why there is none
-        (the solver's status, with the solver's name when it was SCS).
+    status : Solve
+        Solved (optimal, or optimal but inaccurate) with a solution; otherwise why there is none.
     x : ndarray or None
         The controller coefficients (s dropped).
     """
     a, b, q, n_lin, soc = program.standard_form()
     if not (np.all(np.isfinite(a.data)) and np.all(np.isfinite(b))):
-        return "non-finite data", None
+        return Solve(SolverStatus.NON_FINITE, None), None
     status, y = _solve_clarabel(a, b, q, n_lin, soc)
     if y is not None:
         return status, (y if program.basis is None else program.basis @ y)
@@ -143,12 +184,13 @@ def solve(program: ConeProgram) -> tuple[str, np.ndarray | None]:
     # in ~20 ms each; SCS took ~0.4 s each and answered less accurately. Only a retry: as the
     # first attempt it changed every descent's path and lost zeta on benchmarks/bench_ratio.py
     # (module docstring).
-    if not status.startswith("infeasible"):  # an infeasibility certificate holds in any coordinates
+    # an infeasibility certificate holds in any coordinates
+    if status.status not in (SolverStatus.INFEASIBLE, SolverStatus.INFEASIBLE_INACCURATE):
         scaled = m / _column_norms(program, m)
         a2, b2, q2, _, _ = program.standard_form(scaled)
         status2, y = _solve_clarabel(a2, b2, q2, n_lin, soc, _CLARABEL_ATTEMPTS[:1])
         if y is not None:
-            return f"{status2} (scaled)", scaled @ y
+            return replace(status2, scaled=True), scaled @ y
     status, y = _solve_scs(a, b, q, n_lin, soc, status)
     return status, (None if y is None else m @ y)
 
@@ -161,14 +203,14 @@ def _column_norms(program: ConeProgram, m: np.ndarray) -> np.ndarray:
 
 
 def _solve_clarabel(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int],
-                    attempts: tuple[dict, ...] | None = None) -> tuple[str, np.ndarray | None]:
+                    attempts: tuple[dict, ...] | None = None) -> tuple[Solve, np.ndarray | None]:
     """Clarabel with each of ``attempts``' settings in turn (default ``_CLARABEL_ATTEMPTS``):
     (status, y) of the first that solves, or (why the last failed, None)."""
     attempts = _CLARABEL_ATTEMPTS if attempts is None else attempts
     n = q.size - 1
     p = sp.csc_matrix((n + 1, n + 1))
     cones = [clarabel.NonnegativeConeT(n_lin)] + [clarabel.SecondOrderConeT(d) for d in soc]
-    last = "solver_failed"
+    last = Solve(SolverStatus.SOLVER_ERROR, detail="no attempt made")
     for options in attempts:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
@@ -177,16 +219,16 @@ def _solve_clarabel(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, 
         try:
             solution = clarabel.DefaultSolver(p, q, a, b, cones, settings).solve()
         except (ValueError, RuntimeError) as exc:  # a rejected problem (bad data)
-            last = f"solver_error (CLARABEL: {str(exc).splitlines()[0][:80]})"
+            last = Solve(SolverStatus.SOLVER_ERROR, detail=str(exc).splitlines()[0][:80])
             continue
-        word = _CLARABEL_WORDS.get(str(solution.status), f"solver_error (CLARABEL: {solution.status})")
-        if word.startswith("optimal"):
-            return word, np.asarray(solution.x[:n], dtype=float)
-        last = word
+        status = _CLARABEL_STATUS.get(str(solution.status))
+        last = Solve(SolverStatus.SOLVER_ERROR, detail=str(solution.status)) if status is None else Solve(status)
+        if last.solved:
+            return last, np.asarray(solution.x[:n], dtype=float)
     return last, None
 
 
-def _solve_scs(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int], last: str) -> tuple[str, np.ndarray | None]:
+def _solve_scs(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int], last: Solve) -> tuple[Solve, np.ndarray | None]:
     try:
         import scs
     except ImportError:
@@ -195,8 +237,9 @@ def _solve_scs(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: 
     try:
         result = scs.SCS({"A": a, "b": b, "c": q}, {"l": n_lin, "q": soc}, verbose=False, **_SCS_SETTINGS).solve()
     except (ValueError, RuntimeError) as exc:
-        return f"solver_error (SCS: {str(exc).splitlines()[0][:80]})", None
-    word = _SCS_WORDS.get(result["info"]["status_val"], f"solver_error ({result['info']['status']})")
-    if word.startswith("optimal") and result["x"] is not None and np.all(np.isfinite(result["x"])):
-        return f"{word} (SCS)", np.asarray(result["x"][:n], dtype=float)
-    return f"{word} (SCS)", None
+        return Solve(SolverStatus.SOLVER_ERROR, "SCS", detail=str(exc).splitlines()[0][:80]), None
+    status = _SCS_STATUS.get(result["info"]["status_val"])
+    out = Solve(SolverStatus.SOLVER_ERROR, "SCS", detail=str(result["info"]["status"])) if status is None else Solve(status, "SCS")
+    if out.solved and result["x"] is not None and np.all(np.isfinite(result["x"])):
+        return out, np.asarray(result["x"][:n], dtype=float)
+    return out, None

@@ -141,9 +141,9 @@ _ATTEMPTS = (
 )
 
 
-def _solve(prob: cp.Problem) -> str:
-    """Solve with the first of _ATTEMPTS that reaches an optimum; its status (with the solver's
-    name when not Clarabel's defaults), or the last failure."""
+def _solve(prob: cp.Problem) -> tuple[bool, str]:
+    """Solve with the first of _ATTEMPTS that reaches an optimum: whether one did, and cvxpy's
+    status in words (with the settings when not Clarabel's defaults), or the last failure."""
     last = "solver_error"
     for k, (solver, options) in enumerate(_ATTEMPTS):
         if solver not in cp.installed_solvers():
@@ -158,9 +158,9 @@ def _solve(prob: cp.Problem) -> str:
             continue
         tag = "" if k == 0 else " (looser tolerances)"
         if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return f"{prob.status}{tag}"
+            return True, f"{prob.status}{tag}"
         last = f"{prob.status}{tag}"
-    return last
+    return False, last
 
 
 @single_blas_thread
@@ -287,8 +287,8 @@ def synthesize_reference(
         if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
             cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
         prob = cp.Problem(cp.Maximize(zeta), cons)
-        status = _solve(prob)
-        if not status.startswith("optimal") or y.value is None:
+        solved, status = _solve(prob)
+        if not solved or y.value is None:
             history.append(ReferenceIteration(it, zeta_c, time.perf_counter() - t0, status))
             break
         x_new = scale * np.asarray(y.value, dtype=float)

@@ -29,9 +29,10 @@ class Status(str, enum.Enum):
 
 @dataclass(frozen=True)
 class IterationRecord:
-    """One iteration: zeta reached, wall time, solver status, step length accepted, working-set
-    points per cone kind, the controller after the iteration, and the subproblems solved (more
-    than one when constraint generation added points)."""
+    """One iteration: zeta reached, wall time, the last subproblem's solve in words (a
+    :class:`fjrtune.solver.conic.Solve` as text; ``initial`` for the start), step length accepted,
+    working-set points per cone kind, the controller after the iteration, and the subproblems
+    solved (more than one when constraint generation added points)."""
 
     iteration: int
     zeta_rad_s: float

@@ -246,13 +246,13 @@ def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> 
     return bool(np.all(linear @ x >= -_ROW_TOL * np.linalg.norm(linear, axis=1)) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
-def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[str, np.ndarray | None]:
+def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[conic.Solve, np.ndarray | None]:
     """Build one iteration's subproblem (each cone kind on its working set ``ws``, ``weights``
     on every point, the stability rows ``stab``) and solve it."""
     data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab"], top_weights] + list(rows.values()) + list(weights.values())
     if not all(np.all(np.isfinite(a)) for a in data):
         # a degenerate linearization (e.g. |D_c| = 0 on the boundary): no subproblem to solve
-        return "non-finite linearization", None
+        return conic.Solve(conic.SolverStatus.NON_FINITE_LINEARIZATION, None), None
     keys = [ws[name] for name in work.names]
     cone = [rows[name][k] for name, k in zip(work.names, keys)] + [rows["rolloff"]]
     rhs = [(lin["a_x"] if name == "margin" else lin["a_p"])[k] for name, k in zip(work.names, keys)] + [lin["a_d"]]
@@ -307,20 +307,20 @@ def _escape_rows(loop: LoopData, lin: dict, points: np.ndarray) -> None:
     lin["escape_lower"] = _row_bounds(rows @ lin["x_c"])
 
 
-def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, top_weights: np.ndarray, x: np.ndarray, forced: dict[str, np.ndarray], positive: bool) -> tuple[str, np.ndarray | None, bool, int]:
+def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, top_weights: np.ndarray, x: np.ndarray, forced: dict[str, np.ndarray], positive: bool) -> tuple[conic.Solve, np.ndarray | None, bool, int]:
     """Solve one linearization by constraint generation: solve on the working set, add the points
     the step violates (``forced``, updated in place), solve again, until the step holds on every
     point or no new point turns up. Returns (solver status, step, whether it holds everywhere,
     subproblems solved)."""
     loop = work.loop
-    status, x_new = "not solved", None
+    status, x_new = conic.Solve(conic.SolverStatus.NOT_SOLVED, None), None
     _escape_rows(loop, lin, work.escape)
     for rounds in range(1, _ROUNDS + 1):
         ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.names}, work, forced)
         status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set())
         work.solves += 1
-        work.last_resort += "SCS" in status
-        work.scs_solved += "SCS" in status and x_new is not None
+        work.last_resort += status.by_scs
+        work.scs_solved += status.by_scs and x_new is not None
         if x_new is None:
             return status, None, False, rounds
         if positive:
@@ -748,7 +748,7 @@ def _descend(work: _Working, d: _Descent, positive: bool, plant_unstable_poles: 
         solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
         if x_new is None:
             d.status, d.diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"
-            d.history.append(IterationRecord(it, zeta, time.perf_counter() - ti, solver_status_, 0.0, work.m, loop.controller(x), solves))
+            d.history.append(IterationRecord(it, zeta, time.perf_counter() - ti, str(solver_status_), 0.0, work.m, loop.controller(x), solves))
             break
         tau = 1.0 if clean else _max_step(loop, rows, lin, work.linear, x, x_new)
         tau = _nyquist_step(loop, x, x_new, tau, nyquist, d)
@@ -758,7 +758,7 @@ def _descend(work: _Working, d: _Descent, positive: bool, plant_unstable_poles: 
         if np.isfinite(zeta_try) and zeta_try > zeta:
             d.x, d.zeta = x_try / np.linalg.norm(x_try), zeta_try
             d.accepted.append(d.x)
-        d.history.append(IterationRecord(it, d.zeta, time.perf_counter() - ti, solver_status_, tau, work.m, loop.controller(d.x), solves))
+        d.history.append(IterationRecord(it, d.zeta, time.perf_counter() - ti, str(solver_status_), tau, work.m, loop.controller(d.x), solves))
         # Converged when a step valid on every point gains little (or three shortened ones do).
         small = small + 1 if gain < rel_tol else 0
         if gain < rel_tol and (tau == 1.0 or small >= 3):

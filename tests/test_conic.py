@@ -48,7 +48,7 @@ def test_known_answer():
     p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
                     linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=10.0)
     status, x = conic.solve(p)
-    assert status == "optimal"
+    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
     np.testing.assert_allclose(x, [1.0, 0.0], atol=1e-7)
 
 
@@ -57,7 +57,7 @@ def test_cap_binds():
     p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
                     linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=0.25)
     status, x = conic.solve(p)
-    assert status == "optimal"
+    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
     assert _s_reached(p, x) == pytest.approx(0.25, abs=1e-7)
 
 
@@ -65,7 +65,7 @@ def test_cap_binds():
 def test_same_optimum_as_cvxpy(seed):
     p = _random_program(seed)
     status, x = conic.solve(p)
-    assert status == "optimal"
+    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
     assert np.linalg.norm(x) <= 1 + 1e-7
     assert np.all(p.linear @ x >= p.lower - 1e-7)
     # the s that the returned x allows is the optimum of the plain formulation
@@ -78,14 +78,14 @@ def test_infeasible_linear_rows():
                     linear=np.array([[1.0, 0.0]]), lower=np.array([2.0]), s_cap=1.0)
     status, x = conic.solve(p)
     assert x is None
-    assert "infeasible" in status
+    assert status.status in (conic.SolverStatus.INFEASIBLE, conic.SolverStatus.INFEASIBLE_INACCURATE)
 
 
 def test_non_finite_data_is_refused():
     p = _random_program(0)
     p = ConeProgram(p.rhs, p.re.copy(), p.im, p.weight, p.linear, p.lower, p.s_cap)
     p.re[3, 1] = np.nan
-    assert conic.solve(p) == ("non-finite data", None)
+    assert conic.solve(p) == (conic.Solve(conic.SolverStatus.NON_FINITE, None), None)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -104,7 +104,7 @@ def test_a_change_of_coordinates_solves_the_same_problem(seed):
     p = _random_program(seed)
     in_y = ConeProgram(p.rhs, p.re, p.im, p.weight, p.linear, p.lower, p.s_cap, basis=m)
     status, x = conic.solve(in_y)
-    assert status.startswith("optimal")
+    assert status.solved
     assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), rel=1e-5, abs=1e-7)
     assert np.linalg.norm(x) <= 1 + 1e-7 and np.all(p.linear @ x >= p.lower - 1e-7)
 
@@ -120,7 +120,7 @@ def test_the_scaled_coordinates_of_the_retry_solve_the_same_problem(seed):
     assert not np.allclose(scaled, np.eye(6))
     a, b, q, n_lin, soc = p.standard_form(scaled)
     status, y = conic._solve_clarabel(a, b, q, n_lin, soc)
-    assert status.startswith("optimal")
+    assert status.solved
     x = scaled @ y
     assert np.linalg.norm(x) <= 1 + 1e-7 and np.all(p.linear @ x >= p.lower - 1e-7)
     assert _s_reached(p, x) == pytest.approx(_cvxpy_optimum(p), rel=1e-5, abs=1e-7)
