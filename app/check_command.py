@@ -20,16 +20,12 @@ def _warn(message: str) -> None:
     print(f"fjrtune check: warning: {message}", file=sys.stderr)
 
 
-def _spec_of(block, where: str) -> object | None:
+def _spec_of(gains, where: str) -> object | None:
     """The Spec a gains file's ``spec`` block describes, or None when it gives none (no block), or
     one the check cannot use (keys missing, a bad value): then a warning names the key and value,
     and the joint is checked without a spec."""
-    from fjrtune.solver.specs import Spec
-
-    if not block:
-        return None
     try:
-        return Spec.from_dict(block)
+        return gains.stored_spec()
     except ValueError as exc:
         _warn(f"{where}: {exc}; its loops are checked without a spec")
     return None
@@ -113,7 +109,7 @@ def run_check(args: argparse.Namespace) -> int:
         if args.output and set(gains) != {int(lab) for lab in labels}:
             raise ValueError(f"-o needs a {GAINS_SET_FORMAT} file with every joint, '{args.gains}' is not one")
         order = [controllers[int(lab)] for lab in labels]
-        specs = [_spec_of(gains[int(lab)].spec, f"gains file '{args.gains}', joint {lab}") if int(lab) in gains else None
+        specs = [_spec_of(gains[int(lab)], f"gains file '{args.gains}', joint {lab}") if int(lab) in gains else None
                  for lab in labels]
         check = check_decentralized(configs, order, specs, labels=labels, source=source)
     except ValueError as exc:

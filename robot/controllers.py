@@ -128,8 +128,9 @@ def robot_spec(joint: int) -> "Spec":
     from .params import load_params
 
     limit = float(load_params().torque_limit_nm[int(joint) - 1])
-    return Spec(gm=2.0, pm_deg=30.0, mt=1.3, alpha=FULL_TORQUE_ERROR_RAD / limit, n=2,
-                tau_s=1.0 / (2 * math.pi * ROLL_OFF_HZ), stiffness=default_stiffness_nm_per_rad(joint))
+    # the margins, M_t and the roll-off order are Spec's defaults
+    return Spec(alpha=FULL_TORQUE_ERROR_RAD / limit, tau_s=1.0 / (2 * math.pi * ROLL_OFF_HZ),
+                stiffness=default_stiffness_nm_per_rad(joint))
 
 
 def strike_stiffness_nm_per_rad(joint: int) -> float:

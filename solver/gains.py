@@ -17,6 +17,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from .controller import Controller
+from .specs import Spec
 from .frf_csv import read_limited, symlink_loop_message
 
 GAINS_FORMAT = "fjrtune.gains/1"
@@ -70,6 +71,17 @@ class Gains:
     spec: Mapping[str, Any] = field(default_factory=dict)
     achieved: Mapping[str, Any] = field(default_factory=dict)
     frf: Mapping[str, Any] = field(default_factory=dict)
+
+    def stored_spec(self) -> Spec | None:
+        """The ``spec`` block as a :class:`~fjrtune.solver.specs.Spec` (:meth:`Spec.from_dict`);
+        None when the file stores none.
+
+        Raises
+        ------
+        ValueError
+            For a block the spec cannot be built from: the missing keys, or the bad key and value.
+        """
+        return Spec.from_dict(self.spec) if self.spec else None
 
     def to_dict(self) -> dict:
         """The JSON document."""

@@ -22,6 +22,19 @@ def test_exit_codes_are_the_issue_s():
     assert (ExitCode.OK, ExitCode.BAD_INPUT, ExitCode.NOT_MET) == (0, 2, 3)
 
 
+def test_synth_flags_are_spec_s_fields():
+    # one flag per field of Spec, its default Spec's own (the CLI does not repeat them)
+    from dataclasses import fields
+
+    from fjrtune.app.cli import build_parser
+    from fjrtune.solver.specs import Spec
+
+    args = build_parser().parse_args(["synth"])
+    assert Spec(**{f.name: getattr(args, f.name) for f in fields(Spec)}) == Spec()
+    args = build_parser().parse_args(["synth", "--pm", "35", "--tau", "0.01", "--stiffness", "3"])
+    assert (args.pm_deg, args.tau_s, args.stiffness) == (35.0, 0.01, 3.0)
+
+
 def test_synth_on_bundled_sample_writes_gains(tmp_path, capsys):
     out_path = tmp_path / "gains.json"
     assert main(["synth", "-o", str(out_path)]) == 0

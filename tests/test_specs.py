@@ -128,3 +128,49 @@ def test_largest_accepted_values_give_finite_weights():
     w = 2 * np.pi * np.array([1e-6, 1.0, MAX_FREQ_HZ])
     assert np.all(np.isfinite(spec.w_t(w))) and np.all(np.isfinite(spec.w_u(w)))
     assert np.isfinite(spec.sigma) and np.isfinite(spec.r_m)
+
+
+@pytest.mark.parametrize("spec", [Spec(), Spec(gm=2.5, pm_deg=35.0, mt=1.1, alpha=1e-4, n=1, tau_s=0.002, stiffness=40.0)])
+def test_from_dict_inverts_to_dict(spec):
+    assert Spec.from_dict(spec.to_dict()) == spec
+
+
+def test_from_dict_without_stiffness_has_no_bound():
+    # files written before the stiffness bound have no "stiffness" key
+    block = {k: v for k, v in Spec(mt=1.2).to_dict().items() if k != "stiffness"}
+    assert Spec.from_dict(block) == Spec(mt=1.2)
+
+
+@pytest.mark.parametrize("block, message", [
+    ({"gm": 2.0}, "the spec block has no pm_deg, mt, alpha, n, tau_s"),
+    ({**Spec().to_dict(), "gm": "2"}, 'spec.gm is "2": gm=\'2\' must be a finite number'),
+    ({**Spec().to_dict(), "mt": -1.0}, "spec.mt is -1.0: M_t=-1.0 must be > 0"),
+    ([1, 2], "the spec block must be a JSON object, got [1, 2]"),
+])
+def test_from_dict_names_the_bad_key(block, message):
+    with pytest.raises(ValueError) as info:
+        Spec.from_dict(block)
+    assert str(info.value).startswith(message), str(info.value)
+
+
+def test_spec_check_on_data_is_the_closed_form():
+    # spec_check.activities with D = 1, GN = L: r_m / |L + sigma|, |W_T| |L / (1 + L)|, alpha |C / (1 + L)|,
+    # K |G / (1 + L)| (the definitions, docs/method.md eqs. 8-17), and zeta = min w |1 + L|
+    from fjrtune.solver import spec_check
+
+    rng = np.random.default_rng(0)
+    w = np.geomspace(1.0, 100.0, 30)
+    g = (rng.normal(size=30) + 1j * rng.normal(size=30)) / w**2
+    c = 50.0 * (1 + 1j * w / 10.0)
+    L = g * c
+    spec = Spec(alpha=1e-3, n=2, tau_s=1e-3, stiffness=5.0)
+    act = spec_check.activities(spec, w, 1.0, L, c, g)
+    np.testing.assert_allclose(act["margin"], spec.r_m / np.abs(L + spec.sigma), rtol=1e-13)
+    np.testing.assert_allclose(act["T"], np.abs(spec.w_t(w) * L / (1 + L)), rtol=1e-13)
+    np.testing.assert_allclose(act["U"], spec.alpha * np.abs(c / (1 + L)), rtol=1e-13)
+    np.testing.assert_allclose(act["GS"], spec.stiffness * np.abs(g / (1 + L)), rtol=1e-13)
+    assert spec_check.zeta_rad_s(w, 1.0, L) == pytest.approx(np.min(w * np.abs(1 + L)), rel=1e-15)
+    worst = int(np.argmax(act["margin"]))
+    assert spec_check.violated({"margin": act["margin"]}) == ({"margin": worst} if act["margin"][worst] > 1 + spec_check.SPEC_TOL else {})
+    assert spec_check.meets({"x": np.array([1.0 + 0.5 * spec_check.SPEC_TOL])})
+    assert not spec_check.meets({"x": np.array([1.0 + 2 * spec_check.SPEC_TOL])})
