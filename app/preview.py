@@ -27,7 +27,7 @@ from plotly.subplots import make_subplots
 from fjrtune.solver.cancel import Cancelled, raise_if_cancelled
 
 from .markup import literal
-from .state import DesignRequest, design_one, zero_floor_hz
+from .design_service import DesignRequest, design_one, zero_floor_hz
 from .worker import LatestWorker
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -131,9 +131,10 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
     whole-arm verdict on the bundled matrix data. ``cancel`` (a ``threading.Event``) stops the
     designs with :class:`~fjrtune.solver.cancel.Cancelled`.
     """
-    from fjrtune.robot.coupled_design import better_on
+    from fjrtune.robot.params import N_JOINTS
+    from fjrtune.solver.multiloop import better_on
 
-    from .coupled import ARM_JOINTS, default_controllers
+    from .coupled import default_controllers
     from .effective import default_design
 
     controllers, notes = {}, []
@@ -160,7 +161,7 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
             break
         else:
             raise ValueError(f"joint {joint}: no method gives a controller at its settings ({'; '.join(errors)})")
-    others = [j for j in ARM_JOINTS if j not in controllers]
+    others = [j for j in range(1, N_JOINTS + 1) if j not in controllers]
     if others:
         if progress is not None:
             progress(f"{method}: coupled-aware defaults of joints {', '.join(map(str, others))}…")
@@ -175,13 +176,15 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
 
 def _set_verdict(controllers: dict[int, Any], method: str) -> str:
     """The whole-arm verdict of a set of controllers on the bundled matrix data, as plain text."""
-    from .coupled import NoMatrixData, bundled_matrix, check_arm
+    from fjrtune.solver.multiloop import check_controllers
+
+    from .coupled import NoMatrixData, bundled_matrix
 
     try:
         matrix = bundled_matrix()
     except NoMatrixData as exc:
         return f"{method}: no whole-arm check ({exc})"
-    check = check_arm(matrix, controllers)
+    check = check_controllers(matrix, controllers)
     worst = check.least_damped
     mode = ("no lightly damped mode resolved" if worst is None else
             f"least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s")
@@ -323,8 +326,10 @@ class PreviewControls:
                 self.time = gui.add_slider("t [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0)
             self.status = gui.add_markdown("Not run yet.")
             self.dl_btn = gui.add_button("Download HTML replay", icon=viser.Icon.DOWNLOAD)
+        ui = session.ui  # the worker computes; what it delivers is drawn on viser's side
         self.worker: LatestWorker[PreviewJob, PreviewResult] = LatestWorker(
-            self._compute, self._done, self._failed, self._busy, name=f"fjrtune-preview-{session.client.client_id}"
+            self._compute, ui.deliver(self._done), ui.deliver(self._failed), ui.deliver(self._busy),
+            name=f"fjrtune-preview-{session.client.client_id}",
         )
         self.run_btn.on_click(self._on_run)
         self.play_btn.on_click(lambda _: self._playing.set())
@@ -366,7 +371,8 @@ class PreviewControls:
             self.session.notify_error("Drumming preview", exc)
 
     def _compute(self, job: PreviewJob, cancel: threading.Event) -> PreviewResult:
-        return run_preview(job, progress=lambda text: setattr(self.status, "content", literal(text)), cancel=cancel)
+        return run_preview(job, progress=lambda text: self.session.ui.call(setattr, self.status, "content", literal(text)),
+                           cancel=cancel)
 
     def _busy(self, busy: bool) -> None:
         if self._stop.is_set():  # the tab closed: nothing to show it on

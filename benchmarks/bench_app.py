@@ -46,7 +46,9 @@ from playwright.sync_api import sync_playwright
 
 from fjrtune.app import coupled, effective
 from fjrtune.app.dashboard import Dashboard
-from fjrtune.app.state import TuneSettings, default_settings, design_one, load_datasets
+from fjrtune.app.datasets import load_datasets
+from fjrtune.app.design_service import design_one
+from fjrtune.app.settings import TuneSettings, default_settings
 
 CHROMIUM = "/usr/lib/chromium/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

@@ -9,7 +9,8 @@ import pytest
 import umsgpack
 
 from fjrtune.app.preview import PreviewJob, PreviewRun, replay_html, run_preview
-from fjrtune.app.state import SessionState, load_datasets
+from fjrtune.app.datasets import load_datasets
+from fjrtune.app.state import SessionState
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.app.scene import load_drums, load_panda
 from fjrtune.robot.model import STICK_GEOMETRY

@@ -7,7 +7,10 @@ import threading
 import numpy as np
 import pytest
 
-from fjrtune.app.state import DesignCache, SessionState, TuneSettings, load_datasets, run_design
+from fjrtune.app.datasets import load_datasets
+from fjrtune.app.design_service import DesignCache, run_design
+from fjrtune.app.settings import TuneSettings
+from fjrtune.app.state import SessionState
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.solver.frf import FRFData
 from fjrtune.solver.plants import benchmark_family
@@ -109,7 +112,7 @@ def test_a_cancelled_design_raises_and_caches_nothing(joint1):
 
 
 def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_margins_alone(joint1):
-    from fjrtune.app.state import (alpha_from_control, alpha_to_control, default_settings, stiffness_from_control,
+    from fjrtune.app.settings import (alpha_from_control, alpha_to_control, default_settings, stiffness_from_control,
                                    stiffness_to_control)
     from fjrtune.robot.controllers import robot_spec
 
@@ -144,7 +147,7 @@ def test_a_tab_starts_the_bundled_arm_at_the_robot_s_spec_and_other_data_at_the_
 
 
 def test_the_stiffness_control_is_log10_k_exact_on_its_grid_and_off_at_the_left():
-    from fjrtune.app.state import (STIFFNESS_LOG10_STEP, STIFFNESS_MAX_LOG10, STIFFNESS_OFF_LOG10, stiffness_from_control,
+    from fjrtune.app.settings import (STIFFNESS_LOG10_STEP, STIFFNESS_MAX_LOG10, STIFFNESS_OFF_LOG10, stiffness_from_control,
                                    stiffness_to_control)
 
     # the slider: log10 K from off (-1) to 1e5 Nm/rad in 0.01 steps, covering 1 to 1e5 Nm/rad
@@ -168,7 +171,7 @@ def test_the_stiffness_control_is_log10_k_exact_on_its_grid_and_off_at_the_left(
 
 
 def test_the_stiffness_control_refuses_values_outside_its_range():
-    from fjrtune.app.state import stiffness_from_control, stiffness_to_control
+    from fjrtune.app.settings import stiffness_from_control, stiffness_to_control
 
     # positions no slider of the page can send: a clear error, not a K (10 ** 400 would overflow)
     for bad in (400.0, 5.01, -1.01, -7.0, float("nan"), float("inf"), float("-inf")):
@@ -200,7 +203,7 @@ def test_the_settings_carry_the_stiffness_into_the_spec_the_design_and_the_gains
 
 
 def test_status_line_shows_the_synthesis_warnings_escaped(joint1):
-    from fjrtune.app.dashboard import status_markdown
+    from fjrtune.app.gui_render import status_markdown
 
     state = SessionState({1: joint1}, joint=1)
     outcome = run_design(state.update_settings(TuneSettings()))
@@ -215,3 +218,17 @@ def test_status_line_shows_the_synthesis_warnings_escaped(joint1):
     assert "<img" not in text and "'" not in text.split("**warning:**", 1)[1]
     assert html.unescape(text).endswith("\n\n**warning:** first\n\n**warning:** " + hostile)
     assert text.startswith(f"**fjrtune** on joint 1: ζ = {outcome.zetas['fjrtune']:.4g} rad/s")
+
+
+def test_the_settings_take_the_spec_fields_and_defaults_from_spec():
+    from fjrtune.app.settings import SPEC_CONTROLS
+    from fjrtune.solver.specs import Spec
+
+    spec_fields = [f.name for f in dataclasses.fields(Spec)]
+    # the spec's own fields, in its order, then the structure and the UI's choices
+    assert [f.name for f in dataclasses.fields(TuneSettings)][:len(spec_fields)] == spec_fields
+    assert TuneSettings().spec() == Spec() and type(TuneSettings().spec()) is Spec
+    # one control per spec field
+    assert sorted(c.field for c in SPEC_CONTROLS) == sorted(spec_fields)
+    settings = TuneSettings(order=3, method="model").with_spec(Spec(gm=2.5, mt=1.4))
+    assert (settings.gm, settings.mt, settings.order, settings.method) == (2.5, 1.4, 3, "model")

@@ -10,9 +10,11 @@ import msgspec
 import viser
 from websockets.asyncio.client import connect
 
-from fjrtune.app import dashboard as dashboard_module
+from fjrtune.app import design_service
+from fjrtune.app.gui_notify import guarded
 from fjrtune.app.dashboard import Dashboard
-from fjrtune.app.state import load_datasets, run_design
+from fjrtune.app.datasets import load_datasets
+from fjrtune.app.design_service import run_design
 from fjrtune.solver.frf import FRFData
 from fjrtune.app.worker import LatestWorker
 from fjrtune.solver.cancel import Cancelled
@@ -256,7 +258,7 @@ def test_closing_the_tab_cancels_its_running_design(monkeypatch):
             raised.append(exc)
             raise
 
-    monkeypatch.setattr(dashboard_module, "run_design", run_design_paused)  # the tab's worker runs this
+    monkeypatch.setattr(design_service, "run_design", run_design_paused)  # the tab's worker runs this
     data = load_datasets()
     # data no design cache has seen: a copy of the bundled joint 3, so designed as measured (a
     # bundled one would be designed on its effective plant, which the cache may hold already)
@@ -284,7 +286,7 @@ def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
     # The whole-arm check of the last designs runs in the server's process; when the next design
     # starts it is stale, and it would take the CPU that design's first answer needs. Here each
     # check is held until it is cancelled, so it is surely running when the design starts.
-    from fjrtune.app import coupled
+    from fjrtune.app import dashboard
 
     calls: list = []
     cancelled: list = []  # (which check, the tab's redraws when it was cancelled)
@@ -297,7 +299,7 @@ def test_a_new_design_withdraws_the_running_whole_arm_check(monkeypatch):
             raise Cancelled("cancelled")
         raise AssertionError("the whole-arm check was not cancelled")
 
-    monkeypatch.setattr(coupled, "run_coupled", run_coupled_held)  # the tab's coupled worker runs this
+    monkeypatch.setattr(dashboard, "run_coupled", run_coupled_held)  # the tab's coupled worker runs this
     data = load_datasets()
     fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
     app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
@@ -337,7 +339,7 @@ def test_a_draw_on_a_tab_that_has_gone_is_not_reported_as_an_error():
             shown.append((title, type(exc).__name__))
 
     def raising(exc):
-        @dashboard_module._guarded("Drawing")
+        @guarded("Drawing")
         def draw(self):
             raise exc
         return draw

@@ -31,7 +31,7 @@ from playwright.sync_api import expect  # noqa: E402
 
 from fjrtune.app.dashboard import Dashboard  # noqa: E402
 from fjrtune.app.plots import _label  # noqa: E402
-from fjrtune.app.state import load_datasets  # noqa: E402
+from fjrtune.app.datasets import load_datasets  # noqa: E402
 from fjrtune.solver.frf import FRFData  # noqa: E402
 
 CHROMIUM = "/usr/lib/chromium/chromium"
@@ -66,7 +66,8 @@ def feasible_joint(data) -> int:
     here, so the tab's first design comes from it). A new tab designs the bundled joints on their
     effective plant (other joints closed at the fjrtune defaults): that is the data designed here."""
     from fjrtune.app import coupled, effective
-    from fjrtune.app.state import TuneSettings, design_one
+    from fjrtune.app.design_service import design_one
+    from fjrtune.app.settings import TuneSettings
 
     defaults = coupled.wait_defaults("fjrtune")
     for joint in data:
@@ -295,7 +296,7 @@ def table_column(pg, header: str) -> list[str]:
 
 def test_the_stiffness_slider_redesigns_for_k_and_the_table_shows_the_stiffness_reached(page):
     from fjrtune.app.plots import _fmt
-    from fjrtune.app.state import stiffness_to_control
+    from fjrtune.app.settings import stiffness_to_control
 
     session = page.session
     joint = session.state.joint
@@ -635,7 +636,7 @@ def test_drumming_preview_runs_in_a_worker_and_replays(robot_page, tmp_path):
 def test_an_alpha_no_slider_can_send_is_refused_and_the_design_stays(page):
     # log10 alpha = 400 (only another page could send it) overflowed in 10 ** 400; now it is an
     # impossible spec: said on the page, the settings and the design kept
-    from fjrtune.app.state import alpha_to_control
+    from fjrtune.app.settings import alpha_to_control
 
     session = page.session
     joint = session.state.joint

@@ -29,7 +29,7 @@ from websockets.exceptions import InvalidStatus
 from fjrtune.app.dashboard import Dashboard
 from fjrtune.app.markup import literal
 from fjrtune.app.origin import refusal
-from fjrtune.app.state import load_datasets
+from fjrtune.app.datasets import load_datasets
 from fjrtune.solver.frf import FRFData
 
 # the payloads: the backtick closed the inline code the Data line put names in

@@ -1,0 +1,138 @@
+"""A tab's whole-arm check: its designs closed together on its matrix data, and the verdict shown.
+
+After every design search ends (and on a joint change or a matrix upload) the tab's second worker
+checks the tab's current set (:mod:`.coupled`); the verdict, rendered in that worker
+(:func:`render_coupled`), goes under the status line and into the "Coupled" tab through the UI
+layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from . import plots
+from .coupled import CoupledRequest, CoupledVerdict, NoMatrixData, configs_table_html, defaults_ready, no_matrix_html, verdict_html
+from .gui_notify import guarded
+from .markup import literal
+
+
+@dataclass(frozen=True)
+class CoupledView:
+    """What the page shows of a whole-arm verdict: the line, the Coupled tab's HTML, figure, table."""
+
+    line: str
+    html: str
+    figure: Any
+    table: str
+
+
+def render_coupled(verdict: CoupledVerdict) -> CoupledView:
+    """The verdict line, the configurations' table, and the request's joint's effective loop
+    over its SISO loop (the same discrete controller) with that loop's margins."""
+    req = verdict.request
+    joint = req.joint
+    line = verdict_html(verdict)
+    loops = verdict.loops(joint)
+    design = req.designs.get(joint)
+    siso = list(design.discrete_analysis) if design is not None else []
+    spec = req.specs.get(joint)
+    if spec is None:
+        from fjrtune.robot.controllers import robot_spec
+
+        spec = robot_spec(joint)
+    on_effective = joint in req.effective
+    label = plots.DESIGN_LOOP if on_effective else plots.SISO_LOOP
+    if design is None:
+        whose = f"{literal(req.method)} default (not designed in this tab)"
+    elif on_effective:
+        whose = "designed here on its effective plant, other joints closed"
+    else:
+        whose = f"as designed here, SISO on {literal(design.frf.source or 'its FRF')}"
+    title = f"joint {joint} ({whose}): effective loop on {literal(verdict.matrix.source)}, other loops closed"
+    compared = ("the design's own loop is already an effective one (the other joints as they were when it was "
+                "designed; the curves part where they have changed since)" if on_effective else
+                "over the same controller on the joint's own FRF (their own poses, not the SISO file's)")
+    note = ("<p style='margin:4px 0'>Effective loop L_eff = g_eff C: the joint's controller on its plant with the "
+            f"six other loops closed, per configuration of the matrix data, {compared}. "
+            f"Checked in {verdict.seconds:.2f} s.</p>")
+    return CoupledView(
+        line=line,
+        html=(f"<div id='fjrtune-coupled' style='font-size:12px'><p style='margin:4px 0'>{line}</p>"
+              f"{configs_table_html(verdict)}{note}</div>"),
+        figure=plots.draw_coupled_nyquist(loops, siso, spec, title, label),
+        table=plots.margins_table_html({plots.EFFECTIVE_LOOP: loops, **({label: siso} if siso else {})},
+                                       element_id="fjrtune-coupled-margins"),
+    )
+
+
+class ArmCheckMixin:
+    """The whole-arm check of a :class:`~fjrtune.app.dashboard.ClientSession`."""
+
+    @guarded("Whole arm")
+    def request_coupled(self) -> None:
+        """Hand the tab's current set of designs to the coupled worker (newest wins)."""
+        if self._closed:
+            return
+        state = self.state
+        outcomes = dict(state.outcomes)  # the design worker may add one meanwhile
+        datasets = dict(state.datasets)
+        # a design for data the joint no longer has is not the tab's design any more
+        current = {j: o for j, o in outcomes.items() if datasets.get(j) is o.request.frf}
+        sources = {j: o.request.frf.source or "uploaded data" for j, o in current.items()
+                   if self.app.datasets.get(j) is not o.request.frf}
+        self.coupled_worker.submit(CoupledRequest(
+            self.matrix, state.joint, state.settings[state.joint].method,
+            {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
+            sources, frozenset(j for j, o in current.items() if o.design_frf is not None),
+        ))
+
+    def _deliver_coupled(self, _request: CoupledRequest, verdict: CoupledVerdict) -> None:
+        """The coupled worker's verdict, rendered here and shown by the UI layer."""
+        try:
+            view = render_coupled(verdict)
+        except Exception as exc:  # noqa: BLE001 - shown to the user, the verdict still counts
+            view = None
+            self.ui.call(self.notify_error, "Drawing", exc)
+        self.ui.call(self._coupled_done, verdict, view)
+
+    def _coupled_busy(self, busy: bool) -> None:
+        if busy and not self._closed:
+            method = self.state.settings[self.state.joint].method
+            wait = "" if defaults_ready(method) else (
+                f" (designing the {literal(method)} coupled-aware defaults of the other joints, once per server: 10-40 s)")
+            self.coupled_md.content = f"**Whole arm:** computing…{wait}"
+
+    def _coupled_done(self, verdict: CoupledVerdict, view: CoupledView | None) -> None:
+        if self._closed:
+            return
+        if view is not None:
+            self.show_coupled(view)
+        self.coupled_note = None
+        # published after the page has it queued: whoever sees the verdict finds it on the page
+        self.coupled = verdict
+
+    def _coupled_failed(self, _request: CoupledRequest, exc: BaseException) -> None:
+        if self._closed:
+            return
+        if isinstance(exc, NoMatrixData):
+            text = no_matrix_html(str(exc))
+            with self.client.atomic():
+                self.coupled_md.content = text
+                self.coupled_html.content = f"<div id='fjrtune-coupled' style='font-size:12px'><p>{text}</p></div>"
+                self.fig_coupled.figure = plots.draw_coupled_nyquist([], [], self.state.settings[self.state.joint].spec())
+                self.coupled_table.content = plots.margins_table_html({}, element_id="fjrtune-coupled-margins")
+            self.coupled_note = str(exc)
+            self.coupled = None
+            return
+        self.coupled_md.content = f"**Whole arm:** check failed ({literal(exc)}); see the notification"
+        self.notify_error("Whole-arm check failed", exc)
+
+    @guarded("Drawing")
+    def show_coupled(self, view: CoupledView) -> None:
+        """Put a rendered verdict on the page, in one update."""
+        with self.client.atomic():
+            self.coupled_md.content = view.line
+            self.coupled_html.content = view.html
+            self.fig_coupled.figure = view.figure
+            self.coupled_table.content = view.table

@@ -1,0 +1,156 @@
+"""A tab's design path: controls -> request -> the tab's worker -> design service -> page.
+
+Each control change stores the settings (:meth:`~fjrtune.app.state.SessionState.update_settings`)
+and hands the request to the tab's :class:`~fjrtune.app.worker.LatestWorker` (newest wins). The
+worker runs :func:`fjrtune.app.design_service.run_design` and renders what it returns
+(:func:`~fjrtune.app.gui_render.render_design`); the tab's UI layer
+(:class:`~fjrtune.app.ui_layer.UiLayer`) alone puts it on the page. The multi-start's early
+designs come the same way, each drawn while its request is still the newest.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from . import design_service, plots
+from .design_service import DesignOutcome, DesignRequest, Waiting
+from .gui_notify import guarded
+from .gui_render import DesignView, render_design
+from .markup import literal
+
+
+class DesignMixin:
+    """The design requests and their drawing of a :class:`~fjrtune.app.dashboard.ClientSession`."""
+
+    # --- controls -> request (viser's callback threads) --------------------------------------
+
+    def _on_control(self, _event: Any) -> None:
+        if not self._loading:
+            self.request_design()
+
+    @guarded("Specification")
+    def request_design(self) -> None:
+        """Hand the current controls to the worker (ValueError for an impossible spec)."""
+        # viser runs the callbacks of several control changes concurrently: without the lock an
+        # older callback could read the controls first and submit last, so the stale values
+        # would be designed while the controls hold newer ones.
+        with self._request_lock:
+            try:
+                request = self.state.update_settings(self.settings_from_controls())
+            except ValueError as exc:
+                self.status_md.content = f"**Spec not possible:** {literal(exc)}. Showing the last good design."
+                self.confirm_controls()
+                raise
+            self.worker.submit(self._closed_request(request))
+            # The whole-arm check of the designs so far is stale now and, in this process, would
+            # take the CPU the new design's first answer needs; the design's end asks for a new one.
+            self.coupled_worker.withdraw()
+
+    def _closed_request(self, request: DesignRequest) -> DesignRequest:
+        """``request`` with the tab's loops closing the other joints (:func:`.design_service.with_closed`)."""
+        return design_service.with_closed(request, self.matrix, dict(self.state.outcomes), dict(self.state.datasets))
+
+    # --- the worker (computes only) ------------------------------------------------------------
+
+    def _run_design(self, request: DesignRequest, cancel: threading.Event) -> DesignOutcome:
+        """The worker's job: the service's design; its early designs and waits are handed to the
+        UI layer while the request is still the newest (``cancel`` not set)."""
+
+        def progress(value: DesignOutcome | Waiting) -> None:
+            if cancel.is_set():
+                return
+            if isinstance(value, Waiting):
+                self.ui.call(self._show_waiting, value)
+            else:
+                self.ui.call(self._design_done, value, self._view(value), False)
+
+        return design_service.run_design(request, cancel=cancel, progress=progress)
+
+    def _view(self, outcome: DesignOutcome) -> DesignView | None:
+        """The outcome rendered, if it is still the tab's (else nobody will see it); None also
+        when rendering fails (the UI layer then renders it again and reports the error)."""
+        if not self.state.matches(outcome):
+            return None
+        try:
+            return render_design(outcome)
+        except Exception:  # noqa: BLE001 - reported by draw_outcome on the UI side
+            return None
+
+    def _deliver_design(self, _request: DesignRequest, outcome: DesignOutcome) -> None:
+        """The worker's result, rendered here and drawn by the UI layer."""
+        self.ui.call(self._design_done, outcome, self._view(outcome), True)
+
+    # --- the UI layer (viser's event loop) -----------------------------------------------------
+
+    def _show_waiting(self, waiting: Waiting) -> None:
+        if not self._closed:
+            self.status_md.content = (f"Waiting for the other joints' designs (first time only: the {literal(waiting.method)} "
+                                      "coupled-aware defaults, 10-40 s)…")
+
+    def _design_busy(self, busy: bool) -> None:
+        if self._closed:
+            return
+        self.progress.visible = busy
+        if busy:
+            self.status_md.content = "Designing…"
+
+    def _design_done(self, outcome: DesignOutcome, view: DesignView | None, final: bool) -> None:
+        accepted = self.state.accept(outcome)
+        if accepted:
+            if view is not None:
+                self.show(view)
+            else:
+                self.draw_outcome(outcome)
+            self.confirm_controls()
+            for note in outcome.notes:
+                self.notify_error("Baseline", note)
+        if final:
+            # The whole-arm check runs on the search's final design, not on each early answer: in
+            # this process it competes with the next slider move's first descent and drawing.
+            self.request_coupled()
+        elif accepted and not self._closed:
+            self.coupled_md.content = "**Whole arm:** checked when the search ends…"
+
+    def _design_failed(self, request: DesignRequest, exc: BaseException) -> None:
+        kept = self.state.outcomes.get(request.joint)
+        self.status_md.content = (
+            f"**Design failed** for joint {request.joint}; " + ("showing the last good design." if kept else "no design yet.")
+        )
+        self.notify_error(f"Design failed (joint {request.joint})", exc)
+        self.confirm_controls()
+        if kept is None and request.joint == self.state.joint:
+            self.draw_data_only()
+        self.request_coupled()
+
+    @guarded("Drawing")
+    def draw_data_only(self) -> None:
+        """Before any design: the data's own Bode plot, empty margins."""
+        frf = self.state.frf
+        self.fig_loop.figure = plots.draw_frf_bode(frf, f"FRF data G · joint {self.state.joint}, {literal(frf.source)} (no design yet)")
+        self.table.content = "<div id='fjrtune-margins'><p>No design yet for joint " + str(self.state.joint) + ": relax the spec.</p></div>"
+
+    def draw(self) -> None:
+        """Redraw plots, table and status from the active joint's last good design."""
+        outcome = self.state.outcome
+        if outcome is not None:
+            self.draw_outcome(outcome)
+
+    @guarded("Drawing")
+    def draw_outcome(self, outcome: DesignOutcome) -> None:
+        """Render ``outcome`` and put it on the page."""
+        self.show(render_design(outcome))
+
+    @guarded("Drawing")
+    def show(self, view: DesignView) -> None:
+        """Put a rendered design on the page, in one update."""
+        with self.client.atomic():
+            self.fig_loop.figure = view.loop
+            self.fig_closed.figure = view.closed
+            self.fig_nyquist.figure = view.nyquist
+            self.fig_zeta.figure = view.zeta
+            self.table.content = view.table
+            self.status_md.content = view.status
+        self.draws += 1
+        self.last_draw_s = time.perf_counter()

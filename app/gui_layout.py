@@ -1,0 +1,152 @@
+"""A tab's controls and panels: built once, read into settings, written from settings.
+
+The Specification sliders come from :data:`~fjrtune.app.settings.SPEC_CONTROLS` (one per field of
+the spec); the session keeps each handle under the control's ``attr`` (``session.gm``, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import viser
+from viser._messages import GuiUpdateMessage  # the page's control messages, as the websocket delivers them
+
+from . import plots
+from .settings import ORDER_MAX, ORDER_MIN, SPEC_CONTROLS, TuneSettings, default_settings
+from fjrtune.solver.methods import METHODS
+
+PLOT_PANEL_WIDTH_PX = 780
+
+
+class LayoutMixin:
+    """The GUI of a :class:`~fjrtune.app.dashboard.ClientSession`."""
+
+    def _build_gui(self) -> None:
+        gui = self.gui
+        gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(30, 90, 160))
+        gui.set_panel_label("fjrtune")
+        s = self.state.settings[self.state.joint]
+        with gui.add_folder("Data"):
+            self._build_data_folder(s)
+        with gui.add_folder("Specification"):
+            for c in SPEC_CONTROLS:
+                setattr(self, c.attr, gui.add_slider(c.label, min=c.min, max=c.max, step=c.step,
+                                                     initial_value=c.to_control(getattr(s, c.field)), marks=c.marks, hint=c.hint))
+            self.reset_spec = gui.add_button("Reset spec", icon=viser.Icon.REFRESH, hint="the joint's default g_m, φ_m, M_t, α, K, n, τ (the robot's spec for the bundled arm)")
+        with gui.add_folder("Controller"):
+            self._build_controller_folder(s)
+        with gui.add_folder("Export"):
+            self.dl_gains = gui.add_button("Download gains", icon=viser.Icon.DOWNLOAD, hint="fjrtune.gains/1 JSON of this joint")
+            self.dl_all = gui.add_button("Download all joints", icon=viser.Icon.DOWNLOAD, hint="every joint in one gains-set file")
+            self.dl_header = gui.add_button("Download C header", icon=viser.Icon.DOWNLOAD, hint="biquad coefficients for a 1 kHz drive")
+        from .preview import PreviewControls
+
+        self.preview = PreviewControls(self)
+        self._build_plot_tabs(s.spec())
+        self._bind_callbacks()
+        self._draw_data()
+
+    def _build_data_folder(self, s: TuneSettings) -> None:
+        gui = self.gui
+        self.data_md = gui.add_markdown("")
+        self.joint_dd = gui.add_dropdown("Joint", [str(j) for j in self.state.joints], initial_value=str(self.state.joint))
+        self.config_dd = gui.add_dropdown("Configuration", self.state.names, initial_value=self.state.config)
+        self.closed_cb = gui.add_checkbox(
+            "other joints closed", initial_value=s.closed, disabled=self.state.matrix_names is None,
+            hint="design on the effective plant: the matrix data with the other joints' current controllers closed "
+                 "(this tab's designs, else the method's coupled-aware defaults). On for the bundled data; "
+                 "uploaded single-joint data is designed as measured until ticked",
+        )
+        self.upload_btn = gui.add_upload_button(
+            "Upload FRF CSV", icon=viser.Icon.UPLOAD,
+            hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); README formats, at most 20 MB",
+        )
+
+    def _build_controller_folder(self, s: TuneSettings) -> None:
+        gui = self.gui
+        self.order = gui.add_slider("order", min=ORDER_MIN, max=ORDER_MAX, step=1, initial_value=s.order, hint="numerator and denominator order")
+        self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
+        self.method = gui.add_dropdown("method", list(METHODS), initial_value=s.method)
+        self.compare = gui.add_checkbox("compare baselines", initial_value=s.compare, hint="overlay the model and heuristic designs")
+        self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
+        self.status_md = gui.add_markdown("Designing…")
+        self.coupled_md = gui.add_markdown("**Whole arm:** checked after the first design")
+
+    def _build_plot_tabs(self, spec: Any) -> None:
+        gui = self.gui
+        self.panel = gui.add_panel()
+        with self.panel.add_tab("Bode L", viser.Icon.CHART_LINE):
+            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=1.15)
+        with self.panel.add_tab("S T U", viser.Icon.CHART_LINE):
+            self.fig_closed = gui.add_plotly(plots.draw_closed_loop({}, spec, None), aspect=0.85)
+        with self.panel.add_tab("Nyquist", viser.Icon.CHART_DOTS):
+            self.fig_nyquist = gui.add_plotly(plots.draw_nyquist({}, spec), aspect=1.1)
+        with self.panel.add_tab("Coupled", viser.Icon.CHART_DOTS):
+            self.coupled_html = gui.add_html("<div id='fjrtune-coupled'>Checked after the first design.</div>")
+            self.fig_coupled = gui.add_plotly(plots.draw_coupled_nyquist([], [], spec), aspect=1.1)
+            self.coupled_table = gui.add_html(plots.margins_table_html({}, element_id="fjrtune-coupled-margins"))
+        with self.panel.add_tab("Margins", viser.Icon.TABLE):
+            self.table = gui.add_html(plots.margins_table_html({}))
+            self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=2.2)
+        with self.panel.add_tab("Drumming", viser.Icon.PLAYER_PLAY):
+            self.preview.build_tab()
+        self.panel.dock_left()
+        self.panel.set_width(PLOT_PANEL_WIDTH_PX)
+
+    def _bind_callbacks(self) -> None:
+        for handle in (*self.spec_sliders, self.order, self.integrator, self.method, self.compare):
+            handle.on_update(self._on_control)
+        # every control message the page sends, changed value or not (viser calls no update callback
+        # for an unchanged one, yet it is part of the user's burst): on the event loop, in order
+        self._control_uuids = frozenset(handle._impl.uuid for handle in self.controls)
+        self.client._websock_connection.register_handler(GuiUpdateMessage, self._control_message)
+        self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
+        self.joint_dd.on_update(self._on_joint)
+        self.closed_cb.on_update(self._on_closed)
+        self.config_dd.on_update(self._on_config)
+        self.upload_btn.on_upload(self._on_upload)
+        self.dl_gains.on_click(self._on_download_gains)
+        self.dl_all.on_click(self._on_download_all)
+        self.dl_header.on_click(self._on_download_header)
+
+    @property
+    def spec_sliders(self) -> tuple:
+        """The Specification sliders, in :data:`~fjrtune.app.settings.SPEC_CONTROLS` order."""
+        return tuple(getattr(self, c.attr) for c in SPEC_CONTROLS)
+
+    @property
+    def controls(self) -> tuple:
+        """The inputs a design depends on, and the data selectors."""
+        return (self.joint_dd, self.config_dd, self.closed_cb, *self.spec_sliders, self.order, self.integrator, self.method,
+                self.compare)
+
+    def settings_from_controls(self) -> TuneSettings:
+        """The settings the controls show (ValueError, with the reason, for an impossible spec)."""
+        spec = {c.field: c.from_control(getattr(self, c.attr).value) for c in SPEC_CONTROLS}
+        return TuneSettings(**spec, order=int(round(self.order.value)), integrator=bool(self.integrator.value),
+                            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value))
+
+    def _load_controls(self, s: TuneSettings) -> None:
+        self._loading = True
+        try:
+            for c in SPEC_CONTROLS:
+                getattr(self, c.attr).value = c.to_control(getattr(s, c.field))
+            self.order.value = s.order
+            self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
+            self.closed_cb.value = s.closed
+        finally:
+            self._loading = False
+
+    def _default_spec(self) -> TuneSettings:
+        """The current controller structure and method with the joint's default spec
+        (:func:`.settings.default_settings`: the robot's for the bundled arm)."""
+        current = dataclasses.replace(
+            self.state.settings[self.state.joint], order=int(round(self.order.value)), integrator=bool(self.integrator.value),
+            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value))
+        return current.with_spec(default_settings(self.state.joint, self.state.frf).spec())
+
+    def load_settings(self, settings: TuneSettings) -> None:
+        """Set every control to ``settings`` and design with them (one request, not one per control)."""
+        self._load_controls(settings)
+        self.request_design()
