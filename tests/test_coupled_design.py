@@ -17,6 +17,7 @@ import pytest
 from fjrtune.app import cli
 from fjrtune.robot.controllers import METHODS, design_arm
 from fjrtune.robot.coupled_design import MIN_DECAY_1_S, task_pole_radii
+from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.gains import gains_set_to_dict
 
@@ -65,7 +66,7 @@ def test_check_command_agrees_with_the_linearization(tmp_path, capsys):
     assert cli.main(["check", str(good), "-o", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["format"] == "fjrtune.gains-set/1" and doc["coupled"]["stable"] is True
-    assert len(doc["coupled"]["configs"]) == 8 and set(doc["coupled"]["configs"][0]["loops"]) == {str(j) for j in range(1, 8)}
+    assert len(doc["coupled"]["configs"]) == 8 and set(doc["coupled"]["configs"][0]["loops"]) == {str(j) for j in range(1, N_JOINTS + 1)}
     assert "stable on every configuration" in capsys.readouterr().out
     # joint 3's gain x4: the data and the linearization both see the arm go unstable
     bad = tmp_path / "bad.json"
