@@ -3,7 +3,7 @@
 Run ``python benchmarks/bench_coupled_measurement.py [--configs 8] [--workers 2] [--identity-pose 1]``.
 Prints the wall time of :func:`fjrtune.robot.coupled_measurement.measure_coupled` (target, issue
 9: <= 180 s on 2 cores), and the estimate's error against the linearized model
-(:func:`~fjrtune.robot.coupled_measurement.model_errors`) per band: the diagonal's relative error,
+(:func:`~fjrtune.robot.model_errors.model_errors`) per band: the diagonal's relative error,
 the coupling error (each element's error over sqrt(|G_ii G_jj|)) and the error in units of the
 estimate's own standard deviation. With ``--identity-pose P`` it then measures every joint alone
 at pose P (:func:`fjrtune.robot.measurement.measure_joint`, the bundled files' protocol) and
@@ -20,9 +20,11 @@ import time
 
 import numpy as np
 
-from fjrtune.robot.coupled_measurement import closed_loop_plant, measure_coupled, model_errors, model_frf_matrix
+from fjrtune.robot.coupled_measurement import measure_coupled
+from fjrtune.robot.matrix_model import closed_loop_plant, model_frf_matrix
 from fjrtune.robot.measurement import measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm
+from fjrtune.robot.model_errors import model_errors
 from fjrtune.robot.params import load_params
 
 BANDS_HZ = ((0.1, 1.0), (1.0, 10.0), (10.0, 50.0), (50.0, 100.0))
