@@ -198,6 +198,43 @@ def _violations(results: list[ConfigAnalysis], spec: Spec) -> tuple[list[str], f
     return words, min(slacks)
 
 
+def _resonance_and_heaviest(frf: FRFData, structure: Structure) -> tuple[float, str, FRFConfig]:
+    """The frequency the heuristic's crossover is a fraction of (rad/s: the lowest clear resonance
+    on any configuration, else the top of the band; below the Nyquist frequency of a discrete
+    structure), in words, and the heaviest configuration (largest low-frequency inertia)."""
+    resonances = {}
+    inertia = {}
+    for c in frf.configs:
+        modes = detect_modes(c)
+        if modes:
+            resonances[c.name] = min(m[2] for m in modes)
+        inertia[c.name] = rigid_body_estimate(c, modes)[0]
+    if resonances:
+        lowest_name = min(resonances, key=resonances.get)
+        w_res = resonances[lowest_name]
+        where = f"lowest resonance {w_res / (2 * np.pi):.3g} Hz (configuration '{lowest_name}')"
+    else:
+        w_res = min(c.omega_rad_s[-1] for c in frf.configs)
+        where = f"no clear resonance; top of the band {w_res / (2 * np.pi):.3g} Hz used instead"
+    heavy = frf.config(max(inertia, key=inertia.get))
+    if structure.ts_s is not None:
+        w_res = min(w_res, 0.5 * np.pi / structure.ts_s)
+    return w_res, where, heavy
+
+
+def _gain_scores(frf: FRFData, spec: Spec, unit: Controller, gains: np.ndarray) -> np.ndarray:
+    """The worst :func:`_slack` over the configurations of ``unit`` (in the structure) at each of
+    ``gains``: the discretization is linear in the gain, so every gain step is screened at once on
+    the margin circle, W_T T and alpha U; analyze (Nyquist) then confirms the survivors."""
+    scores = np.full(gains.size, np.inf)
+    for c in frf.configs:
+        cu = unit.evaluate(c.omega_rad_s)
+        L = gains[:, None] * (c.response * cu)[None, :]
+        act = spec_check.activities(spec, c.omega_rad_s, 1.0, L, gains[:, None] * cu[None, :], c.response)
+        scores = np.minimum(scores, _slack(_terms(act)))
+    return scores
+
+
 def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> BaselineResult:
     """Rule-based loop shaping by hand, checked on every configuration.
 
@@ -234,24 +271,7 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
             f"the heuristic lead design needs a numerator zero for the lead: qn={structure.qn} is too low "
             f"(use qn >= {1 + int(structure.integrator)}{' with the integrator' if structure.integrator else ''})"
         )
-    resonances = {}
-    inertia = {}
-    for c in frf.configs:
-        modes = detect_modes(c)
-        if modes:
-            resonances[c.name] = min(m[2] for m in modes)
-        inertia[c.name] = rigid_body_estimate(c, modes)[0]
-    if resonances:
-        lowest_name = min(resonances, key=resonances.get)
-        w_res = resonances[lowest_name]
-        where = f"lowest resonance {w_res / (2 * np.pi):.3g} Hz (configuration '{lowest_name}')"
-    else:
-        w_res = min(c.omega_rad_s[-1] for c in frf.configs)
-        where = f"no clear resonance; top of the band {w_res / (2 * np.pi):.3g} Hz used instead"
-    heavy = frf.config(max(inertia, key=inertia.get))
-    if structure.ts_s is not None:
-        w_res = min(w_res, 0.5 * np.pi / structure.ts_s)
-
+    w_res, where, heavy = _resonance_and_heaviest(frf, structure)
     best: tuple[float, Controller, str] | None = None
     for divisor in _CROSSOVER_DIVISORS:
         wc = w_res / divisor
@@ -270,15 +290,7 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
             unit = _lead_controller(structure, nl, wc, ratio, 1.0)
             gain0 = 1.0 / abs(g_c * unit.evaluate(np.array([wc]))[0])
             gains = gain0 * _GAIN_STEP ** np.arange(_GAIN_STEPS)
-            # The discretization is linear in the gain: screen every gain step at once on the
-            # margin circle, W_T T and alpha U, then confirm the survivors with analyze (Nyquist).
-            unit_s = _to_structure(unit, structure)
-            scores = np.full(gains.size, np.inf)
-            for c in frf.configs:
-                cu = unit_s.evaluate(c.omega_rad_s)
-                L = gains[:, None] * (c.response * cu)[None, :]
-                act = spec_check.activities(spec, c.omega_rad_s, 1.0, L, gains[:, None] * cu[None, :], c.response)
-                scores = np.minimum(scores, _slack(_terms(act)))
+            scores = _gain_scores(frf, spec, _to_structure(unit, structure), gains)
             for step in range(_GAIN_STEPS):
                 if scores[step] < -spec_check.SPEC_TOL and best is not None and scores[step] <= best[0]:
                     continue

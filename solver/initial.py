@@ -208,7 +208,43 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
     InitialError
         With the reason in words when no candidate stabilizes every configuration.
     """
-    structure = loop.structure
+    omega_cs = _crossovers(loop, spec)
+    candidates, xs = _lead_candidates(loop, omega_cs, max_pole_rad_s)
+    integ = [m + candidates[0][0].boundary_poles() for m in loop.integrators]
+    unstable = candidates[0][0].unstable_poles()
+    zetas, peak, worst = _screen(loop, spec, xs)
+    admissible = np.flatnonzero(peak <= 1.0)
+    if admissible.size:
+        stable = admissible[unstable_config(loop, xs[admissible], integ, unstable, plant_unstable_poles) < 0]
+        if stable.size:
+            best = int(stable[np.argmax(zetas[stable])])
+            starts = [_made(loop, candidates, peak, worst, best, "automatic")]
+            band_of = np.array([c[2] for c in candidates])[stable] * bands // omega_cs.size
+            for band in range(bands):
+                pick = stable[band_of == band]
+                pick = pick[pick != best]
+                if pick.size:
+                    starts.append(_made(loop, candidates, peak, worst, int(pick[np.argmax(zetas[pick])]), f"band {band + 1}"))
+            return starts
+    if spec.stiffness > 0:
+        # none meets a stiffness bound: the best leads without it, which the synthesis brings to
+        # the bound by continuation (fjrtune.solver.synthesis._raise_stiffness) instead of the
+        # closest, which misses the other bounds by as much
+        free = replace(spec, stiffness=0.0)
+        try:
+            starts = find_starts(loop, free, plant_unstable_poles, max_pole_rad_s, bands)
+        except InitialError:
+            starts = []
+        if starts and starts[0].activity <= 1.0:
+            note = f"no lead controller meets the stiffness bound K = {spec.stiffness:.4g}; the best without it"
+            return [replace(assess(loop, spec, s.controller, s.name, plant_unstable_poles), note=note) for s in starts]
+    return [_closest(loop, candidates, xs, peak, worst, integ, unstable, plant_unstable_poles)]
+
+
+def _crossovers(loop: LoopData, spec: Spec) -> np.ndarray:
+    """The candidate crossover frequencies (rad/s) in the data's band (below the Nyquist
+    frequency of a discrete structure). Raises :class:`InitialError` when |W_T T| <= 1 cannot hold
+    at the low end."""
     f_lo, f_hi = float(loop.measured_min_rad_s / (2 * np.pi)), float(loop.omega_rad_s.max() / (2 * np.pi))
     # Below the bandwidth T -> 1 (the plant's rigid-body mode integrates): |W_T| must allow it.
     wt_low = float(np.abs(spec.w_t(np.array([2 * np.pi * f_lo])))[0])
@@ -217,13 +253,18 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
             f"|W_T T| <= 1 cannot hold at low frequencies, where |T| -> 1: |W_T| = {wt_low:.3g} at {f_lo:.3g} Hz "
             f"(M_t = {spec.mt} must be >= 1, tau small enough)"
         )
-    if structure.ts_s is not None:
-        f_hi = min(f_hi, 0.5 / structure.ts_s)
-    omega_cs = 2 * np.pi * np.geomspace(3 * f_lo, f_hi / 5, 12)
+    if loop.structure.ts_s is not None:
+        f_hi = min(f_hi, 0.5 / loop.structure.ts_s)
+    return 2 * np.pi * np.geomspace(3 * f_lo, f_hi / 5, 12)
+
+
+def _lead_candidates(loop: LoopData, omega_cs: np.ndarray, max_pole_rad_s: float | None) -> tuple[list[tuple[Controller, float, int]], np.ndarray]:
+    """The lead candidates around each crossover: (unit controller, gain, crossover index) and
+    their coefficient vectors (one row each). Raises :class:`InitialError` when none can be built."""
+    structure = loop.structure
     # the candidates' zeros in the measured band (the synthesis may move them below it, where the
     # spec is held on the asymptote): below it, every spread's lead would be screened again for
-    # starts that descend to the same designs (the multi-start of benchmarks/bench_synthesis.py
-    # took 12 starts and 1.05 s instead of 10 and 0.58 s, for a zeta 0.02 % higher)
+    # starts that descend to the same designs
     roots = loop.root_rows(max_pole_rad_s=max_pole_rad_s, floor_rad_s=max(loop.zero_floor_rad_s, loop.measured_min_rad_s))
     zero_disc = loop.zero_disc()
     candidates: list[tuple[Controller, float, int]] = []  # (unit controller, gain, crossover index)
@@ -254,44 +295,21 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
                     xs.append(x)
     if not xs:
         raise InitialError("the data band is too narrow to place an initial lead controller inside it; give an initial controller")
-    xs = np.array(xs)
-    integ = [m + candidates[0][0].boundary_poles() for m in loop.integrators]
-    unstable = candidates[0][0].unstable_poles()
-    zetas, peak, worst = _screen(loop, spec, xs)
+    return candidates, np.array(xs)
 
-    def make(j: int, name: str) -> Start:
-        unit, gain, _ = candidates[j]
-        note = "" if peak[j] <= 1.0 else f"no lead controller meets the spec; the closest misses it: {_describe(loop, worst[j])}"
-        return Start(name, Controller(unit.num * gain, unit.den, unit.ts_s), float(peak[j]), note)
 
-    admissible = np.flatnonzero(peak <= 1.0)
-    if admissible.size:
-        stable = admissible[unstable_config(loop, xs[admissible], integ, unstable, plant_unstable_poles) < 0]
-        if stable.size:
-            best = int(stable[np.argmax(zetas[stable])])
-            starts = [make(best, "automatic")]
-            band_of = np.array([c[2] for c in candidates])[stable] * bands // omega_cs.size
-            for band in range(bands):
-                pick = stable[band_of == band]
-                pick = pick[pick != best]
-                if pick.size:
-                    starts.append(make(int(pick[np.argmax(zetas[pick])]), f"band {band + 1}"))
-            return starts
-    if spec.stiffness > 0:
-        # none meets a stiffness bound: the best leads without it, which the synthesis brings to
-        # the bound by continuation (fjrtune.solver.synthesis._raise_stiffness) instead of the
-        # closest, which misses the other bounds by as much (the arm's joint 2 at K = 200 Nm/rad:
-        # |W_T T| at 136 %)
-        free = replace(spec, stiffness=0.0)
-        try:
-            starts = find_starts(loop, free, plant_unstable_poles, max_pole_rad_s, bands)
-        except InitialError:
-            starts = []
-        if starts and starts[0].activity <= 1.0:
-            note = f"no lead controller meets the stiffness bound K = {spec.stiffness:.4g}; the best without it"
-            return [replace(assess(loop, spec, s.controller, s.name, plant_unstable_poles), note=note) for s in starts]
-    # None meets the spec: hand the closest stabilizing one to the synthesis, which can restore
-    # feasibility from it; report the failures of those that came closest.
+def _made(loop: LoopData, candidates: list, peak: np.ndarray, worst: list, j: int, name: str) -> Start:
+    """Candidate ``j`` as a start called ``name``."""
+    unit, gain, _ = candidates[j]
+    note = "" if peak[j] <= 1.0 else f"no lead controller meets the spec; the closest misses it: {_describe(loop, worst[j])}"
+    return Start(name, Controller(unit.num * gain, unit.den, unit.ts_s), float(peak[j]), note)
+
+
+def _closest(loop: LoopData, candidates: list, xs: np.ndarray, peak: np.ndarray, worst: list, integ: list[int], unstable: int,
+             plant_unstable_poles: int) -> Start:
+    """None meets the spec: the closest stabilizing candidate, handed to the synthesis, which can
+    restore feasibility from it; its note reports the failures of those that came closest.
+    Raises :class:`InitialError` when none stabilizes every configuration."""
     order = np.argsort(peak, kind="stable")
     reasons = list(dict.fromkeys(_describe(loop, worst[j]) for j in order[:3] if worst[j][1] >= 0))
     message = (
@@ -303,7 +321,7 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
         chunk = order[start:start + 32]
         stable = chunk[unstable_config(loop, xs[chunk], integ, unstable, plant_unstable_poles) < 0]
         if stable.size:
-            return [Start("automatic", make(int(stable[0]), "automatic").controller, float(peak[stable[0]]), message)]
+            return Start("automatic", _made(loop, candidates, peak, worst, int(stable[0]), "automatic").controller, float(peak[stable[0]]), message)
     raise InitialError(message.replace("low-gain lead controllers: ", "low-gain lead controllers (none stabilizes every configuration): "))
 
 

@@ -49,13 +49,8 @@ from .threads import single_blas_thread
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
 # Each start also descends with these larger step caps: longer first steps reach other basins.
-# Measured at commit 2f37c78: without the cap-2 descents benchmarks/bench_ratio.py's type0 seed
-# 100 (--cases 6 --n-freq 100) falls from 8.467 to 7.264 rad/s, 0.98 x the reference; with cap 2
-# alone (no cap-0.5 descents) two_mass seed 102 falls from 41.15 to 40.12. A cap-1 descent too (as until commit 2f37c78)
-# changed no result of that sweep's 17 designs or the property tests' six, tied with cap 2 on the
-# benchmark's family, and made the search 15 descents instead of 10
-# (benchmarks/bench_synthesis.py's multi-start: 0.59 s, 0.41 s without it and with the dispatch
-# order of :func:`search`).
+# Without the cap-2 descents, or with cap 2 alone, the ratio benchmark lost zeta on some families;
+# a cap-1 descent as well changed no result and made the search half as long again.
 DEFAULT_STEP_CAP = 0.5
 STEP_CAPS = (2.0,)
 _SLOTS = 64  # concurrent searches sharing the worker processes
@@ -165,24 +160,13 @@ class _Cancelled:
     the property tests have both (a start at 30 % of the best zeta after six slowing iterations
     that ends 2 % above it). Every start runs to convergence or the time budget.
 
-    Nor are descents skipped or stopped as duplicates, for what was measured with every start and
-    step cap run to the end on 23 families at commit 3ffc30d (before the points between lines):
-    the benchmark's, the property tests' six, and 16 of benchmarks/bench_ratio.py's seeds 100-105
-    with a design (100 lines):
-
-    - no two starts' controllers coincided, so there is nothing to deduplicate;
-    - a step-cap variant whose default descent never had its rise at the cap still ends elsewhere
-      in 19 of 90 cases (the subproblem's optimum is not unique, and the cap moves the solver's
-      choice on the optimal face), once 30 % higher (two_mass seed 103, model start);
-    - a variant that passes within 1e-6 of another descent's iterate can end elsewhere: the same
-      case's step-cap 1 and 2 descents from the model start equal its default descent's first
-      iterate and end at 36.5 rad/s against 28.2, the best of all 15 descents;
-    - every subset of the step caps 0.5, 1, 2 lost on some family (up to 17 %; at 2f37c78 no
-      longer the one without cap 1, see ``STEP_CAPS``), and running the variants only when the
-      default-cap descents disagree would need a tolerance below their spread on
-      static_data/frf/joint1.csv (order 2, g_m 2: 0.15 %, while a band-1 variant is 1.7 % higher;
-      the same at 3ffc30d and with the points between lines) but above the benchmark's (0.004 %
-      at 3ffc30d, 0.02 % with the points between lines, where the variants then gain nothing).
+    Nor are descents skipped or stopped as duplicates: with every start and step cap run to the
+    end on the benchmark's, the property tests' and the ratio benchmark's families, no two starts'
+    controllers coincided; a step-cap variant ends elsewhere even when its default descent never
+    rose at the cap (the subproblem's optimum is not unique, and the cap moves the solver's choice
+    on the optimal face), or when it passes next to another descent's iterate; every subset of the
+    step caps lost on some family; and running the variants only when the default-cap descents
+    disagree would need a tolerance below their spread on one family but above it on another.
     """
 
     def __init__(self, slot: int) -> None:

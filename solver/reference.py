@@ -163,6 +163,116 @@ def _solve(prob: cp.Problem) -> tuple[bool, str]:
     return False, last
 
 
+@dataclass(frozen=True)
+class _Fixed:
+    """What every iteration's problem shares: the points, |W_T|, the start's sign pattern and
+    boundary (the poles' region), the root rows and the rows of P, X, P below the data and D on
+    the boundary."""
+
+    w: np.ndarray
+    w_t: np.ndarray
+    positive: bool
+    roots: np.ndarray
+    qn1: int
+    discrete: bool
+    x_start: np.ndarray
+    disc: tuple
+    angle: float
+    powers: np.ndarray
+    p_row: np.ndarray
+    x_row: np.ndarray
+    p_low: np.ndarray
+    top: np.ndarray
+
+    @classmethod
+    def of(cls, loop: LoopData, spec: Spec, x_c: np.ndarray, max_pole_rad_s: float | None) -> "_Fixed":
+        """The rows of ``loop`` for the start ``x_c``."""
+        structure = loop.structure
+        w = loop.omega_rad_s
+        w_t = np.abs(spec.w_t(w))
+        positive = structure.ts_s is None and bool(np.all(x_c >= 0))
+        roots = loop.root_rows(x_c, max_pole_rad_s)
+        qn1 = structure.qn + 1
+        # The free denominator's condition on the boundary fjrtune's synthesis holds it on, at every
+        # order: a discrete controller's on the circle of LoopData.pole_disc (poles away from z = -1,
+        # where the data cannot vouch for them), a continuous one's on the ray of LoopData.pole_angle
+        # (poles with at least its damping). On the unit circle or the imaginary axis instead, the
+        # reference reached a higher zeta than fjrtune only with a pole the data cannot vouch for
+        # (next to z = -1, or a nearly undamped pair).
+        discrete = structure.ts_s is not None
+        x_start, disc, angle = x_c, loop.pole_disc(x_c), loop.pole_angle(x_c)
+        powers = loop.boundary_basis(disc, angle, BOUNDARY_POINTS)
+        p_row = loop.d_row + loop.gn_row
+        x_row = loop.gn_row + spec.sigma * loop.d_row
+        p_low = loop.low_d_row + loop.low_g[:, None] * loop.low_n_row
+        top = loop.top_index
+        return cls(w, w_t, positive, roots, qn1, discrete, x_start, disc, angle, powers, p_row, x_row, p_low, top)
+
+
+def _problem(loop: LoopData, spec: Spec, f: _Fixed, x_c: np.ndarray, zeta_c: float) -> tuple[cp.Problem, cp.Variable, np.ndarray]:
+    """One iteration's problem around ``x_c``: the problem, its variable y and the scale of x = scale * y."""
+    w, w_t, positive, roots, qn1, discrete, powers = f.w, f.w_t, f.positive, f.roots, f.qn1, f.discrete, f.powers
+    p_row, x_row, p_low, top = f.p_row, f.x_row, f.p_low, f.top
+    # x = scale * y: the numerator's coefficients brought to the size of the denominator's (a
+    # change of variables, the same problem; a low-gain start has |h| ~ 1e-5 |t|)
+    scale = np.ones(loop.n_params)
+    h_norm, t_norm = np.linalg.norm(x_c[:qn1]), np.linalg.norm(x_c[qn1:])
+    if h_norm > 0 and t_norm > 0:
+        scale[:qn1] = h_norm / t_norm
+    y = cp.Variable(loop.n_params)
+    x = cp.multiply(scale, y)
+    # zeta and gamma in units of zeta_c and 1 / zeta_c^2 (the same problem, scaled for the solver)
+    zeta = cp.Variable()
+    gamma = cp.Variable(nonneg=True)
+    p_c = p_row @ x_c
+    xm_c = x_row @ x_c
+    pl_c = p_low @ x_c
+    rows_low = (np.conj(pl_c)[:, None] * p_low).real / (np.abs(pl_c) ** 2)[:, None]
+    # Each point's constraints divided by |P_c|^2 (or |X_c|^2): the same set, better scaled.
+    sp = 1.0 / np.abs(p_c)
+    sx = 1.0 / np.abs(xm_c)
+    phi = 2 * ((np.conj(p_c) * sp**2)[:, None] * p_row).real @ x - 1.0
+    phi_x = 2 * ((np.conj(xm_c) * sx**2)[:, None] * x_row).real @ x - 1.0
+    # |D|^2 <= w^2 gamma Phi divided by w^2 (per point, the same set): D scaled by zeta_c / w
+    d_p = loop.d_row * (sp * zeta_c / w)[:, None]
+    d_x = spec.r_m * loop.d_row * sx[:, None]
+    t_rows = (w_t * sp)[:, None] * loop.gn_row
+    cons = [
+        _squared_le(d_x.real @ x, d_x.imag @ x, phi_x),
+        _squared_le(t_rows.real @ x, t_rows.imag @ x, phi),
+        # |D|^2 <= w^2 gamma Phi: rotated cone |[2 D, gamma - Phi]| <= gamma + Phi (D scaled by zeta_c / w)
+        cp.SOC(gamma + phi, cp.vstack([2 * d_p.real @ x, 2 * d_p.imag @ x, gamma - phi]), axis=0),
+        # zeta^2 <= 2 zeta_c^2 - gamma zeta_c^4, i.e. (scaled) zeta^2 <= 2 - gamma
+        cp.SOC(3 - gamma, cp.hstack([2 * zeta, -1 + gamma])),
+        roots @ x >= 0,
+    ]
+    # fjrtune's roll-off at each configuration's top frequency, in the paper's style:
+    # |G N / l|^2 <= 2 Re(conj(D_c) D) - |D_c|^2 (scaled by |D_c|^2)
+    d_c = loop.d_row[top] @ x_c
+    sd = 1.0 / np.abs(d_c)
+    phi_d = 2 * ((np.conj(d_c) * sd**2)[:, None] * loop.d_row[top]).real @ x - 1.0
+    g_top = (sd / TOP_LOOP_GAIN)[:, None] * loop.gn_row[top]
+    cons.append(_squared_le(g_top.real @ x, g_top.imag @ x, phi_d))
+    if spec.alpha > 0:
+        u = (spec.alpha * loop.gain_scale * sp)[:, None] * loop.n_row
+        cons.append(_squared_le(u.real @ x, u.imag @ x, phi))
+    if positive:
+        cons.append(x >= 0)
+    # Re(conj(P_c) P) > 0 on the Nyquist test's extension below the data (at the data points the
+    # S cone implies it), scaled by |P_c|^2: P / P_c cannot wind there, so the loop stays stable.
+    cons.append(rows_low @ x >= STABILITY_MARGIN)
+    # Re(conj(D_c) D) > 0 on the boundary (free denominator), scaled by |D_c|^2: D stays stable.
+    df_c = powers @ x_c[qn1:]
+    away = np.abs(df_c) > 1e-12 * np.max(np.abs(df_c))  # a start with a root on the boundary
+    rows_b = (np.conj(df_c[away])[:, None] * powers[away]).real / (np.abs(df_c[away]) ** 2)[:, None]
+    # >= STABILITY_MARGIN, not >= 0 (1 at D = D_c): a root of D may not land on the boundary.
+    cons.append(rows_b @ x[qn1:] >= STABILITY_MARGIN)
+    if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
+        cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
+    prob = cp.Problem(cp.Maximize(zeta), cons)
+    return prob, y, scale
+
+
 @single_blas_thread
 def synthesize_reference(
     frf: FRFData,
@@ -207,86 +317,10 @@ def synthesize_reference(
     x_c = x_c / np.linalg.norm(x_c)
     zeta_c = loop.zeta(x_c)
     history = [ReferenceIteration(0, zeta_c, 0.0, "initial")]
-    w = loop.omega_rad_s
-    w_t = np.abs(spec.w_t(w))
-    positive = structure.ts_s is None and bool(np.all(x_c >= 0))
-    roots = loop.root_rows(x_c, max_pole_rad_s)
-    qn1 = structure.qn + 1
-    # The free denominator's condition on the boundary fjrtune's synthesis holds it on, at every
-    # order: a discrete controller's on the circle of LoopData.pole_disc (poles away from z = -1,
-    # where the data cannot vouch for them), a continuous one's on the ray of LoopData.pole_angle
-    # (poles with at least its damping). On the unit circle instead, the reference reached zeta
-    # 18.9 on the type-0 family of fjrtune.solver.plants with seed 103 (order 2, 100 lines) with
-    # a controller pole at z = -0.998 (fjrtune 17.7 there, its poles inside the disc; with the
-    # disc the reference reaches 16.1); on the imaginary axis, 20.1 on the three-mass family with
-    # seed 101 (order 3) with a pole pair of damping 0.0026 (fjrtune 19.4 then, its pair held at
-    # damping 0.1; 21.0 now, with the reference at 19.5).
-    discrete = structure.ts_s is not None
-    x_start, disc, angle = x_c, loop.pole_disc(x_c), loop.pole_angle(x_c)
-    powers = loop.boundary_basis(disc, angle, BOUNDARY_POINTS)
-    p_row = loop.d_row + loop.gn_row
-    x_row = loop.gn_row + spec.sigma * loop.d_row
-    p_low = loop.low_d_row + loop.low_g[:, None] * loop.low_n_row
-    top = loop.top_index
+    fixed = _Fixed.of(loop, spec, x_c, max_pole_rad_s)
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
-        # x = scale * y: the numerator's coefficients brought to the size of the denominator's (a
-        # change of variables, the same problem; a low-gain start has |h| ~ 1e-5 |t|)
-        scale = np.ones(loop.n_params)
-        h_norm, t_norm = np.linalg.norm(x_c[:qn1]), np.linalg.norm(x_c[qn1:])
-        if h_norm > 0 and t_norm > 0:
-            scale[:qn1] = h_norm / t_norm
-        y = cp.Variable(loop.n_params)
-        x = cp.multiply(scale, y)
-        # zeta and gamma in units of zeta_c and 1 / zeta_c^2 (the same problem, scaled for the solver)
-        zeta = cp.Variable()
-        gamma = cp.Variable(nonneg=True)
-        p_c = p_row @ x_c
-        xm_c = x_row @ x_c
-        pl_c = p_low @ x_c
-        rows_low = (np.conj(pl_c)[:, None] * p_low).real / (np.abs(pl_c) ** 2)[:, None]
-        # Each point's constraints divided by |P_c|^2 (or |X_c|^2): the same set, better scaled.
-        sp = 1.0 / np.abs(p_c)
-        sx = 1.0 / np.abs(xm_c)
-        phi = 2 * ((np.conj(p_c) * sp**2)[:, None] * p_row).real @ x - 1.0
-        phi_x = 2 * ((np.conj(xm_c) * sx**2)[:, None] * x_row).real @ x - 1.0
-        # |D|^2 <= w^2 gamma Phi divided by w^2 (per point, the same set): D scaled by zeta_c / w
-        d_p = loop.d_row * (sp * zeta_c / w)[:, None]
-        d_x = spec.r_m * loop.d_row * sx[:, None]
-        t_rows = (w_t * sp)[:, None] * loop.gn_row
-        cons = [
-            _squared_le(d_x.real @ x, d_x.imag @ x, phi_x),
-            _squared_le(t_rows.real @ x, t_rows.imag @ x, phi),
-            # |D|^2 <= w^2 gamma Phi: rotated cone |[2 D, gamma - Phi]| <= gamma + Phi (D scaled by zeta_c / w)
-            cp.SOC(gamma + phi, cp.vstack([2 * d_p.real @ x, 2 * d_p.imag @ x, gamma - phi]), axis=0),
-            # zeta^2 <= 2 zeta_c^2 - gamma zeta_c^4, i.e. (scaled) zeta^2 <= 2 - gamma
-            cp.SOC(3 - gamma, cp.hstack([2 * zeta, -1 + gamma])),
-            roots @ x >= 0,
-        ]
-        # fjrtune's roll-off at each configuration's top frequency, in the paper's style:
-        # |G N / l|^2 <= 2 Re(conj(D_c) D) - |D_c|^2 (scaled by |D_c|^2)
-        d_c = loop.d_row[top] @ x_c
-        sd = 1.0 / np.abs(d_c)
-        phi_d = 2 * ((np.conj(d_c) * sd**2)[:, None] * loop.d_row[top]).real @ x - 1.0
-        g_top = (sd / TOP_LOOP_GAIN)[:, None] * loop.gn_row[top]
-        cons.append(_squared_le(g_top.real @ x, g_top.imag @ x, phi_d))
-        if spec.alpha > 0:
-            u = (spec.alpha * loop.gain_scale * sp)[:, None] * loop.n_row
-            cons.append(_squared_le(u.real @ x, u.imag @ x, phi))
-        if positive:
-            cons.append(x >= 0)
-        # Re(conj(P_c) P) > 0 on the Nyquist test's extension below the data (at the data points the
-        # S cone implies it), scaled by |P_c|^2: P / P_c cannot wind there, so the loop stays stable.
-        cons.append(rows_low @ x >= STABILITY_MARGIN)
-        # Re(conj(D_c) D) > 0 on the boundary (free denominator), scaled by |D_c|^2: D stays stable.
-        df_c = powers @ x_c[qn1:]
-        away = np.abs(df_c) > 1e-12 * np.max(np.abs(df_c))  # a start with a root on the boundary
-        rows_b = (np.conj(df_c[away])[:, None] * powers[away]).real / (np.abs(df_c[away]) ** 2)[:, None]
-        # >= STABILITY_MARGIN, not >= 0 (1 at D = D_c): a root of D may not land on the boundary.
-        cons.append(rows_b @ x[qn1:] >= STABILITY_MARGIN)
-        if not discrete and x_c[-1] != 0.0:  # and the leading coefficient keeps its sign (w -> infinity)
-            cons.append(x[-1] / x_c[-1] >= STABILITY_MARGIN)
-        prob = cp.Problem(cp.Maximize(zeta), cons)
+        prob, y, scale = _problem(loop, spec, fixed, x_c, zeta_c)
         solved, status = _solve(prob)
         if not solved or y.value is None:
             history.append(ReferenceIteration(it, zeta_c, time.perf_counter() - t0, status))
@@ -298,11 +332,9 @@ def synthesize_reference(
         # The exact optimum of the inner approximation meets every constraint; an inaccurate one
         # need not, and is taken only if it does (spec on every point, Nyquist test on the data).
         # The boundary rows are held on samples of the boundary, and a root can cross it between
-        # two: the poles' region is checked on the roots, as fjrtune's exact check does. Without
-        # it the reference reached 22.17 rad/s on benchmarks/bench_ratio.py's two_mass seed 100
-        # (order 2) from the model start with a pole pair of damping 1e-4 at 500 Hz, where the ray
-        # asks 0.05 (fjrtune 21.80 there, its pair at damping 0.1).
-        if gain > 0 and not (_meets_on_data(loop, spec, x_new, frf) and loop.denominator_stays_stable(x_start, x_new, disc, angle)):
+        # two: the poles' region is checked on the roots, as fjrtune's exact check does (without
+        # it the reference could end with a nearly undamped pole pair far above the band).
+        if gain > 0 and not (_meets_on_data(loop, spec, x_new, frf) and loop.denominator_stays_stable(fixed.x_start, x_new, fixed.disc, fixed.angle)):
             history.append(ReferenceIteration(it, zeta_c, time.perf_counter() - t0,
                                               f"{status}, step misses the spec, stability or the poles' region on the data"))
             break
