@@ -202,8 +202,9 @@ def _interpolated(freq_hz: np.ndarray, response: np.ndarray, dense_hz: np.ndarra
     return np.exp(mag + 1j * phase)
 
 
-def spec_activities(c: np.ndarray, L: np.ndarray, spec: Spec, omega_rad_s: np.ndarray, tol: np.ndarray | float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each spec check at each frequency, plain and for the best plant G (1 + delta), |delta| <= tol.
+def tolerant_activities(c: np.ndarray, L: np.ndarray, spec: Spec, omega_rad_s: np.ndarray, tol: np.ndarray | float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each spec check at each frequency, plain (:func:`fjrtune.solver.spec_check.activities`) and for
+    the best plant G (1 + delta), |delta| <= tol.
 
     Parameters
     ----------
@@ -308,7 +309,7 @@ def true_check(controller: Controller, plants: Sequence[Plant], spec: Spec, frf:
         g = plant.evaluate(w)
         L = c * g
         tol = NOISE_SIGMAS * noise + np.abs(g / _interpolated(config.freq_hz, g[::POINTS_PER_INTERVAL], dense) - 1.0)
-        checks = spec_activities(c, L, spec, w, tol)
+        checks = tolerant_activities(c, L, spec, w, tol)
         for name, (plain, tolerant) in checks.items():
             raw[name] = max(raw[name], float(np.max(plain)))
             activity[name] = max(activity[name], float(np.max(tolerant)))

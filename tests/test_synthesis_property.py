@@ -28,7 +28,7 @@ from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.plants import FlexibleJoint, random_family, random_spec
 from fjrtune.solver.reference import synthesize_reference
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.true_plant_check import closed_loop_margin, nyquist_unstable_count, spec_activities, true_check
+from fjrtune.solver.true_plant_check import closed_loop_margin, nyquist_unstable_count, tolerant_activities, true_check
 
 # Issue 8, point 4: fjrtune's zeta is at least this fraction of the best valid reference zeta.
 RATIO = 0.99
@@ -121,7 +121,7 @@ def test_families_are_what_they_say():
 
 
 def test_tolerant_activities_are_the_worst_case_over_the_disc():
-    # spec_activities' closed forms against brute force: the minimum over |delta| = tol (the rim,
+    # tolerant_activities' closed forms against brute force: the minimum over |delta| = tol (the rim,
     # where the extremes of these moduli lie) of each check for L (1 + delta).
     rng = np.random.default_rng(1)
     spec = Spec(gm=3.0, pm_deg=45.0, mt=1.3, alpha=0.5)
@@ -129,7 +129,7 @@ def test_tolerant_activities_are_the_worst_case_over_the_disc():
     c = rng.standard_normal(40) + 1j * rng.standard_normal(40)
     w = np.geomspace(1.0, 100.0, 40)
     tol = rng.uniform(0.0, 0.9, 40)
-    got = spec_activities(c, L, spec, w, tol)
+    got = tolerant_activities(c, L, spec, w, tol)
     lp = L[:, None] * (1 + tol[:, None] * np.exp(1j * np.linspace(0, 2 * np.pi, 20001))[None, :])
     brute = {
         "margin": spec.r_m / np.abs(lp + spec.sigma),
@@ -138,7 +138,7 @@ def test_tolerant_activities_are_the_worst_case_over_the_disc():
     }
     for name, values in brute.items():
         np.testing.assert_allclose(got[name][1], values.min(axis=1), rtol=1e-5)
-        np.testing.assert_allclose(got[name][0], spec_activities(c, L, spec, w, 0.0)[name][1], rtol=1e-12)
+        np.testing.assert_allclose(got[name][0], tolerant_activities(c, L, spec, w, 0.0)[name][1], rtol=1e-12)
 
 
 def test_closed_loop_margin_flips_at_the_gain_margin():
