@@ -233,14 +233,7 @@ def fit_joint_model(config: FRFConfig, n_modes: int | None = None) -> JointModel
 
     J0, B0 = rigid_body_estimate(config, guess)
 
-    # Delay from the phase slope of G / G_rational over the top third of the band.
-    rational0 = _evaluate(omega, J0, B0, modes0, 0.0)
-    phase = np.unwrap(np.angle(g / rational0))
-    top = omega >= omega[0] + (2.0 / 3.0) * (omega[-1] - omega[0])
-    if np.count_nonzero(top) < 3:
-        top = np.arange(omega.size) >= omega.size - 3
-    slope = np.polyfit(omega[top], phase[top], 1)[0]
-    delay0 = max(0.0, -float(slope))
+    delay0 = _delay_guess(omega, g, J0, B0, modes0)
 
     log_wlo, log_whi = np.log(w_lo), np.log(w_hi)
     log_wa_hi = np.log(_ANTI_RESONANCE_REACH * w_hi)
@@ -252,49 +245,66 @@ def fit_joint_model(config: FRFConfig, n_modes: int | None = None) -> JointModel
     inner_lower = lower + 1e-9 * (1 + np.abs(np.where(np.isfinite(lower), lower, 0.0)))
     inner_upper = upper - 1e-9 * (1 + np.abs(np.where(np.isfinite(upper), upper, 0.0)))
 
-    def unpack(x: np.ndarray) -> tuple[float, float, np.ndarray, float]:
-        J = np.exp(x[0])
-        m = x[2: 2 + 4 * n].reshape(n, 4)
-        modes = np.column_stack([np.exp(m[:, 0]), m[:, 1], np.exp(m[:, 2]), m[:, 3]]) if n else np.zeros((0, 4))
-        return J, J * x[1], modes, x[-1] / w_hi
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        J, B, modes, delay = unpack(x)
-        r = np.log(_evaluate(omega, J, B, modes, delay) / g)
-        return np.concatenate([r.real, r.imag])
-
-    s = 1j * omega
-
-    def jacobian(x: np.ndarray) -> np.ndarray:
-        # d log G / dx in closed form (log G is a sum of logs); the wrapped phase has the same
-        # derivative as the phase. About 10x fewer model evaluations than finite differences.
-        c = x[1]
-        cols = [np.full(omega.size, -1.0 + 0j), -s / (s**2 + c * s)]
-        for k in range(n):
-            la, ea, ln, en = x[2 + 4 * k: 6 + 4 * k]
-            wa, wn = np.exp(la), np.exp(ln)
-            qa = s**2 + 2 * ea * wa * s + wa**2
-            qn = s**2 + 2 * en * wn * s + wn**2
-            cols += [-2.0 + (2 * ea * wa * s + 2 * wa**2) / qa, 2 * wa * s / qa,
-                     2.0 - (2 * en * wn * s + 2 * wn**2) / qn, -2 * wn * s / qn]
-        cols.append(-s / w_hi)
-        d = np.column_stack(cols)
-        return np.vstack([d.real, d.imag])
-
     best = None
     for scale in (1.0, 0.3, 3.0):
         m0 = modes0.copy()
         m0[:, [1, 3]] = np.clip(m0[:, [1, 3]] * scale, 2 * _ETA_BOUNDS[0], 0.9)
         x0 = np.concatenate([[np.log(J0), B0 / J0], np.column_stack([np.log(m0[:, 0]), m0[:, 1], np.log(m0[:, 2]), m0[:, 3]]).ravel(), [delay0 * w_hi]])
         x0 = np.clip(x0, inner_lower, inner_upper)
-        sol = least_squares(residual, x0, jac=jacobian, bounds=(lower, upper), x_scale="jac", method="trf", max_nfev=200 * x0.size)
+        sol = least_squares(_log_residual, x0, jac=_log_jacobian, bounds=(lower, upper), x_scale="jac", method="trf",
+                            max_nfev=200 * x0.size, args=(omega, g, n, w_hi))
         if best is None or sol.cost < best.cost:
             best = sol
-    J, B, modes, delay = unpack(best.x)
+    J, B, modes, delay = _unpack(best.x, n, w_hi)
     order = np.argsort(modes[:, 2])
     model = JointModel(float(J), float(B), tuple(map(tuple, modes[order])), float(delay))
     err = float(np.sqrt(np.mean(np.abs(model.evaluate(omega) / g - 1.0) ** 2)))
     return JointModel(model.J_kgm2, model.B_nms_per_rad, model.modes, model.delay_s, err)
+
+
+def _delay_guess(omega: np.ndarray, g: np.ndarray, J0: float, B0: float, modes0: np.ndarray) -> float:
+    """The delay (s) from the phase slope of G / G_rational over the top third of the band."""
+    rational0 = _evaluate(omega, J0, B0, modes0, 0.0)
+    phase = np.unwrap(np.angle(g / rational0))
+    top = omega >= omega[0] + (2.0 / 3.0) * (omega[-1] - omega[0])
+    if np.count_nonzero(top) < 3:
+        top = np.arange(omega.size) >= omega.size - 3
+    slope = np.polyfit(omega[top], phase[top], 1)[0]
+    return max(0.0, -float(slope))
+
+
+def _unpack(x: np.ndarray, n: int, w_hi: float) -> tuple[float, float, np.ndarray, float]:
+    """(J, B, modes, delay) from the fit's variables x = [log J, B/J, per mode (log w_a, eta_a,
+    log w_n, eta_n), delay * w_hi]."""
+    J = np.exp(x[0])
+    m = x[2: 2 + 4 * n].reshape(n, 4)
+    modes = np.column_stack([np.exp(m[:, 0]), m[:, 1], np.exp(m[:, 2]), m[:, 3]]) if n else np.zeros((0, 4))
+    return J, J * x[1], modes, x[-1] / w_hi
+
+
+def _log_residual(x: np.ndarray, omega: np.ndarray, g: np.ndarray, n: int, w_hi: float) -> np.ndarray:
+    """log(G_fit / G_meas), real and imaginary parts stacked."""
+    J, B, modes, delay = _unpack(x, n, w_hi)
+    r = np.log(_evaluate(omega, J, B, modes, delay) / g)
+    return np.concatenate([r.real, r.imag])
+
+
+def _log_jacobian(x: np.ndarray, omega: np.ndarray, g: np.ndarray, n: int, w_hi: float) -> np.ndarray:
+    """d log G / dx in closed form (log G is a sum of logs); the wrapped phase has the same
+    derivative as the phase. Far fewer model evaluations than finite differences."""
+    s = 1j * omega
+    c = x[1]
+    cols = [np.full(omega.size, -1.0 + 0j), -s / (s**2 + c * s)]
+    for k in range(n):
+        la, ea, ln, en = x[2 + 4 * k: 6 + 4 * k]
+        wa, wn = np.exp(la), np.exp(ln)
+        qa = s**2 + 2 * ea * wa * s + wa**2
+        qn = s**2 + 2 * en * wn * s + wn**2
+        cols += [-2.0 + (2 * ea * wa * s + 2 * wa**2) / qa, 2 * wa * s / qa,
+                 2.0 - (2 * en * wn * s + 2 * wn**2) / qn, -2 * wn * s / qn]
+    cols.append(-s / w_hi)
+    d = np.column_stack(cols)
+    return np.vstack([d.real, d.imag])
 
 
 def _filler_modes(found: list, count: int, w_lo: float, w_hi: float) -> list[tuple[float, float, float, float]]:
