@@ -19,10 +19,10 @@ from fjrtune.solver.analysis import analyze
 from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.gains import Gains, read_gains, write_gains
 from fjrtune.solver.plants import benchmark_family
+from fjrtune.solver.spec_check import SPEC_TOL
 from fjrtune.solver.specs import Spec
 
 TS = 0.001
-SPEC_TOL = 1e-6
 
 
 @pytest.fixture(scope="module")
