@@ -158,9 +158,9 @@ LOW_EXTENSION_POINTS = 40
 # integrator): |W_S S| <= 1 is checked only where it is evaluated, and on data that start near or
 # above the heaviest configuration's crossover a loop with |L| << 1 everywhere scored zeta = the
 # lowest line (docs/method.md, "The low end of the data"). Two decades: a loop that does nothing
-# then scores 1 % of the lowest line. 20 points per decade: a loop crossing over there is followed
-# closely (tests/test_low_end.py's two-mass joints from 0.5 Hz: the design's zeta is its zeta on the
-# true plants to 0.1 %; with 8 per decade it was 16 % above it).
+# then scores a hundredth of the lowest line. 20 points per decade: a loop crossing over there is
+# followed closely (tests/test_low_end.py: the design's zeta is its zeta on the true plants; with
+# fewer points per decade it scored well above it).
 SPEC_EXTENSION_DECADES = 2.0
 SPEC_EXTENSION_POINTS = 40
 # The limit w -> 0 is taken this factor below each configuration's lowest line.

@@ -117,8 +117,7 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
         source=f"model fitted to '{config.name}'",
     )
     # between=0: the model is evaluated on MODEL_GRID_POINTS lines, as densely as wanted; points
-    # between them would only estimate the model (and cost 7x: 0.64 s against 0.09 s on
-    # benchmarks/bench_synthesis.py's problem)
+    # between them would only estimate the model (and cost several times as much)
     result = synthesize(model_frf, spec, _continuous(structure), between=0.0)
     if not result.feasible:
         raise ValueError(f"the design on the model fitted to configuration '{config.name}' failed: {result.diagnosis}")

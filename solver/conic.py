@@ -179,11 +179,9 @@ def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
         return status, (y if program.basis is None else program.basis @ y)
     m = np.eye(program.rhs.shape[1]) if program.basis is None else program.basis
     # Before SCS: the same program in coordinates whose columns have unit norm over the data rows.
-    # On the discrete designs where Clarabel stopped with InsufficientProgress (36 subproblems of
-    # three order-4 descents on type0 families, seeds 100, 101, 103) it solved every one this way,
-    # in ~20 ms each; SCS took ~0.4 s each and answered less accurately. Only a retry: as the
-    # first attempt it changed every descent's path and lost zeta on benchmarks/bench_ratio.py
-    # (module docstring).
+    # Where Clarabel stopped with InsufficientProgress (high-order discrete designs) it solved them
+    # this way, much faster than SCS and more accurately. Only a retry: as the first attempt it
+    # changed every descent's path and lost zeta on benchmarks/bench_ratio.py (module docstring).
     # an infeasibility certificate holds in any coordinates
     if status.status not in (SolverStatus.INFEASIBLE, SolverStatus.INFEASIBLE_INACCURATE):
         scaled = m / _column_norms(program, m)

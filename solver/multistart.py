@@ -117,7 +117,7 @@ def _get_pool():
                 ctx = mp.get_context(method)
                 if method == "forkserver":
                     # imported once, in the forkserver: each worker would import the baselines'
-                    # scipy.optimize (1.2 s on a loaded 2-core machine) on its first baseline design
+                    # scipy.optimize (slow to import) on its first baseline design
                     ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver.baselines"])
                     # Started with the group's signals blocked, which its workers inherit: a Ctrl-C
                     # while a worker starts waits until its initializer ignores it (else the

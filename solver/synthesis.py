@@ -73,11 +73,10 @@ from .threads import single_blas_thread
 # never leave the exact check below with a violated point.
 _TIGHTEN = 1e-6
 # A linear row (root placement, positivity) may be missed by this much, relative to its norm: a
-# solver tolerance. From a start on a row's bound (a pole kept at its own level) each step missed
-# it by about 1e-9, and with a bound of zero every step was cut to nothing (benchmarks/
-# bench_ratio.py's three_mass seed 102 from the model start stopped at zeta 40.00; it reaches
-# 67.57). Holding the rows with slack in the subproblem instead, as the cones (_TIGHTEN), lost
-# zeta on type0 seed 105 (4.51 -> 3.22) and the only design of two_mass seed 105.
+# solver tolerance. From a start on a row's bound (a pole kept at its own level) each step misses
+# it by the solver's accuracy, and with a bound of zero every step was cut to nothing. Holding the
+# rows with slack in the subproblem instead, as the cones (_TIGHTEN), lost zeta on some of
+# benchmarks/bench_ratio.py's families.
 _ROW_TOL = 1e-7
 # Rounds of constraint generation per linearization before a step is shortened instead.
 _ROUNDS = 6
@@ -671,9 +670,8 @@ def _assessed_start(loop: LoopData, spec: Spec, structure: Structure, initial: C
     # a continuous start's poles beyond the pole bound are moved in (its root rows would
     # otherwise hold them at their own level, beyond the bound, where nothing the data show
     # can vouch for a lightly damped resonance), when the start stays stabilizing and a lower
-    # gain brings it inside the spec; else it is taken as it is (the model start of bench_ratio's
-    # three_mass seed 102, moved in, meets the spec at no lower gain, and as it is, its descent
-    # stays within the spec on the true plants)
+    # gain brings it inside the spec; else it is taken as it is (a start that, moved in, meets the
+    # spec at no lower gain may still descend, as it is, to a design within the spec on the true plants)
     moved = structure.poles_within(padded, _pole_limit_rad_s(loop, max_pole_rad_s))
     trial, backed = None, None  # the moved start, when taken, and its gain back-off
     if moved is not padded:

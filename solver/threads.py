@@ -21,7 +21,7 @@ _depth = threading.local()  # calls of decorated functions running in this threa
 
 
 def _blas() -> ThreadpoolController:
-    # found once: looking the libraries up again cost 2.7 ms per call, 50 ms of a serial search
+    # found once: looking the libraries up again on every call costs a noticeable part of a search
     global _controller
     with _controller_lock:
         if _controller is None:
