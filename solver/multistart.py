@@ -32,6 +32,7 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Callable
 
 
@@ -225,9 +226,10 @@ def _failed(recipe: Recipe, structure: Structure, message: str, seconds: float) 
 
 
 def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int,
-            deadline: float) -> tuple[Controller | None, str, float]:
+            deadline: float, lines: LoopData | None = None) -> tuple[Controller | None, str, float]:
     """A baseline's start, designed once for all its step caps (in a worker process, ``frf``
-    packed by :func:`_pack`, or in the caller): (controller or None, why not, seconds)."""
+    packed by :func:`_pack`, or in the caller, which may pass the lines' ``LoopData``): (controller
+    or None, why not, seconds)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = _unpack(frf)
@@ -236,7 +238,8 @@ def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structu
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
-        loop = LoopData.build(frf, structure)  # the lines alone (as _loops' second, without the points between)
+        # the lines alone (as _loops' second, without the points between)
+        loop = LoopData.build(frf, structure) if lines is None else lines
         c = _start_controller(recipe, frf, spec, structure, loop, kwargs.get("max_pole_rad_s"), kwargs.get("plant_unstable_poles", 0),
                               deadline, _Cancelled(slot))
         return c, "", time.perf_counter() - t0
@@ -244,13 +247,14 @@ def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structu
         return None, str(exc), time.perf_counter() - t0
 
 
-def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float) -> SynthesisResult:
+def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float,
+         loops: tuple[LoopData, LoopData] | None = None) -> SynthesisResult:
     """One descent from the recipe's controller (in a worker process, ``frf`` packed by
-    :func:`_pack`, or in the caller)."""
+    :func:`_pack`, or in the caller, which may pass :func:`_loops`' pair)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf = _unpack(frf)
-    full, loop = _loops(frf, structure, kwargs)
+    full, loop = _loops(frf, structure, kwargs) if loops is None else loops
     try:
         if time.monotonic() > deadline:
             raise InitialError(f"{recipe.label}: not started, the time budget was spent")
@@ -381,7 +385,7 @@ def search(
     leads, note = None, ""
     if not bases and not (parallel and initial is not None):
         # the lead starts are screened on the lines, after the given start's descent
-        leads, note = _lead_recipes(LoopData.build(frf, structure), spec, initial, pup, max_pole)
+        leads, note = _lead_recipes(state.lines, spec, initial, pup, max_pole)
         if not leads:
             seconds = time.perf_counter() - t0
             return SynthesisResult(None, 0.0, False, Status.INFEASIBLE, note or "no start could be built", [], [], seconds, None, structure)
@@ -437,9 +441,19 @@ class _Search:
             if self.on_result is not None:
                 self.on_result(r)
 
+    @cached_property
+    def loops(self) -> tuple[LoopData, LoopData]:
+        """The descents' points and the lines alone (:func:`_loops`), built once for the descents here."""
+        return _loops(self.frf, self.structure, self.kwargs)
+
+    @cached_property
+    def lines(self) -> LoopData:
+        """The lines alone, where the lead starts and the baselines' are made, built once."""
+        return LoopData.build(self.frf, self.structure)
+
     def descend_here(self, recipe: Recipe) -> None:
         """One descent in this process."""
-        self.take(recipe, _run(recipe, self.frf, self.spec, self.structure, self.here, -1, self.deadline))
+        self.take(recipe, _run(recipe, self.frf, self.spec, self.structure, self.here, -1, self.deadline, self.loops))
 
     def designed(self, recipe: Recipe, out: tuple[Controller | None, str, float]) -> list[Recipe]:
         """A baseline's descents, one per step cap, from the start designed once; when it could
@@ -455,12 +469,12 @@ class _Search:
                  max_pole: float | None) -> tuple[list[Recipe], str]:
         """Every start's descents one after the other in this process: (the plan, the lead note)."""
         if leads is None:
-            leads, note = _lead_recipes(LoopData.build(self.frf, self.structure), self.spec, initial, pup, max_pole)
+            leads, note = _lead_recipes(self.lines, self.spec, initial, pup, max_pole)
         plan = _with_caps(leads + bases)
         for r in leads + bases:
             raise_if_cancelled(self.cancel)
             if r.controller is None:
-                todo = self.designed(r, _design(r, self.frf, self.spec, self.structure, self.kwargs, -1, self.deadline))
+                todo = self.designed(r, _design(r, self.frf, self.spec, self.structure, self.kwargs, -1, self.deadline, self.lines))
             else:
                 todo = [r] + [replace(r, step_cap=cap) for cap in STEP_CAPS]
             for v in todo:
@@ -495,7 +509,7 @@ class _Workers:
     def __init__(self, search: _Search, pool: cf.ProcessPoolExecutor, slot: int) -> None:
         self.search, self.pool, self.slot = search, pool, slot
         self.packed = _pack(search.frf)
-        self.lines = LoopData.build(search.frf, search.structure)
+        self.lines = search.lines
         self.waiting: list[tuple[float, int, Recipe]] = []  # descents not yet sent: (start's zeta, order, recipe)
         self.order = itertools.count()  # ties in the order they came
         self.futures: dict[cf.Future, Recipe] = {}  # descents (and baseline designs) sent
