@@ -283,12 +283,12 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
         def on_progress(d: Any) -> None:
             progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf))
     main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
-    main, choice = _against_default(main, incumbent, frf)
+    main, choice = against_default(main, incumbent, frf)
     baselines, notes = _baselines(data, settings, cache, cancel, floor) if settings.compare else ({}, [])
     return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice)
 
 
-def _against_default(main: Any, incumbent: Any, frf: FRFData | None) -> tuple[Any, str]:
+def against_default(main: Any, incumbent: Any, frf: FRFData | None) -> tuple[Any, str]:
     """The redesign ``main`` on the effective plant ``frf`` or the coupled-aware default
     ``incumbent`` carried over to it, whichever reaches the higher zeta, and why the default was
     kept (empty when it was not)."""

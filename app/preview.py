@@ -27,7 +27,7 @@ from plotly.subplots import make_subplots
 from fjrtune.solver.cancel import Cancelled, raise_if_cancelled
 
 from .markup import literal
-from .design_service import DesignRequest, design_one, zero_floor_hz
+from .design_service import DesignRequest, against_default, design_one, zero_floor_hz
 from .worker import LatestWorker
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -132,7 +132,6 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
     designs with :class:`~fjrtune.solver.cancel.Cancelled`.
     """
     from fjrtune.robot.params import N_JOINTS
-    from fjrtune.solver.multiloop import better_on
 
     from .coupled import default_controllers
     from .effective import default_design
@@ -149,7 +148,7 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
                     # as the tab's worker chose it: the redesign on the effective plant or the
                     # method's coupled-aware default carried over to it, the higher zeta
                     incumbent = default_design(joint, replace(req.settings, method=m), cancel)
-                    d = better_on(d, incumbent, req.frf)[0]
+                    d = against_default(d, incumbent, req.frf)[0]
                 controllers[joint] = d.discrete
             except Cancelled:
                 raise

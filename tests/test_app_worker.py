@@ -350,3 +350,34 @@ def test_a_draw_on_a_tab_that_has_gone_is_not_reported_as_an_error():
     raising(UserWarning("something else"))(Session())
     raising(RuntimeError("boom"))(Session())
     assert shown == [("Drawing", "UserWarning"), ("Drawing", "RuntimeError")]
+
+
+def test_the_ui_layer_runs_the_workers_deliveries_on_the_event_loop_in_order():
+    # Workers compute; what they deliver is drawn on viser's event loop (app/ui_layer.py), one
+    # delivery after the other, and the worker goes on only when its value has been drawn.
+    from fjrtune.app.ui_layer import UiLayer
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        ui = UiLayer(loop)
+        seen: list = []
+
+        def draw(value):
+            seen.append((value, threading.current_thread() is thread))
+            return value * 2
+
+        worker = LatestWorker(lambda request, cancel: request, ui.deliver(lambda req, res: draw(res)), lambda req, exc: None)
+        for k in range(3):
+            worker.submit(k)
+            assert worker.wait_idle(10)
+        assert seen == [(0, True), (1, True), (2, True)]
+        assert ui.call(draw, 5) == 10  # the drawing code's value comes back to the caller
+        ui.close()
+        assert ui.call(draw, 6) is None and seen[-1] == (5, True)  # a closed tab draws nothing
+        worker.stop()
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+        loop.close()
