@@ -6,7 +6,7 @@ configurations, 5x-400x inertia spread, 1 % noise; type-0 flexible transmissions
 designs and an integrator), cases of seeds seed0, seed0 + 1, ...: orders 2, 3, 4 in turn, a spec
 from fjrtune.solver.plants.random_spec (sigma uniform in [1, 1.3]), the design from
 fjrtune.solver.design.design, the paper's formulation (fjrtune.solver.reference) from each of the
-design's starts, and the design checked on the true model (fjrtune.solver.verify.true_check).
+design's starts, and the design checked on the true model (fjrtune.solver.true_plant_check.true_check).
 
 ratio = fjrtune's zeta / the best zeta of a valid reference result (stable and within the spec on
 the data lines); the property tests ask ratio >= 0.99. fjrtune holds the spec between the lines

@@ -1,4 +1,4 @@
-"""Several joint loops closed together: verification of a decentralized controller on matrix FRF data.
+"""Several joint loops closed together: checking a decentralized controller on matrix FRF data.
 
 Plain arrays in, plain arrays out, so the same functions serve a measured FRF matrix and a model's:
 ``G[k, out, in]`` (K, n, n) complex, the plant from the n joints' commanded torques to their

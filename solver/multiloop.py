@@ -14,7 +14,7 @@ that plant, for any n x n FRF matrix (:class:`~fjrtune.solver.frf_matrix.FRFMatr
   2. a sweep redesigns each joint with :func:`fjrtune.solver.design.design` on its effective
      plant with the other loops closed at their current designs (skipped when those loops closed
      together are unstable, or when its plant has not moved by ``CHANGE_TOL``);
-  3. the redesign and the current design are both verified on the new effective plant (gain
+  3. the redesign and the current design are both checked on the new effective plant (gain
      backed off, :func:`fjrtune.solver.initial.back_off`, until the spec holds there) and the one
      with the higher zeta stays;
   4. until a sweep changes no controller's response by more than ``CHANGE_TOL`` (relative, on
@@ -42,6 +42,7 @@ from .frf import FRFConfig, FRFData
 from .frf_matrix import FRFMatrixData
 from .initial import back_off
 from .model_fit import rigid_body_estimate
+from .spec_check import zeta_rad_s
 from .specs import Spec
 
 MAX_SWEEPS = 6
@@ -169,13 +170,14 @@ def _response_change(new: Controller, old: Controller | None, omega_rad_s: np.nd
 
 
 def _zeta_rad_s(analysis: Sequence) -> float:
-    """The sensitivity crossover achieved on the data: min over lines of w |1 + L|."""
-    return float(min(np.min(2 * np.pi * a.freq_hz * np.abs(1.0 + a.L)) for a in analysis))
+    """The sensitivity crossover achieved on the data lines (without the extension below them,
+    so that designs on effective plants of different low ends compare alike)."""
+    return min(zeta_rad_s(2 * np.pi * a.freq_hz, 1.0, a.L) for a in analysis)
 
 
-def _verified(d: Design, controller: Controller, frf: FRFData) -> Design | None:
+def _meeting_spec(d: Design, controller: Controller, frf: FRFData) -> Design | None:
     """``d`` running ``controller``, gain backed off until it meets its spec on the effective plant
-    ``frf`` (the verification on the data every method's design gets); None when no step does."""
+    ``frf`` (the check on the data every method's design gets); None when no step does."""
     spec = d.options.spec
     tried: dict[float, tuple[Controller, list]] = {}
 
@@ -198,21 +200,21 @@ def carried_over(d: Design, frf: FRFData, options: DesignOptions) -> Design | No
     """Design ``d``'s controller on other data ``frf`` with ``options``' spec, as a design of its own.
 
     The gain of both the designed and the drive's controller is backed off until the drive's
-    controller meets the spec on ``frf`` (the verification every method's design gets); the
+    controller meets the spec on ``frf`` (the check every method's design gets); the
     analyses, zeta and violations are ``frf``'s. None when no step meets the spec. The dashboard
     offers a joint's coupled-aware default this way next to its redesign on the effective plant
     (:func:`better_on`).
     """
     discrete_frf = frf if options.discrete else band_limited(frf, options.ts_s)
-    verified = _verified(replace(d, options=options), d.discrete, discrete_frf)
-    if verified is None:
+    checked = _meeting_spec(replace(d, options=options), d.discrete, discrete_frf)
+    if checked is None:
         return None
-    factor = verified.discrete_gain_factor / d.discrete_gain_factor
+    factor = checked.discrete_gain_factor / d.discrete_gain_factor
     controller = Controller(d.controller.num * factor, d.controller.den, d.controller.ts_s)
     analysis = analyze(controller, frf, options.spec)
     note = (f"carried over from {d.frf.source or 'other data'}"
             + (f", gain x{factor:.3f} to meet the spec here" if factor != 1.0 else ", meets the spec here as designed"))
-    return replace(verified, frf=frf, controller=controller, analysis=analysis, zeta_rad_s=_zeta_rad_s(analysis), synthesis=None,
+    return replace(checked, frf=frf, controller=controller, analysis=analysis, zeta_rad_s=_zeta_rad_s(analysis), synthesis=None,
                    violations=violations(analysis, options.spec), seconds=0.0, notes=f"{note}; {d.notes}" if d.notes else note)
 
 
@@ -234,18 +236,18 @@ def better_on(new: Design, incumbent: Design | None, frf: FRFData) -> tuple[Desi
 def _choose(current: Design | None, new: Design, frf: FRFData) -> tuple[Design, str]:
     """The better of the redesign and the current design on the joint's effective plant ``frf``.
 
-    Both are verified on the data (gain backed off until the spec holds there); of those that
+    Both are checked on the data (gain backed off until the spec holds there); of those that
     meet the spec the one with the higher zeta (the objective every method is judged by) stays.
     Returns the design and, when the current one stays, why.
     """
     candidates = [(new, "")]
     if current is not None:
         candidates.append((current, "the current design reaches a higher zeta on the new effective plant"))
-    verified = [(_verified(d, d.discrete, frf), why) for d, why in candidates]
-    verified = [(d, why) for d, why in verified if d is not None]
-    if not verified:
+    checked = [(_meeting_spec(d, d.discrete, frf), why) for d, why in candidates]
+    checked = [(d, why) for d, why in checked if d is not None]
+    if not checked:
         return new, ""
-    return max(verified, key=lambda x: (_zeta_rad_s(x[0].discrete_analysis), x[1] == ""))
+    return max(checked, key=lambda x: (_zeta_rad_s(x[0].discrete_analysis), x[1] == ""))
 
 
 @dataclass
