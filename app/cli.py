@@ -367,7 +367,7 @@ def _exit_stopped(status: int) -> NoReturn:
     Finalization ends the daemon threads still running (the dashboard's coupled-aware defaults,
     10-40 s of designs, or a design not yet back from its cancelled subproblem) with pthread_exit
     as they come back from native code, and the unwinding through a solver extension's frames
-    then aborts the process ("FATAL: exception not rethrown", status -6, on 2 of 3 Ctrl-Cs to
+    then aborts the process ("FATAL: exception not rethrown", status -6, on most Ctrl-Cs to
     ``fjrtune serve`` during the defaults).
     """
     sys.stdout.flush()

@@ -131,7 +131,7 @@ def default_design(joint: int, settings: Any, cancel: Any = None) -> Any:
     (:func:`fjrtune.solver.multiloop.better_on`), as the arm's coupled procedure does in each
     sweep: a baseline's rule does not look at zeta, and on the effective plant the other loops'
     modes look to it like resonances (the heuristic's redesigns of joints 1-4 place their crossover
-    below them: zeta 2-2.5 rad/s there, against 6-16 rad/s for its default carried over).
+    below them, at a fraction of the zeta its default reaches carried over).
     """
     from fjrtune.robot.controllers import ROBOT_ORDER, design_arm
 

@@ -113,7 +113,7 @@ def load_controllers(path: str | Path, ts_s: float = DRIVE_TS_S,
 
 
 def robot_spec(joint: int) -> "Spec":
-    """The robot's default spec for ``joint`` (README, "How the arm's default controllers are designed").
+    """The robot's default spec for ``joint`` (docs/arm.md, "The default spec").
 
     g_m = 2 and phi_m = 30 deg (the paper's margin circle sigma = 1, r_m = 0.5), M_t = 1.3,
     alpha = ``FULL_TORQUE_ERROR_RAD`` / the drive's torque limit (an error of 10 mrad at any

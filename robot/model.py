@@ -61,7 +61,7 @@ class Arm:
 def _panda_models() -> tuple[pin.Model, pin.GeometryModel, pin.GeometryModel]:
     """The reduced Panda and its visual and collision geometry, loaded once per process.
 
-    example_robot_data parses the URDF and every mesh (about 0.7 s); ``build_arm`` copies these.
+    example_robot_data parses the URDF and every mesh (slow: most of a second); ``build_arm`` copies these.
     """
     import example_robot_data
 

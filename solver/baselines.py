@@ -1,4 +1,4 @@
-"""The two baselines the paper compares fjrtune against (docs/method.md, "Baselines").
+"""The two baselines the paper compares fjrtune against (docs/arm.md, "How the methods compare").
 
 - ``model``: fit docs/method.md eq. 1 to one nominal configuration's FRF and design the same
   fixed-order controller, with the same spec, on the fitted model's response alone (the paper's

@@ -8,21 +8,16 @@ One iteration of the synthesis (fjrtune.solver.synthesis) solves
                 lin_j @ x >= lo_j                                 for every linear row j,
                 s <= s_cap.
 
-A search solves it about 170 times with new numbers and the same form. Built through cvxpy, its
-parameter canonicalization and result recovery took 6.9 of the 12.3 ms of each solve on the
-benchmark's subproblem (8 variables, 150 cones, 584 rows; Clarabel itself 5.4 ms), so the matrix
-is written here directly, in Clarabel's form: minimize q'z subject to A z + slack = b,
+A search solves it a few hundred times with new numbers and the same form. Built through cvxpy,
+its parameter canonicalization and result recovery took more time than Clarabel's own solve of
+these small problems (a few variables, a few hundred rows), so the matrix is written here directly, in Clarabel's form: minimize q'z subject to A z + slack = b,
 slack in K, with z = [x; s] and K the nonnegative orthant of the linear rows followed by the
 second-order cones. tests/test_conic.py checks it against the same problem written in cvxpy.
 
 Tried and not taken: solving in coordinates whose columns are scaled to unit norm over the data
-rows, with Clarabel's equilibration off and its iterative refinement stopped at 1e-10, cut a
-solve from 6.1 to 3.6 ms on the benchmark's subproblems (19.3 to 11.1 ms on one of the dashboard's
-8-configuration joint), ended none of them "AlmostSolved" (26 of 174 before), and would let a
-solver set up once take new numbers with the same bits as a new one (with equilibration on, 4 of
-174 came out bit-equal). But the descents then took other paths, and on benchmarks/bench_ratio.py
-(--cases 6 --n-freq 100) fjrtune's zeta was lower on 7 of 17 cases, by up to half (two_mass seed
-105: 11.38 -> 5.83 rad/s; three_mass seed 102: 67.57 -> 32.73), and higher on 3 (by up to 6 %).
+rows, with Clarabel's equilibration off, made each solve faster and ended fewer of them
+"AlmostSolved", but the descents then took other paths and reached a lower zeta on several of
+benchmarks/bench_ratio.py's cases (by up to half; docs/results.md has the figures' history).
 The scaled coordinates are kept as the retry when Clarabel fails (:func:`solve`).
 """
 

@@ -104,8 +104,8 @@ def low_frequency_extension(freq_hz: np.ndarray, G: np.ndarray) -> tuple[np.ndar
 
 
 # The winding of det(I + G C) is vouched for when its phase turns by at most this much between two
-# lines (the designs of the arm turn it by 20-40 deg; a pole within ~1 1/s of the axis near 11 Hz
-# turns it by 45-75 deg on the measured lines and can escape the count).
+# lines (a well-damped loop turns it by much less; a closed-loop pole within ~1 1/s of the axis
+# turns it by more on measured lines of the arm's spacing and can escape the count).
 MAX_PHASE_STEP_DEG = 45.0
 
 

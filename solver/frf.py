@@ -3,7 +3,7 @@
 Units: frequency in Hz (``freq_hz``), angular frequency derived in rad/s (``omega_rad_s``);
 responses are complex, motor torque -> link angle (rad/Nm unless the metadata says otherwise).
 
-The CSV format (see the README, "FRF CSV format"): optional leading ``# key: value`` metadata
+The CSV format (docs/formats.md, "FRF CSV"): optional leading ``# key: value`` metadata
 lines, a header row, then one row per frequency per configuration, with the columns
 ``config,freq_hz,re,im`` or ``config,freq_hz,mag_db,phase_deg`` or ``config,freq_hz,mag,phase_deg``
 and an optional ``theta`` column. ``FRFData.to_text`` writes floats with ``repr`` so that
@@ -225,7 +225,7 @@ class FRFData(ConfigSet):
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike[str], max_bytes: int = MAX_FRF_BYTES) -> "FRFData":
-        """Read FRF data from a CSV file (format: see the module docstring and the README).
+        """Read FRF data from a CSV file (format: see the module docstring and docs/formats.md).
 
         Parameters
         ----------

@@ -27,7 +27,7 @@ MAX_FRF_BYTES = 20 * 1024 * 1024  # 20 MiB, for files and uploads alike (see siz
 # --- reading a file or an upload, within the size limit -------------------------------------
 
 def size_text(n_bytes: int) -> str:
-    """A byte count as messages and the README state limits: ``size_text(MAX_FRF_BYTES)`` is '20 MiB'."""
+    """A byte count as messages and docs/formats.md state limits: ``size_text(MAX_FRF_BYTES)`` is '20 MiB'."""
     if n_bytes >= 2**20:
         return f"{n_bytes / 2**20:.3g} MiB"
     return f"{n_bytes / 2**10:.3g} KiB" if n_bytes >= 2**10 else f"{n_bytes} bytes"

@@ -5,7 +5,7 @@ output ``labels[out]`` (a link angle) to input ``labels[in]`` (a motor torque) a
 frequency on the first axis as in :class:`~.frf.FRFData`. Rows and columns share one list of
 labels (the joint names), so the matrix is square.
 
-The CSV format (see the README, "FRF matrix CSV format"): optional leading ``# key: value``
+The CSV format (docs/formats.md, "FRF matrix CSV"): optional leading ``# key: value``
 metadata lines, one header row, then one row per configuration, frequency, output and input:
 
     config,freq_hz,output,input,re,im
@@ -429,7 +429,7 @@ class FRFMatrixData(ConfigSet):
 
     @classmethod
     def from_csv(cls, path: str | os.PathLike[str], max_bytes: int = MAX_FRF_BYTES) -> "FRFMatrixData":
-        """Read FRF matrix data from a CSV file (format: see the module docstring and the README).
+        """Read FRF matrix data from a CSV file (format: see the module docstring and docs/formats.md).
 
         Parameters
         ----------

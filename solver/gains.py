@@ -31,7 +31,7 @@ MAX_COEFFICIENTS = 16
 # 7 joints: |G C|^7), so gains past ~1e44 overflow a float there (1e308 coefficients gave numpy
 # RuntimeWarnings and an error blaming the FRF data); 1e30 keeps a wide margin to both.
 MAX_Z_COEFFICIENT = 1e30
-# The keys each block of a gains file has (README, "Gains file format"); others are reported by
+# The keys each block of a gains file has (docs/formats.md, "Gains file"); others are reported by
 # read_gains_any's ``warn`` (a misspelt "gmm" would otherwise drop the spec without a word).
 # ``achieved`` and a set's ``coupled`` are results, free in form.
 _KNOWN_KEYS = {
@@ -61,7 +61,7 @@ class Gains:
     method : str
         Design method (``fjrtune``, ``model``, ``heuristic``).
     spec, achieved, frf : dict
-        As stored in the file (see the README).
+        As stored in the file (see docs/formats.md).
     """
 
     controller: Controller

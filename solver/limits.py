@@ -4,11 +4,9 @@ The upload limit (20 MiB, about 250 000 rows) does not bound the work: the synth
 convex subproblems on working sets of 12 or more points per configuration per constraint kind, so
 each subproblem grows with the number of configurations, and the initial-controller search
 and the exact checks evaluate every candidate on every point, so memory grows with the total number
-of points. The multi-start runs ~10-12 descents within a 5 s budget, so the limits are set where a
-design stays near that budget. Measured with ``benchmarks/bench_limits.py`` on 2 cores (load ~1.8):
-a file at the limits (32 configurations x 250 points, or 4 x 2000) designs in 1.2-2.9 s in s and
-2.4-5.1 s in z, with a peak of ~350-450 MB resident in the calling process;
-before any limit, 200 configurations x 2000 points took 71 s and 12.7 GB.
+of points. The multi-start runs its descents within a time budget, so the limits are set where a design at
+the limits stays near that budget and within a few hundred MB; without them a large file took
+minutes and many GB. ``benchmarks/bench_limits.py`` measures a design at the limits.
 """
 
 from __future__ import annotations

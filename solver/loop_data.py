@@ -255,9 +255,9 @@ class LoopData:
         about 1 for every k, so the rows of the data points in x are nearly parallel in their
         numerator and denominator columns (their condition number ~ (omega_min ts)^-q); in y
         they are as distinct as powers of s / omega_scale are for a continuous controller.
-        Measured on the type-0 family of fjrtune.solver.plants with seed 102, order 3 with the
-        integrator at 1 ms: numerator columns of norm 4.6e7 equal to 5 digits, and Clarabel
-        failed on every subproblem of the best descent (SCS stood in, inaccurately).
+        On the type-0 family of fjrtune.solver.plants (order 3 with the integrator at 1 ms) the
+        numerator columns agreed to several digits, and Clarabel failed on the subproblems of
+        the best descent (SCS stood in, inaccurately).
         """
         st = self.structure
         if st.ts_s is None:

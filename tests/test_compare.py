@@ -5,7 +5,7 @@ and the tracking order of the methods is pinned where it holds by a clear margin
 least 5 % ahead of the heuristic on joints 1-3 with and without impact and on joint 4 without,
 ahead of the model-based design on joints 1 and 3 without impact, ahead of the heuristic on joint 6
 without impact). The paper's claim (Fig. 11: fjrtune lowest on joints 1-6, free and impact) does
-not hold on joint 2 and, with impact, on joints 4 and 5 (README, "How the methods compare"); it is
+not hold on joint 2 and, with impact, on joints 4 and 5 (docs/results.md, "The drumming task"); it is
 a strict xfail, so that it is noticed when it starts to hold. Designs come from the process cache of robot.controllers (made once).
 """
 
@@ -53,7 +53,7 @@ def test_fjrtune_tracks_better_than_the_heuristic_on_joints_1_to_4(fast, joint, 
 
 def test_the_stiffness_bound_wins_joint_6_without_impact(fast):
     # the strikes' recovery outside the windows: with the default spec's K = 46 Nm/rad fjrtune's
-    # joint 6 tracks at 26.0 mrad against the heuristic's 28.9 (README, measured; 39.7 without K)
+    # joint 6 tracks at 26.0 mrad against the heuristic's 28.9 (docs/results.md; 39.7 without K)
     assert rms(fast, "fjrtune", 6, "rms_no_impact_rad") < 0.95 * rms(fast, "heuristic", 6, "rms_no_impact_rad")
 
 
@@ -63,7 +63,7 @@ def test_fjrtune_tracks_better_than_the_model_based_design(fast, joint):
 
 
 @pytest.mark.xfail(strict=True, reason="joint 2 and, with impact, joints 4 and 5: the stiffness the strikes "
-                                       "ask is beyond what the margins allow on joints 2 and 4 (README)")
+                                       "ask is beyond what the margins allow on joints 2 and 4 (docs/results.md)")
 def test_paper_claim_fjrtune_lowest_on_joints_1_to_6(fast):
     for joint in range(1, 7):
         for key in ("rms_no_impact_rad", "rms_impact_rad"):

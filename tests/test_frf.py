@@ -185,7 +185,7 @@ def test_size_limit_is_checked_before_reading(tmp_path):
         FRFData.from_csv(path, max_bytes=50)
     with pytest.raises(ValueError, match=r"FRF file 'up.csv' is \d+ bytes, over the 50 bytes limit"):
         FRFData.from_text(GOOD.encode(), "up.csv", max_bytes=50)
-    # One constant, one wording: 20 MiB as the README says (issue 10: the dashboard said 21 MB).
+    # One constant, one wording: 20 MiB as docs/formats.md says (issue 10: the dashboard said 21 MB).
     assert MAX_FRF_BYTES == 20 * 1024 * 1024 and size_text(MAX_FRF_BYTES) == "20 MiB"
     assert "over the 20 MiB limit" in too_large_message("x.csv", MAX_FRF_BYTES + 1)
 

@@ -92,7 +92,7 @@ def test_the_solver_basis_is_the_delta_operator(loops):
 
 
 def test_a_pole_cannot_leave_the_disc_where_the_last_one_sat_on_its_edge(loops):
-    # Seen at commit 2d14bcd + the delta basis: a pole held at the edge of its disc (-0.53349)
+    # Seen with the delta basis: a pole held at the edge of its disc (-0.53349)
     # stepped just outside (-0.53358) with Re(conj(D_c) D) > 0 on the circle, D_c being ~0 at
     # that point, and went on to -0.99937 (unstable on the true plants). The roots are counted.
     loop = loops[1]

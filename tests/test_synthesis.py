@@ -406,10 +406,10 @@ def test_no_last_resort_warning_when_clarabel_solves_every_subproblem(result):
 
 def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
     # tests/test_synthesis_property.py's three_mass seed 14 (order 4, integrator, sigma 1.1),
-    # from the model-based baseline's controller (its coefficients below, as designed at commit
-    # d0f3e5c, so that the test does not move with the baseline's own synthesis): its descent put
+    # from the model-based baseline's controller (its coefficients below, as an earlier version
+    # designed it, so that the test does not move with the baseline's own synthesis): its descent put
     # a pole pair on its damping ray (0.05, half the start's) in the first iteration and then
-    # stopped at zeta 22.97 rad/s, every step rejected (measured at commit dd0b979), while the
+    # stopped at zeta 22.97 rad/s, every step rejected (in an earlier version), while the
     # paper's formulation reached 25.56 from the same start. With the roots counted and the rows
     # taken against roots moved in from the boundary it reaches 25.99 (measured); 25 is asked.
     _, frf, spec, structure = _random_case("three_mass", 14, 4, True, sigma=1.1)
@@ -422,7 +422,7 @@ def test_a_pole_pair_on_the_damping_ray_does_not_stop_the_descent():
 
 def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # benchmarks/bench_ratio.py's three_mass seed 102 (order 4), from the model-based baseline's
-    # controller (coefficients below, as designed at commit d0f3e5c): a pole of the start lies
+    # controller (coefficients below, as an earlier version designed it): a pole of the start lies
     # beyond the pole bound, so its root row is held at the start's own level, and a step that
     # missed that row by a solver tolerance (~1e-9 of the row) was cut to nothing. At d0f3e5c the
     # descent stopped there at zeta 40.00 rad/s (three steps of length 0, measured); it reached
@@ -442,7 +442,7 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
 
 
 # benchmarks/bench_ratio.py's two_mass seed 104 (order 3): the model-based baseline's controller as
-# designed at commit acf02b7, a pole pair at 3129 rad/s, damping 0.1004, beyond design()'s pole bound
+# designed by an earlier version, a pole pair at 3129 rad/s, damping 0.1004, beyond design()'s pole bound
 # (half the drive's Nyquist frequency, 1571 rad/s), on the edge of its damping region.
 _SEED104_MODEL = Controller(np.array([82432.70069648964, 54161307.90438481, 21637358943.18569, 13595153584.7343]),
                             np.array([1.0, 749.6252195105534, 9869604.398044776, 1186948489.1906211]))
@@ -452,7 +452,7 @@ def test_every_stability_row_holds_at_the_point_it_is_taken_at():
     # A pole pair exactly on the damping ray (where descents put them whenever the damping limits
     # zeta): the rows at the boundary points nearest its roots are zero at x_c up to rounding,
     # half of them slightly negative (seen at -1e-4 against a row norm of 1e6 in a descent from
-    # that start, at commit acf02b7). Their bound was half their value at x_c, which for a negative
+    # that start, in an earlier version). Their bound was half their value at x_c, which for a negative
     # value lies above it: x_c was outside its own subproblem, no point of a step but its end held
     # the rows, and that descent stopped at 8.362 rad/s after three steps of length 0. Every
     # row's bound is now at most its value at x_c, and the exact check accepts x_c.
@@ -518,7 +518,7 @@ def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     # its retry in coordinates whose columns have unit norm solved them (fjrtune.solver.conic.solve;
     # 14 iterations end on such a solve), so SCS, slow and less accurate, is not needed and no
     # warning is given (measured after the spec extension below the data; before it seed 100 showed
-    # this, SCS standing in on 4 subproblems at commit 5b2374a).
+    # this, SCS standing in on 4 subproblems).
     _, frf, spec, structure = _random_case("type0", 112, 4, True, n_freq=60, discrete=True)
     r = synthesize(frf, spec, structure, max_pole_rad_s=0.5 * np.pi / 0.001)
     statuses = [h.status for h in r.history]
@@ -529,9 +529,9 @@ def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
 
 def test_the_reference_keeps_its_poles_in_the_region_between_boundary_samples():
     # benchmarks/bench_ratio.py's two_mass seed 100 (order 2, integrator), from the model start
-    # (coefficients below, as designed at commit 3bc6c6b): the reference holds the damping ray's
+    # (coefficients below, as an earlier version designed it): the reference holds the damping ray's
     # rows on samples of the ray, and its step put the pole pair between two samples at damping
-    # 1e-4 (at 500 Hz), reaching 22.17 rad/s against fjrtune's 21.80 (measured at 3bc6c6b). Its
+    # 1e-4 (at 500 Hz), reaching 22.17 rad/s against fjrtune's 21.80. Its
     # steps are now checked on the roots, as fjrtune's are.
     _, frf, spec, structure = _random_case("two_mass", 100, 2, True)
     start = Controller(np.array([410276993.84171045, 526366730.21114933, 330725970.55996495]),
