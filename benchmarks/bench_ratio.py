@@ -5,8 +5,8 @@ The larger sweep of tests/test_synthesis_property.py (issue 8, point 4). For eac
 configurations, 5x-400x inertia spread, 1 % noise; type-0 flexible transmissions with discrete
 designs and an integrator), cases of seeds seed0, seed0 + 1, ...: orders 2, 3, 4 in turn, a spec
 from fjrtune.solver.plants.random_spec (sigma uniform in [1, 1.3]), the design from
-fjrtune.solver.design.design, the paper's formulation (fjrtune.solver.reference) from each of the
-design's starts, and the design checked on the true model (fjrtune.solver.true_plant_check.true_check).
+fjrtune.solver.design.design, the paper's formulation (fjrtune.solver._reference) from each of the
+design's starts, and the design checked on the true model (fjrtune.solver._true_plant_check.true_check).
 
 ratio = fjrtune's zeta / the best zeta of a valid reference result (stable and within the spec on
 the data lines); the property tests ask ratio >= 0.99. fjrtune holds the spec between the lines
@@ -29,8 +29,8 @@ import numpy as np
 
 from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.plants import FAMILY_KINDS, random_family, random_spec
-from fjrtune.solver.reference import synthesize_reference
-from fjrtune.solver.true_plant_check import true_check
+from fjrtune.solver._reference import synthesize_reference
+from fjrtune.solver._true_plant_check import true_check
 
 RATIO = 0.99  # the property tests' bound (issue 8, point 4)
 TS_S = 0.001

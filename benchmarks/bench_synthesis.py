@@ -20,10 +20,10 @@ import time
 from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.initial import find_initial
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.multistart import search
 from fjrtune.solver.plants import benchmark_family
-from fjrtune.solver.reference import synthesize_reference
+from fjrtune.solver._reference import synthesize_reference
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.synthesis import synthesize
 

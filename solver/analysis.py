@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import spec_check
+from . import _spec_check as spec_check
 from .controller import Controller
 from .frf import FRFConfig, FRFData
 from .specs import Spec
@@ -83,7 +83,7 @@ class ConfigAnalysis:
     G: np.ndarray | None = None
 
     def activities(self, spec: Spec) -> dict[str, np.ndarray]:
-        """Each spec term's activity on the data lines (:func:`fjrtune.solver.spec_check.activities`)."""
+        """Each spec term's activity on the data lines (:func:`fjrtune.solver._spec_check.activities`)."""
         return spec_check.activities(spec, 2 * np.pi * self.freq_hz, 1.0, self.L, self.C, self.G)
 
     @property

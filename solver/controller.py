@@ -182,7 +182,7 @@ class Structure:
         Sample time for a discrete controller; None for continuous.
     min_zero_rad_s : float or None
         The lowest frequency the controller's zeros may have; None: the synthesis' default
-        (:attr:`fjrtune.solver.loop_data.LoopData.zero_floor_rad_s`, a decade below the data for a
+        (:attr:`fjrtune.solver._loop_data.LoopData.zero_floor_rad_s`, a decade below the data for a
         loop with an integrator). A closed-loop pole sits next to the lowest zero, so a task that
         needs every mode to decay fast gives its floor here.
     """

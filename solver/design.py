@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import spec_check
+from . import _spec_check as spec_check
 from .analysis import ConfigAnalysis, analyze
 from .controller import Controller, Structure
 from .frf import FRFData
@@ -20,7 +20,7 @@ from .cancel import CancelToken, raise_if_cancelled
 from .gains import Gains
 from .specs import Spec
 from .initial import BACKOFF_STEP, back_off_gain
-from .loop_data import LoopData
+from ._loop_data import LoopData
 from .limits import MAX_ORDER, MIN_ORDER, check_design_size
 from .methods import DRIVE_TS_S, METHODS, Method
 from .multistart import DEFAULT_BUDGET_S, search
@@ -188,7 +188,7 @@ def frf_digest(frf: FRFData) -> str:
 
 def violations(analysis: list[ConfigAnalysis], spec: Spec) -> list[str]:
     """Spec and stability violations on the data, in words, one per configuration and kind
-    (the terms of :func:`fjrtune.solver.spec_check.activities`, to its SPEC_TOL)."""
+    (the terms of :func:`fjrtune.solver._spec_check.activities`, to its SPEC_TOL)."""
     out = []
     for a in analysis:
         if not a.stable:
@@ -316,7 +316,7 @@ def design(
         if not synthesis.feasible:
             raise DesignError(synthesis.diagnosis or "the spec cannot be met")
         return _finish(frf, options, synthesis.controller, synthesis, synthesis.analysis, t0)
-    from . import baselines
+    from . import _baselines as baselines
 
     make = baselines.model_based if options.method == "model" else baselines.heuristic
     try:

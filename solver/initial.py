@@ -14,9 +14,9 @@ import numpy as np
 
 from .analysis import nyquist_unstable_poles
 from .controller import Controller, Structure
-from .loop_data import TOP_LOOP_GAIN, LoopData
+from ._loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
-from .threads import single_blas_thread
+from ._threads import single_blas_thread
 
 # Lead widths and gain factors around |L(j omega_c)| = 1 tried at each candidate crossover.
 _SPREADS = (3.0, 6.0, 12.0, 30.0)

@@ -41,8 +41,8 @@ from .design import Design, DesignOptions, band_limited, design, violations
 from .frf import FRFConfig, FRFData
 from .frf_matrix import FRFMatrixData
 from .initial import back_off
-from .model_fit import rigid_body_estimate
-from .spec_check import zeta_rad_s
+from ._model_fit import rigid_body_estimate
+from ._spec_check import zeta_rad_s
 from .specs import Spec
 
 MAX_SWEEPS = 6

@@ -36,16 +36,16 @@ from functools import cached_property
 from typing import Callable
 
 
-from .between import BETWEEN_LOG_SPACING
+from ._between import BETWEEN_LOG_SPACING
 from .cancel import Cancelled, CancelToken, end_with_parent, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, assess, back_off_gain, find_starts
-from .loop_data import LoopData
+from ._loop_data import LoopData
 from .specs import Spec
 from .result import StartOutcome, Status, SynthesisResult
 from .synthesis import synthesize
-from .threads import single_blas_thread
+from ._threads import single_blas_thread
 
 # Default wall-time budget of a search (s); most finish far sooner.
 DEFAULT_BUDGET_S = 5.0
@@ -119,7 +119,7 @@ def _get_pool():
                 if method == "forkserver":
                     # imported once, in the forkserver: each worker would import the baselines'
                     # scipy.optimize (slow to import) on its first baseline design
-                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver.baselines"])
+                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver._baselines"])
                     # Started with the group's signals blocked, which its workers inherit: a Ctrl-C
                     # while a worker starts waits until its initializer ignores it (else the
                     # worker, with Python's default handler until then, prints a traceback). The
@@ -181,7 +181,7 @@ def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Struc
                       plant_unstable_poles: int, deadline: float | None = None, keep_going: Callable | None = None) -> Controller:
     """The controller a baseline's recipe starts from (``keep_going`` as for the Tustin start's
     continuous design: the search's cancel)."""
-    from . import baselines
+    from . import _baselines as baselines
 
     if recipe.name == "heuristic":
         c = baselines.heuristic(frf, spec, structure).controller

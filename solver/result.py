@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 from .analysis import ConfigAnalysis
 from .controller import Controller, Structure
-from .loop_data import TOP_LOOP_GAIN
+from ._loop_data import TOP_LOOP_GAIN
 
 
 class Status(str, enum.Enum):
@@ -30,7 +30,7 @@ class Status(str, enum.Enum):
 @dataclass(frozen=True)
 class IterationRecord:
     """One iteration: zeta reached, wall time, the last subproblem's solve in words (a
-    :class:`fjrtune.solver.conic.Solve` as text; ``initial`` for the start), step length accepted,
+    :class:`fjrtune.solver._conic.Solve` as text; ``initial`` for the start), step length accepted,
     working-set points per cone kind, the controller after the iteration, and the subproblems
     solved (more than one when constraint generation added points)."""
 

@@ -1,7 +1,7 @@
 """Bandwidth-maximizing FRF synthesis over all configurations: a convex-concave iteration.
 
 Every iteration solves one second-order-cone program (Clarabel, in its standard form written by
-fjrtune.solver.conic) in the controller coefficients. Constraints (docs/method.md) at every data point, linearized around the current
+fjrtune.solver._conic) in the controller coefficients. Constraints (docs/method.md) at every data point, linearized around the current
 controller x_c so that each is an inner approximation:
 
 - margin circle  r_m |D| <= Re(conj(X_c) X) / |X_c|,     X = G N + sigma D
@@ -26,7 +26,7 @@ point, and points it violates join the working set and the same linearization is
 again, until the step holds everywhere. Only if that stops adding points (solver tolerance) is
 the step shortened on the convex linearized set, which contains x_c. The points are the data
 lines and points between neighbouring lines (at most BETWEEN_LOG_SPACING apart), the plant there
-interpolated from the two lines (fjrtune.solver.between), so that the margin circle and the T
+interpolated from the two lines (fjrtune.solver._between), so that the margin circle and the T
 and U bounds hold between the lines too; zeta is the lines' figure.
 
 Stable by construction: every subproblem also holds Re(conj(D_c) D) > 0 for the free denominator on
@@ -34,7 +34,7 @@ the whole stability boundary (with D_c stable, D cannot gain an unstable root or
 Re(conj(P_c) P) > 0 on the low-frequency extension below the data (at the data points the S-cone
 implies it; above them the roll-off |L| <= TOP_LOOP_GAIN holds), so the closed loops' Nyquist
 windings cannot change between iterates. The extension's points enter the subproblem like the data
-points: every LOW_STRIDE-th (fjrtune.solver.loop_data) always, the others when a step takes them
+points: every LOW_STRIDE-th (fjrtune.solver._loop_data) always, the others when a step takes them
 below the margin (constraint generation). Each step is checked exactly: the denominator condition
 as a polynomial on the whole boundary (a step whose denominator left its region between the
 boundary grid's points gets the rows at the boundary points nearest the escaped roots, and the
@@ -56,18 +56,18 @@ from typing import Callable
 
 import numpy as np
 
-from . import conic, spec_check
+from . import _conic as conic, _spec_check as spec_check
 from .analysis import ConfigAnalysis, analyze
-from .between import BETWEEN_LOG_SPACING
+from ._between import BETWEEN_LOG_SPACING
 from .cancel import CancelToken, raise_if_cancelled
-from .conic import ConeProgram
+from ._conic import ConeProgram
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, Start, assess, back_off_gain, find_initial, unstable_config
-from .loop_data import STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
+from ._loop_data import STABILITY_MARGIN, TOP_LOOP_GAIN, LoopData
 from .result import Binding, IterationRecord, StartOutcome, Status, SynthesisResult
 from .specs import Spec
-from .threads import single_blas_thread
+from ._threads import single_blas_thread
 
 # The subproblem is solved with this much slack in hand, so that solver tolerances (~1e-8)
 # never leave the exact check below with a violated point.
@@ -837,7 +837,7 @@ def _solver_and_spec_warnings(work: _Working, x: np.ndarray) -> list[str]:
     if work.last_resort:
         # Seen on discrete designs of order 3-4 with an integrator before their subproblems were
         # solved in delta-operator coordinates (LoopData.solver_basis); rarer since, and rarer
-        # again with Clarabel's retry in scaled coordinates (fjrtune.solver.conic.solve), but not
+        # again with Clarabel's retry in scaled coordinates (fjrtune.solver._conic.solve), but not
         # ruled out, so it is said.
         warn.append(f"Clarabel could not solve {work.last_resort} of {work.solves} subproblems (numerically ill-conditioned, as "
                     f"when a controller pole is held at the edge of the region it is kept in); SCS, the last resort, "

@@ -11,7 +11,7 @@ from fjrtune.app import plots
 from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.initial import find_initial
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.plants import benchmark_family
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.result import IterationRecord

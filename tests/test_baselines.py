@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from fjrtune.solver.analysis import analyze
-from fjrtune.solver.baselines import heuristic, model_based, nominal_config
+from fjrtune.solver._baselines import heuristic, model_based, nominal_config
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.frf import FRFConfig, FRFData
-from fjrtune.solver.model_fit import JointModel, detect_modes, fit_joint_model
+from fjrtune.solver._model_fit import JointModel, detect_modes, fit_joint_model
 from fjrtune.solver.specs import Spec
 
 TWO_PI = 2 * np.pi

@@ -1,4 +1,4 @@
-"""The spec between data lines: the plant's estimate there (fjrtune.solver.between), the points it
+"""The spec between data lines: the plant's estimate there (fjrtune.solver._between), the points it
 adds to LoopData, and a synthesis that holds the spec between the lines, not only at them."""
 
 from __future__ import annotations
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 import fjrtune.solver.synthesis as synthesis
-from fjrtune.solver import spec_check
-from fjrtune.solver.between import BETWEEN_LOG_SPACING, between_lines
+from fjrtune.solver import _spec_check as spec_check
+from fjrtune.solver._between import BETWEEN_LOG_SPACING, between_lines
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.initial import find_initial
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.plants import benchmark_family, random_family, random_spec
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.true_plant_check import true_check
+from fjrtune.solver._true_plant_check import true_check
 
 
 def test_between_lines_is_exact_where_log_magnitude_and_phase_are_linear_in_log_frequency():

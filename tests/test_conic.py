@@ -1,4 +1,4 @@
-"""The subproblem's conic standard form (fjrtune.solver.conic) against the same problem in cvxpy."""
+"""The subproblem's conic standard form (fjrtune.solver._conic) against the same problem in cvxpy."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from fjrtune.solver import conic
-from fjrtune.solver.conic import ConeProgram
+from fjrtune.solver import _conic as conic
+from fjrtune.solver._conic import ConeProgram
 
 
 def _cvxpy_optimum(p: ConeProgram) -> float:
@@ -94,7 +94,7 @@ def test_a_change_of_coordinates_solves_the_same_problem(seed):
     # the delta-operator basis) is the same program: the same optimal s as cvxpy's
     # on x directly, and the x it returns satisfies the program's rows.
     from fjrtune.solver.controller import Structure
-    from fjrtune.solver.loop_data import LoopData
+    from fjrtune.solver._loop_data import LoopData
     from fjrtune.solver.plants import benchmark_family
 
     _, frf = benchmark_family(n_freq=20)

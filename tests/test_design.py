@@ -19,7 +19,7 @@ from fjrtune.solver.analysis import analyze
 from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.gains import Gains, read_gains, write_gains
 from fjrtune.solver.plants import benchmark_family
-from fjrtune.solver.spec_check import SPEC_TOL
+from fjrtune.solver._spec_check import SPEC_TOL
 from fjrtune.solver.specs import Spec
 
 TS = 0.001

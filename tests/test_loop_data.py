@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fjrtune.solver.controller import Controller, Structure
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.plants import benchmark_family
 
 TS_S = 0.001
@@ -127,7 +127,7 @@ def _pair(mag: float, damping: float) -> np.ndarray:
 
 
 def test_a_root_on_the_boundary_is_moved_in_for_the_rows_and_the_others_kept(continuous):
-    from fjrtune.solver.loop_data import BOUNDARY_GAP
+    from fjrtune.solver._loop_data import BOUNDARY_GAP
 
     loop = continuous
     angle = 0.5 * np.pi + np.arcsin(0.1)  # the ray of damping ratio 0.1

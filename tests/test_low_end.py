@@ -19,7 +19,7 @@ from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.design import DesignOptions, design
 from fjrtune.solver.frf import FRFData
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.result import Status
 from fjrtune.solver.synthesis import low_end_findings, synthesize

@@ -10,12 +10,12 @@ import threading
 import numpy as np
 import pytest
 
-from fjrtune.solver import baselines, multistart
+from fjrtune.solver import _baselines as baselines, multistart
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.design import DesignOptions, design
 from fjrtune.solver.initial import assess
-from fjrtune.solver.loop_data import LoopData
+from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.multistart import STEP_CAPS, recipes, search
 from fjrtune.solver.plants import benchmark_family, random_family, random_spec
 from fjrtune.solver.specs import Spec

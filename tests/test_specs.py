@@ -156,7 +156,7 @@ def test_from_dict_names_the_bad_key(block, message):
 def test_spec_check_on_data_is_the_closed_form():
     # spec_check.activities with D = 1, GN = L: r_m / |L + sigma|, |W_T| |L / (1 + L)|, alpha |C / (1 + L)|,
     # K |G / (1 + L)| (the definitions, docs/method.md eqs. 8-17), and zeta = min w |1 + L|
-    from fjrtune.solver import spec_check
+    from fjrtune.solver import _spec_check as spec_check
 
     rng = np.random.default_rng(0)
     w = np.geomspace(1.0, 100.0, 30)

@@ -13,9 +13,9 @@ import pytest
 from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.frf import FRFData
-from fjrtune.solver.loop_data import MIN_POLE_DAMPING, LoopData
+from fjrtune.solver._loop_data import MIN_POLE_DAMPING, LoopData
 from fjrtune.solver.plants import FlexibleJoint, benchmark_family
-from fjrtune.solver.reference import synthesize_reference
+from fjrtune.solver._reference import synthesize_reference
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.synthesis import _violated_peaks, synthesize
 
@@ -98,7 +98,7 @@ def test_binding_constraints_are_reported(result):
 
 
 def test_reaches_paper_formulation_zeta():
-    # The paper's gamma iteration on every frequency (fjrtune.solver.reference), same start.
+    # The paper's gamma iteration on every frequency (fjrtune.solver._reference), same start.
     _, frf = benchmark_family(n_freq=80)
     ours = synthesize(frf, PAPER_SPEC)
     _, ref_zeta, _ = synthesize_reference(frf, PAPER_SPEC, initial=ours.initial, max_iterations=30)
@@ -159,7 +159,7 @@ def test_start_missing_a_tighter_spec_is_backed_off_in_gain(family, result):
     # A slider step from the last design: the optimum for M_t = 1.3 misses M_t = 1.25. Lowering its
     # gain in 3 % steps (solver.initial.BACKOFF_FACTORS) keeps most of its zeta; the start must be
     # the first such factor that is admissible, found here independently from the analysis.
-    from fjrtune.solver.loop_data import TOP_LOOP_GAIN
+    from fjrtune.solver._loop_data import TOP_LOOP_GAIN
 
     _, frf = family
     tight = Spec(gm=2.0, pm_deg=28.955, mt=1.25)
@@ -363,7 +363,7 @@ def test_stability_rows_left_out_of_the_subproblem_still_hold():
     # generation (all but every LOW_STRIDE-th). From the heuristic baseline's discrete controller
     # on this type-0 family (the property tests' type0 seed 11) steps take ~100 of them below the
     # margin; every iterate must still hold every row and meet the spec, and the result stabilize.
-    from fjrtune.solver.baselines import heuristic
+    from fjrtune.solver._baselines import heuristic
     _, frf, spec, structure = _random_case("type0", 11, 2, True, discrete=True, sigma=1.25)
     loop = LoopData.build(frf, structure, between=0.025)
     _, base = loop.stability_rows(np.ones(loop.n_params))
@@ -384,7 +384,7 @@ def test_a_subproblem_clarabel_cannot_solve_is_reported(family, monkeypatch):
     # version. So the failure is made certain here: Clarabel gets two interior-point iterations,
     # which no subproblem solves in, and SCS, the last resort, stands in for every one. The result
     # has to say so.
-    from fjrtune.solver import conic
+    from fjrtune.solver import _conic as conic
 
     monkeypatch.setattr(conic, "_CLARABEL_ATTEMPTS", ({"max_iter": 2},))
     _, frf = family
@@ -430,7 +430,7 @@ def test_a_start_on_a_root_rows_bound_does_not_stop_the_descent():
     # no lower gain brings it inside the spec, so it is taken as it is.) With a tolerance of zero
     # the descent now stops at 31.71 rad/s, three steps of length 0, and with it reaches 67.57
     # (both measured); the design holds on the true plants.
-    from fjrtune.solver.true_plant_check import true_check
+    from fjrtune.solver._true_plant_check import true_check
 
     plants, frf, spec, structure = _random_case("three_mass", 102, 4, False)
     start = Controller(np.array([1253520.145976614, 1503223485.9242558, 62061239445.44992, 2753730178526.0522, 3628244436525.366]),
@@ -480,7 +480,7 @@ def test_every_stability_row_holds_at_the_point_it_is_taken_at():
 def test_a_start_with_poles_beyond_the_bound_has_them_moved_in():
     # From that start the descent held the pair at its own level (the root rows) and ended with it
     # at 2542 rad/s, damping 0.1: the multi-start's winner, zeta 32.64 rad/s, was unstable on the
-    # true plants (fjrtune.solver.true_plant_check.true_check; bench_ratio.py at 150 lines, measured). The start's
+    # true plants (fjrtune.solver._true_plant_check.true_check; bench_ratio.py at 150 lines, measured). The start's
     # poles beyond the bound are now moved in to it (their damping and the low-frequency gain
     # kept); the root rows then hold the coefficients at that start's level, which keeps every
     # iterate's poles within 1 % of the bound (Fujiwara's bound on the coefficients is not tight;
@@ -515,7 +515,7 @@ def test_a_denominator_that_leaves_its_region_between_grid_points_gets_rows_ther
 def test_clarabel_in_scaled_coordinates_stands_in_before_scs():
     # A type0 family of fjrtune.solver.plants (seed 112), discrete order 4 with the integrator:
     # on 32 of the 42 subproblems of this descent Clarabel stopped in both of its attempts and
-    # its retry in coordinates whose columns have unit norm solved them (fjrtune.solver.conic.solve;
+    # its retry in coordinates whose columns have unit norm solved them (fjrtune.solver._conic.solve;
     # 14 iterations end on such a solve), so SCS, slow and less accurate, is not needed and no
     # warning is given (measured after the spec extension below the data; before it seed 100 showed
     # this, SCS standing in on 4 subproblems).

@@ -5,10 +5,10 @@ three-mass joints with 0-3 samples of delay, 3-8 configurations, 5x-400x inertia
 or a sampled type-0 flexible transmission for a discrete design with an integrator) and a spec with a
 given margin-circle centre sigma in [1, 1.3], designs with fjrtune.solver.design.design, and asserts
 
-- fjrtune's zeta >= 0.99 x the best zeta that the paper's formulation (fjrtune.solver.reference)
+- fjrtune's zeta >= 0.99 x the best zeta that the paper's formulation (fjrtune.solver._reference)
   reaches, as a valid result (stable and within the spec on the data), from the same starts
   (every start of a multi-start, ``result.starts``; the one start ``result.initial`` without them);
-- the design is stable and meets every spec on the true model (fjrtune.solver.true_plant_check.true_check:
+- the design is stable and meets every spec on the true model (fjrtune.solver._true_plant_check.true_check:
   python-control closed-loop poles, dense grid, tolerance for the 1 % noise and the grid).
 
 sigma reaches 1.3 because a synthesis that drops sigma from its linearized margin constraint is the
@@ -26,9 +26,9 @@ import pytest
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.design import DesignError, DesignOptions, design
 from fjrtune.solver.plants import FlexibleJoint, random_family, random_spec
-from fjrtune.solver.reference import synthesize_reference
+from fjrtune.solver._reference import synthesize_reference
 from fjrtune.solver.specs import Spec
-from fjrtune.solver.true_plant_check import closed_loop_margin, nyquist_unstable_count, tolerant_activities, true_check
+from fjrtune.solver._true_plant_check import closed_loop_margin, nyquist_unstable_count, tolerant_activities, true_check
 
 # Issue 8, point 4: fjrtune's zeta is at least this fraction of the best valid reference zeta.
 RATIO = 0.99

@@ -31,14 +31,14 @@ from typing import Iterator
 import cvxpy as cp
 import numpy as np
 
-from . import spec_check
+from . import _spec_check as spec_check
 from .analysis import analyze
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import find_initial
-from .loop_data import TOP_LOOP_GAIN, LoopData
+from ._loop_data import TOP_LOOP_GAIN, LoopData
 from .specs import Spec
-from .threads import single_blas_thread
+from ._threads import single_blas_thread
 
 # Points of the stability boundary on which Re(conj(D_c) D) / |D_c|^2 >= STABILITY_MARGIN is held,
 # as Re(conj(P_c) P) / |P_c|^2 below the data (the values are 1 at x = x_c).

@@ -20,11 +20,11 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import brentq
 
-from . import spec_check
+from . import _spec_check as spec_check
 from .analysis import ConfigAnalysis, analyze
 from .controller import Controller, Structure
 from .frf import FRFConfig, FRFData
-from .model_fit import JointModel, detect_modes, fit_joint_model, rigid_body_estimate
+from ._model_fit import JointModel, detect_modes, fit_joint_model, rigid_body_estimate
 from .specs import Spec
 
 MODEL_GRID_POINTS = 400

@@ -6,7 +6,7 @@ not; this module gives the estimate used for it: log-magnitude and unwrapped pha
 linearly in log frequency between the two neighbouring lines. It adds no peak, notch or pole that
 the lines do not show, so it can neither invent a resonance nor hide one the lines show; a loop
 that slips through the margin circle between two lines on this estimate does so on the data's own
-trend (fjrtune.solver.true_plant_check.true_check judges a design against the same estimate).
+trend (fjrtune.solver._true_plant_check.true_check judges a design against the same estimate).
 Frequencies in rad/s.
 """
 

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from . import spec_check
+from . import _spec_check as spec_check
 from .controller import Controller
 from .frf import FRFData
 from .plants import DiscretePlant, FlexibleJoint, Plant
@@ -203,7 +203,7 @@ def _interpolated(freq_hz: np.ndarray, response: np.ndarray, dense_hz: np.ndarra
 
 
 def tolerant_activities(c: np.ndarray, L: np.ndarray, spec: Spec, omega_rad_s: np.ndarray, tol: np.ndarray | float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each spec check at each frequency, plain (:func:`fjrtune.solver.spec_check.activities`) and for
+    """Each spec check at each frequency, plain (:func:`fjrtune.solver._spec_check.activities`) and for
     the best plant G (1 + delta), |delta| <= tol.
 
     Parameters

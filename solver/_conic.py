@@ -110,7 +110,7 @@ class ConeProgram:
         Upper bound on s.
     basis : ndarray, shape (n, n), optional
         Solve for y with x = basis @ y (the same problem in other coordinates; see
-        :meth:`fjrtune.solver.loop_data.LoopData.solver_basis`).
+        :meth:`fjrtune.solver._loop_data.LoopData.solver_basis`).
     """
 
     rhs: np.ndarray

@@ -3,7 +3,7 @@
 For the coefficient vector x = [h; t] of a :class:`~fjrtune.solver.controller.Structure`, the
 complex values N, D, G N, P = D + G N and X = G N + sigma D at every point are ``row @ x``.
 The points are the data lines, when built with ``between > 0`` points between neighbouring
-lines with the plant estimated there (fjrtune.solver.between), and below each configuration's
+lines with the plant estimated there (fjrtune.solver._between), and below each configuration's
 lowest line the plant's asymptote (fjrtune.solver.analysis.spec_extension), in frequency order per
 configuration; ``line`` and ``measured`` tell them apart. Frequencies in rad/s; G is scaled by ``gain_scale`` so
 that |G N| and |D| are of the same order.
@@ -22,8 +22,8 @@ from .controller import Controller, Structure
 from .frf import FRFData
 from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS, estimate_integrators,
                        low_frequency_extension, spec_extension)
-from . import spec_check
-from .between import between_lines
+from . import _spec_check as spec_check
+from ._between import between_lines
 from .specs import Spec
 
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
@@ -90,7 +90,7 @@ class LoopData:
         to a constant, which no zeta / w bounds).
     between : float
         The largest log-frequency step of the points held between neighbouring lines
-        (:func:`fjrtune.solver.between.between_lines`; 0: the data lines only).
+        (:func:`fjrtune.solver._between.between_lines`; 0: the data lines only).
     """
 
     structure: Structure
@@ -126,7 +126,7 @@ class LoopData:
 
         With ``between > 0`` points are added between neighbouring lines of each configuration, at
         most ``between`` apart in ln(w) and at least one per interval, with the plant estimated
-        there by :func:`fjrtune.solver.between.between_lines` (the synthesis holds the spec on
+        there by :func:`fjrtune.solver._between.between_lines` (the synthesis holds the spec on
         them; zeta, the roll-off and the Nyquist test stay on the lines).
         """
         omega = np.concatenate([c.omega_rad_s for c in frf.configs])
