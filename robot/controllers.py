@@ -202,7 +202,7 @@ def design_arm(method: str = "fjrtune", fixed: Mapping[int, Controller] | None =
 def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress: Callable[[str], None] | None):
     from fjrtune.solver.design import design
 
-    from .bundled import load_frf
+    from ._bundled import load_frf
     from fjrtune.solver.multiloop import design_coupled
 
     from .coupled_design import DESIGN_BAND_MIN_HZ, default_matrix

@@ -104,7 +104,7 @@ def design_poses(params: RobotParams | None = None) -> dict[str, np.ndarray]:
 
 def model_freq_hz() -> np.ndarray:
     """The lines of the bundled SISO measurements (200 lines 0.1-100 Hz, dense at the low end)."""
-    from .bundled import load_frf
+    from ._bundled import load_frf
 
     return load_frf(1).configs[0].freq_hz
 
@@ -153,7 +153,7 @@ def task_pole_radii(controllers: Mapping[int, Controller], transition_s: float =
                     params: RobotParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Largest closed-loop pole radius of the linearized arm at poses along the drumming task.
 
-    :func:`fjrtune.robot.linearize.closed_loop_poles` (drive delay and gravity compensation
+    :func:`fjrtune.robot._linearize.closed_loop_poles` (drive delay and gravity compensation
     included, no Coulomb friction) at the task's reference every ``step_s``.
 
     Returns
@@ -164,7 +164,7 @@ def task_pole_radii(controllers: Mapping[int, Controller], transition_s: float =
         at MIN_DECAY_1_S or faster.
     """
     from .drumming import link_drives
-    from .linearize import closed_loop_poles
+    from ._linearize import closed_loop_poles
     from .model import build_arm
 
     params = params or load_params()

@@ -33,14 +33,14 @@ from fjrtune.solver.cancel import end_with_parent
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.frf_matrix import FRFMatrixData
 
-from .coupled_poses import choose_coupled_configurations
+from ._coupled_poses import choose_coupled_configurations
 from .drives import DriveBank, JointDrive, pd_controller, pd_gains
-from .linearize import closed_loop_poles
-from .matrix_estimate import MatrixEstimate, orthogonal_frf, orthogonal_multisines
+from ._linearize import closed_loop_poles
+from ._matrix_estimate import MatrixEstimate, orthogonal_frf, orthogonal_multisines
 from .measurement import EXCITATION_RMS_NM, HOLD_BANDWIDTH_HZ
 from .model import Arm, build_arm, mass_matrix
 from .params import N_JOINTS, RobotParams, load_params
-from .simulator import Simulator, equilibrium_state
+from ._simulator import Simulator, equilibrium_state
 
 N = N_JOINTS
 LABELS = tuple(str(j) for j in range(1, N + 1))

@@ -29,8 +29,8 @@ from .drives import DriveBank, JointDrive
 from .drums import Drum, load_drums
 from .model import Arm, build_arm
 from .params import N_JOINTS, RobotParams, load_params
-from .simulator import SimResult, Simulator, equilibrium_state
-from .trajectory import NOMINAL_POSE_RAD, Segment, ik, sample, tip_velocity_to_joint
+from ._simulator import SimResult, Simulator, equilibrium_state
+from ._trajectory import NOMINAL_POSE_RAD, Segment, ik, sample, tip_velocity_to_joint
 
 DRUMMING_FORMAT = "fjrtune.drumming/1"
 BEAT_S = 0.5                # 120 BPM

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .json_file import load_json
+from ._json_file import load_json
 
 DRUMS_FORMAT = "fjrtune.drums/1"
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from fjrtune.solver.frf import FRFData
 
-from .multisine import Multisine
+from ._multisine import Multisine
 
 MAX_LOG_BYTES = 200_000_000
 

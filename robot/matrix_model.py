@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 
 from .drives import DriveBank
-from .linearize import linear_model, zoh
+from ._linearize import linear_model, zoh
 from .model import Arm
 from .params import N_JOINTS, RobotParams
 

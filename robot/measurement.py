@@ -39,9 +39,9 @@ from fjrtune.solver.frf import FRFData
 from .drives import DriveBank, JointDrive, pd_controller, pd_gains
 from .estimate import PeriodicFRF, realizations_frf
 from .model import Arm, build_arm, mass_matrix
-from .multisine import Multisine, random_phase_multisine
+from ._multisine import Multisine, random_phase_multisine
 from .params import N_JOINTS, RobotParams, load_params
-from .simulator import Simulator, equilibrium_state
+from ._simulator import Simulator, equilibrium_state
 
 MEASURED_BANDWIDTH_HZ = 1.0
 HOLD_BANDWIDTH_HZ = 5.0

@@ -2,7 +2,7 @@
 
 The rigid link side (Pinocchio ``model``) and its visual and collision geometry, which the
 dashboard's 3D view and the HTML replay draw, so that display and simulator share one model.
-The joint flexibility and the motors are in :mod:`fjrtune.robot.simulator`. Keep the Pinocchio ``model`` and its ``data`` apart: create one
+The joint flexibility and the motors are in :mod:`fjrtune.robot._simulator`. Keep the Pinocchio ``model`` and its ``data`` apart: create one
 ``data`` per user with ``arm.model.createData()``.
 """
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .json_file import load_json
+from ._json_file import load_json
 
 N_JOINTS = 7
 PARAMS_FORMAT = "fjrtune.robot-params/1"

@@ -58,7 +58,7 @@ from fjrtune.robot.drumming import DrummingResult, run_drumming
 from fjrtune.robot.drums import load_drums
 from fjrtune.robot.model import mass_matrix
 from fjrtune.robot.params import N_JOINTS, load_params
-from fjrtune.robot.simulator import CONTACT_MARGIN_M, Simulator
+from fjrtune.robot._simulator import CONTACT_MARGIN_M, Simulator
 
 N = N_JOINTS
 AFTER_S = 0.25  # window after the contact start for the tracking error

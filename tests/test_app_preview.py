@@ -14,7 +14,7 @@ from fjrtune.app.state import SessionState
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.app.scene import load_drums, load_panda
 from fjrtune.robot.model import STICK_GEOMETRY
-from fjrtune.robot.trajectory import NOMINAL_POSE_RAD
+from fjrtune.robot._trajectory import NOMINAL_POSE_RAD
 
 
 # meshcat's static page replays each command as msgpack, base64 in a fetch() data URL

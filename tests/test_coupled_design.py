@@ -1,7 +1,7 @@
 """The arm's default designs, every method, with all seven loops closed together.
 
 Outcomes, not code paths: the worst closed-loop pole radius of the linearized arm
-(robot.linearize.closed_loop_poles, drive delay included) over the poses of the fast drumming task
+(robot._linearize.closed_loop_poles, drive delay included) over the poses of the fast drumming task
 must stay <= 0.998 at 1 kHz (every mode decays at >= 2 1/s); the data-based check (generalized
 Nyquist on the bundled FRF matrix) must agree with the linearization on a stable and on a
 destabilized set. The designs are made once per test process (robot.controllers caches them).

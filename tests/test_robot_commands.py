@@ -35,7 +35,7 @@ def test_argument_errors_exit_2(capsys):
 
 
 def test_bundled_frfs_are_complete():
-    from fjrtune.robot.bundled import load_frf
+    from fjrtune.robot._bundled import load_frf
 
     for joint in range(1, 8):
         frf = load_frf(joint)

@@ -10,12 +10,12 @@ import scipy.signal
 
 from fjrtune.app import robot_commands
 from fjrtune.robot import coupled_measurement as cm
-from fjrtune.robot.bundled import load_frf
+from fjrtune.robot._bundled import load_frf
 from fjrtune.robot.configurations import pose
-from fjrtune.robot.coupled_poses import choose_coupled_configurations, drumming_workspace
+from fjrtune.robot._coupled_poses import choose_coupled_configurations, drumming_workspace
 from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, pd_gains
-from fjrtune.robot.linearize import measured_frf
-from fjrtune.robot.matrix_estimate import orthogonal_frf, orthogonal_multisines
+from fjrtune.robot._linearize import measured_frf
+from fjrtune.robot._matrix_estimate import orthogonal_frf, orthogonal_multisines
 from fjrtune.robot.matrix_model import closed_loop_plant, model_frf_matrix
 from fjrtune.robot.measurement import MeasurementOptions, measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm, mass_matrix

@@ -13,8 +13,8 @@ from fjrtune.robot.drums import Drum, load_drums
 from fjrtune.robot.model import build_arm, mass_matrix, tip_position
 from fjrtune.robot.params import load_params
 from fjrtune.robot.replay import replay_html
-from fjrtune.robot.simulator import Simulator, equilibrium_state
-from fjrtune.robot.trajectory import NOMINAL_POSE_RAD
+from fjrtune.robot._simulator import Simulator, equilibrium_state
+from fjrtune.robot._trajectory import NOMINAL_POSE_RAD
 from fjrtune.solver.gains import Gains, write_gains
 
 

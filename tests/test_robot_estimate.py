@@ -6,7 +6,7 @@ import scipy.signal
 
 from fjrtune.app import robot_commands
 from fjrtune.robot.estimate import estimate_log, parse_log
-from fjrtune.robot.multisine import schroeder_multisine
+from fjrtune.robot._multisine import schroeder_multisine
 from fjrtune.solver.frf import FRFData
 
 

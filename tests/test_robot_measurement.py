@@ -5,12 +5,12 @@ import pytest
 import scipy.signal
 
 from fjrtune.robot import configurations
-from fjrtune.robot.bundled import load_frf
+from fjrtune.robot._bundled import load_frf
 from fjrtune.robot.estimate import detect_period, periodic_frf, realizations_frf
-from fjrtune.robot.linearize import closed_loop_poles, coulomb_equivalent_damping, locked_resonances_hz, measured_frf
+from fjrtune.robot._linearize import closed_loop_poles, coulomb_equivalent_damping, locked_resonances_hz, measured_frf
 from fjrtune.robot.measurement import MeasurementOptions, choose_configurations, measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm
-from fjrtune.robot.multisine import random_phase_multisine, schroeder_multisine
+from fjrtune.robot._multisine import random_phase_multisine, schroeder_multisine
 from fjrtune.robot.params import load_params
 
 

@@ -13,7 +13,7 @@ from fjrtune.robot.drums import load_drums
 from fjrtune.robot.model import STICK_GEOMETRY, build_arm, tip_position
 from fjrtune.robot.params import load_params
 from fjrtune.robot.replay import RUN_SPACING_M, ReplayRun, legend_html, replay_html, replay_page, replay_scene
-from fjrtune.robot.trajectory import NOMINAL_POSE_RAD
+from fjrtune.robot._trajectory import NOMINAL_POSE_RAD
 
 
 # meshcat's static page replays each command as msgpack, base64 in a fetch() data URL

@@ -8,7 +8,7 @@ from fjrtune.robot.drives import DriveBank, JointDrive, pd_controller, state_spa
 from fjrtune.robot.measurement import measurement_drives
 from fjrtune.robot.model import build_arm
 from fjrtune.robot.params import load_params
-from fjrtune.robot.simulator import SimulationDiverged, Simulator, energy, equilibrium_state
+from fjrtune.robot._simulator import SimulationDiverged, Simulator, energy, equilibrium_state
 from fjrtune.solver.controller import Controller
 
 Q0 = np.array([0.2, -0.4, 0.1, -2.1, 0.3, 1.7, 0.5])

@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .multisine import Multisine, random_phase_multisine
+from ._multisine import Multisine, random_phase_multisine
 
 
 @dataclass(frozen=True)
