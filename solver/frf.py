@@ -24,7 +24,6 @@ import numpy as np
 
 from .frf_csv import (
     MAX_FRF_BYTES,
-    META_KEY,
     Layout,
     Table,
     check_writable,
@@ -130,6 +129,74 @@ class ConfigSet:
                 return c
         raise KeyError(f"no configuration '{name}' in {self._WHAT}, have: {', '.join(self.names)}")
 
+    # --- files: one reading and writing path for both types (each gives its own parser) -------
+
+    _WHAT_FILE = "FRF file"  # how messages name a file of this type
+
+    @classmethod
+    def _parse_text(cls, data: str | bytes, source: str, default_name: str):
+        raise NotImplementedError
+
+    @classmethod
+    def from_csv(cls, path: str | os.PathLike[str], max_bytes: int = MAX_FRF_BYTES):
+        """Read the data from a CSV file (the formats: docs/formats.md).
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file; its base name becomes ``source``, its stem the configuration's name when
+            the file has no ``config`` column.
+        max_bytes : int
+            Refuse files larger than this (checked before reading); only regular files are read.
+
+        Returns
+        -------
+        FRFData or FRFMatrixData
+            An instance of the class it is called on.
+
+        Raises
+        ------
+        ValueError
+            If the file cannot be read, is too large, or is not a valid file of this type; the
+            message names the file, the line, the problem and the fix.
+        """
+        path = Path(path)
+        return cls._parse_text(read_limited(path, max_bytes, cls._WHAT_FILE), path.name, default_name=path.stem)
+
+    @classmethod
+    def from_text(cls, text_or_bytes: str | bytes, source: str = "<text>", max_bytes: int = MAX_FRF_BYTES):
+        """Parse the data from the contents of a CSV file (e.g. a browser upload).
+
+        Parameters
+        ----------
+        text_or_bytes : str or bytes
+            The file contents; bytes must be UTF-8 (a BOM is accepted).
+        source : str
+            Name for messages and ``source``; its stem names the configuration when the file
+            has no ``config`` column.
+        max_bytes : int
+            Refuse contents larger than this (uploads have no size cap of their own).
+
+        Returns
+        -------
+        FRFData or FRFMatrixData
+            An instance of the class it is called on.
+
+        Raises
+        ------
+        ValueError
+            If the contents are not a valid file of this type.
+        """
+        data, stem = limited_contents(text_or_bytes, source, max_bytes, cls._WHAT_FILE)
+        return cls._parse_text(data, source, default_name=stem)
+
+    def to_text(self) -> str:
+        raise NotImplementedError
+
+    def to_csv(self, path: str | os.PathLike[str]) -> None:
+        """Write the data to a UTF-8 CSV file (see ``to_text``)."""
+        Path(path).write_text(self.to_text(), encoding="utf-8", newline="")
+
 
 @dataclass(frozen=True)
 class FRFData(ConfigSet):
@@ -224,56 +291,8 @@ class FRFData(ConfigSet):
         return FRFData(self.configs, self.metadata, source)
 
     @classmethod
-    def from_csv(cls, path: str | os.PathLike[str], max_bytes: int = MAX_FRF_BYTES) -> "FRFData":
-        """Read FRF data from a CSV file (format: see the module docstring and docs/formats.md).
-
-        Parameters
-        ----------
-        path : str or path-like
-            The file; its base name becomes ``source``.
-        max_bytes : int
-            Refuse files larger than this (checked before reading).
-
-        Returns
-        -------
-        FRFData
-
-        Raises
-        ------
-        ValueError
-            If the file cannot be read, is too large, or is not a valid FRF file; the message
-            names the file, the line and the problem.
-        """
-        path = Path(path)
-        return _parse(read_limited(path, max_bytes), path.name, default_name=path.stem)
-
-    @classmethod
-    def from_text(
-        cls, text_or_bytes: str | bytes, source: str = "<text>", max_bytes: int = MAX_FRF_BYTES
-    ) -> "FRFData":
-        """Parse FRF data from the contents of a CSV file (e.g. a browser upload).
-
-        Parameters
-        ----------
-        text_or_bytes : str or bytes
-            The file contents; bytes must be UTF-8 (a BOM is accepted).
-        source : str
-            Name for messages and ``source``; its stem names the configuration when the file
-            has no ``config`` column.
-        max_bytes : int
-            Refuse contents larger than this (uploads have no size cap of their own).
-
-        Returns
-        -------
-        FRFData
-
-        Raises
-        ------
-        ValueError
-            If the contents are not a valid FRF file.
-        """
-        data, stem = limited_contents(text_or_bytes, source, max_bytes)
-        return _parse(data, source, default_name=stem)
+    def _parse_text(cls, data: str | bytes, source: str, default_name: str) -> "FRFData":
+        return _parse(data, source, default_name)
 
     def to_text(self) -> str:
         """The data as CSV text, ``config,freq_hz,re,im[,theta]``, exact on reading back.
@@ -284,7 +303,7 @@ class FRFData(ConfigSet):
             If a name or metadata entry cannot be written so that it reads back unchanged.
         """
         out = io.StringIO()
-        write_metadata(out, self.metadata, _check_key)
+        write_metadata(out, self.metadata)
         with_theta = any(c.theta is not None for c in self.configs)
         out.write("config,freq_hz,re,im,theta\n" if with_theta else "config,freq_hz,re,im\n")
         for c in self.configs:
@@ -297,11 +316,6 @@ class FRFData(ConfigSet):
             out.writelines(f"{name},{f},{r},{i}{tail}\n" for f, r, i in zip(freq, real, imag))
         return out.getvalue()
 
-    def to_csv(self, path: str | os.PathLike[str]) -> None:
-        """Write the data to a UTF-8 CSV file (see ``to_text``)."""
-        Path(path).write_text(self.to_text(), encoding="utf-8", newline="")
-
-
 # --- CSV format -----------------------------------------------------------------------------
 
 _LAYOUT = Layout(
@@ -311,14 +325,6 @@ _LAYOUT = Layout(
     note="the config column is optional, an extra theta column is allowed, any order",
     optional_numbers=("theta",),
 )
-
-
-def _check_key(key: str) -> None:
-    if not META_KEY.fullmatch(key):
-        raise ValueError(
-            f"metadata key {key!r} cannot be written: use letters, digits, '_', '.', '-' "
-            "and start with a letter or '_'"
-        )
 
 
 def _parse(data: str | bytes, source: str, default_name: str) -> FRFData:

@@ -158,10 +158,17 @@ def csv_field(text: str) -> str:
     return text
 
 
-def write_metadata(out: io.StringIO, metadata: Mapping[str, str], check_key: Callable[[str], None]) -> None:
-    """Write the ``# key: value`` lines, keys sorted; ``check_key`` refuses a key that would not read back."""
+def check_key(key: str, what: str, where: str = "") -> None:
+    """Refuse a metadata key that would not read back as one (``what`` names it in the message,
+    ``where`` says where it was to be written)."""
+    if not META_KEY.fullmatch(key):
+        raise ValueError(f"{what} cannot be written{where}: use letters, digits, '_', '.', '-' and start with a letter or '_'")
+
+
+def write_metadata(out: io.StringIO, metadata: Mapping[str, str], where: str = "") -> None:
+    """Write the ``# key: value`` lines, keys sorted, refusing a key or value that would not read back."""
     for key in sorted(metadata):
-        check_key(key)
+        check_key(key, f"metadata key {key!r}", where)
         value = metadata[key]
         check_writable(value, f"metadata value for {key!r}", allow_empty=True)
         out.write(f"# {key}: {value}\n" if value else f"# {key}:\n")

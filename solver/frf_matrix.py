@@ -23,9 +23,7 @@ the problem and the fix. :func:`parse_pose` reads a pose wherever one is given.
 from __future__ import annotations
 
 import io
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
 from typing import Callable, Mapping, Sequence
 
@@ -33,17 +31,14 @@ import numpy as np
 
 from .frf import MIN_POINTS_PER_CONFIG, ConfigSet, FRFData
 from .frf_csv import (
-    MAX_FRF_BYTES,
-    META_KEY,
     Fail,
     Layout,
     Table,
+    check_key,
     check_writable,
     csv_field,
     first_appearance,
     is_number,
-    limited_contents,
-    read_limited,
     read_table,
     write_metadata,
 )
@@ -427,57 +422,11 @@ class FRFMatrixData(ConfigSet):
 
     # --- files --------------------------------------------------------------------------------
 
-    @classmethod
-    def from_csv(cls, path: str | os.PathLike[str], max_bytes: int = MAX_FRF_BYTES) -> "FRFMatrixData":
-        """Read FRF matrix data from a CSV file (format: see the module docstring and docs/formats.md).
-
-        Parameters
-        ----------
-        path : str or path-like
-            The file; its base name becomes ``source``.
-        max_bytes : int
-            Refuse files larger than this (checked before reading).
-
-        Returns
-        -------
-        FRFMatrixData
-
-        Raises
-        ------
-        ValueError
-            If the file cannot be read, is too large, or is not a valid FRF matrix file; the
-            message names the file, the line and the problem.
-        """
-        path = Path(path)
-        return _parse(read_limited(path, max_bytes, _WHAT_FILE), path.name, default_name=path.stem)
+    _WHAT_FILE = "FRF matrix file"  # how messages name a file of this type
 
     @classmethod
-    def from_text(
-        cls, text_or_bytes: str | bytes, source: str = "<text>", max_bytes: int = MAX_FRF_BYTES
-    ) -> "FRFMatrixData":
-        """Parse FRF matrix data from the contents of a CSV file (e.g. an upload).
-
-        Parameters
-        ----------
-        text_or_bytes : str or bytes
-            The file contents; bytes must be UTF-8 (a BOM is accepted).
-        source : str
-            Name for messages and ``source``; its stem names the configuration when the file has
-            no ``config`` column.
-        max_bytes : int
-            Refuse contents larger than this.
-
-        Returns
-        -------
-        FRFMatrixData
-
-        Raises
-        ------
-        ValueError
-            If the contents are not a valid FRF matrix file.
-        """
-        data, stem = limited_contents(text_or_bytes, source, max_bytes, _WHAT_FILE)
-        return _parse(data, source, default_name=stem)
+    def _parse_text(cls, data: str | bytes, source: str, default_name: str) -> "FRFMatrixData":
+        return _parse(data, source, default_name)
 
     def to_text(self) -> str:
         """The data as CSV text, ``config,freq_hz,output,input,re,im``, exact on reading back.
@@ -490,11 +439,11 @@ class FRFMatrixData(ConfigSet):
             If a name, label or metadata entry cannot be written so that it reads back unchanged.
         """
         out = io.StringIO()
-        write_metadata(out, self.metadata, lambda key: _check_key(key, f"metadata key {key!r}"))
+        write_metadata(out, self.metadata, _IN_METADATA)
         for c in self.configs:
             for prefix, vec in (("theta", c.theta), ("pose", c.pose)):
                 if vec is not None:
-                    _check_key(f"{prefix}.{c.name}", f"configuration name {c.name!r} (it keys the {prefix} line)")
+                    check_key(f"{prefix}.{c.name}", f"configuration name {c.name!r} (it keys the {prefix} line)", _IN_METADATA)
                     out.write(f"# {prefix}.{c.name}: {' '.join(map(repr, vec.tolist()))}\n")
         out.write(HEADER + "\n")
         for lab in self.labels:
@@ -513,11 +462,6 @@ class FRFMatrixData(ConfigSet):
             )
         return out.getvalue()
 
-    def to_csv(self, path: str | os.PathLike[str]) -> None:
-        """Write the data to a UTF-8 CSV file (see ``to_text``)."""
-        Path(path).write_text(self.to_text(), encoding="utf-8", newline="")
-
-
 # --- CSV format -----------------------------------------------------------------------------
 
 _LAYOUT = Layout(
@@ -530,15 +474,7 @@ _LAYOUT = Layout(
     other_type_hint=" (a single-joint FRF file? read it with FRFData)",
     numbers_anywhere=True,
 )
-_WHAT_FILE = "FRF matrix file"  # how messages name a file of this format
-
-
-def _check_key(key: str, what: str) -> None:
-    if not META_KEY.fullmatch(key):
-        raise ValueError(
-            f"{what} cannot be written to an FRF matrix file's metadata: use letters, digits, '_', '.', '-' "
-            "and start with a letter or '_'"
-        )
+_IN_METADATA = " to an FRF matrix file's metadata"  # where write errors say the key was to go
 
 
 def _parse(data: str | bytes, source: str, default_name: str) -> FRFMatrixData:
