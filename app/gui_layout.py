@@ -12,9 +12,10 @@ from typing import Any
 import viser
 from viser._messages import GuiUpdateMessage  # the page's control messages, as the websocket delivers them
 
+from fjrtune.solver.methods import METHODS
+
 from . import plots
 from .settings import ORDER_MAX, ORDER_MIN, SPEC_CONTROLS, TuneSettings, default_settings
-from fjrtune.solver.methods import METHODS
 
 PLOT_PANEL_WIDTH_PX = 780
 
