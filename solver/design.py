@@ -308,14 +308,20 @@ def design(
             # brought back inside them by a gain lower by the first back-off step (_meet_spec_by_gain),
             # which a design with its stiffness binding at K could not take: it is held with that step in hand
             spec = replace(spec, stiffness=spec.stiffness * STIFFNESS_MARGIN)
+        drives: dict = {}  # the drive's controller of each controller shown, so the winner's is not made twice
+
+        def progress(r: SynthesisResult) -> None:
+            if cancel is None or not cancel.is_set():  # a cancelled design's progress is never shown
+                on_progress(_finish(frf, options, r.controller, r, r.analysis, t0, drives=drives))
+
         if options.multistart:
-            progress = None if on_progress is None else (lambda r: on_progress(_finish(frf, options, r.controller, r, r.analysis, t0)))
-            synthesis = search(frf, spec, structure, initial, budget_s=options.budget_s, cancel=cancel, on_result=progress, **kwargs)
+            synthesis = search(frf, spec, structure, initial, budget_s=options.budget_s, cancel=cancel,
+                               on_result=None if on_progress is None else progress, **kwargs)
         else:
             synthesis = synthesize(frf, spec, structure, initial, cancel=cancel, **kwargs)
         if not synthesis.feasible:
             raise DesignError(synthesis.diagnosis or "the spec cannot be met")
-        return _finish(frf, options, synthesis.controller, synthesis, synthesis.analysis, t0)
+        return _finish(frf, options, synthesis.controller, synthesis, synthesis.analysis, t0, drives=drives)
     from . import _baselines as baselines
 
     make = baselines.model_based if options.method == "model" else baselines.heuristic
@@ -327,29 +333,24 @@ def design(
 
 
 def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthesis: SynthesisResult | None,
-            analysis: list[ConfigAnalysis], t0: float, notes: str = "") -> Design:
-    """Discretize for the drive, check on the data, and assemble the :class:`Design`."""
-    spec = options.spec
+            analysis: list[ConfigAnalysis], t0: float, notes: str = "", drives: dict | None = None) -> Design:
+    """Discretize for the drive, check on the data, and assemble the :class:`Design`.
+
+    ``drives`` keeps the drive's controller made for each controller (keyed by its coefficients):
+    a search's winner was already shown as progress, and its drive is a function of it alone.
+    """
     if synthesis is not None and synthesis.binding:
         notes = "binding: " + "; ".join(b.describe() for b in synthesis.binding[:4])
-    if options.discrete:
-        discrete, discrete_method = controller, "direct"
+    key = (controller.num.tobytes(), controller.den.tobytes(), controller.ts_s)
+    if drives is None or key not in drives:
+        drive = _drive(frf, options, controller, analysis)
+        if drives is not None:
+            drives[key] = drive
     else:
-        discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
-        discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
-    discrete_analysis = analysis if options.discrete else analyze(discrete, band_limited(frf, options.ts_s), spec)
-    design_violations = violations(analysis, spec)
-    discrete_violations = violations(discrete_analysis, spec)
-    discrete_gain_factor = 1.0
-    if discrete_violations and not design_violations:
-        # Tustin warps the response near the Nyquist frequency: a slightly lower gain usually
-        # brings the drive's controller back inside the spec on the data.
-        met = _meet_spec_by_gain(discrete, frf, options)
-        if met is not None:
-            discrete, discrete_gain_factor = met
-            discrete_analysis = analyze(discrete, band_limited(frf, options.ts_s), spec)
-            discrete_violations = violations(discrete_analysis, spec)
-            notes += f"{'; ' if notes else ''}discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
+        drive = drives[key]
+    discrete, discrete_method, discrete_analysis, design_violations, discrete_violations, discrete_gain_factor, drive_note = drive
+    if drive_note:
+        notes += f"{'; ' if notes else ''}{drive_note}"
     # |zeta/(j w) S| <= 1 everywhere: the smallest of the configurations' (analysis: on the data
     # and, for a loop with an integrator, on the asymptote below it, as the synthesis holds it)
     zeta = float(min(a.zeta_rad_s for a in analysis))
@@ -369,3 +370,29 @@ def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthe
         notes=notes,
         discrete_gain_factor=discrete_gain_factor,
     )
+
+
+def _drive(frf: FRFData, options: DesignOptions, controller: Controller, analysis: list[ConfigAnalysis]) -> tuple:
+    """The drive's controller of ``controller`` and its check on the data: (discrete, method,
+    its analysis, the design's violations, the discrete's violations, gain factor, note)."""
+    spec = options.spec
+    note = ""
+    if options.discrete:
+        discrete, discrete_method = controller, "direct"
+    else:
+        discrete = controller.discretize(options.ts_s, prewarp_hz=options.prewarp_hz)
+        discrete_method = "tustin" if options.prewarp_hz is None else "tustin-prewarp"
+    discrete_analysis = analysis if options.discrete else analyze(discrete, band_limited(frf, options.ts_s), spec)
+    design_violations = violations(analysis, spec)
+    discrete_violations = violations(discrete_analysis, spec)
+    discrete_gain_factor = 1.0
+    if discrete_violations and not design_violations:
+        # Tustin warps the response near the Nyquist frequency: a slightly lower gain usually
+        # brings the drive's controller back inside the spec on the data.
+        met = _meet_spec_by_gain(discrete, frf, options)
+        if met is not None:
+            discrete, discrete_gain_factor = met
+            discrete_analysis = analyze(discrete, band_limited(frf, options.ts_s), spec)
+            discrete_violations = violations(discrete_analysis, spec)
+            note = f"discrete controller gain x{discrete_gain_factor:.3f} after Tustin to meet the spec on the data"
+    return discrete, discrete_method, discrete_analysis, design_violations, discrete_violations, discrete_gain_factor, note

@@ -446,10 +446,11 @@ class _Search:
         """The descents' points and the lines alone (:func:`_loops`), built once for the descents here."""
         return _loops(self.frf, self.structure, self.kwargs)
 
-    @cached_property
+    @property
     def lines(self) -> LoopData:
-        """The lines alone, where the lead starts and the baselines' are made, built once."""
-        return LoopData.build(self.frf, self.structure)
+        """The lines alone, where the lead starts and the baselines' are made: the descents' data
+        without the points between the lines (equal to ``LoopData.build(frf, structure)``)."""
+        return self.loops[1]
 
     def descend_here(self, recipe: Recipe) -> None:
         """One descent in this process."""

@@ -7,7 +7,7 @@ import pytest
 
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver._loop_data import LoopData
-from fjrtune.solver.plants import benchmark_family
+from fjrtune.solver.plants import benchmark_family, sample_frf
 
 TS_S = 0.001
 
@@ -155,3 +155,21 @@ def test_a_root_on_the_boundary_can_slide_along_it_but_not_cross(continuous):
     # x_c meets the stability rows taken against the moved-in roots
     rows, _ = loop.stability_rows(x_c, angle=angle)
     assert np.all(rows @ x_c >= -1e-12)
+
+
+@pytest.mark.parametrize("structure", [Structure(2, 2), Structure(3, 3, integrator=True), Structure(2, 2, ts_s=0.001)])
+def test_the_lines_alone_of_the_descents_data_are_the_lines_data(structure):
+    # A search takes its lead starts and baselines' data as the descents' data without the points
+    # between the lines (multistart._Search.lines), not a second build: the two must be equal,
+    # field by field and bit for bit (scales included), or the starts would move.
+    import dataclasses
+
+    from fjrtune.solver._between import BETWEEN_LOG_SPACING
+
+    frf = sample_frf()
+    alone = LoopData.build(frf, structure)
+    cut = LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING).lines_only()
+    assert cut.omega_rad_s.size < LoopData.build(frf, structure, between=BETWEEN_LOG_SPACING).omega_rad_s.size
+    for f in dataclasses.fields(alone):
+        x, y = getattr(alone, f.name), getattr(cut, f.name)
+        assert (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), f.name
