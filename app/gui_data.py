@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fjrtune.robot import configurations
 from fjrtune.robot.params import N_JOINTS
 
 from . import export
@@ -134,22 +135,10 @@ class DataMixin:
 
 
 def config_pose(frf: Any, name: str) -> np.ndarray | None:
-    """The 7 joint angles (rad) a configuration was measured in, when the data says so.
-
-    Looks for ``fjrtune.robot``'s configuration poses first, then a ``pose.<name>`` metadata
-    entry with seven numbers.
-    """
+    """The 7 joint angles (rad) a configuration was measured in, when the data says so
+    (:func:`fjrtune.robot.configurations.pose`, the one pose parser); None when it does not, or
+    when its ``pose.<name>`` entry is no pose of the arm (the 3D view then keeps its pose)."""
     try:
-        from fjrtune.robot import configurations  # type: ignore[attr-defined]
-
-        q = configurations.pose(frf, name)
-        if q is not None:
-            return np.asarray(q, dtype=float)
-    except (ImportError, AttributeError, KeyError, ValueError):
-        pass
-    text = frf.metadata.get(f"pose.{name}") or frf.metadata.get(f"pose_{name}")
-    if text:
-        values = [float(v) for v in text.replace(",", " ").split()]
-        if len(values) == 7:
-            return np.asarray(values)
-    return None
+        return configurations.pose(frf, name)
+    except ValueError:
+        return None

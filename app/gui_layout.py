@@ -61,7 +61,7 @@ class LayoutMixin:
         )
         self.upload_btn = gui.add_upload_button(
             "Upload FRF CSV", icon=viser.Icon.UPLOAD,
-            hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); README formats, at most 20 MB",
+            hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); formats: docs/formats.md, at most 20 MB",
         )
 
     def _build_controller_folder(self, s: TuneSettings) -> None:

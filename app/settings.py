@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any, Callable
 
 from fjrtune.solver.frf import FRFData
+from fjrtune.solver.limits import MAX_ORDER
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS, Method
 from fjrtune.solver.specs import Spec
 
@@ -52,8 +53,9 @@ class TuneSettings(Spec):
         super().__post_init__()
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r} must be one of {', '.join(METHODS)}")
-        if int(self.order) != self.order or not 1 <= self.order <= 6:
-            raise ValueError(f"controller order {self.order} must be an integer from 1 to 6")
+        # the dashboard designs a controller with dynamics (order >= 1), up to the solver's limit
+        if int(self.order) != self.order or not 1 <= self.order <= MAX_ORDER:
+            raise ValueError(f"controller order {self.order} must be an integer from 1 to {MAX_ORDER}")
 
     def spec(self) -> Spec:
         """The specification alone."""
@@ -209,7 +211,7 @@ SPEC_CONTROLS: tuple[SpecControl, ...] = (
     SpecControl("n", "n", "n", 0, 4, 1, "roll-off order of W_T", from_control=_count),
     SpecControl("tau_s", "tau", "τ", 0.0, 0.02, TAU_STEP_S, "W_T time constant (s)"),
 )
-# The controller structure's order control (the solver allows up to 6).
+# The controller structure's order control offers these (the solver allows up to MAX_ORDER).
 ORDER_MIN, ORDER_MAX = 1, 4
 
 
