@@ -177,15 +177,7 @@ class ConfigSet:
         max_bytes : int
             Refuse contents larger than this (uploads have no size cap of their own).
 
-        Returns
-        -------
-        FRFData or FRFMatrixData
-            An instance of the class it is called on.
-
-        Raises
-        ------
-        ValueError
-            If the contents are not a valid file of this type.
+        Returns and raises as :meth:`from_csv`.
         """
         data, stem = limited_contents(text_or_bytes, source, max_bytes, cls._WHAT_FILE)
         return cls._parse_text(data, source, default_name=stem)
