@@ -38,6 +38,21 @@ from .frf_csv import (
 MIN_POINTS_PER_CONFIG = 5
 
 
+def check_grid(where: str, freq_hz: np.ndarray, response: np.ndarray) -> None:
+    """The checks every configuration's data pass, one FRF or a matrix: enough points, finite,
+    frequencies positive and strictly increasing (ValueError naming ``where``)."""
+    freq = freq_hz
+    if freq.size < MIN_POINTS_PER_CONFIG:
+        raise ValueError(f"{where}: {freq.size} frequency points, at least {MIN_POINTS_PER_CONFIG} are needed")
+    if not np.all(np.isfinite(freq)) or not np.all(np.isfinite(response)):
+        raise ValueError(f"{where}: frequencies and responses must be finite numbers (no NaN or inf)")
+    if np.any(freq <= 0):
+        raise ValueError(f"{where}: frequency {freq[freq <= 0][0]} Hz must be positive")
+    if np.any(np.diff(freq) <= 0):
+        k = int(np.argmax(np.diff(freq) <= 0))
+        raise ValueError(f"{where}: frequencies must be strictly increasing, {freq[k + 1]} Hz follows {freq[k]} Hz")
+
+
 @dataclass(frozen=True)
 class FRFConfig:
     """The FRF of one configuration.
@@ -69,20 +84,7 @@ class FRFConfig:
             raise ValueError(
                 f"{where}: {freq.size} frequencies but {resp.size} responses; give one response per frequency"
             )
-        if freq.size < MIN_POINTS_PER_CONFIG:
-            raise ValueError(
-                f"{where}: {freq.size} frequency points, at least {MIN_POINTS_PER_CONFIG} are needed"
-            )
-        if not np.all(np.isfinite(freq)) or not np.all(np.isfinite(resp)):
-            raise ValueError(f"{where}: frequencies and responses must be finite numbers (no NaN or inf)")
-        if np.any(freq <= 0):
-            bad = freq[freq <= 0][0]
-            raise ValueError(f"{where}: frequency {bad} Hz must be positive")
-        if np.any(np.diff(freq) <= 0):
-            k = int(np.argmax(np.diff(freq) <= 0))
-            raise ValueError(
-                f"{where}: frequencies must be strictly increasing, {freq[k + 1]} Hz follows {freq[k]} Hz"
-            )
+        check_grid(where, freq, resp)
         if np.any(resp == 0):
             raise ValueError(f"{where}: response is exactly zero at {freq[resp == 0][0]} Hz")
         if self.theta is not None and not np.isfinite(self.theta):

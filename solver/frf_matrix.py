@@ -29,7 +29,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .frf import MIN_POINTS_PER_CONFIG, ConfigSet, FRFData
+from .frf import MIN_POINTS_PER_CONFIG, ConfigSet, FRFData, check_grid
 from .frf_csv import (
     Fail,
     Layout,
@@ -195,15 +195,7 @@ class FRFMatrixConfig:
                 f"{where}: response has shape {resp.shape}; it must be (K, n, n) = (frequencies, outputs, "
                 f"inputs) with K = {freq.size} frequencies and a square n x n matrix"
             )
-        if freq.size < MIN_POINTS_PER_CONFIG:
-            raise ValueError(f"{where}: {freq.size} frequency points, at least {MIN_POINTS_PER_CONFIG} are needed")
-        if not np.all(np.isfinite(freq)) or not np.all(np.isfinite(resp)):
-            raise ValueError(f"{where}: frequencies and responses must be finite numbers (no NaN or inf)")
-        if np.any(freq <= 0):
-            raise ValueError(f"{where}: frequency {freq[freq <= 0][0]} Hz must be positive")
-        if np.any(np.diff(freq) <= 0):
-            k = int(np.argmax(np.diff(freq) <= 0))
-            raise ValueError(f"{where}: frequencies must be strictly increasing, {freq[k + 1]} Hz follows {freq[k]} Hz")
+        check_grid(where, freq, resp)
         freq.setflags(write=False)
         resp.setflags(write=False)
         object.__setattr__(self, "freq_hz", freq)
