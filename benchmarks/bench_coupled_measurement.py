@@ -25,7 +25,7 @@ from fjrtune.robot.matrix_model import closed_loop_plant, model_frf_matrix
 from fjrtune.robot.measurement import measure_joint, measurement_drives
 from fjrtune.robot.model import build_arm
 from fjrtune.robot.model_errors import model_errors
-from fjrtune.robot.params import load_params
+from fjrtune.robot.params import N_JOINTS, load_params
 
 BANDS_HZ = ((0.1, 1.0), (1.0, 10.0), (10.0, 50.0), (50.0, 100.0))
 
@@ -92,7 +92,7 @@ def main() -> None:
               "G and H vs measure_joint at that pose, |g_eff/g_single - 1| median / max [%]")
         print("  and each against the same loops closed on the linearized model's G and H (friction linearized at "
               "that experiment's motor velocities): median [%]")
-        for joint in range(1, 8):
+        for joint in range(1, N_JOINTS + 1):
             sm = measure_joint(joint, poses=q0[None], seed=args.seed)
             single = sm.estimates[0]
             f = single.freq_hz
