@@ -5,6 +5,12 @@ the newest message (``GuiComponentContextProvider`` with ``makeThrottledMessageS
 client): a control changed less than 50 ms before another one is never sent, and the page goes on
 showing a value the server did not receive. Confirming the controls after each design puts the
 page back to the values that were designed (and are exported); the last move of a burst wins.
+
+Only the controls that may show such a value are written back: never the one whose message came
+last. Its newest value cannot have been dropped (the sender drops a message only for a newer
+one, and a newer one of that control would have come later), while its next move may already be
+on its way from the page, which a write-back would undo (a page that stalls under load sends its
+moves late, so no quiet time on the server can tell that none is coming).
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ class ConfirmMixin:
         ``CONFIRM_QUIET_S`` after the newest control message."""
         if message.uuid not in self._control_uuids:
             return
+        self._last_control_uuid = message.uuid
         if self._confirm_timer is not None:
             self._confirm_timer.cancel()
         self._confirm_timer = self._loop.call_later(CONFIRM_QUIET_S, self._confirm_when_quiet)
@@ -59,11 +66,11 @@ class ConfirmMixin:
         self._send_control_values()
 
     def _send_control_values(self) -> None:
-        """Queue every control's value for the page (event loop only: no message is applied
-        between reading the values and queueing them)."""
+        """Queue every control's value for the page but the last one moved (event loop only: no
+        message is applied between reading the values and queueing them)."""
         if self._closed:
             return
-        handles: Any = self.controls
+        handles: Any = [h for h in self.controls if h._impl.uuid != self._last_control_uuid]
         try:
             with self.client.atomic():
                 for handle in handles:
