@@ -45,11 +45,13 @@ if TYPE_CHECKING:  # pragma: no cover
 REPLAY_FPS = 25.0
 BASELINES = ("heuristic", "model")  # methods the design run is compared with
 # The page gets the tracking plot's cursor at most this often while the replay plays: each move
-# resends the figure (~0.2 MB), the 3D arm follows every frame.
-CURSOR_INTERVAL_S = 0.25
+# resends the figure (~0.2 MB) and the page redraws all its traces (plotly compares arrays by
+# identity), which in a software-rendered browser takes most of a frame budget; the 3D arm
+# follows every frame. A scrub or a pause moves it at once.
+CURSOR_INTERVAL_S = 1.0
 # Samples per trace on the page (min and max of each bucket kept, so the peaks stay); the
 # downloaded replay has every sample.
-PAGE_POINTS_PER_TRACE = 1000
+PAGE_POINTS_PER_TRACE = 800
 # Height / width of the tracking plot: about 120 px per joint at the panel's width.
 TRACKING_ASPECT = 1.3
 # Runs whose arm RMS errors differ by less than this fraction are called about equal.
@@ -289,23 +291,24 @@ def draw_tracking(runs: Sequence[PreviewRun], marked: Sequence[int] = (), points
                            name=literal(run.label), legendgroup=run.label, showlegend=j == 0),
                 row=j + 1, col=1,
             )
-    if runs:
-        for a, b in runs[0].windows:
-            fig.add_vrect(x0=a, x1=b, fillcolor="rgba(200,30,30,0.12)", line_width=0, row="all", col=1)
+    # one band per strike window through all rows (not one per row: the page redraws every shape
+    # when the cursor moves)
+    shapes = [dict(type="rect", xref="x", yref="paper", x0=a, x1=b, y0=0, y1=1, fillcolor="rgba(200,30,30,0.12)",
+                   line_width=0, layer="below") for a, b in (runs[0].windows if runs else [])]
     for j in range(n):
         fig.update_yaxes(title_text=f"e{j + 1}", title_font=dict(size=10), tickfont=dict(size=9), nticks=4,
                          zeroline=True, row=j + 1, col=1)
     axis = lambda kind, j: kind + ("" if j == 1 else str(j))  # noqa: E731 - plotly's axis names
     for j in sorted(set(marked)):
         if 1 <= j <= n:
-            fig.add_shape(type="rect", xref=f"{axis('x', j)} domain", yref=f"{axis('y', j)} domain", x0=0, x1=1, y0=0, y1=1,
-                          fillcolor=_MARK_FILL, line_width=0, layer="below")
+            shapes.append(dict(type="rect", xref=f"{axis('x', j)} domain", yref=f"{axis('y', j)} domain", x0=0, x1=1, y0=0,
+                               y1=1, fillcolor=_MARK_FILL, line_width=0, layer="below"))
             fig.add_annotation(text=f"<b>joint {j}: designed in this tab</b>", xref=f"{axis('x', j)} domain",
                                yref=f"{axis('y', j)} domain", x=0.005, y=0.98, xanchor="left", yanchor="top",
                                showarrow=False, font=dict(size=10, color="#8a5a00"))
     fig.update_xaxes(tickfont=dict(size=9))
     fig.update_xaxes(title_text="time [s] (shaded red: strike windows)", row=n, col=1)
-    fig.update_layout(template="plotly_white", margin=dict(l=55, r=15, t=40, b=45), uirevision="keep",
+    fig.update_layout(template="plotly_white", margin=dict(l=55, r=15, t=40, b=45), uirevision="keep", shapes=shapes,
                       title=dict(text="Joint tracking error e = q - q_ref [mrad]", x=0.01, font=dict(size=13)),
                       legend=dict(orientation="h", y=1.0, yanchor="bottom", x=1.0, xanchor="right"))
     return fig
