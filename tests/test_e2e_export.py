@@ -101,6 +101,25 @@ def test_a_gains_file_for_another_joint_or_a_foreign_file_is_refused_and_the_tab
     assert session.state.outcome is before and session.state.joint == joint
 
 
+def test_an_exported_gains_file_loads_its_spec_and_controller_onto_the_joint(page, tmp_path):
+    session = page.session
+    wait_until(lambda: idle(session), 300, "the tab to be idle")
+    exported = session.state.outcome
+    gm = float(session.gm.value)
+    path = download(page, "Download gains", tmp_path / "gains.json")
+    moved = 2.4 if abs(gm - 2.4) > 0.1 else 2.0
+    click_slider(page, "g_m", moved)
+    wait_until(lambda: idle(session) and session.state.outcome.request.settings.gm == pytest.approx(moved), 300,
+               f"the design for g_m = {moved}")
+    upload(page, "gains.json", path.read_bytes())
+    expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(gm), timeout=120_000)
+    wait_until(lambda: session.state.outcome.choice.startswith("loaded from gains.json"), 120, "the loaded gains")
+    loaded = session.state.outcome
+    assert loaded.request.settings.spec() == exported.request.settings.spec()
+    np.testing.assert_array_equal(loaded.design.discrete.den, exported.design.discrete.den)
+    np.testing.assert_allclose(loaded.design.zeta_rad_s, exported.design.zeta_rad_s, rtol=1e-9)
+
+
 def test_download_all_joints_and_the_header_are_the_designs_and_verdict_on_screen(page, tmp_path):
     session = page.session
     wait_until(lambda: idle(session) and session.coupled is not None and not session.coupled_worker.busy, 300,
