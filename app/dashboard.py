@@ -144,7 +144,8 @@ class ClientSession(LayoutMixin, DesignMixin, DataMixin, ArmCheckMixin, ExportMi
         # messages in the order they arrive; the pending quiet timer, None when the controls are quiet
         self._loop: asyncio.AbstractEventLoop = app.server.get_event_loop()
         self._confirm_timer: asyncio.TimerHandle | None = None
-        self._last_control_uuid: str | None = None  # the control whose message came last (not written back)
+        self._last_control_uuid: str | None = None  # the control whose message came last
+        self._settle_timer: asyncio.TimerHandle | None = None  # writes the last one back too, later
         self.ui = UiLayer(self._loop)  # the workers' only way to the page
         ui = self.ui
         self.worker: LatestWorker[DesignRequest, DesignOutcome] = LatestWorker(

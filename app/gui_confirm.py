@@ -6,11 +6,12 @@ client): a control changed less than 50 ms before another one is never sent, and
 showing a value the server did not receive. Confirming the controls after each design puts the
 page back to the values that were designed (and are exported); the last move of a burst wins.
 
-Only the controls that may show such a value are written back: never the one whose message came
-last. Its newest value cannot have been dropped (the sender drops a message only for a newer
-one, and a newer one of that control would have come later), while its next move may already be
-on its way from the page, which a write-back would undo (a page that stalls under load sends its
-moves late, so no quiet time on the server can tell that none is coming).
+The control whose message came last is written back only after a longer quiet
+(``SETTLE_QUIET_S``): its newest value cannot have been dropped (the sender drops a message only
+for a newer one, which would have come later), while its next move may already be on its way
+from a page that stalls under load, and a write-back then would undo it. It is written back at
+all because an earlier write-back may have crossed the user's move on the way and left the page
+showing the older value; the longer quiet settles that once the user has stopped.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from viser._messages import GuiUpdateMessage
 # then undone on the page even when no design follows it, and a value read while the user is still
 # moving a control is never written back over a newer one.
 CONFIRM_QUIET_S = 0.3
+# ... and the control moved last only after this long without a control message.
+SETTLE_QUIET_S = 2.0
 
 
 class ConfirmMixin:
@@ -53,9 +56,11 @@ class ConfirmMixin:
         if message.uuid not in self._control_uuids:
             return
         self._last_control_uuid = message.uuid
-        if self._confirm_timer is not None:
-            self._confirm_timer.cancel()
+        for timer in (self._confirm_timer, self._settle_timer):
+            if timer is not None:
+                timer.cancel()
         self._confirm_timer = self._loop.call_later(CONFIRM_QUIET_S, self._confirm_when_quiet)
+        self._settle_timer = self._loop.call_later(SETTLE_QUIET_S, self._settle)
 
     def _confirm_unless_busy(self) -> None:
         if self._confirm_timer is None:  # else the pending quiet timer confirms the newer values
@@ -65,12 +70,18 @@ class ConfirmMixin:
         self._confirm_timer = None
         self._send_control_values()
 
-    def _send_control_values(self) -> None:
-        """Queue every control's value for the page but the last one moved (event loop only: no
-        message is applied between reading the values and queueing them)."""
+    def _settle(self) -> None:
+        self._settle_timer = None
+        self._send_control_values(include_last=True)
+
+    def _send_control_values(self, include_last: bool = False) -> None:
+        """Queue every control's value for the page, but the last one moved unless
+        ``include_last`` (event loop only: no message is applied between reading the values and
+        queueing them)."""
         if self._closed:
             return
-        handles: Any = [h for h in self.controls if h._impl.uuid != self._last_control_uuid]
+        last = None if include_last else self._last_control_uuid
+        handles: Any = [h for h in self.controls if h._impl.uuid != last]
         try:
             with self.client.atomic():
                 for handle in handles:
