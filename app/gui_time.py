@@ -30,7 +30,7 @@ from .worker import LatestWorker
 if TYPE_CHECKING:  # pragma: no cover
     from .dashboard import ClientSession
 
-STEPS_ASPECT = 1.0  # height / width of the two-row figure
+STEPS_ASPECT = 0.85  # height / width of the two-row figure
 NOTE_MARKDOWN = (
     "**Step responses from the FRF data**, per configuration: the reference step (joint angle y after a unit step "
     "of the reference r, from T = GC/(1+GC)) and the load-disturbance step (y after a 1 Nm torque step at the joint's "
@@ -52,7 +52,8 @@ class StepsView:
 
 def design_steps(outcome: DesignOutcome) -> tuple[dict[str, list[StepResponse]], list[str]]:
     """The step responses of every stable configuration, per method (the active design first), on
-    one duration (ten periods of the active design's slowest crossover), and what was left out.
+    one duration (:func:`~fjrtune.solver.time_response.default_duration_s` of the active design's slowest
+    crossover), and what was left out.
 
     Raises
     ------

@@ -48,10 +48,10 @@ BASELINES = ("heuristic", "model")  # methods the design run is compared with
 # resends the figure (~0.2 MB) and the page redraws all its traces (plotly compares arrays by
 # identity), which in a software-rendered browser takes most of a frame budget; the 3D arm
 # follows every frame. A scrub or a pause moves it at once.
-CURSOR_INTERVAL_S = 1.0
+CURSOR_INTERVAL_S = 2.0
 # Samples per trace on the page (min and max of each bucket kept, so the peaks stay); the
 # downloaded replay has every sample.
-PAGE_POINTS_PER_TRACE = 800
+PAGE_POINTS_PER_TRACE = 600
 # Height / width of the tracking plot: about 120 px per joint at the panel's width.
 TRACKING_ASPECT = 1.3
 # Runs whose arm RMS errors differ by less than this fraction are called about equal.
@@ -650,6 +650,9 @@ class PreviewControls:
                 self._playing.wait(0.2)
                 continue
             self.paused.clear()
+            if not was_playing:  # the first cursor move one interval after Play, not with the first frame
+                with self._cursor_lock:
+                    self._cursor_sent_s = time.monotonic()
             was_playing = True
             run = self._run()
             if run is None:

@@ -39,7 +39,7 @@ PERIOD_FACTOR = 4.0
 # the fraction of the band under the taper at its top
 TAPER_FRACTION = 0.2
 # the duration shown by default, in periods of the slowest configuration's crossover
-CROSSOVER_PERIODS = 10.0
+CROSSOVER_PERIODS = 5.0
 MAX_GRID_POINTS = 2**20
 
 

@@ -9,6 +9,7 @@ user's own data. They wait for the element or the server state they check, never
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -68,6 +69,8 @@ def test_before_a_run_the_tab_says_what_it_does_with_run_on_top_and_replay_disab
     assert page.session.preview.time.disabled and page.session.preview.show.disabled
     assert page.evaluate(f"({VISIBLE_PLOTS})().length") == 0  # no empty axes
     assert page.locator("#fjrtune-rms table").count() == 0
+    if os.environ.get("FJRTUNE_SCREENSHOT_DIR"):
+        page.screenshot(path=str(Path(os.environ["FJRTUNE_SCREENSHOT_DIR"]) / "drumming_before_run.png"))
 
 
 # The preview designs the arm's joints; cvxpy may warn "Solution may be inaccurate" on one of them
@@ -117,6 +120,8 @@ def test_a_run_is_readable_marks_the_joint_says_which_is_better_and_has_a_cursor
     page.get_by_role("button", name="Pause", exact=True).click()
     wait_until(lambda: preview.paused.is_set(), 10, "the player to stop")
     page.wait_for_function(cursor_at, arg=preview.time.value, timeout=10_000)  # where the replay stopped
+    if os.environ.get("FJRTUNE_SCREENSHOT_DIR"):  # to look at the tab after a run (not written by a plain run)
+        page.screenshot(path=str(Path(os.environ["FJRTUNE_SCREENSHOT_DIR"]) / "drumming_after_run.png"))
 
 
 def test_steps_tab_shows_the_reference_and_disturbance_step_of_each_configuration(page):
@@ -129,6 +134,8 @@ def test_steps_tab_shows_the_reference_and_disturbance_step_of_each_configuratio
     expect(page.get_by_text("Step responses from the FRF data").first).to_be_visible()
     reference = [t["y"] for t in traces[::2]]
     assert all(0.5 < y[-1] < 1.5 for y in reference)  # the position follows the step (the plant integrates)
+    if os.environ.get("FJRTUNE_SCREENSHOT_DIR"):
+        page.screenshot(path=str(Path(os.environ["FJRTUNE_SCREENSHOT_DIR"]) / "steps.png"))
 
 
 def test_own_data_is_said_to_run_the_simulated_panda_with_this_controller(page):

@@ -52,7 +52,7 @@ def true_steps(controller: Controller, t_s: np.ndarray) -> tuple[np.ndarray, np.
 
 @pytest.mark.parametrize("controller", [lead(), lead_with_integrator()], ids=["lead", "lead+integrator"])
 def test_steps_from_data_match_the_models_step_response(controller):
-    duration = default_duration_s(5.0)  # 2 s: ten crossover periods
+    duration = default_duration_s(5.0)  # 1 s: five crossover periods
     got = step_response(controller, config_of(PLANT), duration)
     assert got.t_s[0] == 0.0 and got.t_s[-1] == pytest.approx(duration, abs=1e-3)
     np.testing.assert_allclose(np.diff(got.t_s), 1.0 / 1000.0, rtol=1e-6)  # 1 / (2 * 500 Hz)
