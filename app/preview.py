@@ -580,6 +580,10 @@ class PreviewControls:
             self.rms.content = rms_table_html(runs, result.tab_joints)
             self._figure = result.page_figure or TrackingFigure(runs, result.tab_joints, 0.0)
             self.fig.figure = self._figure
+            # its own height: ~120 px per joint at the panel's width or more (a panel widened
+            # over the empty 3D view scales the other figures' aspect to keep their height, which
+            # left the seven rows ~60 px each)
+            self.fig.aspect = TRACKING_ASPECT
             self.fig.visible = True
             self._loading = True
             try:
