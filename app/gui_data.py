@@ -153,7 +153,9 @@ class DataMixin:
     @guarded("Upload FRF CSV")
     def _on_upload(self, _event: Any) -> None:
         file = self.upload_btn.value
+        self.refused = None  # the next upload: the last refusal goes (a new one is said again)
         if self.load_saved_file(file.name, file.content):  # a saved tuning or gains file (JSON): gui_export
+            self._draw_data()
             return
         if is_matrix_csv(file.content):
             self._on_matrix_upload(file.name, file.content)
@@ -164,7 +166,7 @@ class DataMixin:
         except ValueError as exc:
             self._refuse_upload(file.name, exc, "data")
             return
-        self.refused = self._upload_notice = None
+        self._upload_notice = None
         self.state.replace_data(joint, frf)
         self.notify("FRF data loaded", f"'{file.name}': {len(frf.names)} configurations for joint {joint}; "
                                        "spec: the margins alone")
