@@ -6,6 +6,7 @@ the spec); the session keeps each handle under the control's ``attr`` (``session
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 from typing import Any
 
@@ -22,6 +23,8 @@ PLOT_PANEL_WIDTH_PX = 780
 # --no-robot: the strip of the empty 3D view left between the plots and the docked controls (viser
 # keeps at least 120 px of it, and squeezes both panels below that)
 CANVAS_LEFT_PX = 140
+WIDTH_SETTLE_S = 0.7
+WIDTH_STEPS = 3
 
 
 class LayoutMixin:
@@ -84,9 +87,9 @@ class LayoutMixin:
         gui = self.gui
         self.panel = gui.add_panel()
         with self.panel.add_tab("Bode L", viser.Icon.CHART_LINE):
-            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=1.15)
+            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=0.9)
         with self.panel.add_tab("Bode C", viser.Icon.CHART_LINE):
-            self.fig_controller = gui.add_plotly(plots.draw_controller_bode(None), aspect=1.15)
+            self.fig_controller = gui.add_plotly(plots.draw_controller_bode(None), aspect=0.9)
         with self.panel.add_tab("S T U", viser.Icon.CHART_LINE):
             self.fig_closed = gui.add_plotly(plots.draw_closed_loop({}, spec, None), aspect=0.85)
         with self.panel.add_tab("Steps", viser.Icon.CHART_LINE):  # time responses from the data (gui_time)
@@ -108,29 +111,37 @@ class LayoutMixin:
         if not self.app.show_robot:
             # nothing to see in the 3D view: the controls docked on the right, the plots up to them
             gui.main_panel.dock_right()
-            self._width_filled = False
+            self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
             self.client.camera.on_update(self._fill_width)
 
     async def _fill_width(self, camera: Any) -> None:
         """Without the 3D arm, widen the plots over the empty 3D view (``--no-robot``), up to the
         control panel, docked on the right then.
 
-        The page's first camera message gives the 3D view's width (``image_width``, device pixels,
-        taken as CSS pixels: at a browser zoom or screen scale above 100 % the panel comes out too
-        wide and viser shares the width out between the panels in proportion). The figures' aspect
-        (height / width) shrinks with the width, so that their height stays. Once per tab: a later
-        resize by the user stays theirs."""
-        if self._width_filled or camera.image_width <= 0:
+        The camera messages give the 3D view's width (``image_width``, device pixels, taken as CSS
+        pixels); they also come while the page lays itself out, and late. So the width is set
+        only once the view has kept its size for :data:`WIDTH_SETTLE_S`, to leave
+        :data:`CANVAS_LEFT_PX` of it, and checked again after each change (at most
+        :data:`WIDTH_STEPS` times: at a browser zoom above 100 % the first step overshoots and
+        the next ones take it back). The figures' aspect (height / width) follows, so that their
+        height stays. A resize by the user afterwards stays theirs."""
+        self._width_seen = float(camera.image_width)
+        if self._width_timer is not None:
+            self._width_timer.cancel()
+        if self._width_steps < WIDTH_STEPS:
+            self._width_timer = asyncio.get_running_loop().call_later(WIDTH_SETTLE_S, self._settle_width)
+
+    def _settle_width(self) -> None:
+        self._width_timer = None
+        extra_px = self._width_seen - CANVAS_LEFT_PX
+        if self._closed or self._width_seen <= 0 or abs(extra_px) <= 40:
             return
-        self._width_filled = True
-        extra_px = float(camera.image_width) - CANVAS_LEFT_PX
-        if extra_px <= 40:
-            return
-        width_px = PLOT_PANEL_WIDTH_PX + extra_px
+        self._width_steps += 1
+        width_px = max(PLOT_PANEL_WIDTH_PX, self._width_px + extra_px)
         self.panel.set_width(width_px)
-        for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta,
-                       self.time_tab.fig, self.preview.fig):
-            handle.aspect = handle.aspect * PLOT_PANEL_WIDTH_PX / width_px  # viser's aspect is height / width
+        for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta):
+            handle.aspect = handle.aspect * self._width_px / width_px  # viser's aspect is height / width
+        self._width_px = width_px
 
     def _bind_callbacks(self) -> None:
         for handle in (*self.spec_sliders, self.order, self.integrator, self.method, self.compare):

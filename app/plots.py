@@ -118,13 +118,6 @@ def _plain(value: Any) -> Any:
 
 def _figure(traces: list[dict], layout: dict) -> Figure:
     full = {**_LAYOUT, **layout, "template": _template()}
-    # Fixed axis margins (the template's automargin off): an automargin change makes plotly.js redraw
-    # once more, asynchronously, and viser purges a plot whose tab or figure goes away meanwhile,
-    # after which plotly.js's end of that redraw reads the purged plot ("Cannot read properties of
-    # undefined (reading '_redrawFromAutoMarginCount')" on the page).
-    for key, axis in full.items():
-        if key[:5] in ("xaxis", "yaxis") and isinstance(axis, dict):
-            full[key] = {"automargin": False, **axis}
     return Figure(traces, full)
 
 

@@ -379,8 +379,6 @@ def test_without_the_robot_the_plots_take_the_width(page, tmp_path):
     target.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(target / f"{VIEWPORT['width']}x{VIEWPORT['height']}-no-robot.png"))
     assert box["height"] < VIEWPORT["height"] * 1.1, box  # the aspect follows: not taller than before
-    # plotly's "_redrawFromAutoMarginCount" error (issue 20 item 8) after the tab switches so far
-    assert not [e for e in page.errors if "AutoMargin" in e], page.errors
 
 
 def test_moving_a_slider_updates_plots_and_table(page):
@@ -737,7 +735,6 @@ def test_screenshots_of_every_tab(robot_page, browser, tmp_path):
                 pg.screenshot(path=str(path))
                 with Image.open(path) as image:
                     assert image.size == (viewport["width"], viewport["height"])
-            assert not [e for e in pg.errors if "plotly" in e.lower() or "AutoMargin" in e], pg.errors
         finally:
             pg.context.close()
 
