@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
+
+from fjrtune.solver.frf_csv import parse_json
 
 
 def load_json(path: Path, where: str) -> Any:
     """The parsed JSON document at ``path``; ValueError naming ``where`` (and the line) on failure."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        data = path.read_bytes()
     except OSError as exc:
         raise ValueError(f"{where}: cannot be read ({exc.strerror})") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{where}: not UTF-8 text; save it as UTF-8") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{where}, line {exc.lineno}: invalid JSON ({exc.msg})") from None
-    except RecursionError:
-        raise ValueError(f"{where}: JSON nested too deeply") from None
-    except ValueError:  # an integer of more digits than Python converts (its only other error)
-        raise ValueError(f"{where}: invalid JSON (a number of thousands of digits)") from None
+    # line ends as text mode reads them (\r\n and \r as \n), so error lines count the same
+    return parse_json(data.replace(b"\r\n", b"\n").replace(b"\r", b"\n"), where)

@@ -10,6 +10,7 @@ the line, the problem and the fix (``FRF file 'j3.csv', line 42: ...``).
 from __future__ import annotations
 
 import csv
+import json
 import errno
 import io
 import os
@@ -17,7 +18,7 @@ import re
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -570,3 +571,21 @@ def _response(values: dict[str, np.ndarray], response_set: tuple[str, str], line
 def _line_count(text: str) -> int:
     """Number of line breaks in ``text`` counted like universal newlines (\\n, \\r, \\r\\n)."""
     return text.count("\n") + text.count("\r") - text.count("\r\n")
+
+
+def parse_json(data: bytes, where: str, kind: str = "") -> Any:
+    """The JSON document in ``data``; one ValueError naming ``where`` (and the line) per problem.
+
+    ``kind`` names what the file should be (e.g. "gains file"), for the hints: "save it as UTF-8
+    JSON", "nested too deeply to be a gains file".
+    """
+    try:
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"{where}: not UTF-8 text; save it as UTF-8{' JSON' if kind else ''}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{where}, line {exc.lineno}: invalid JSON ({exc.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{where}: JSON nested too deeply{' to be a ' + kind if kind else ''}") from None
+    except ValueError:  # an integer of more digits than Python converts (its only other error)
+        raise ValueError(f"{where}: invalid JSON (a number of thousands of digits)") from None

@@ -18,7 +18,7 @@ import numpy as np
 
 from .controller import Controller
 from .specs import Spec
-from .frf_csv import read_limited, symlink_loop_message
+from .frf_csv import parse_json, read_limited, symlink_loop_message
 
 GAINS_FORMAT = "fjrtune.gains/1"
 GAINS_SET_FORMAT = "fjrtune.gains-set/1"
@@ -253,16 +253,7 @@ def _load_json(path: str | Path) -> Any:
     # the limit, before reading it
     data = read_limited(path, MAX_GAINS_BYTES, "gains file", source=str(path),
                         fix="a gains file is a few kB: check that this is the gains file")
-    try:
-        return json.loads(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ValueError(f"gains file '{path}': not UTF-8 text; save it as UTF-8 JSON") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"gains file '{path}', line {exc.lineno}: invalid JSON ({exc.msg})") from None
-    except RecursionError:
-        raise ValueError(f"gains file '{path}': JSON nested too deeply to be a gains file") from None
-    except ValueError:  # an integer of more digits than Python converts (its only other error)
-        raise ValueError(f"gains file '{path}': invalid JSON (a number of thousands of digits)") from None
+    return parse_json(data, f"gains file '{path}'", "gains file")
 
 
 def write_gains(path: str | Path, gains: Gains) -> None:
