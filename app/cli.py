@@ -178,7 +178,8 @@ def run_synth(args: argparse.Namespace) -> int:
 
 
 def _add_serve(sub) -> None:
-    p = sub.add_parser("serve", help="open the tuning dashboard in the browser")
+    p = sub.add_parser("serve", help="open the tuning dashboard in the browser",
+                       description="Serve the tuning dashboard (viser) on the bundled 7-joint FRFs or your own, and print its URL.")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--frf", nargs="*", default=None, help="FRF CSV files to load instead of the bundled 7-joint data")

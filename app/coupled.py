@@ -33,6 +33,7 @@ from fjrtune.solver.frf_matrix import FRFMatrixData
 from fjrtune.solver.limits import check_design_size
 from fjrtune.solver.multiloop import check_controllers
 
+from .datasets import is_bundled
 from .markup import literal
 
 # How long the tab's worker waits at a time for another tab's first design of the defaults before
@@ -221,6 +222,31 @@ def defaults_ready(method: str) -> bool:
     return method in _READY
 
 
+class NotChecked(NoMatrixData):
+    """No matrix data applies to the tab's set: the user's own data for some joint, and only the
+    bundled Panda's matrix."""
+
+
+def own_data(datasets: Mapping[int, Any], settings: Mapping[int, Any]) -> dict[int, str]:
+    """The joints a tab tunes on the user's own data: data that is not the bundled arm's
+    (:func:`~fjrtune.app.datasets.is_bundled`: uploaded, or given with ``--frf``) and designed as
+    measured (``settings[j].closed`` off); joint -> the data's file name.
+
+    A joint designed on its effective plant is not among them: that plant is the matrix data's.
+    A joint not designed yet counts too: the check would close it with the Panda's default.
+    """
+    return {j: frf.source or "uploaded data" for j, frf in sorted(datasets.items())
+            if not is_bundled(frf) and not settings[j].closed}
+
+
+def not_checked_reason(sources: Mapping[int, str]) -> str:
+    """Why a set with the user's own joint data is not checked on the bundled matrix, and the fix."""
+    joints = ", ".join(f"{j} ({src})" for j, src in sorted(sources.items()))
+    which = "joint" if len(sources) == 1 else "joints"
+    return (f"your data for {which} {joints} is not the bundled Panda's; upload the matrix FRF of your arm "
+            "to check all joints together")
+
+
 @dataclass(frozen=True)
 class CoupledRequest:
     """One whole-arm check for a tab's worker.
@@ -238,7 +264,8 @@ class CoupledRequest:
     specs : mapping joint -> Spec
         The spec of each designed joint (its margin circle); the others get the robot's default.
     sources : mapping joint -> str
-        For each designed joint whose FRF is not the data the server started with: that file.
+        For each joint whose data is the user's, not the bundled arm's, and designed as measured
+        (:func:`own_data`): that file. With the bundled matrix data such a set is not checked.
     effective : frozenset of int
         The designed joints whose design was made on their effective plant (other joints closed).
     """
@@ -290,7 +317,8 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     Raises
     ------
     NoMatrixData
-        When the tab has no matrix data for the arm.
+        When the tab has no matrix data for the arm; :class:`NotChecked` when some of its joints
+        are the user's own data and the matrix is the bundled Panda's (``request.sources``).
     ValueError
         When the defaults of the method cannot be designed (the synthesis's reason).
     fjrtune.solver.cancel.Cancelled
@@ -304,6 +332,9 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     if outside:
         raise NoMatrixData(f"the tab's data has joint(s) {', '.join(map(str, outside))}, which the arm's matrix data "
                            "does not have")
+    if request.matrix is None and request.sources:
+        # the bundled matrix is the Panda's: it says nothing of a joint measured on another robot
+        raise NotChecked(not_checked_reason(request.sources))
     matrix = request.matrix if request.matrix is not None else bundled_matrix()
     missing = [j for j in joints if j not in request.designs]
     defaults = default_controllers(request.method, cancel) if missing else {}
@@ -356,7 +387,7 @@ def verdict_html(verdict: CoupledVerdict) -> str:
         who.append(f"joint(s) {_joint_list(tab)} as designed here")
     if others:
         who.append(f"{_joint_list(others)}: {literal(req.method)} coupled-aware defaults")
-    uploaded = "".join(f" · joint {j} designed on {literal(src)}, checked with this arm matrix"
+    uploaded = "".join(f" · joint {j} designed on your {literal(src)}, checked with {literal(verdict.matrix.source)}"
                        for j, src in sorted(req.sources.items()))
     return f"{head} · {mode} · {'; '.join(who)}{uploaded}"
 
@@ -364,6 +395,14 @@ def verdict_html(verdict: CoupledVerdict) -> str:
 def no_matrix_html(reason: str) -> str:
     """What a tab shows when no matrix data applies."""
     return f"<b>Whole arm:</b> no matrix data ({literal(reason)}); nothing coupled is shown"
+
+
+def unchecked_html(exc: NoMatrixData) -> str:
+    """What a tab shows instead of a verdict: not checked (:class:`NotChecked`, the reason and the
+    fix), or no matrix data (:func:`no_matrix_html`)."""
+    if isinstance(exc, NotChecked):
+        return f"<b>Whole arm: not checked</b>: {literal(exc)}"
+    return no_matrix_html(str(exc))
 
 
 def configs_table_html(verdict: CoupledVerdict) -> str:

@@ -74,6 +74,11 @@ class DesignOutcome:
     choice : str
         When the active design is the method's coupled-aware default carried over to the
         effective plant rather than the redesign there, why (the status line says it); else "".
+    final : bool
+        False for an intermediate design of the multi-start (the search goes on: the page marks
+        it as the best so far).
+    redesign_zeta_rad_s : float or None
+        With ``choice``: the zeta the redesign on the effective plant reached (the status's details).
     """
 
     request: DesignRequest
@@ -84,6 +89,8 @@ class DesignOutcome:
     cached: bool = False
     design_frf: FRFData | None = None
     choice: str = ""
+    final: bool = True
+    redesign_zeta_rad_s: float | None = None
 
     @property
     def data(self) -> FRFData:
@@ -281,17 +288,20 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     on_progress = None
     if progress is not None:
         def on_progress(d: Any) -> None:
-            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf))
+            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf, final=False))
     main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
+    redesign_zeta = _zeta(main)
     main, choice = against_default(main, incumbent, frf)
     baselines, notes = _baselines(data, settings, cache, cancel, floor) if settings.compare else ({}, [])
-    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice)
+    return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice,
+                         redesign_zeta_rad_s=redesign_zeta if choice else None)
 
 
 def against_default(main: Any, incumbent: Any, frf: FRFData | None) -> tuple[Any, str]:
     """The redesign ``main`` on the effective plant ``frf`` or the coupled-aware default
-    ``incumbent`` carried over to it, whichever reaches the higher zeta, and why the default was
-    kept (empty when it was not)."""
+    ``incumbent`` carried over to it, whichever reaches the higher zeta with the drive's
+    controller meeting the spec, and why the default was kept (empty when it was not; the
+    redesign's zeta is the outcome's ``redesign_zeta_rad_s``, not repeated here)."""
     if incumbent is None or frf is None:
         return main, ""
     from fjrtune.solver.multiloop import better_on
@@ -299,8 +309,7 @@ def against_default(main: Any, incumbent: Any, frf: FRFData | None) -> tuple[Any
     chosen, kept = better_on(main, incumbent, frf)
     if not kept:
         return chosen, ""
-    return chosen, (f"the coupled-aware default carried over (its redesign on the effective plant reached "
-                    f"ζ = {main.zeta_rad_s:.4g} rad/s)")
+    return chosen, "the coupled-aware default carried over (it beats the redesign on this plant)"
 
 
 def _baselines(data: FRFData, settings: TuneSettings, cache: DesignCache, cancel: Any,

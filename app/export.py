@@ -2,14 +2,20 @@
 
 The C header carries each joint's discrete controller as second-order sections (biquads)
 ``{b0, b1, b2, a1, a2}`` with ``a0 = 1``, in z^-1, to run in direct form II transposed at the
-controller's sample time (1 kHz for the paper's drives).
+controller's sample time (1 kHz for the paper's drives), with what a drive engineer needs beside
+the numbers: the units of e and u and the signs (u = C e, e = r - y), where each joint's design
+came from, the spec it was designed for and what its drive controller reaches.
+
+The all-joints files are the set on the tab's screen, the set its whole-arm line checked
+(:func:`checked_set`): nothing is redesigned on export.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from typing import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
 
 import numpy as np
 from scipy import signal
@@ -17,7 +23,7 @@ from scipy import signal
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.methods import DRIVE_TS_S
 from fjrtune.solver.frf import MAX_FRF_BYTES, FRFData
-from fjrtune.solver.gains import Gains, gains_set_to_dict
+from fjrtune.solver.gains import SIGN_CONVENTION, Gains, gains_set_to_dict, signals_block
 from fjrtune.solver.limits import check_design_size
 
 
@@ -81,9 +87,167 @@ def gains_json(gains: Gains) -> bytes:
     return (json.dumps(gains.to_dict(), indent=2) + "\n").encode("utf-8")
 
 
-def gains_set_json(joints: Mapping[int, Gains]) -> bytes:
-    """All joints in one ``fjrtune.gains-set/1`` document."""
-    return (json.dumps(gains_set_to_dict(dict(joints)), indent=2) + "\n").encode("utf-8")
+def gains_set_json(joints: Mapping[int, Gains], coupled: Mapping[str, Any] | None = None) -> bytes:
+    """All joints in one ``fjrtune.gains-set/1`` document, with the whole-arm check as its
+    ``coupled`` block when given."""
+    return (json.dumps(gains_set_to_dict(dict(joints), coupled), indent=2) + "\n").encode("utf-8")
+
+
+def provenance(outcome: Any) -> str:
+    """Where a tab's design came from, in words: the data it was designed on (the effective plant
+    on the matrix data, or the joint's own file as measured) and the method."""
+    req = outcome.request
+    method = req.settings.method
+    if outcome.design_frf is not None:
+        text = (f"{method} design in the dashboard on {outcome.design_frf.source or 'its effective plant'}, other joints "
+                f"closed (its own FRF {req.frf.source or 'data'} not used)")
+    else:
+        text = f"{method} design in the dashboard on {req.frf.source or 'uploaded data'} as measured"
+    if outcome.choice:  # why the design shown is not the redesign there (a default kept, a loaded file)
+        text += f"; {outcome.choice}"
+    return text
+
+
+def outcome_gains(outcome: Any) -> Gains:
+    """A tab's design as its gains file: the design's, with its provenance and the data's units."""
+    gains = outcome.gains()
+    units = outcome.data.metadata.get("units") or outcome.request.frf.metadata.get("units")
+    return replace(gains, frf={**gains.frf, "provenance": provenance(outcome)}, signals=signals_block(units))
+
+
+@dataclass(frozen=True)
+class DriveJoint:
+    """One joint of the C header: the drive's controller and what it was designed for.
+
+    Attributes
+    ----------
+    controller : Controller
+        The discrete controller C(z) = u/e the drive runs.
+    provenance : str
+        Where the design came from (:func:`provenance`).
+    spec : mapping
+        The gains file's ``spec`` block (empty: unknown).
+    zeta_rad_s : float or None
+        The design's zeta on its data.
+    gain_margin, phase_margin_deg : float or None
+        The smallest over the configurations of ``controller`` on the design data (None: infinite
+        or unknown).
+    discrete_gain_factor : float
+        The gain applied after Tustin so that C(z) meets the spec on the data (1: none).
+    signals : mapping
+        The units of e and u (:func:`fjrtune.solver.gains.signals_block`).
+    """
+
+    controller: Controller
+    provenance: str = ""
+    spec: Mapping[str, Any] = field(default_factory=dict)
+    zeta_rad_s: float | None = None
+    gain_margin: float | None = None
+    phase_margin_deg: float | None = None
+    discrete_gain_factor: float = 1.0
+    signals: Mapping[str, str] = field(default_factory=signals_block)
+
+    @classmethod
+    def of(cls, design: Any, provenance: str, signals: Mapping[str, str] | None = None) -> "DriveJoint":
+        """A solver ``Design``'s drive controller, margins from its ``discrete_analysis``."""
+        gms = [a.gain_margin for a in design.discrete_analysis]
+        pms = [a.phase_margin_deg for a in design.discrete_analysis]
+        return cls(
+            controller=design.discrete, provenance=provenance, spec=design.options.to_dict(),
+            zeta_rad_s=float(design.zeta_rad_s), gain_margin=_smallest_finite(gms), phase_margin_deg=_smallest_finite(pms),
+            discrete_gain_factor=float(design.discrete_gain_factor), signals=signals or signals_block(),
+        )
+
+
+def _smallest_finite(values: list) -> float | None:
+    finite = [float(v) for v in values if v is not None and np.isfinite(v)]
+    return min(finite) if finite else None
+
+
+@dataclass(frozen=True)
+class CheckedSet:
+    """The set of joint designs a tab shows and its whole-arm line checked, as exported.
+
+    Attributes
+    ----------
+    gains : dict joint -> Gains
+    drive : dict joint -> DriveJoint
+    coupled : dict or None
+        The check's ``coupled`` block (:meth:`fjrtune.solver.coupled.CoupledCheck.to_dict`);
+        None without matrix data.
+    coupled_line : str
+        The verdict in one plain line ("" without one).
+    """
+
+    gains: dict[int, Gains]
+    drive: dict[int, DriveJoint]
+    coupled: dict | None
+    coupled_line: str
+
+
+def checked_set(outcomes: Mapping[int, Any], verdict: Any, default_designs: Mapping[int, Any]) -> CheckedSet:
+    """The exported set: the tab's current designs and, with a whole-arm verdict, the defaults it
+    closed the other joints with, and the verdict as the ``coupled`` block.
+
+    Parameters
+    ----------
+    outcomes : mapping joint -> DesignOutcome
+        The tab's designs for its current data and settings.
+    verdict : CoupledVerdict or None
+        The whole-arm verdict the tab shows; it must be of exactly these designs (else ValueError:
+        the caller waits for the check of the current set). None: no matrix data, the tab's
+        designs alone.
+    default_designs : mapping joint -> Design
+        The method's coupled-aware default designs (``design_arm(method).designs``), for the
+        joints the tab has not designed; a default without its design is exported as its
+        controller alone.
+
+    Raises
+    ------
+    ValueError
+        When the verdict is of another set (a design or a check still running), or nothing is
+        designed.
+    """
+    if verdict is None:
+        if not outcomes:
+            raise ValueError("no joint has a design yet; wait for the first design to finish")
+        return CheckedSet({j: outcome_gains(o) for j, o in sorted(outcomes.items())},
+                          {j: _drive_of(o) for j, o in sorted(outcomes.items())}, None, "")
+    checked = verdict.request.designs
+    if set(checked) != set(outcomes) or any(checked[j] is not o.design for j, o in outcomes.items()):
+        raise ValueError("the whole-arm check of the designs on screen has not finished")
+    gains, drive = {}, {}
+    method = verdict.request.method
+    for j, controller in sorted(verdict.controllers.items()):
+        if j in outcomes:
+            gains[j], drive[j] = outcome_gains(outcomes[j]), _drive_of(outcomes[j])
+            continue
+        default = default_designs.get(j)
+        if default is not None and np.array_equal(default.discrete.num, controller.num) \
+                and np.array_equal(default.discrete.den, controller.den):
+            text = f"{method} coupled-aware default, designed on {default.frf.source or 'its effective plant'} (not in this tab)"
+            g = default.gains()
+            gains[j] = replace(g, frf={**g.frf, "joint": j, "provenance": text})
+            drive[j] = DriveJoint.of(default, text)
+        else:
+            text = f"{method} coupled-aware default (not designed in this tab)"
+            gains[j] = Gains(controller, controller, "direct", method, frf={"joint": j, "provenance": text})
+            drive[j] = DriveJoint(controller, text, {}, signals=signals_block())
+    return CheckedSet(gains, drive, verdict.check.to_dict(), coupled_line(verdict))
+
+
+def _drive_of(outcome: Any) -> DriveJoint:
+    return DriveJoint.of(outcome.design, provenance(outcome), outcome_gains(outcome).signals)
+
+
+def coupled_line(verdict: Any) -> str:
+    """The whole-arm verdict in one plain line for a file (no markup)."""
+    check = verdict.check
+    state = "stable" if check.stable else "UNSTABLE"
+    worst = check.least_damped
+    mode = "" if worst is None else f"; least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s"
+    return (f"whole arm {state} on {verdict.matrix.source} ({len(check.configs)} configurations, all loops closed "
+            f"together){mode}")
 
 
 def biquads(controller: Controller) -> np.ndarray:
@@ -115,15 +279,38 @@ def sos_response(sos: np.ndarray, omega_rad_s: np.ndarray, ts_s: float) -> np.nd
     return h
 
 
-def c_header(controllers: Mapping[int, Controller], source: str = "", ts_s: float = DRIVE_TS_S) -> str:
+def _comment(text: str) -> str:
+    """``text`` safe inside a C block comment: one line, no comment end."""
+    return re.sub(r"[\x00-\x1f\x7f]+", " ", str(text)).replace("*/", "* /")
+
+
+def _number_text(value: float | None, unit: str = "") -> str:
+    return "infinite" if value is None else f"{value:.4g}{unit}"
+
+
+def _spec_text(spec: Mapping[str, Any]) -> str:
+    """The spec block in one line, with units."""
+    if not spec:
+        return "not recorded"
+    parts = [f"g_m {spec.get('gm')}", f"phi_m {spec.get('pm_deg')} deg", f"M_t {spec.get('mt')}",
+             f"alpha {spec.get('alpha')} rad/Nm" if spec.get("alpha") else "alpha off",
+             f"K {spec.get('stiffness')} Nm/rad" if spec.get("stiffness") else "K off",
+             f"W_T roll-off n {spec.get('n')}, tau {spec.get('tau_s')} s" if spec.get("n") and spec.get("tau_s") else "roll-off off"]
+    if "order" in spec:
+        parts.append(f"order {spec['order']}{' with integrator' if spec.get('integrator') else ''}")
+    return ", ".join(parts)
+
+
+def c_header(joints: Mapping[int, DriveJoint], coupled: str = "", ts_s: float = DRIVE_TS_S) -> str:
     """A C header with every joint's discrete controller as biquads, for a drive at ``ts_s``.
 
     Parameters
     ----------
-    controllers : mapping of joint number to Controller
-        Discrete controllers (in z); each must have sample time ``ts_s``.
-    source : str
-        Where the design came from (put in the comment).
+    joints : mapping of joint number to DriveJoint
+        Discrete controllers (in z), each at sample time ``ts_s``, with their provenance, spec and
+        what they reach.
+    coupled : str
+        The whole-arm check of this set in one line ("" without one).
     ts_s : float
         The drive's sample time.
 
@@ -133,27 +320,37 @@ def c_header(controllers: Mapping[int, Controller], source: str = "", ts_s: floa
         The header text. ``fjrtune_joint<J>_sos[k] = {b0, b1, b2, a1, a2}`` (a0 = 1) and
         ``fjrtune_biquad_step`` run one sample in direct form II transposed.
     """
-    if not controllers:
+    if not joints:
         raise ValueError("no controllers to write")
     lines = [
         "/* Generated by fjrtune. Joint controllers C(z) = u/e as cascaded biquads (second-order",
         " * sections) {b0, b1, b2, a1, a2} with a0 = 1, coefficients of z^-1, for direct form II",
         " * transposed. Run every joint's cascade once per sample (FJRTUNE_TS_S seconds).",
+        f" * Signs: {_comment(SIGN_CONVENTION)}.",
+        " * Units: per joint below (the arm's: e in rad of link angle, u in Nm of motor torque).",
     ]
-    if source:
-        lines.append(f" * Design: {source.replace('*/', '* /')}")
+    if coupled:
+        lines.append(f" * Checked: {_comment(coupled)}.")
     lines += [" */", "#ifndef FJRTUNE_GAINS_H", "#define FJRTUNE_GAINS_H", "", f"#define FJRTUNE_TS_S {ts_s!r}", ""]
-    names = []
-    for joint, controller in sorted(controllers.items()):
+    for joint, item in sorted(joints.items()):
+        controller = item.controller
         if controller.ts_s is None or abs(controller.ts_s - ts_s) > 1e-12 * ts_s:
             raise ValueError(f"joint {joint}: controller sample time {controller.ts_s} s is not the drive's {ts_s} s")
         sos = biquads(controller)
-        names.append((joint, sos.shape[0]))
         num = ", ".join(f"{v:.17g}" for v in controller.num)
         den = ", ".join(f"{v:.17g}" for v in controller.den)
-        lines.append(f"/* Joint {joint}: num(z) = [{num}], den(z) = [{den}] (highest power first) */")
-        lines.append(f"#define FJRTUNE_JOINT{joint}_SECTIONS {sos.shape[0]}")
-        lines.append(f"static const double fjrtune_joint{joint}_sos[{sos.shape[0]}][5] = {{")
+        e_unit, u_unit = item.signals.get("e", "rad"), item.signals.get("u", "Nm")
+        lines += [
+            f"/* Joint {joint}: u [{_comment(u_unit)}] = C(z) e [{_comment(e_unit)}].",
+            f" * Design: {_comment(item.provenance or 'not recorded')}.",
+            f" * Spec: {_comment(_spec_text(item.spec))}.",
+            f" * Reached: zeta {_number_text(item.zeta_rad_s, ' rad/s')}; this C(z) on the design data: smallest gain "
+            f"margin {_number_text(item.gain_margin)}, smallest phase margin {_number_text(item.phase_margin_deg, ' deg')}; "
+            f"discrete gain factor {item.discrete_gain_factor:.6g} (after Tustin; 1: none).",
+            f" * num(z) = [{num}], den(z) = [{den}] (highest power first). */",
+            f"#define FJRTUNE_JOINT{joint}_SECTIONS {sos.shape[0]}",
+            f"static const double fjrtune_joint{joint}_sos[{sos.shape[0]}][5] = {{",
+        ]
         for b0, b1, b2, _a0, a1, a2 in sos:
             lines.append("    {" + ", ".join(f"{v:.17g}" for v in (b0, b1, b2, a1, a2)) + "},")
         lines += ["};", ""]

@@ -3,7 +3,8 @@
 After every design search ends (and on a joint change or a matrix upload) the tab's second worker
 checks the tab's current set (:mod:`.coupled`); the verdict, rendered in that worker
 (:func:`render_coupled`), goes under the status line and into the "Coupled" tab through the UI
-layer.
+layer. A set with the user's own joint data (:func:`.coupled.own_data`) is checked on the user's
+matrix data only: the bundled matrix is the Panda's, and the line says so instead of a verdict.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import plots
-from .coupled import CoupledRequest, CoupledVerdict, NoMatrixData, configs_table_html, defaults_ready, no_matrix_html, verdict_html
+from .coupled import (CoupledRequest, CoupledVerdict, NoMatrixData, configs_table_html, defaults_ready, own_data, unchecked_html,
+                      verdict_html)
 from .gui_notify import guarded
+from .gui_render import whole_arm_markdown
 from .markup import literal
 
 
@@ -79,12 +82,10 @@ class ArmCheckMixin:
         datasets = dict(state.datasets)
         # a design for data the joint no longer has is not the tab's design any more
         current = {j: o for j, o in outcomes.items() if datasets.get(j) is o.request.frf}
-        sources = {j: o.request.frf.source or "uploaded data" for j, o in current.items()
-                   if self.app.datasets.get(j) is not o.request.frf}
         self.coupled_worker.submit(CoupledRequest(
             self.matrix, state.joint, state.settings[state.joint].method,
             {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
-            sources, frozenset(j for j, o in current.items() if o.design_frf is not None),
+            own_data(datasets, dict(state.settings)), frozenset(j for j, o in current.items() if o.design_frf is not None),
         ))
 
     def _deliver_coupled(self, _request: CoupledRequest, verdict: CoupledVerdict) -> None:
@@ -115,8 +116,8 @@ class ArmCheckMixin:
     def _coupled_failed(self, _request: CoupledRequest, exc: BaseException) -> None:
         if self._closed:
             return
-        if isinstance(exc, NoMatrixData):
-            text = no_matrix_html(str(exc))
+        if isinstance(exc, NoMatrixData):  # no verdict: no matrix data, or none for the user's own joint data
+            text = unchecked_html(exc)
             with self.client.atomic():
                 self.coupled_md.content = text
                 self.coupled_html.content = f"<div id='fjrtune-coupled' style='font-size:12px'><p>{text}</p></div>"
@@ -132,7 +133,7 @@ class ArmCheckMixin:
     def show_coupled(self, view: CoupledView) -> None:
         """Put a rendered verdict on the page, in one update."""
         with self.client.atomic():
-            self.coupled_md.content = view.line
+            self.coupled_md.content = whole_arm_markdown(view.line)  # the verdict short, the rest in Details
             self.coupled_html.content = view.html
             self.fig_coupled.figure = view.figure
             self.coupled_table.content = view.table

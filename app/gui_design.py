@@ -103,6 +103,7 @@ class DesignMixin:
                 self.show(view)
             else:
                 self.draw_outcome(outcome)
+            self.time_tab.submit(outcome)  # the Steps tab follows the design drawn (gui_time)
             self.confirm_controls()
             for note in outcome.notes:
                 self.notify_error("Baseline", note)
@@ -129,6 +130,7 @@ class DesignMixin:
         """Before any design: the data's own Bode plot, empty margins."""
         frf = self.state.frf
         self.fig_loop.figure = plots.draw_frf_bode(frf, f"FRF data G · joint {self.state.joint}, {literal(frf.source)} (no design yet)")
+        self.fig_controller.figure = plots.draw_controller_bode(None, f"Controller C · joint {self.state.joint} (no design yet)")
         self.table.content = "<div id='fjrtune-margins'><p>No design yet for joint " + str(self.state.joint) + ": relax the spec.</p></div>"
 
     def draw(self) -> None:
@@ -150,6 +152,8 @@ class DesignMixin:
             self.fig_closed.figure = view.closed
             self.fig_nyquist.figure = view.nyquist
             self.fig_zeta.figure = view.zeta
+            if view.controller is not None:
+                self.fig_controller.figure = view.controller
             self.table.content = view.table
             self.status_md.content = view.status
         self.draws += 1

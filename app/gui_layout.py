@@ -6,6 +6,7 @@ the spec); the session keeps each handle under the control's ``attr`` (``session
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 from typing import Any
 
@@ -15,9 +16,15 @@ from viser._messages import GuiUpdateMessage  # the page's control messages, as 
 from fjrtune.solver.methods import METHODS
 
 from . import plots
+from .gui_time import TimeResponseTab
 from .settings import ORDER_MAX, ORDER_MIN, SPEC_CONTROLS, TuneSettings, default_settings
 
 PLOT_PANEL_WIDTH_PX = 780
+# --no-robot: the strip of the empty 3D view left between the plots and the docked controls (viser
+# keeps at least 120 px of it, and squeezes both panels below that)
+CANVAS_LEFT_PX = 140
+WIDTH_SETTLE_S = 0.7
+WIDTH_STEPS = 3
 
 
 class LayoutMixin:
@@ -41,6 +48,7 @@ class LayoutMixin:
             self.dl_gains = gui.add_button("Download gains", icon=viser.Icon.DOWNLOAD, hint="fjrtune.gains/1 JSON of this joint")
             self.dl_all = gui.add_button("Download all joints", icon=viser.Icon.DOWNLOAD, hint="every joint in one gains-set file")
             self.dl_header = gui.add_button("Download C header", icon=viser.Icon.DOWNLOAD, hint="biquad coefficients for a 1 kHz drive")
+            self._build_tuning_buttons()  # Save tuning (gui_export); saved files load through Upload
         from .preview import PreviewControls
 
         self.preview = PreviewControls(self)
@@ -61,7 +69,8 @@ class LayoutMixin:
         )
         self.upload_btn = gui.add_upload_button(
             "Upload FRF CSV", icon=viser.Icon.UPLOAD,
-            hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); formats: docs/formats.md, at most 20 MB",
+            hint="one joint's FRF CSV, or the arm's FRF matrix CSV (config,freq_hz,output,input,re,im); formats: docs/formats.md, at most 20 MB. "
+                 "Also a saved tuning file (Save tuning) or a gains file (JSON): its design is shown again",
         )
 
     def _build_controller_folder(self, s: TuneSettings) -> None:
@@ -78,9 +87,13 @@ class LayoutMixin:
         gui = self.gui
         self.panel = gui.add_panel()
         with self.panel.add_tab("Bode L", viser.Icon.CHART_LINE):
-            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=1.15)
+            self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=0.9)
+        with self.panel.add_tab("Bode C", viser.Icon.CHART_LINE):
+            self.fig_controller = gui.add_plotly(plots.draw_controller_bode(None), aspect=0.9)
         with self.panel.add_tab("S T U", viser.Icon.CHART_LINE):
             self.fig_closed = gui.add_plotly(plots.draw_closed_loop({}, spec, None), aspect=0.85)
+        with self.panel.add_tab("Steps", viser.Icon.CHART_LINE):  # time responses from the data (gui_time)
+            self.time_tab = TimeResponseTab(self)
         with self.panel.add_tab("Nyquist", viser.Icon.CHART_DOTS):
             self.fig_nyquist = gui.add_plotly(plots.draw_nyquist({}, spec), aspect=1.1)
         with self.panel.add_tab("Coupled", viser.Icon.CHART_DOTS):
@@ -89,11 +102,46 @@ class LayoutMixin:
             self.coupled_table = gui.add_html(plots.margins_table_html({}, element_id="fjrtune-coupled-margins"))
         with self.panel.add_tab("Margins", viser.Icon.TABLE):
             self.table = gui.add_html(plots.margins_table_html({}))
-            self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=2.2)
+            # viser's aspect is height / width: a low strip under the table
+            self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=0.45)
         with self.panel.add_tab("Drumming", viser.Icon.PLAYER_PLAY):
             self.preview.build_tab()
         self.panel.dock_left()
         self.panel.set_width(PLOT_PANEL_WIDTH_PX)
+        if not self.app.show_robot:
+            # nothing to see in the 3D view: the controls docked on the right, the plots up to them
+            gui.main_panel.dock_right()
+            self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
+            self.client.camera.on_update(self._fill_width)
+
+    async def _fill_width(self, camera: Any) -> None:
+        """Without the 3D arm, widen the plots over the empty 3D view (``--no-robot``), up to the
+        control panel, docked on the right then.
+
+        The camera messages give the 3D view's width (``image_width``, device pixels, taken as CSS
+        pixels); they also come while the page lays itself out, and late. So the width is set
+        only once the view has kept its size for :data:`WIDTH_SETTLE_S`, to leave
+        :data:`CANVAS_LEFT_PX` of it, and checked again after each change (at most
+        :data:`WIDTH_STEPS` times: at a browser zoom above 100 % the first step overshoots and
+        the next ones take it back). The figures' aspect (height / width) follows, so that their
+        height stays. A resize by the user afterwards stays theirs."""
+        self._width_seen = float(camera.image_width)
+        if self._width_timer is not None:
+            self._width_timer.cancel()
+        if self._width_steps < WIDTH_STEPS:
+            self._width_timer = asyncio.get_running_loop().call_later(WIDTH_SETTLE_S, self._settle_width)
+
+    def _settle_width(self) -> None:
+        self._width_timer = None
+        extra_px = self._width_seen - CANVAS_LEFT_PX
+        if self._closed or self._width_seen <= 0 or abs(extra_px) <= 40:
+            return
+        self._width_steps += 1
+        width_px = max(PLOT_PANEL_WIDTH_PX, self._width_px + extra_px)
+        self.panel.set_width(width_px)
+        for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta):
+            handle.aspect = handle.aspect * self._width_px / width_px  # viser's aspect is height / width
+        self._width_px = width_px
 
     def _bind_callbacks(self) -> None:
         for handle in (*self.spec_sliders, self.order, self.integrator, self.method, self.compare):
@@ -107,6 +155,7 @@ class LayoutMixin:
         self.closed_cb.on_update(self._on_closed)
         self.config_dd.on_update(self._on_config)
         self.upload_btn.on_upload(self._on_upload)
+        self._watch_upload_notices()  # a refused upload takes viser's "uploaded successfully" notice down (gui_data)
         self.dl_gains.on_click(self._on_download_gains)
         self.dl_all.on_click(self._on_download_all)
         self.dl_header.on_click(self._on_download_header)

@@ -39,6 +39,8 @@ METHOD_STYLE: dict[str, tuple[str, str]] = {
     DESIGN_LOOP: ("Greens", "dot"),
 }
 _FALLBACK_STYLE = ("Greys", "solid")
+# theta is the configuration's inertia seen by the joint, M(q)[j, j] (docs/formats.md)
+THETA_UNIT = "kg m²"
 _BOUND = dict(color="crimson", width=2, dash="longdash")
 _LAYOUT = dict(
     margin=dict(l=60, r=20, t=34, b=50),
@@ -153,7 +155,7 @@ def _style(method: str) -> tuple[str, str]:
 
 
 def _label(method: str, a: Any) -> str:
-    theta = "" if a.theta is None else f" (θ={a.theta:.3g})"
+    theta = "" if a.theta is None else f" (θ = {a.theta:.3g} {THETA_UNIT})"
     return f"{literal(method)}: {literal(a.name)}{theta}"  # plotly reads tags in legend text
 
 
@@ -218,8 +220,10 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
         traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), 1))
     traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), 2))
     if spec.alpha > 0:
-        traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND, name="1/|W_U|"), 3))
-    for row, label in ((1, "|S| [dB]"), (2, "|T| [dB]"), (3, "|U| [dB]")):
+        traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_u(w)), mode="lines", line=_BOUND,
+                                   name=f"1/|W_U| (α = {spec.alpha:.3g} rad/Nm)"), 3))
+    # U = C S maps the position error (rad) to the drive's torque (Nm)
+    for row, label in ((1, "|S| [dB]"), (2, "|T| [dB]"), (3, "|U| [dB re 1 Nm/rad]")):
         layout[_axis("xaxis", row)].update(type="log")
         layout[_axis("yaxis", row)].update(title=dict(text=label))
     layout["xaxis3"].update(title=dict(text="frequency [Hz]"))
@@ -269,6 +273,20 @@ def draw_coupled_nyquist(effective: Sequence[Any], siso: Sequence[Any], spec: Sp
     return draw_nyquist(curves, spec, title or "Nyquist of the effective loop")
 
 
+def zeta_axis_range(zetas: Sequence[float]) -> list[float] | None:
+    """The y range of the zeta history: the values with a margin of at least 2 % of their size.
+
+    plotly would fit the axis to the data: a search whose iterations differ in the fifth digit
+    (3.1411 to 3.1412) then looks like a climb. Changes below 2 % of zeta show as the flat line
+    they are. None without finite values (plotly's own range)."""
+    finite = [float(z) for z in zetas if z is not None and math.isfinite(z)]
+    if not finite:
+        return None
+    lo, hi = min(finite), max(finite)
+    pad = max(0.1 * (hi - lo), 0.02 * max(abs(lo), abs(hi)), 1e-6)
+    return [lo - pad, hi + pad]
+
+
 def draw_zeta_history(history: Sequence[Any], title: str = "") -> Figure:
     """The sensitivity crossover zeta (rad/s) after every convex iteration."""
     zetas = [r.zeta_rad_s for r in history]
@@ -277,13 +295,52 @@ def draw_zeta_history(history: Sequence[Any], title: str = "") -> Figure:
         type="scatter", x=list(range(len(zetas))), y=zetas, mode="lines+markers", text=status,
         hovertemplate="iteration %{x}<br>ζ = %{y:.4g} rad/s<br>%{text}<extra></extra>", name="ζ",
     )
+    yaxis = dict(title=dict(text="ζ [rad/s]"), tickformat=".3~g")
+    y_range = zeta_axis_range(zetas)
+    if y_range is not None:
+        yaxis["range"] = y_range
     layout = dict(
         xaxis=dict(title=dict(text="iteration"), dtick=1 if len(zetas) <= 20 else None),
-        yaxis=dict(title=dict(text="ζ [rad/s]")),
+        yaxis=yaxis,
         showlegend=False,
         title=_title(title or "ζ per iteration"),
     )
     return _figure([trace], layout)
+
+
+def draw_controller_bode(design: Any, title: str = "") -> Figure:
+    """Bode plot of the controller itself: the continuous design C(s) over the data's band and the
+    drive's discrete controller C(z) up to its Nyquist frequency (where the two part: Tustin's
+    frequency warping and the gain factor that brings C(z) back inside the spec).
+
+    ``design`` is a solver ``Design`` (``controller``, ``discrete``, ``discrete_method``,
+    ``discrete_gain_factor``, ``frf``); None draws empty axes."""
+    layout = json.loads(_subplot_layout_json(2, (0.6, 0.4), 0.06))
+    traces = []
+    if design is not None:
+        f_data = np.concatenate([c.freq_hz for c in design.frf.configs])
+        f_lo, f_hi = float(np.min(f_data)) / 3.0, float(np.max(f_data))
+        curves = [("C(s), as designed", design.controller, f_hi, dict(color="#1f4e9c", width=2, dash="solid"))]
+        if design.discrete is not None and design.discrete.ts_s:
+            f_nyq = 0.5 / design.discrete.ts_s
+            factor = getattr(design, "discrete_gain_factor", 1.0)
+            gain = "" if factor == 1.0 else f", gain × {factor:.3g}"
+            name = f"C(z), the drive's ({literal(design.discrete_method)} at {1.0 / design.discrete.ts_s:.4g} Hz{gain})"
+            curves.append((name, design.discrete, f_nyq * 0.999, dict(color="#d9730d", width=2, dash="dash")))
+        for name, controller, f_end, line in curves:
+            f = np.logspace(math.log10(f_lo), math.log10(max(f_end, f_lo * 1.01)), 400)
+            with np.errstate(all="ignore"):
+                c = controller.evaluate(2 * np.pi * f)
+            common = dict(mode="lines", line=line, name=name, legendgroup=name)
+            traces.append(_on_row(dict(common, x=f, y=_db(c)), 1))
+            traces.append(_on_row(dict(common, x=f, y=np.degrees(np.unwrap(np.angle(c))), showlegend=False), 2))
+    layout["xaxis"].update(type="log")
+    layout["xaxis2"].update(type="log", title=dict(text="frequency [Hz]"))
+    # C maps the position error e = r - y (rad) to the torque command u (Nm)
+    layout["yaxis"].update(title=dict(text="|C| [dB re 1 Nm/rad]"))
+    layout["yaxis2"].update(title=dict(text="∠C [deg]"))
+    layout["title"] = _title(title or "Controller C")
+    return _figure(traces, layout)
 
 
 def _fmt(value: Any, digits: int = 3) -> str:
@@ -304,17 +361,57 @@ def _fmt_hz(value: Any) -> str:
     return _fmt(value)
 
 
+def crossovers(a: Any) -> list[tuple[float, float]]:
+    """(frequency in Hz, phase margin in deg) at every crossing of |L| = 1, lowest first.
+
+    The phase margin at a crossing is the phase rotation that puts L on -1 there, signed as
+    python-control signs it: the phase at the crossing plus 180 deg, wrapped to [-180, 180). A
+    negative one means the phase there lies past -180 deg."""
+    L, f = np.asarray(a.L), np.asarray(a.freq_hz, dtype=float)
+    with np.errstate(all="ignore"):
+        logmag = np.log(np.abs(L))
+    ok = np.isfinite(logmag)
+    if ok.sum() < 2:
+        return []
+    L, f, logmag = L[ok], f[ok], logmag[ok]
+    phase = np.unwrap(np.angle(L))
+    d = logmag
+    idx = np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) < 0)
+    frac = d[idx] / (d[idx] - d[idx + 1])
+    logf = np.log(f)
+    f_c = np.exp(logf[idx] + frac * (logf[idx + 1] - logf[idx]))
+    pm = np.remainder(np.degrees(phase[idx] + frac * (phase[idx + 1] - phase[idx])), 360.0) - 180.0
+    return [(float(x), float(y)) for x, y in zip(f_c, pm)]
+
+
+def main_phase_margin(a: Any) -> tuple[float | None, list[tuple[float, float]]]:
+    """The phase margin at the loop's crossover f_c (``a.crossover_hz``: where |L| first falls
+    through 1, the table's f_c column) and the other crossings of |L| = 1 (Hz, deg).
+
+    The analysis's ``phase_margin_deg`` is the one with the smallest magnitude over all
+    crossings, which on a loop whose resonance lifts |L| above 1 again can be a negative margin
+    of a stable loop: the table shows the crossover's and lists the others."""
+    points = crossovers(a)
+    if not points:
+        pm = getattr(a, "phase_margin_deg", None)
+        return pm, []
+    f_c = getattr(a, "crossover_hz", None)
+    k = 0 if f_c is None else int(np.argmin([abs(math.log(f / f_c)) for f, _ in points]))
+    return points[k][1], points[:k] + points[k + 1:]
+
+
 TABLE_COLUMNS = (
     ("method", None),
     ("configuration", None),
-    ("θ", "theta"),
+    (f"θ [{THETA_UNIT}]", "theta"),
     ("GM", "gain_margin"),
     ("PM [deg]", "phase_margin_deg"),
     ("mod. margin", "modulus_margin"),
     ("circle dist.", "circle_distance"),
     ("max|S|", "peak_s"),
     ("max|T|", "peak_t"),
-    ("max|U|", "peak_u"),
+    # U = C S: torque per rad of position error
+    ("max|U| [Nm/rad]", "peak_u"),
     ("BW [Hz]", "bandwidth_hz"),
     ("f_c [Hz]", "crossover_hz"),
     # the dynamic stiffness reached, min 1/|G S| (the data's input per output unit), and where
@@ -323,27 +420,62 @@ TABLE_COLUMNS = (
     ("stable", "stable"),
 )
 _CELL_FORMAT = {"stiffness_freq_hz": _fmt_hz}
+# The Coupled tab's loops are the drive's discrete controllers (what the whole-arm check closes).
+COUPLED_CAPTION = ("The drive's discrete controller C(z), as the whole-arm check closes it. The Margins tab shows "
+                   "the continuous design C(s): its margins differ a little (Tustin's warping, the gain factor).")
+_CELL = "padding:2px 3px;text-align:right"
+PM_NOTE = ("PM is the phase margin at f_c, where |L| first falls through 1. Other crossings of |L| = 1 are "
+           "listed here: a negative PM at one of them on a stable loop (stable = yes, by the Nyquist test) means "
+           "the phase there is past -180° while the curve passes around -1 without encircling it; that much more "
+           "phase lead at that frequency would put L on -1. The Nyquist plot and the modulus margin show how close it comes.")
+
+
+def _pm_cell(a: Any, marker: str) -> tuple[str, str | None]:
+    """The PM cell (the crossover's margin, marked when the loop crosses |L| = 1 elsewhere too)
+    and the note line of those other crossings."""
+    pm, others = main_phase_margin(a)
+    if not others:
+        return _fmt(pm), None
+    where = ", ".join(f"{_fmt(f)} Hz (PM {_fmt(p)}°)" for f, p in others)
+    return f"{_fmt(pm)}<sup>{marker}</sup>", f"<sup>{marker}</sup> {literal(a.name)}: |L| = 1 also at {where}"
 
 
 def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, float | None] | None = None,
-                       element_id: str = "fjrtune-margins") -> str:
+                       element_id: str = "fjrtune-margins", caption: str | None = None) -> str:
     """An HTML table of achieved margins, peaks, bandwidth and dynamic stiffness per configuration
-    and method (``element_id``: the id of its ``div``, one per page)."""
-    head = "".join(f"<th style='padding:2px 6px;text-align:right'>{literal(c)}</th>" for c, _ in TABLE_COLUMNS)
-    rows = []
+    and method (``element_id``: the id of its ``div``, one per page).
+
+    ``caption`` (plain text, escaped) says which controller the rows are; None: the Coupled tab's
+    :data:`COUPLED_CAPTION` when every row is one of its loops, else none. The PM column is the
+    margin at the crossover f_c; other crossings of |L| = 1 are listed under the table with a note
+    on what a negative one on a stable loop means (:data:`PM_NOTE`)."""
+    if caption is None and curves and set(curves) <= {EFFECTIVE_LOOP, SISO_LOOP, DESIGN_LOOP}:
+        caption = COUPLED_CAPTION
+    head = "".join(f"<th style='{_CELL};vertical-align:bottom'>{literal(c)}</th>" for c, _ in TABLE_COLUMNS)
+    pm_col = [attr for _, attr in TABLE_COLUMNS].index("phase_margin_deg")
+    rows, notes = [], []
     for method, analyses in curves.items():
         for a in analyses:
             cells = [literal(method), literal(a.name)] + [_CELL_FORMAT.get(attr, _fmt)(getattr(a, attr, None))
                                                           for _, attr in TABLE_COLUMNS[2:]]
+            if getattr(a, "L", None) is not None:
+                cells[pm_col], note = _pm_cell(a, str(len(notes) + 1))
+                if note:
+                    notes.append(note)
             bad = getattr(a, "stable", True) is False
             style = " style='color:#b00020'" if bad else ""
-            rows.append("<tr" + style + ">" + "".join(f"<td style='padding:2px 6px;text-align:right'>{c}</td>" for c in cells) + "</tr>")
+            rows.append("<tr" + style + ">" + "".join(f"<td style='{_CELL};white-space:nowrap'>{c}</td>" for c in cells) + "</tr>")
     zeta_line = ""
     if zetas:
         parts = [f"{literal(m)}: ζ = {_fmt(z, 4)} rad/s" for m, z in zetas.items() if z is not None]
         zeta_line = "<p style='margin:4px 0'>" + " · ".join(parts) + "</p>"
+    caption_line = f"<p class='fjrtune-caption' style='margin:4px 0'>{literal(caption)}</p>" if caption else ""
+    note_block = ""
+    if notes:
+        note_block = ("<div class='fjrtune-pm-notes' style='margin:4px 0'>" + "<br>".join(notes)
+                      + f"<p style='margin:4px 0;color:#555'>{literal(PM_NOTE)}</p></div>")
     return (
-        f"<div id='{element_id}' style='font-size:12px;overflow-x:auto'>" + zeta_line
+        f"<div id='{element_id}' style='font-size:11px;overflow-x:auto'>" + caption_line + zeta_line
         + "<table style='border-collapse:collapse;width:100%'><thead><tr style='border-bottom:1px solid #999'>" + head
-        + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>"
+        + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>" + note_block + "</div>"
     )

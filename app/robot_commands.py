@@ -340,8 +340,13 @@ def register(subparsers) -> None:
                    help="write the designed controllers as a gains set with their coupled check")
     p.set_defaults(func=cmd_simulate, command="simulate")
 
-    p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side")
-    p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S")
+    p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side",
+                              description="Design the arm's seven joints with every method (fjrtune, model, heuristic; "
+                                          "the coupled procedure on the bundled FRFs), run the drumming task on the "
+                                          "simulated Panda with each set and print the RMS tracking errors per joint "
+                                          "(free motion and impacts) and the strikes' acoustic consistency side by side.")
+    p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S",
+                   help="duration of the moves between drums in s (0.4 fast, 1.0 slow; default 0.4)")
     p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                    help="feedback only: no inverse-dynamics feedforward of the reference")
     p.add_argument("--json", default=None, metavar="OUT.json")

@@ -118,12 +118,16 @@ class SessionState:
         """Make ``frf`` the active data of ``joint`` (added if new) and select that joint.
 
         The joint is then designed on ``frf`` as measured ("other joints closed" off): the
-        effective plant would come from the matrix data, not from the file just uploaded.
+        effective plant would come from the matrix data, not from the file just uploaded. Its
+        spec is the default for ``frf`` (:func:`~fjrtune.app.settings.default_settings`, what
+        Reset spec gives: the margins alone for data other than the bundled arm's, whose drive is
+        unknown); the controller structure and the method stay.
         """
         with self._lock:
             self.datasets[joint] = frf
             self.datasets = dict(sorted(self.datasets.items()))
-            self.settings[joint] = replace(self.settings.get(joint, TuneSettings()), closed=False)
+            kept = self.settings.get(joint, TuneSettings())
+            self.settings[joint] = replace(kept.with_spec(default_settings(joint, frf).spec()), closed=False)
             self.joint = joint
             self.config = frf.names[0]
             return self.request()

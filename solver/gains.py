@@ -1,7 +1,9 @@
 """Gains files: the tuned controller as JSON (``fjrtune.gains/1``), one joint or a set of joints.
 
 Coefficients are highest power first; s in rad/s. The ``discrete`` block is the controller to run
-on a drive at sample time ``ts`` (s).
+on a drive at sample time ``ts`` (s). The ``signals`` block says what the controller maps: the
+error e = r - y (the FRF's output unit, rad of link angle for the arm) to the command u = C e (its
+input unit, Nm of motor torque), so that a drive can wire it without guessing a sign or a unit.
 """
 
 from __future__ import annotations
@@ -35,13 +37,41 @@ MAX_Z_COEFFICIENT = 1e30
 # read_gains_any's ``warn`` (a misspelt "gmm" would otherwise drop the spec without a word).
 # ``achieved`` and a set's ``coupled`` are results, free in form.
 _KNOWN_KEYS = {
-    "": ("format", "method", "controller", "discrete", "spec", "achieved", "frf"),
+    "": ("format", "method", "signals", "controller", "discrete", "spec", "achieved", "frf"),
+    "signals": ("e", "u", "convention"),
     "controller": ("variable", "ts", "num", "den"),
     "discrete": ("ts", "method", "num", "den"),
     "spec": ("gm", "pm_deg", "mt", "alpha", "n", "tau_s", "stiffness", "order", "integrator", "discrete", "ts_s"),
-    "frf": ("source", "sha256", "configs", "joint"),
+    "frf": ("source", "sha256", "configs", "joint", "provenance"),
 }
 _SET_KEYS = ("format", "joints", "coupled")
+# The FRF formats' units (docs/formats.md): link angle per motor torque.
+DEFAULT_OUTPUT_UNIT, DEFAULT_INPUT_UNIT = "rad", "Nm"
+SIGN_CONVENTION = "e = r - y (reference minus measured output), u = C e (the command to the drive)"
+# '# units: rad/Nm' read as output unit / input unit
+_UNITS = re.compile(r"\s*([^/\s][^/]*?)\s*/\s*([^/\s][^/]*?)\s*")
+
+
+def signals_block(units: str | None = None) -> dict[str, str]:
+    """The gains file's ``signals`` block for FRF data whose ``# units:`` metadata is ``units``.
+
+    Parameters
+    ----------
+    units : str, optional
+        The data's FRF units, output per input (``"rad/Nm"``); None or another form: the FRF
+        formats' own units, rad of link angle per Nm of motor torque.
+
+    Returns
+    -------
+    dict
+        ``e``: the unit of the error e = r - y (the FRF's output unit), ``u``: the unit of the
+        command u = C e (its input unit), ``convention``: the signs.
+    """
+    found = _UNITS.fullmatch(units) if isinstance(units, str) else None
+    out_unit, in_unit = (found.group(1), found.group(2)) if found else (DEFAULT_OUTPUT_UNIT, DEFAULT_INPUT_UNIT)
+    return {"e": out_unit, "u": in_unit, "convention": SIGN_CONVENTION}
+
+
 # Joint numbers are short decimal numbers ("3" or "03"); anything longer is not a joint.
 _JOINT_KEY = re.compile(r"[0-9]{1,3}")
 
@@ -62,6 +92,9 @@ class Gains:
         Design method (``fjrtune``, ``model``, ``heuristic``).
     spec, achieved, frf : dict
         As stored in the file (see docs/formats.md).
+    signals : dict
+        The units of e and u and the sign convention (:func:`signals_block`; a file without the
+        block gets the formats' rad -> Nm).
     """
 
     controller: Controller
@@ -71,6 +104,7 @@ class Gains:
     spec: Mapping[str, Any] = field(default_factory=dict)
     achieved: Mapping[str, Any] = field(default_factory=dict)
     frf: Mapping[str, Any] = field(default_factory=dict)
+    signals: Mapping[str, str] = field(default_factory=signals_block)
 
     def stored_spec(self) -> Spec | None:
         """The ``spec`` block as a :class:`~fjrtune.solver.specs.Spec` (:meth:`Spec.from_dict`);
@@ -93,6 +127,7 @@ class Gains:
         return {
             "format": GAINS_FORMAT,
             "method": self.method,
+            "signals": dict(self.signals),
             "controller": ctrl,
             "discrete": {
                 "ts": self.discrete.ts_s,
@@ -137,7 +172,22 @@ class Gains:
             spec=_optional_block(doc, "spec", where),
             achieved=_optional_block(doc, "achieved", where),
             frf=_optional_block(doc, "frf", where),
+            signals=_signals(doc, where),
         )
+
+
+def _signals(doc: dict, where: str) -> dict[str, str]:
+    """The ``signals`` block: the formats' units when missing; each entry a short text."""
+    block = _optional_block(doc, "signals", where)
+    out = signals_block()
+    for key in ("e", "u", "convention"):
+        if key in block:
+            value = block[key]
+            if not isinstance(value, str) or not value.strip() or len(value) > 200:
+                raise ValueError(f"{where}: signals.{key} is {_short(value)}; it must be a short text such as "
+                                 f"{out[key]!r}")
+            out[key] = value
+    return out
 
 
 def _warn_unknown(doc: dict, known: tuple[str, ...], prefix: str, where: str, warn: Callable[[str], None]) -> None:
@@ -293,8 +343,21 @@ def read_gains_any(path: str | Path, warn: Callable[[str], None] | None = None) 
     dict
         Joint number -> Gains. A single file maps its ``frf.joint`` (or None when unknown).
     """
-    where = f"gains file '{path}'"
-    doc = _load_json(path)
+    return gains_from_doc(_load_json(path), f"gains file '{path}'", warn)
+
+
+def read_gains_bytes(content: bytes, name: str, warn: Callable[[str], None] | None = None) -> dict[int | None, Gains]:
+    """:func:`read_gains_any` for a file's contents (an upload named ``name``), at most
+    ``MAX_GAINS_BYTES``."""
+    where = f"gains file '{name}'"
+    if len(content) > MAX_GAINS_BYTES:
+        raise ValueError(f"{where} is {len(content)} bytes, more than a gains file's {MAX_GAINS_BYTES}; "
+                         "check that this is the gains file")
+    return gains_from_doc(parse_json(content, where, "gains file"), where, warn)
+
+
+def gains_from_doc(doc: Any, where: str, warn: Callable[[str], None] | None = None) -> dict[int | None, Gains]:
+    """A parsed single gains file or gains set as joint number -> Gains (see :func:`read_gains_any`)."""
     if isinstance(doc, dict) and doc.get("format") == GAINS_SET_FORMAT:
         joints = doc.get("joints")
         if not isinstance(joints, dict) or not joints:

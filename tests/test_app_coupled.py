@@ -181,10 +181,13 @@ def test_a_matrix_over_the_design_limits_is_refused_at_upload_and_the_previous_o
     previous = arm_matrix(small_matrix())
     shown = []
     tab = SimpleNamespace(matrix=previous, notify_error=lambda title, text: shown.append((title, text)),
-                          state=None, notify=None, _after_data_change=None)
+                          state=None, notify=None, _after_data_change=None, _upload_notice=None, refused=None,
+                          _draw_data=lambda: None)
+    tab._refuse_upload = lambda *args: ClientSession._refuse_upload(tab, *args)
     ClientSession._on_matrix_upload(tab, "big.csv", content)
     assert tab.matrix is previous
     (title, text), = shown
+    assert tab.refused == (title, text)  # kept for the Data panel until the next upload
     assert title == "Upload refused: big.csv"
     assert re.match(rf"FRF file 'big\.csv': 10000 frequency points in all \(5 configurations\), at most "
                     rf"{MAX_TOTAL_POINTS}; resample to <= 1600 points per configuration", text), text
@@ -279,3 +282,38 @@ def test_data_for_joints_the_matrix_lacks_is_no_matrix_data(tab_design):
     with pytest.raises(NoMatrixData, match=r"joint\(s\) 8"):
         run_coupled(CoupledRequest(None, 8, METHOD, {8: design}, {8: spec}))
     assert plain(coupled.no_matrix_html("joint(s) 8")).startswith("Whole arm: no matrix data (joint(s) 8)")
+
+
+# --- issue 20, item 1: the user's own joint data is not given the Panda's verdict ----------------
+
+
+def test_own_joint_data_is_not_checked_on_the_bundled_matrix_and_says_why(tab_design):
+    from fjrtune.app.state import SessionState
+
+    design, spec = tab_design
+    data = load_datasets()
+    mine = data[JOINT].with_source("mine.csv")  # the same numbers from a file: the user's data
+    state = SessionState(data, JOINT, closed_joints={1, 2, 4}, matrix_names=coupled.bundled_matrix().names)
+    assert coupled.own_data(state.datasets, state.settings) == {}  # the bundled arm: checked as before
+    state.replace_data(JOINT, mine)
+    assert coupled.own_data(state.datasets, state.settings) == {JOINT: "mine.csv"}
+    state.update_settings(dataclasses.replace(state.settings[JOINT], closed=True))
+    assert coupled.own_data(state.datasets, state.settings) == {}  # on the matrix's effective plant: the matrix's joint
+    # on the bundled (Panda's) matrix: no verdict, the reason and the fix
+    sources = {JOINT: "mine.csv"}
+    with pytest.raises(coupled.NotChecked) as refused:
+        run_coupled(CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec}, sources))
+    assert isinstance(refused.value, NoMatrixData)  # the tab shows it where "no matrix data" goes
+    assert plain(coupled.unchecked_html(refused.value)) == (
+        "Whole arm: not checked: your data for joint 3 (mine.csv) is not the bundled Panda's; "
+        "upload the matrix FRF of your arm to check all joints together")
+    # several joints, and a hostile file name, escaped
+    two = {3: "a.csv", 5: "<img src=x onerror=alert(1)>.csv"}
+    text = coupled.unchecked_html(coupled.NotChecked(coupled.not_checked_reason(two)))
+    assert "<img" not in text
+    assert "your data for joints 3 (a.csv), 5 (<img src=x onerror=alert(1)>.csv) is not" in plain(text)
+    # on the user's own matrix data: checked, and the line says which data with which matrix
+    verdict = run_coupled(CoupledRequest(arm_matrix(small_matrix()), JOINT, METHOD, {JOINT: design}, {JOINT: spec}, sources))
+    assert verdict.matrix.source == "small.csv"
+    assert "joint 3 designed on your mine.csv, checked with small.csv" in plain(verdict_html(verdict))
+    assert plain(coupled.unchecked_html(NoMatrixData("joint(s) 8"))).startswith("Whole arm: no matrix data (joint(s) 8)")

@@ -85,7 +85,7 @@ def test_the_heuristic_s_redesign_gives_way_to_its_default_where_that_reaches_mo
     default = effective.default_design(3, outcome.request.settings)
     assert outcome.design.frf is frf and not outcome.design.discrete_violations
     np.testing.assert_allclose(outcome.design.discrete.den, default.discrete.den, rtol=0, atol=0)
-    assert outcome.design.zeta_rad_s > 2 * float(outcome.choice.split("ζ = ")[1].split(" ")[0])
+    assert outcome.design.zeta_rad_s > 2 * outcome.redesign_zeta_rad_s  # the redesign's zeta, in the status's Details
 
 
 def test_effective_frfs_are_cached_and_carry_the_matrix_poses():

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from fjrtune.app.export import biquads, c_header, gains_json, gains_set_json, read_frf_upload, sos_response, upload_joint
+from fjrtune.app.export import (DriveJoint, biquads, c_header, gains_json, gains_set_json, read_frf_upload, sos_response,
+                                upload_joint)
 from fjrtune.solver.controller import Controller
 from fjrtune.solver.gains import Gains, read_gains_any
 from fjrtune.solver.plants import benchmark_family
@@ -37,7 +38,7 @@ def test_biquads_reproduce_the_controller_frequency_response():
 
 def test_c_header_coefficients_reproduce_every_joint():
     controllers = {j: joint_controller(1.0 + j) for j in range(1, 8)}
-    header = c_header(controllers, source="unit test")
+    header = c_header({j: DriveJoint(c, "unit test") for j, c in controllers.items()})
     assert "#define FJRTUNE_TS_S 0.001" in header
     w = 2 * np.pi * np.geomspace(0.05, 450.0, 300)
     for j, c in controllers.items():
@@ -50,13 +51,13 @@ def test_c_header_coefficients_reproduce_every_joint():
 def test_c_header_refuses_a_controller_at_another_sample_time():
     c = Controller(np.array([1.0, 2.0]), np.array([1.0, 3.0])).discretize(0.002)
     with pytest.raises(ValueError, match="joint 2: controller sample time 0.002"):
-        c_header({2: c})
+        c_header({2: DriveJoint(c)})
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs a C compiler")
 def test_c_header_compiles_and_its_impulse_response_matches_the_transfer_function(tmp_path):
     c = joint_controller(2.0)
-    (tmp_path / "fjrtune_gains.h").write_text(c_header({3: c}))
+    (tmp_path / "fjrtune_gains.h").write_text(c_header({3: DriveJoint(c, "a */ comment\nend", {"gm": 2.0})}))
     (tmp_path / "main.c").write_text(
         '#include <stdio.h>\n#include "fjrtune_gains.h"\n'
         "int main(void) { fjrtune_biquad_state s[FJRTUNE_JOINT3_SECTIONS] = {{0}};\n"
@@ -147,3 +148,99 @@ def test_upload_joint_from_header_or_fallback():
     assert upload_joint(tagged, [1, 2, 3], fallback=1) == 3
     with pytest.raises(ValueError, match="'a.csv': '# joint: 9' names no joint"):
         upload_joint(type(frf)(frf.configs, {"joint": "9"}, "a.csv"), [1, 2, 3], fallback=1)
+
+
+# --- exports a drive can use (issue 20, item 5) -------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    """Two joints designed as the dashboard does (the heuristic: fast); joint 2's design is on an
+    effective plant of 'matrix.csv', as a design with the other joints closed is."""
+    import dataclasses
+
+    from fjrtune.app.design_service import DesignRequest, run_design
+    from fjrtune.app.settings import TuneSettings
+
+    _, frf = benchmark_family(n_freq=60)
+    own = frf.with_source("joint2.csv")
+    effective = frf.with_source("joint 2 effective plant (matrix.csv)")
+    settings = TuneSettings(gm=2.2, pm_deg=35.0, method="heuristic")
+    one = run_design(DesignRequest(1, frf.with_source("measured_j1.csv"), settings))
+    two = run_design(DesignRequest(2, own, dataclasses.replace(settings, closed=True)), frf=effective)
+    return {1: one, 2: two}
+
+
+def test_the_header_states_units_signs_provenance_spec_zeta_margins_and_gain_factor(outcomes):
+    from fjrtune.app.export import _drive_of
+
+    header = c_header({j: _drive_of(o) for j, o in outcomes.items()}, "whole arm stable on matrix.csv")
+    assert "Signs: e = r - y (reference minus measured output), u = C e" in header
+    assert "Joint 1: u [Nm] = C(z) e [rad]." in header
+    assert "Design: heuristic design in the dashboard on measured_j1.csv as measured." in header
+    # a design on the effective plant says so; not "joint 2: joint2.csv" as before
+    assert ("Design: heuristic design in the dashboard on joint 2 effective plant (matrix.csv), other joints closed "
+            "(its own FRF joint2.csv not used).") in header
+    assert "Spec: g_m 2.2, phi_m 35.0 deg, M_t 1.3, alpha off, K off, roll-off off, order 2." in header
+    d = outcomes[1].design
+    gm = min(a.gain_margin for a in d.discrete_analysis if np.isfinite(a.gain_margin))
+    pm = min(a.phase_margin_deg for a in d.discrete_analysis)
+    assert (f"Reached: zeta {d.zeta_rad_s:.4g} rad/s; this C(z) on the design data: smallest gain margin {gm:.4g}, "
+            f"smallest phase margin {pm:.4g} deg; discrete gain factor {d.discrete_gain_factor:.6g}") in header
+    assert "Checked: whole arm stable on matrix.csv." in header
+
+
+def test_the_gains_file_states_units_signs_and_provenance(outcomes):
+    from fjrtune.app.export import outcome_gains
+
+    doc = json.loads(gains_json(outcome_gains(outcomes[2])))
+    assert (doc["signals"]["e"], doc["signals"]["u"]) == ("rad", "Nm")
+    assert doc["frf"]["source"] == "joint 2 effective plant (matrix.csv)" and doc["frf"]["joint"] == 2
+    assert "other joints closed" in doc["frf"]["provenance"]
+    assert doc["achieved"]["discrete_gain_factor"] == outcomes[2].design.discrete_gain_factor
+
+
+def fake_verdict(outcomes, default_controller):
+    """A whole-arm verdict of joints 1 and 2 as designed and joint 3 at its default."""
+    from types import SimpleNamespace
+
+    from fjrtune.solver.coupled import CoupledCheck
+
+    controllers = {1: outcomes[1].design.discrete, 2: outcomes[2].design.discrete, 3: default_controller}
+    request = SimpleNamespace(designs={j: o.design for j, o in outcomes.items()}, method="heuristic")
+    check = CoupledCheck(["1", "2", "3"], [], 0.001, "matrix.csv")
+    return SimpleNamespace(request=request, controllers=controllers, check=check,
+                           matrix=SimpleNamespace(source="matrix.csv"))
+
+
+def test_all_joints_are_the_designs_on_screen_and_the_verdict_shown_not_redesigned(outcomes):
+    from fjrtune.app.export import checked_set
+
+    default = outcomes[1].design  # stands for joint 3's coupled-aware default design
+    verdict = fake_verdict(outcomes, default.discrete)
+    checked = checked_set(outcomes, verdict, {3: default})
+    doc = json.loads(gains_set_json(checked.gains, checked.coupled))
+    assert sorted(doc["joints"]) == ["1", "2", "3"]
+    # the very designs on screen: their coefficients and zeta, not a new design's
+    for j in (1, 2):
+        assert doc["joints"][str(j)]["discrete"]["num"] == [float(v) for v in outcomes[j].design.discrete.num]
+        assert doc["joints"][str(j)]["achieved"]["zeta_rad_s"] == outcomes[j].design.zeta_rad_s
+    assert "heuristic coupled-aware default, designed on measured_j1.csv (not in this tab)" == doc["joints"]["3"]["frf"]["provenance"]
+    assert doc["coupled"]["source"] == "matrix.csv" and doc["coupled"]["joints"] == ["1", "2", "3"]
+    assert checked.coupled_line.startswith("whole arm stable on matrix.csv")
+    # a default without its design: its controller alone
+    bare = checked_set(outcomes, verdict, {})
+    assert bare.gains[3].discrete is default.discrete and bare.drive[3].zeta_rad_s is None
+
+
+def test_a_verdict_of_another_set_is_not_exported(outcomes):
+    from fjrtune.app.export import checked_set
+
+    verdict = fake_verdict(outcomes, outcomes[1].design.discrete)
+    with pytest.raises(ValueError, match="the whole-arm check of the designs on screen has not finished"):
+        checked_set({1: outcomes[1]}, verdict, {})
+    # without matrix data: the tab's designs alone, no coupled block
+    alone = checked_set(outcomes, None, {})
+    assert sorted(alone.gains) == [1, 2] and alone.coupled is None
+    with pytest.raises(ValueError, match="no joint has a design yet"):
+        checked_set({}, None, {})

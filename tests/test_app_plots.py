@@ -87,3 +87,122 @@ def test_margins_table_shows_the_dynamic_stiffness_and_where(curves):
 
     assert [(cell(r, k), cell(r, k + 1)) for r in range(3)] == [("23.6", "DC"), ("∞", "–"), ("150", "1.84")]
     assert "<b>" not in html  # a configuration's name stays text
+
+
+def _two_crossing_loop():
+    """A loop |L| = 1/f (crossover at 1 Hz, phase -135 deg there: PM 45) with a resonance at
+    10 Hz that lifts |L| above 1 again where the phase is -190 deg (PM -10 at both of its
+    crossings): the table's PM must be the crossover's 45, the -10 listed with its note."""
+    from types import SimpleNamespace
+
+    f = np.logspace(-1, 2, 2001)
+    mag = (1 / f) * (1 + 20 * np.exp(-(np.log(f / 10) / 0.05) ** 2))
+    phase_deg = np.interp(np.log(f), np.log([3.0, 5.0]), [-135.0, -190.0])
+    L = mag * np.exp(1j * np.radians(phase_deg))
+    base = {attr: None for _, attr in plots.TABLE_COLUMNS[2:]}
+    return SimpleNamespace(**{**base, "name": "p<1>", "theta": 0.5, "freq_hz": f, "L": L, "crossover_hz": 1.0,
+                              "phase_margin_deg": -10.0, "stable": True})
+
+
+def test_the_pm_column_is_the_crossovers_and_other_crossings_are_explained():
+    import html as html_module
+
+    a = _two_crossing_loop()
+    points = plots.crossovers(a)
+    assert len(points) == 3
+    np.testing.assert_allclose([p for _, p in points], [45.0, -10.0, -10.0], atol=1e-6)  # the phases set above
+    np.testing.assert_allclose(points[0][0], 1.0, rtol=1e-3)  # |L| = 1/f: 1 Hz
+    assert 9.0 < points[1][0] < 10.0 < points[2][0] < 11.0
+    pm, others = plots.main_phase_margin(a)
+    assert pm == pytest.approx(45.0, abs=1e-6) and len(others) == 2
+    page = plots.margins_table_html({"fjrtune": [a]}, caption="The continuous design C(s)")
+    text = html_module.unescape(page)
+    assert "45<sup>1</sup>" in page  # the crossover's margin, marked
+    assert "p<1>: |L| = 1 also at" in text and "(PM -10°)" in text  # the other crossings, named (escaped)
+    assert plots.PM_NOTE in text and "The continuous design C(s)" in text
+    assert "<1>" not in page  # the configuration's name stays text
+
+
+def test_table_headers_carry_units_and_the_coupled_tab_names_its_controller():
+    import html as html_module
+
+    head = html_module.unescape(plots.margins_table_html({}))
+    assert "θ [kg m²]" in head and "max|U| [Nm/rad]" in head
+    a = _two_crossing_loop()
+    coupled = html_module.unescape(plots.margins_table_html({plots.EFFECTIVE_LOOP: [a], plots.DESIGN_LOOP: [a]}))
+    assert plots.COUPLED_CAPTION in coupled and "discrete controller C(z)" in coupled
+    assert plots.COUPLED_CAPTION not in html_module.unescape(plots.margins_table_html({"fjrtune": [a]}))
+
+
+def test_the_zeta_axis_does_not_zoom_into_noise():
+    # iterations that differ in the fifth digit are a flat line: the range spans >= 4 % of zeta
+    lo, hi = plots.zeta_axis_range([3.14110, 3.14115, 3.14120])
+    assert lo < 3.1411 * 0.98 + 1e-9 and hi > 3.1412 * 1.02 - 1e-9
+    # a real climb keeps its shape: the range is the values with 10 % margin
+    lo, hi = plots.zeta_axis_range([1.0, 3.0])
+    assert lo == pytest.approx(0.8) and hi == pytest.approx(3.2)
+    assert plots.zeta_axis_range([]) is None and plots.zeta_axis_range([float("nan")]) is None
+    fig = plots.draw_zeta_history([IterationRecord(0, 3.1411, 0.0, "initial", 0.0, 0), IterationRecord(1, 3.1412, 0.0, "optimal", 0.0, 1)])
+    assert fig.layout["yaxis"]["range"] == plots.zeta_axis_range([3.1411, 3.1412])
+
+
+def test_controller_bode_draws_c_and_the_drives_c(curves):
+    from types import SimpleNamespace
+
+    from fjrtune.solver.controller import Controller
+
+    data, _ = curves
+    _, frf = benchmark_family(n_freq=40)
+    c = Controller(np.array([1.0, 2.0]), np.array([1.0, 10.0]))
+    d = Controller(np.array([0.9, -0.8]), np.array([1.0, -0.99]), ts_s=0.001)
+    design = SimpleNamespace(controller=c, discrete=d, discrete_method="tustin", discrete_gain_factor=0.97, frf=frf)
+    fig = plots.draw_controller_bode(design, "C")
+    names = [t["name"] for t in fig.data]
+    assert names[0] == "C(s), as designed" and "tustin at 1000 Hz, gain × 0.97" in names[2]
+    for k, controller in ((0, c), (2, d)):
+        mag, phase = fig.data[k], fig.data[k + 1]
+        np.testing.assert_allclose(mag["y"], 20 * np.log10(np.abs(controller.evaluate(2 * np.pi * mag["x"]))), rtol=1e-12)
+        np.testing.assert_allclose(np.exp(1j * np.radians(phase["y"])), np.exp(1j * np.angle(controller.evaluate(2 * np.pi * phase["x"]))),
+                                   atol=1e-9)
+    assert fig.data[2]["x"][-1] < 500.0  # C(z) up to its Nyquist frequency
+    assert fig.layout["yaxis"]["title"]["text"] == "|C| [dB re 1 Nm/rad]"
+    ours = _decoded(json.loads(fig.to_json()))
+    assert ours == _decoded(json.loads(go.Figure(fig.to_dict()).to_json()))
+    assert plots.draw_controller_bode(None).data == []
+
+
+def _outcome(final=True, choice="", warnings=()):
+    from types import SimpleNamespace
+
+    from fjrtune.app.design_service import DesignOutcome
+
+    frf = SimpleNamespace(source="j<1>.csv", names=["a", "b"])
+    request = SimpleNamespace(joint=3, settings=SimpleNamespace(method="fjrtune"), frf=frf)
+    design = SimpleNamespace(zeta_rad_s=12.6912, synthesis=SimpleNamespace(warnings=list(warnings), history=[]),
+                             discrete=SimpleNamespace(ts_s=0.001), discrete_method="tustin", discrete_gain_factor=0.97, seconds=1.0)
+    return DesignOutcome(request, design, seconds=2.5, choice=choice, final=final,
+                         redesign_zeta_rad_s=11.2 if choice else None)
+
+
+def test_status_is_one_short_line_with_details_on_demand():
+    from fjrtune.app.gui_render import status_markdown
+
+    text = status_markdown(_outcome(choice="the coupled-aware default carried over (it beats the redesign on this plant)",
+                                    warnings=["configuration <b>x</b>: rejected"]))
+    import html as html_module
+
+    head, rest = text.split("<details>", 1)
+    rest = html_module.unescape(rest)
+    assert head.splitlines()[0] == "**fjrtune** · joint 3 · ζ = 12.69 rad/s · coupled-aware default kept"
+    assert "1 warning" in head and "<b>x</b>" not in text  # escaped
+    assert head.count("12.69") == 1 and text.count("12.69") == 1  # no number twice
+    assert "<summary>Details</summary>" in rest and "designed in 2.50 s" in rest and "11.2 rad/s" in rest
+    assert "tustin at 1000 Hz, gain × 0.97" in rest and rest.rstrip().endswith("</details>")
+
+
+def test_a_mid_search_status_says_it_is_not_final():
+    from fjrtune.app.gui_render import status_markdown
+
+    head = status_markdown(_outcome(final=False)).split("<details>")[0]
+    assert "searching… best so far ζ = 12.69 rad/s" in head
+    assert "searching" not in status_markdown(_outcome()).split("<details>")[0]

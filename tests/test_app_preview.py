@@ -79,3 +79,89 @@ def test_a_withdrawn_preview_stops_before_it_simulates():
     with pytest.raises(Cancelled):
         run_preview(job, progress=steps.append, cancel=cancel)
     assert not any("simulating" in s for s in steps)
+
+
+# --- the Drumming tab's figures and words (issue 20, item 6) -----------------------------------
+
+from fjrtune.app.preview import (  # noqa: E402
+    EMPTY_RMS_HTML, PAGE_POINTS_PER_TRACE, TrackingFigure, comparison_text, draw_tracking, own_data_note, rms_table_html,
+)
+import json  # noqa: E402
+
+
+def long_runs(samples: int = 6000):
+    """Two runs of the drumming task's length at the drive rate; the first tracks ten times better."""
+    t = np.arange(samples) * 0.001
+    return [make_run("fjrtune", t, 0.002), make_run("heuristic", t, 0.02)]
+
+
+def test_before_a_run_the_table_says_what_comes_instead_of_an_empty_table():
+    html_text = rms_table_html([])
+    assert html_text == EMPTY_RMS_HTML and "No run yet" in html_text and "<table" not in html_text
+
+
+def test_the_better_run_is_said_and_its_values_are_bold(runs):
+    text = comparison_text(runs, marked=(3,))
+    assert "<b>fjrtune tracks better</b>" in text
+    # arm RMS 0.002 / sqrt(2) rad = 1.41 mrad against 14.1 mrad (make_run's amplitudes)
+    assert "outside the strike windows: 1.41 vs 14.1 mrad" in text and "inside them: 2.83 vs 28.3 mrad" in text
+    assert "Joint 3 (designed in this tab): 1.41 vs 14.1 mrad outside" in text
+    table = rms_table_html(runs, marked=(3,))
+    assert table.count("<b>1.414</b>") == 7 and "<b>14.142</b>" not in table  # the lower of each pair
+    assert "<td style='padding:2px 6px'>3 (this tab)</td>" in table
+
+
+def test_a_mixed_result_says_which_run_is_better_where(runs):
+    a, b = runs
+    mixed = PreviewRun(b.label, b.t_s, b.q, b.q_ref, b.windows, b.rms_free, a.rms_impact / 10)
+    text = comparison_text([a, mixed])
+    assert "<b>Mixed</b>: fjrtune is better outside the strike windows, heuristic is better inside them" in text
+    same = comparison_text([a, PreviewRun("model", a.t_s, a.q, a.q_ref, a.windows, a.rms_free * 1.01, a.rms_impact)])
+    assert "track about equally well" in same
+    assert comparison_text([a]) == ""  # one run: nothing to compare
+
+
+def test_tracking_plot_gives_each_joint_its_own_readable_row_and_marks_the_tab_s_joint():
+    fig = draw_tracking(long_runs(), marked=(3,))
+    domains = [fig.layout[f"yaxis{'' if j == 1 else j}"].domain for j in range(1, 8)]
+    heights = [hi - lo for lo, hi in domains]
+    assert min(heights) == pytest.approx(max(heights)) and min(heights) > 0.12  # 7 equal rows
+    assert all(fig.layout[f"yaxis{'' if j == 1 else j}"].nticks == 4 for j in range(1, 8))  # a few ticks, no overlap
+    (label,) = [a for a in fig.layout.annotations if "designed in this tab" in a.text]
+    assert label.text == "<b>joint 3: designed in this tab</b>" and label.yref == "y3 domain"
+    tinted = [s for s in fig.layout.shapes if s.fillcolor == "rgba(255,190,0,0.13)"]
+    assert [s.yref for s in tinted] == ["y3 domain"]
+
+
+def test_page_figure_keeps_the_peaks_in_fewer_points_and_moves_only_its_cursor():
+    runs = long_runs()
+    figure = TrackingFigure(runs, marked=(2,), t_s=0.0)
+    data = json.loads(figure.to_json())
+    assert len(data["data"]) == 14
+    full = draw_tracking(runs)
+    for shown, every in zip(data["data"], full.data):
+        y = np.asarray(every.y)
+        page_y = _decoded(shown["y"])
+        assert page_y.size <= PAGE_POINTS_PER_TRACE + 2
+        # min/max decimation: the peaks are the full run's (to the last bucket's remainder)
+        np.testing.assert_allclose([page_y.max(), page_y.min()], [y.max(), y.min()], rtol=1e-3)
+    moved = json.loads(figure.at(1.25).to_json())
+    assert moved["data"] == data["data"]
+    (cursor,) = [s for s in moved["layout"]["shapes"] if s["type"] == "line"]
+    assert cursor["x0"] == cursor["x1"] == 1.25 and cursor["yref"] == "paper"
+    assert not [s for s in json.loads(figure.at(None).to_json())["layout"]["shapes"] if s["type"] == "line"]
+
+
+def _decoded(values) -> np.ndarray:
+    """A plotly JSON array: a plain list or a base64 typed array."""
+    if isinstance(values, dict):
+        return np.frombuffer(base64.b64decode(values["bdata"]), dtype=values["dtype"])
+    return np.asarray(values, dtype=float)
+
+
+def test_own_data_is_said_to_run_on_the_simulated_panda():
+    assert own_data_note([]) == ""
+    assert own_data_note([3]) == ("The data of joint 3 is your own, not the bundled Panda's: the preview runs the "
+                                  "simulated Panda with this controller on joint 3 (the Panda's other joints as in "
+                                  "the notes), not your robot.")
+    assert "joints 2, 5 are your own" in own_data_note([5, 2])

@@ -216,8 +216,9 @@ def test_status_line_shows_the_synthesis_warnings_escaped(joint1):
     assert warned.warnings == ["first", hostile]
     text = status_markdown(warned)
     assert "<img" not in text and "'" not in text.split("**warning:**", 1)[1]
-    assert html.unescape(text).endswith("\n\n**warning:** first\n\n**warning:** " + hostile)
-    assert text.startswith(f"**fjrtune** on joint 1: ζ = {outcome.zetas['fjrtune']:.4g} rad/s")
+    # the warnings are in the status's collapsed Details (issue 20 item 7), one item each
+    assert html.unescape(text).endswith("- **warning:** first\n- **warning:** " + hostile + "\n\n</details>")
+    assert text.startswith(f"**fjrtune** · joint 1 · ζ = {outcome.zetas['fjrtune']:.4g} rad/s")
 
 
 def test_the_settings_take_the_spec_fields_and_defaults_from_spec():
@@ -232,3 +233,45 @@ def test_the_settings_take_the_spec_fields_and_defaults_from_spec():
     assert sorted(c.field for c in SPEC_CONTROLS) == sorted(spec_fields)
     settings = TuneSettings(order=3, method="model").with_spec(Spec(gm=2.5, mt=1.4))
     assert (settings.gm, settings.mt, settings.order, settings.method) == (2.5, 1.4, 3, "model")
+
+
+# --- issue 20: the dashboard for a user's own robot --------------------------------------------
+
+
+def test_an_upload_starts_from_the_margins_alone_and_the_bundled_joints_keep_the_robot_s_spec():
+    # Issue 20, item 2: an upload kept the Panda joint's alpha, roll-off and stiffness (only Reset
+    # spec cleared them), although docs/dashboard.md says other data start at the margins alone.
+    from fjrtune.app.settings import default_settings
+    from fjrtune.solver.specs import Spec
+
+    data = load_datasets()
+    state = SessionState(data, 3)
+    before = state.settings[3]
+    assert before.alpha > 0 and before.tau_s > 0 and before.stiffness > 0  # the robot's spec of joint 3
+    # the user's own structure and method stay with the joint; their spec moves do not
+    state.update_settings(dataclasses.replace(before, gm=2.5, order=3, method="model", compare=True))
+    state.replace_data(3, data[3].with_source("mine.csv"))
+    s = state.settings[3]
+    assert s.spec() == Spec()  # Spec's defaults: the margins, no alpha, no stiffness, no roll-off
+    assert (s.alpha, s.tau_s, s.stiffness) == (0.0, 0.0, 0.0)
+    assert (s.order, s.method, s.compare, s.closed) == (3, "model", True, False)
+    assert state.request().settings == s  # the design asked for is on that spec
+    for j in (1, 2, 4, 5, 6, 7):  # the bundled joints keep theirs
+        assert state.settings[j] == default_settings(j, data[j])
+        assert state.settings[j].alpha > 0
+    state.select_joint(5)
+    assert state.settings[5].spec() == default_settings(5, data[5]).spec() != Spec()
+
+
+def test_a_refused_upload_is_said_in_the_data_panel_with_its_names_escaped():
+    # Issue 20, item 3: the refusal stays in the Data panel (gui_data.refusal_markdown) until the
+    # next upload; a file name with markup shows as text
+    from fjrtune.app.gui_data import refusal, refusal_markdown
+
+    title, text = refusal("<b>x</b>.csv", ValueError("FRF file '<b>x</b>.csv', line 7: bad number"), "data")
+    assert title == "Upload refused: <b>x</b>.csv"
+    assert text == "FRF file '<b>x</b>.csv', line 7: bad number. The previous data stays active."
+    shown = refusal_markdown((title, text))
+    assert "<b>x" not in shown and "Upload refused" in shown
+    assert html.unescape(shown).endswith(f"**{title}**: {text}</span>")
+    assert refusal_markdown(None) == ""

@@ -89,6 +89,8 @@ def open_tab(app: Dashboard, browser, viewport=VIEWPORT):
     """A new browser tab on ``app`` after its first design; ``tab.session`` is its server session."""
     context = browser.new_context(viewport=viewport, accept_downloads=True)
     pg = context.new_page()
+    pg.errors = []  # the page's uncaught script errors (plotly's among them)
+    pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
     known = set(app.sessions)
     pg.goto(app.url)
     pg.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
@@ -127,6 +129,7 @@ def robot_page(browser):
     dashboard = make_app(show_robot=True)
     pg = open_tab(dashboard, browser)
     wait_until(lambda: pg.session.scene is not None, 120, "the 3D arm on the server")
+    pg.app = dashboard
     yield pg
     pg.context.close()
     dashboard.stop()
@@ -247,7 +250,7 @@ def test_page_shows_data_plots_and_table(page):
     first = _label(method, analyses[0])  # the legend text as sent (names escaped)
     wait_first_trace(page, "Bode L", list(db(analyses[0].L)), same=True)  # the design's draw has arrived
     bode = shown_traces(page, "Bode L", first)
-    assert [html.unescape(t["name"]) for t in bode[::2]] == [f"{method}: {a.name} (θ={a.theta:.3g})" for a in analyses]
+    assert [html.unescape(t["name"]) for t in bode[::2]] == [f"{method}: {a.name} (θ = {a.theta:.3g} kg m²)" for a in analyses]
     assert len(bode) == 2 * len(analyses)
     for k, a in enumerate(analyses):
         np.testing.assert_allclose(bode[2 * k]["x"], a.freq_hz, rtol=1e-12)
@@ -262,6 +265,120 @@ def test_page_shows_data_plots_and_table(page):
     closed = shown_traces(page, "S T U", first)
     t_rows = closed[1::3][: len(analyses)]  # per configuration: S, T, U
     np.testing.assert_allclose([max(t["y"]) for t in t_rows], [db(a.peak_t) for a in analyses], rtol=1e-9)
+
+
+def test_margins_and_coupled_tables_say_which_controller_and_explain_the_phase_margin(page):
+    # issue 20 item 4: the Margins tab (continuous design C(s)) and the Coupled tab (the drive's
+    # C(z)) differ a little; each says which it is. PM is the crossover's; other crossings of
+    # |L| = 1 (where a stable loop can show a negative PM) are listed with the note.
+    from fjrtune.app.plots import COUPLED_CAPTION, PM_NOTE, _fmt, main_phase_margin
+
+    session = page.session
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    outcome = session.state.outcome
+    analyses = outcome.curves[outcome.request.settings.method]
+    margins = page.locator("#fjrtune-margins")
+    table_text(page)
+    expect(margins).to_contain_text("The continuous design C(s)")
+    expect(margins).to_contain_text("drive's controller C(z)")
+    headers = page.locator("#fjrtune-margins th").all_inner_texts()
+    assert "θ [kg m²]" in headers and "max|U| [Nm/rad]" in headers
+    shown = table_column(page, "PM [deg]")
+    for cell, a in zip(shown, analyses):
+        pm, others = main_phase_margin(a)
+        assert cell.startswith(_fmt(pm)), (cell, pm)
+        if any(p < 0 for _, p in others):
+            expect(margins).to_contain_text(PM_NOTE[:40])
+    # the table fits its panel: the last column is not cut off
+    scroll, client = page.eval_on_selector("#fjrtune-margins", "e => [e.scrollWidth, e.clientWidth]")
+    assert scroll <= client + 1, (scroll, client)
+    # the Coupled tab's rows are the drive's controller
+    wait_until(lambda: session.coupled is not None and not session.coupled_worker.busy, 120, "the whole-arm verdict")
+    page.get_by_role("tab", name="Coupled").click()
+    expect(page.locator("#fjrtune-coupled-margins")).to_contain_text(COUPLED_CAPTION[:60], timeout=30_000)
+
+
+def test_bode_c_shows_the_continuous_design_and_the_drives_controller(page):
+    session = page.session
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    design = session.state.outcome.design
+    traces = shown_traces(page, "Bode C", "C(s), as designed")
+    assert len(traces) == 4
+    for k, controller in ((0, design.controller), (2, design.discrete)):
+        f = np.array(traces[k]["x"])
+        np.testing.assert_allclose(traces[k]["y"], db(controller.evaluate(2 * np.pi * f)), rtol=1e-9, atol=1e-9)
+    assert html.unescape(traces[2]["name"]).startswith("C(z), the drive's (")
+    assert max(traces[2]["x"]) < 0.5 / design.discrete.ts_s  # up to the drive's Nyquist frequency
+
+
+def test_status_is_short_marks_a_search_in_progress_and_has_details_on_demand(page):
+    # issue 20 item 7: one short line; "searching… best so far" while the multi-start goes on;
+    # the time, the data, the drive's controller and the warnings behind "Details"
+    session = page.session
+    joint = session.state.joint
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    shown = []
+    show = session.show
+
+    def recording(view):
+        shown.append(view.status)
+        return show(view)
+
+    session.show = recording
+    try:
+        click_slider(page, "g_m", 2.45)  # a spec not designed before: a search with early answers
+        wait_until(lambda: session.state.settings[joint].gm == pytest.approx(2.45, abs=0.03), 10, "the slider value")
+        wait_until(lambda: not session.worker.busy and session.state.outcome.request.settings.gm == session.state.settings[joint].gm,
+                   180, "the redesign")
+    finally:
+        del session.show
+    heads = [s.split("<details>")[0] for s in shown]
+    assert heads and "searching" not in heads[-1]
+    if not session.state.outcome.cached:
+        assert any("searching… best so far" in h for h in heads[:-1]), heads
+    z = session.state.outcome.zetas[session.state.outcome.request.settings.method]
+    line = page.locator("p:visible", has_text=f"joint {joint} · ζ = {z:.4g} rad/s").first
+    expect(line).to_be_visible(timeout=20_000)
+    assert len(line.inner_text()) < 90 and line.inner_text().count(f"{z:.4g}") == 1
+    details = status_details(page)
+    expect(details).to_contain_text("designed on")
+    expect(details.get_by_text("the drive's controller C(z)")).to_be_visible()
+    page.get_by_role("button", name="Reset spec").click()
+    wait_until(lambda: session.state.settings[joint].gm == pytest.approx(2.0) and not session.worker.busy, 60, "the reset")
+
+
+def test_the_zeta_axis_spans_a_sensible_range(page):
+    from fjrtune.app.plots import zeta_axis_range
+
+    session = page.session
+    wait_until(lambda: not session.worker.busy, 180, "the tab to be idle")
+    zetas = [r.zeta_rad_s for r in session.state.outcome.history]
+    page.get_by_role("tab", name="Margins").click()
+    shown = page.wait_for_function(
+        """() => { const gd = Array.from(document.querySelectorAll('.js-plotly-plot')).find(g => g.offsetParent !== null
+              && g.layout && g.layout.yaxis && g.layout.yaxis.title && g.layout.yaxis.title.text === 'ζ [rad/s]');
+           return gd && gd._fullLayout.yaxis.range; }""", timeout=30_000).json_value()
+    expected = zeta_axis_range(zetas)
+    if expected is not None:
+        np.testing.assert_allclose(shown, expected, rtol=1e-9)
+        assert shown[1] - shown[0] >= 0.04 * max(abs(v) for v in zetas) - 1e-9
+
+
+def test_without_the_robot_the_plots_take_the_width(page, tmp_path):
+    from fjrtune.app.gui_layout import CANVAS_LEFT_PX, PLOT_PANEL_WIDTH_PX
+
+    page.get_by_role("tab", name="Bode L").click()
+    page.wait_for_function(f"() => {{ const c = document.querySelector('canvas'); return c && c.getBoundingClientRect().width < {CANVAS_LEFT_PX + 40}; }}",
+                           timeout=30_000)
+    box = page.locator(".js-plotly-plot:visible").first.bounding_box()
+    assert box["width"] > PLOT_PANEL_WIDTH_PX + 100, box
+    # up to the floating control panel, not under it
+    controls = page.get_by_text("Upload FRF CSV").first.bounding_box()
+    assert box["x"] + box["width"] < controls["x"], (box, controls)
+    target = Path(os.environ.get("FJRTUNE_SCREENSHOT_DIR", tmp_path))
+    target.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(target / f"{VIEWPORT['width']}x{VIEWPORT['height']}-no-robot.png"))
+    assert box["height"] < VIEWPORT["height"] * 1.1, box  # the aspect follows: not taller than before
 
 
 def test_moving_a_slider_updates_plots_and_table(page):
@@ -281,9 +398,18 @@ def test_moving_a_slider_updates_plots_and_table(page):
     wait_until(lambda: session.draws > before_draws and not session.worker.busy, 60, "the reset design")
     assert session.state.outcome.request.settings.gm == pytest.approx(2.0)
     assert session.gm.value == pytest.approx(2.0)
-    page.get_by_text("from the cache").first.wait_for(timeout=20_000)
+    expect(status_details(page)).to_contain_text("from the cache", timeout=20_000)
     expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", "2")
     wait_first_trace(page, "Bode L", before_bode[0]["y"], same=True)
+
+
+def status_details(pg):
+    """The status line's "Details" (opened: they are collapsed until asked for)."""
+    details = pg.locator("details", has=pg.locator("summary", has_text="Details")).first
+    details.wait_for(state="attached", timeout=30_000)
+    if details.get_attribute("open") is None:
+        details.locator("summary").click()
+    return details
 
 
 def table_column(pg, header: str) -> list[str]:
@@ -449,7 +575,10 @@ def test_whole_arm_verdict_follows_the_design_and_the_matrix_upload(page):
         mode_text = f"{name} {mode.freq_hz:.2f} Hz, decay {mode.decay_1_s:.2f} 1/s, |z| = {mode.pole_radius(0.001):.5f}"
     expect(shown).to_contain_text(mode_text)
     status = page.locator("xpath=//p[contains(., 'Whole arm:') and not(ancestor::*[@id='fjrtune-coupled'])]")
-    expect(status).to_contain_text(mode_text)  # the status area says it too
+    # the status area says the verdict in a short line and the mode in its Details (issue 20 item 7)
+    expect(status).to_contain_text("Whole arm: stable" if v.stable else "Whole arm: UNSTABLE")
+    assert "least damped" not in status.inner_text()
+    expect(page.locator("details", has_text="least damped mode").first).to_contain_text(mode_text)
     loops = v.loops(joint)
     traces = shown_traces(page, "Coupled", _label(EFFECTIVE_LOOP, loops[0]))
     np.testing.assert_allclose(traces[1]["x"], loops[0].L.real, rtol=1e-9, atol=1e-12)  # after the margin circle
@@ -564,6 +693,52 @@ def colourful(png: bytes, box: dict | None = None) -> float:
     return float(np.mean(rgb.max(axis=2) - rgb.min(axis=2) > 60))
 
 
+def dismiss_webgl_notice(pg) -> None:
+    """Close viser's notice about software WebGL (headless Chromium has no GPU): it would cover the view."""
+    notice = pg.get_by_text("Software WebGL rendering detected")
+    if notice.count():
+        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.click()
+        notice.wait_for(state="detached", timeout=10_000)
+
+
+SCREENSHOT_VIEWPORTS = ({"width": 1600, "height": 1000}, {"width": 1280, "height": 800})
+
+
+def test_screenshots_of_every_tab(robot_page, browser, tmp_path):
+    # docs/screenshots/ holds these pictures (docs/dashboard.md shows them); refresh them with
+    # FJRTUNE_SCREENSHOT_DIR=docs/screenshots python -m pytest tests/test_e2e_dashboard.py -k screenshots
+    # (a plain run writes to a temporary folder). Each tab of a fresh browser tab, with the 3D arm.
+    from PIL import Image
+
+    target = Path(os.environ.get("FJRTUNE_SCREENSHOT_DIR", tmp_path))
+    target.mkdir(parents=True, exist_ok=True)
+    for viewport in SCREENSHOT_VIEWPORTS:
+        pg = open_tab(robot_page.app, browser, viewport=viewport)
+        try:
+            session = pg.session
+            wait_until(lambda: session.scene is not None and session.coupled is not None and not session.coupled_worker.busy,
+                       180, "the whole-arm verdict")
+            dismiss_webgl_notice(pg)
+            canvas_box = pg.locator("canvas:visible").first.bounding_box()
+            wait_until(lambda: colourful(pg.screenshot(clip=canvas_box)) > 0.002, 120, "the arm and drums in the 3D view")
+            tabs = pg.get_by_role("tab").all_inner_texts()
+            assert {"Bode L", "Bode C", "S T U", "Nyquist", "Coupled", "Margins", "Drumming"} <= {t.strip() for t in tabs}, tabs
+            for name in tabs:
+                name = name.strip()
+                pg.get_by_role("tab", name=name, exact=True).click()
+                # a tab's figure is drawn once it has data (the Drumming tab has none before a run)
+                pg.wait_for_function(
+                    """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
+                        .every(gd => (gd._fullData || []).length > 0 || gd.closest('[style*="display: none"]'))""", timeout=30_000)
+                slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+                path = target / f"{viewport['width']}x{viewport['height']}-{slug}.png"
+                pg.screenshot(path=str(path))
+                with Image.open(path) as image:
+                    assert image.size == (viewport["width"], viewport["height"])
+        finally:
+            pg.context.close()
+
+
 def test_screenshot_for_the_readme(robot_page, tmp_path):
     # The README's docs/screenshot.png is this picture; refresh it with
     # FJRTUNE_SCREENSHOT=docs/screenshot.png python -m pytest tests/test_e2e_dashboard.py -k screenshot
@@ -596,7 +771,7 @@ def test_screenshot_for_the_readme(robot_page, tmp_path):
 @pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning")
 def test_drumming_preview_runs_in_a_worker_and_replays(robot_page, tmp_path):
     page, session = robot_page, robot_page.session
-    page.get_by_text("Drumming preview").first.click()  # open the folder
+    page.get_by_role("tab", name="Drumming").click()  # the Run button is at the top of the tab
     page.get_by_role("button", name="Run drumming preview").click()
     # the UI stays live while it runs: a slider move is still served
     click_slider(page, "M_t", 1.5)

@@ -234,3 +234,44 @@ def test_read_gains_any_bad_set(tmp_path, joints, words):
     path.write_text(json.dumps({"format": GAINS_SET_FORMAT, "joints": joints}), encoding="utf-8")
     with pytest.raises(ValueError, match=words):
         read_gains_any(path)
+
+
+# --- the signals block: units of e and u, the sign convention (issue 20, item 5) ---------------
+
+
+def test_a_gains_file_states_the_units_of_e_and_u_and_the_signs(tmp_path):
+    path = tmp_path / "g.json"
+    write_gains(path, gains(DISC))
+    signals = json.loads(path.read_text(encoding="utf-8"))["signals"]
+    # the FRF formats' units (docs/formats.md): link angle in rad per motor torque in Nm
+    assert (signals["e"], signals["u"]) == ("rad", "Nm")
+    assert "e = r - y" in signals["convention"] and "u = C e" in signals["convention"]
+    assert dict(read_gains(path).signals) == signals
+
+
+def test_the_signals_follow_the_data_s_units_and_an_old_file_gets_the_formats_units():
+    from fjrtune.solver.gains import signals_block
+
+    assert (signals_block("deg / Nm")["e"], signals_block("deg / Nm")["u"]) == ("deg", "Nm")
+    assert (signals_block("dB")["e"], signals_block(None)["u"]) == ("rad", "Nm")  # not output/input: the formats'
+    old = good_doc()
+    del old["signals"]  # written before the block existed
+    assert dict(Gains.from_dict(old).signals) == signals_block()
+
+
+def test_a_bad_signals_entry_is_refused_with_its_key():
+    with pytest.raises(ValueError, match=r"gains: signals\.u is 5; it must be a short text such as 'Nm'"):
+        Gains.from_dict(edit(good_doc(), "signals.u", 5))
+
+
+def test_gains_from_an_upload_s_bytes_read_like_a_file_and_refuse_like_one():
+    from fjrtune.solver.gains import read_gains_bytes
+
+    content = json.dumps(gains_set_to_dict({3: gains(DISC, "3")})).encode()
+    [(joint, back)] = read_gains_bytes(content, "set.json").items()
+    assert joint == 3
+    assert_same(back, gains(DISC, "3"))
+    with pytest.raises(ValueError, match=r"gains file 'bad.json', line 2: invalid JSON"):
+        read_gains_bytes(b'{\n"format": }', "bad.json")
+    with pytest.raises(ValueError, match=r"gains file 'big.json' is \d+ bytes, more than a gains file's"):
+        read_gains_bytes(b" " * (MAX_GAINS_BYTES + 1), "big.json")
