@@ -15,7 +15,7 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Collection, Mapping
 
 from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.cancel import raise_if_cancelled
@@ -224,15 +224,21 @@ def design_one(
 
 
 def with_closed(request: DesignRequest, matrix: Any, outcomes: Mapping[int, DesignOutcome],
-                datasets: Mapping[int, FRFData]) -> DesignRequest:
+                datasets: Mapping[int, FRFData], foreign: Collection[int] = ()) -> DesignRequest:
     """``request`` with the loops that close the other joints, when it designs with them closed:
     the tab's current designs of the other joints (``outcomes`` for the data in ``datasets``) on
     the tab's ``matrix`` (None: the bundled one), and the active method, whose defaults close the
-    rest (the set the whole-arm check uses)."""
+    rest (the set the whole-arm check uses).
+
+    The joints in ``foreign`` (designed on data that is not the matrix's arm: a user's own joint
+    data with the bundled matrix) are closed by the method's defaults too: their controllers were
+    tuned for another robot, and closed into this arm's matrix they would stand for nothing.
+    """
     if not request.settings.closed:
         return request
     designs = {j: o.design.discrete for j, o in outcomes.items()
-               if j != request.joint and j in range(1, N_JOINTS + 1) and datasets.get(j) is o.request.frf}
+               if j != request.joint and j in range(1, N_JOINTS + 1) and datasets.get(j) is o.request.frf
+               and j not in foreign}
     return replace(request, closed=ClosedLoops(matrix, request.settings.method, designs))
 
 

@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 from . import design_service, plots
+from .coupled import own_data
 from .design_service import DesignOutcome, DesignRequest, Waiting
 from .gui_notify import guarded
 from .gui_render import DesignView, render_design
@@ -49,8 +50,11 @@ class DesignMixin:
             self.coupled_worker.withdraw()
 
     def _closed_request(self, request: DesignRequest) -> DesignRequest:
-        """``request`` with the tab's loops closing the other joints (:func:`.design_service.with_closed`)."""
-        return design_service.with_closed(request, self.matrix, dict(self.state.outcomes), dict(self.state.datasets))
+        """``request`` with the tab's loops closing the other joints (:func:`.design_service.with_closed`);
+        with the bundled matrix, not those tuned on the user's own joint data (:func:`.coupled.own_data`)."""
+        datasets = dict(self.state.datasets)
+        foreign = own_data(datasets, dict(self.state.settings)) if self.matrix is None else {}
+        return design_service.with_closed(request, self.matrix, dict(self.state.outcomes), datasets, foreign)
 
     # --- the worker (computes only) ------------------------------------------------------------
 

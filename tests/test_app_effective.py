@@ -119,3 +119,30 @@ def test_the_closed_box_switches_the_configurations_and_uploads_start_as_measure
     with pytest.raises(ValueError, match="no matrix data"):
         nomatrix.update_settings(TuneSettings(closed=True))
     assert not nomatrix.settings[3].closed  # the previous settings stay
+
+
+def test_a_user_s_own_joint_design_is_not_closed_into_the_bundled_arm():
+    # Issue 20 item 1: a controller tuned on a user's own joint data (not the bundled arm's) was
+    # closed into the Panda's matrix as that joint's loop when another joint was designed with the
+    # others closed. With the bundled matrix such a joint is closed by the method's default instead
+    # (with_closed's ``foreign``); the Panda's own joints keep the tab's designs.
+    from types import SimpleNamespace
+
+    from fjrtune.app.design_service import with_closed
+    from fjrtune.solver.plants import benchmark_family
+
+    data = load_datasets()
+    _, theirs = benchmark_family(n_freq=60)
+    datasets = {1: data[1], 2: theirs}
+    outcomes = {j: SimpleNamespace(design=SimpleNamespace(discrete=f"C{j}"), request=SimpleNamespace(frf=frf))
+                for j, frf in datasets.items()}
+    settings = {1: TuneSettings(closed=True), 2: TuneSettings(closed=False), 3: TuneSettings(closed=True)}
+    foreign = coupled.own_data(datasets, settings)
+    assert set(foreign) == {2}
+    request = DesignRequest(3, data[3], settings[3])
+    closed = with_closed(request, None, outcomes, datasets, foreign).closed
+    assert dict(closed.designs) == {1: "C1"}
+    # without the foreign set (a user's matrix: their joint data is of that arm) both are closed
+    assert dict(with_closed(request, None, outcomes, datasets).closed.designs) == {1: "C1", 2: "C2"}
+    # a request designed as measured closes nothing
+    assert with_closed(replace(request, settings=TuneSettings(closed=False)), None, outcomes, datasets, foreign).closed is None
