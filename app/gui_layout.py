@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import threading
 from typing import Any
 
 import viser
@@ -23,8 +24,10 @@ PLOT_PANEL_WIDTH_PX = 780
 # --no-robot: the strip of the empty 3D view left between the plots and the docked controls (viser
 # keeps at least 120 px of it, and squeezes both panels below that)
 CANVAS_LEFT_PX = 140
+# a 3D view narrower than this is at viser's minimum: the panels are squeezed, by an unknown amount
+CANVAS_SQUEEZED_PX = 130
 WIDTH_SETTLE_S = 0.7
-WIDTH_STEPS = 3
+WIDTH_STEPS = 6
 
 
 class LayoutMixin:
@@ -108,7 +111,11 @@ class LayoutMixin:
             self.preview.build_tab()
         self.panel.dock_left()
         self.panel.set_width(PLOT_PANEL_WIDTH_PX)
-        if not self.app.show_robot:
+        # set once the plots panel has its final width (at once with the 3D arm); the browser tests wait for it
+        self.layout_settled = threading.Event()
+        if self.app.show_robot:
+            self.layout_settled.set()
+        else:
             # nothing to see in the 3D view: the controls docked on the right, the plots up to them
             gui.main_panel.dock_right()
             self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
@@ -119,28 +126,47 @@ class LayoutMixin:
         control panel, docked on the right then.
 
         The camera messages give the 3D view's width (``image_width``, device pixels, taken as CSS
-        pixels); they also come while the page lays itself out, and late. So the width is set
-        only once the view has kept its size for :data:`WIDTH_SETTLE_S`, to leave
-        :data:`CANVAS_LEFT_PX` of it, and checked again after each change (at most
-        :data:`WIDTH_STEPS` times: at a browser zoom above 100 % the first step overshoots and
-        the next ones take it back). The figures' aspect (height / width) follows, so that their
-        height stays. A resize by the user afterwards stays theirs."""
+        pixels); they also come while the page lays itself out (the first may be of the page
+        without its panels), and late. So the width is set only once the view has kept its size
+        for :data:`WIDTH_SETTLE_S`, to leave :data:`CANVAS_LEFT_PX` of it, and checked again after
+        each change, at most :data:`WIDTH_STEPS` times. A view at viser's minimum
+        (:data:`CANVAS_SQUEEZED_PX`) means that a step overshot (a measurement of the page before
+        its layout, or at a browser zoom above 100 %) and viser squeezed the controls: the plots go
+        back to their first width and the next message measures again. The figures' aspect
+        (height / width) follows, so that their height stays. A resize by the user afterwards
+        stays theirs."""
         self._width_seen = float(camera.image_width)
         if self._width_timer is not None:
             self._width_timer.cancel()
-        if self._width_steps < WIDTH_STEPS:
+            self._width_timer = None
+        if not self.layout_settled.is_set():
             self._width_timer = asyncio.get_running_loop().call_later(WIDTH_SETTLE_S, self._settle_width)
 
     def _settle_width(self) -> None:
         self._width_timer = None
-        extra_px = self._width_seen - CANVAS_LEFT_PX
-        if self._closed or self._width_seen <= 0 or abs(extra_px) <= 40:
+        seen = self._width_seen
+        if self._closed or seen <= 0:
+            return
+        if seen < CANVAS_SQUEEZED_PX:
+            width_px = float(PLOT_PANEL_WIDTH_PX)
+        elif abs(seen - CANVAS_LEFT_PX) <= 40:
+            width_px = self._width_px
+        else:
+            width_px = max(float(PLOT_PANEL_WIDTH_PX), self._width_px + seen - CANVAS_LEFT_PX)
+        if width_px == self._width_px:  # nothing to change (at the first width too: a small window)
+            self.layout_settled.set()
             return
         self._width_steps += 1
-        width_px = max(PLOT_PANEL_WIDTH_PX, self._width_px + extra_px)
+        self._set_plot_width(width_px)
+        if self._width_steps >= WIDTH_STEPS:
+            self.layout_settled.set()
+
+    def _set_plot_width(self, width_px: float) -> None:
+        """The plots panel ``width_px`` wide, the figures' aspect (height / width) following so that
+        their height stays (event loop)."""
         self.panel.set_width(width_px)
         for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta):
-            handle.aspect = handle.aspect * self._width_px / width_px  # viser's aspect is height / width
+            handle.aspect = handle.aspect * self._width_px / width_px
         self._width_px = width_px
 
     def _bind_callbacks(self) -> None:

@@ -5,21 +5,16 @@ websocket like a user's. Real synthesis throughout. Most tests use a dashboard w
 arm (``--no-robot``), which headless Chromium would render in software on every change; the
 README screenshot and the drumming replay use one with the arm, last.
 
-Tests wait for the element or the server state they check (Playwright's ``expect`` and
-``wait_for_function``, :func:`wait_until` on the server's state), never for a fixed time, and
-move sliders with mouse clicks on the track: viser's camera also takes arrow keys pressed on a
-slider, and each press then re-renders the 3D view.
+The helpers (waiting, reading and operating the page) are in :mod:`e2e`, the fixtures in
+conftest.py.
 """
 
 from __future__ import annotations
 
 import html
-import io
 import json
 import os
 import re
-import socket
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,200 +24,13 @@ playwright_sync = pytest.importorskip("playwright.sync_api")
 
 from playwright.sync_api import expect  # noqa: E402
 
-from fjrtune.app.dashboard import Dashboard  # noqa: E402
+from e2e import (  # noqa: E402 - the browser tests' helpers
+    VIEWPORT, click_slider, colourful, db, dismiss_webgl_notice, js_number, needs_chromium, notification, open_tab, page_errors,
+    page_value, settled_box, shown_traces, slider, slider_aim, small_upload, table_text, wait_first_trace, wait_until,
+)
 from fjrtune.app.plots import _label  # noqa: E402
-from fjrtune.app.datasets import load_datasets  # noqa: E402
-from fjrtune.solver.frf import FRFData  # noqa: E402
 
-CHROMIUM = "/usr/lib/chromium/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--no-first-run", "--disable-quic",
-]
-VIEWPORT = {"width": 1500, "height": 950}
-
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(predicate, timeout: float, what: str):
-    """Poll the server's state until ``predicate()`` is truthy; returns its value."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
-def feasible_joint(data) -> int:
-    """The first joint whose design at the default settings is feasible (designed into the cache
-    here, so the tab's first design comes from it). A new tab designs the bundled joints on their
-    effective plant (other joints closed at the fjrtune defaults): that is the data designed here."""
-    from fjrtune.app import coupled, effective
-    from fjrtune.app.design_service import design_one
-    from fjrtune.app.settings import TuneSettings
-
-    defaults = coupled.wait_defaults("fjrtune")
-    for joint in data:
-        frf = effective.effective_data(coupled.bundled_matrix(), joint, {k: c for k, c in defaults.items() if k != joint})
-        try:
-            design_one(frf, TuneSettings(closed=True), "fjrtune")
-        except ValueError:
-            continue
-        return joint
-    pytest.skip("no joint of the data designs at the default settings")
-
-
-def make_app(show_robot: bool) -> Dashboard:
-    data = load_datasets()
-    return Dashboard(data, host="127.0.0.1", port=free_port(), show_robot=show_robot, joint=feasible_joint(data))
-
-
-def open_tab(app: Dashboard, browser, viewport=VIEWPORT):
-    """A new browser tab on ``app`` after its first design; ``tab.session`` is its server session."""
-    context = browser.new_context(viewport=viewport, accept_downloads=True)
-    pg = context.new_page()
-    pg.errors = []  # the page's uncaught script errors (plotly's among them)
-    pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
-    known = set(app.sessions)
-    pg.goto(app.url)
-    pg.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
-    session = wait_until(lambda: next((s for c, s in app.sessions.items() if c not in known), None), 30, "the tab's session")
-    # the search's final design, not its first answer: a later, better one replaces that on screen
-    wait_until(lambda: session.draws > 0 and not session.worker.busy, 120, "the first design")
-    pg.session = session
-    return pg
-
-
-@pytest.fixture(scope="module")
-def app():
-    dashboard = make_app(show_robot=False)
-    yield dashboard
-    dashboard.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
-def page(app, browser):
-    pg = open_tab(app, browser)
-    yield pg
-    pg.context.close()
-
-
-@pytest.fixture(scope="module")
-def robot_page(browser):
-    """A tab of a dashboard with the 3D arm (the screenshot and the drumming replay need it)."""
-    dashboard = make_app(show_robot=True)
-    pg = open_tab(dashboard, browser)
-    wait_until(lambda: pg.session.scene is not None, 120, "the 3D arm on the server")
-    pg.app = dashboard
-    yield pg
-    pg.context.close()
-    dashboard.stop()
-
-
-# --- reading and operating the page ---------------------------------------------------------
-
-
-def table_text(pg) -> str:
-    pg.get_by_role("tab", name="Margins").click()
-    return pg.locator("#fjrtune-margins").inner_text()
-
-
-# The traces of the plotly figures shown in the active tab: name, x and y as the browser plots them.
-SHOWN_TRACES = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null).map(gd =>
-    (gd._fullData || []).map(t => ({name: t.name ?? '', x: Array.from(t.x || [], Number), y: Array.from(t.y || [], Number)})))"""
-
-
-def shown_traces(pg, tab: str, first_name: str | None = None) -> list[dict]:
-    """The traces of the (one) figure on plot tab ``tab``, once it has data (and, if given, once
-    one of its traces is named ``first_name``)."""
-    pg.get_by_role("tab", name=tab).click()
-    pg.wait_for_function(
-        """([name]) => Array.from(document.querySelectorAll('.js-plotly-plot')).some(gd => gd.offsetParent !== null
-            && (gd._fullData || []).some(t => t.y && t.y.length > 0 && (name === null || t.name === name)))""",
-        arg=[first_name], timeout=30_000,
-    )
-    (traces,) = pg.evaluate(SHOWN_TRACES)
-    return traces
-
-
-def wait_first_trace(pg, tab: str, y: list[float], same: bool) -> None:
-    """Wait until the first trace on plot tab ``tab`` shows ``y`` (``same``) or something else."""
-    pg.get_by_role("tab", name=tab).click()
-    pg.wait_for_function(
-        """([y, same]) => Array.from(document.querySelectorAll('.js-plotly-plot')).some(gd => {
-            const t = gd.offsetParent !== null && gd._fullData && gd._fullData[0];
-            if (!t || !t.y) return false;
-            const shown = Array.from(t.y, Number);
-            const equal = shown.length === y.length && shown.every((v, i) => Math.abs(v - y[i]) <= 1e-9 * Math.max(1, Math.abs(y[i])));
-            return equal === same;
-        })""",
-        arg=[y, same], timeout=30_000,
-    )
-
-
-def js_number(x: float) -> str:
-    """``x`` as JavaScript prints it (``aria-valuenow``): shortest round trip, no trailing ``.0``."""
-    text = repr(float(x))
-    return text[:-2] if text.endswith(".0") else text
-
-
-def slider(pg, label: str):
-    """(thumb, track) of the slider labelled exactly ``label``."""
-    fid = pg.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
-    root = pg.locator(f"[id='{fid}']")
-    return root.locator("[role=slider]"), root.locator(".mantine-Slider-track")
-
-
-def slider_aim(pg, label: str):
-    """A function value -> (x, y) of the point on the slider's track that sets ``value``."""
-    thumb, track = slider(pg, label)
-    lo, hi = float(thumb.get_attribute("aria-valuemin")), float(thumb.get_attribute("aria-valuemax"))
-    track.scroll_into_view_if_needed()
-    box = track.bounding_box()
-    return lambda value: (box["x"] + box["width"] * (value - lo) / (hi - lo), box["y"] + box["height"] / 2)
-
-
-def click_slider(pg, label: str, value: float) -> None:
-    """Click the slider's track where ``value`` is, as a mouse user moves it."""
-    pg.mouse.click(*slider_aim(pg, label)(value))
-
-
-def page_value(pg, label: str) -> float:
-    return float(slider(pg, label)[0].get_attribute("aria-valuenow"))
-
-
-def notification(pg, text: str):
-    loc = pg.get_by_text(text).first
-    loc.wait_for(timeout=30_000)
-    return loc
-
-
-def small_upload(joint: int, n_freq: int = 80) -> FRFData:
-    """Two configurations of the solver's generated benchmark joint, tagged for ``joint``."""
-    from fjrtune.solver.plants import benchmark_family
-
-    _, frf = benchmark_family(n_freq=n_freq)
-    return FRFData(frf.configs[1:3], {"joint": str(joint), "units": "rad/Nm"}, None)
-
-
-def db(x) -> np.ndarray:
-    return 20 * np.log10(np.abs(x))
+pytestmark = needs_chromium
 
 
 # --- tests ------------------------------------------------------------------------------------
@@ -379,6 +187,25 @@ def test_without_the_robot_the_plots_take_the_width(page, tmp_path):
     target.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(target / f"{VIEWPORT['width']}x{VIEWPORT['height']}-no-robot.png"))
     assert box["height"] < VIEWPORT["height"] * 1.1, box  # the aspect follows: not taller than before
+    assert slider(page, "g_m")[1].bounding_box()["width"] > 100  # the controls keep their width
+
+
+def test_an_overshot_plot_width_is_taken_back_and_the_controls_keep_their_width(page):
+    # A measurement of the page before its layout (under load) once widened the plots so far that
+    # viser squeezed the control panel: a 22 px slider, whose clicks set other values. The 3D
+    # view then sits at viser's minimum width, and the plots go back and measure again.
+    from fjrtune.app.gui_layout import CANVAS_LEFT_PX, CANVAS_SQUEEZED_PX
+
+    session = page.session
+    before = session._width_px
+    session.layout_settled.clear()
+    session._width_steps = 0
+    session.ui.call(session._set_plot_width, before + 2000.0)
+    wait_until(session.layout_settled.is_set, 60, "the layout to settle again")
+    page.wait_for_function(f"() => {{ const c = document.querySelector('canvas'); const w = c && c.getBoundingClientRect().width;"
+                           f" return w >= {CANVAS_SQUEEZED_PX} && w < {CANVAS_LEFT_PX + 41}; }}", timeout=30_000)
+    assert session._width_px == pytest.approx(before, abs=41)
+    assert slider(page, "g_m")[1].bounding_box()["width"] > 100
 
 
 def test_moving_a_slider_updates_plots_and_table(page):
@@ -509,17 +336,21 @@ def test_the_last_move_of_a_burst_on_one_slider_wins(page, tmp_path):
     # within a burst: each finished design used to send the values back mid-burst.
     session = page.session
     joint = session.state.joint
-    aim = slider_aim(page, "g_m")
+    received = []  # the g_m values the server applied, for the failure message
+    session.gm.on_update(lambda _e: received.append(session.gm.value))
     rng = np.random.default_rng(8)
     values = (2.0, 2.2, 2.4)
     for burst in range(6):
         clicks = [float(v) for v in rng.choice(values, size=4 + burst % 2)]
         if clicks[-1] == session.gm.value:  # the last move must move the slider
             clicks.append(next(v for v in values if v != clicks[-1]))
+        received.clear()
         for k, value in enumerate(clicks):
             if k:
                 page.wait_for_timeout(int(rng.integers(60, 151)))  # the gap between clicks, the input under test
-            page.mouse.click(*aim(value))
+            # aimed at the slider where it is now, as a user does: the panel's text below changes
+            # height as designs finish, and a scrolled panel then moves the slider
+            page.mouse.click(*slider_aim(page, "g_m")(value))  # the aim settled, the gap kept short
         last = clicks[-1]
 
         def designed(last=last):
@@ -532,7 +363,7 @@ def test_the_last_move_of_a_burst_on_one_slider_wins(page, tmp_path):
         except AssertionError as exc:
             o = session.state.outcome
             raise AssertionError(f"{exc}: burst {burst} server g_m {session.gm.value}, page {page_value(page, 'g_m')}, designed "
-                                 f"{o and o.request.settings.gm}, worker busy {session.worker.busy}") from None
+                                 f"{o and o.request.settings.gm}, worker busy {session.worker.busy}, server received {received}") from None
         expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(last), timeout=10_000)
         assert session.gm.value == pytest.approx(last), clicks
     with page.expect_download(timeout=60_000) as info:
@@ -681,48 +512,30 @@ def test_two_tabs_tune_independently(app, browser, page):
 # --- with the 3D arm ----------------------------------------------------------------------------
 
 
-def colourful(png: bytes, box: dict | None = None) -> float:
-    """Fraction of the pixels in ``box`` (CSS px of the page) that are clearly coloured (plot lines,
-    the drums), not white, grey or black."""
-    from PIL import Image
-
-    image = Image.open(io.BytesIO(png)).convert("RGB")
-    if box is not None:
-        image = image.crop((int(box["x"]), int(box["y"]), int(box["x"] + box["width"]), int(box["y"] + box["height"])))
-    rgb = np.asarray(image, dtype=int)
-    return float(np.mean(rgb.max(axis=2) - rgb.min(axis=2) > 60))
-
-
-def dismiss_webgl_notice(pg) -> None:
-    """Close viser's notice about software WebGL (headless Chromium has no GPU): it would cover the view."""
-    notice = pg.get_by_text("Software WebGL rendering detected")
-    if notice.count():
-        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.click()
-        notice.wait_for(state="detached", timeout=10_000)
-
-
 SCREENSHOT_VIEWPORTS = ({"width": 1600, "height": 1000}, {"width": 1280, "height": 800})
 
 
 def test_screenshots_of_every_tab(robot_page, browser, tmp_path):
     # docs/screenshots/ holds these pictures (docs/dashboard.md shows them); refresh them with
     # FJRTUNE_SCREENSHOT_DIR=docs/screenshots python -m pytest tests/test_e2e_dashboard.py -k screenshots
-    # (a plain run writes to a temporary folder). Each tab of a fresh browser tab, with the 3D arm.
+    # (a plain run writes to a temporary folder). Each tab of a fresh browser tab with the 3D arm,
+    # at each window size in turn (the same tab, resized: the page lays itself out again).
     from PIL import Image
 
     target = Path(os.environ.get("FJRTUNE_SCREENSHOT_DIR", tmp_path))
     target.mkdir(parents=True, exist_ok=True)
-    for viewport in SCREENSHOT_VIEWPORTS:
-        pg = open_tab(robot_page.app, browser, viewport=viewport)
-        try:
-            session = pg.session
-            wait_until(lambda: session.scene is not None and session.coupled is not None and not session.coupled_worker.busy,
-                       180, "the whole-arm verdict")
-            dismiss_webgl_notice(pg)
-            canvas_box = pg.locator("canvas:visible").first.bounding_box()
-            wait_until(lambda: colourful(pg.screenshot(clip=canvas_box)) > 0.002, 120, "the arm and drums in the 3D view")
+    pg = open_tab(robot_page.app, browser, viewport=SCREENSHOT_VIEWPORTS[0])
+    try:
+        session = pg.session
+        wait_until(lambda: session.scene is not None and session.coupled is not None and not session.coupled_worker.busy,
+                   180, "the whole-arm verdict")
+        dismiss_webgl_notice(pg)
+        for viewport in SCREENSHOT_VIEWPORTS:
+            pg.set_viewport_size(viewport)
+            canvas = pg.locator("canvas:visible").first
+            wait_until(lambda: colourful(pg.screenshot(clip=settled_box(canvas))) > 0.002, 120, "the arm and drums in the 3D view")
             tabs = pg.get_by_role("tab").all_inner_texts()
-            assert {"Bode L", "Bode C", "S T U", "Nyquist", "Coupled", "Margins", "Drumming"} <= {t.strip() for t in tabs}, tabs
+            assert {"Bode L", "Bode C", "S T U", "Steps", "Nyquist", "Coupled", "Margins", "Drumming"} <= {t.strip() for t in tabs}, tabs
             for name in tabs:
                 name = name.strip()
                 pg.get_by_role("tab", name=name, exact=True).click()
@@ -735,8 +548,9 @@ def test_screenshots_of_every_tab(robot_page, browser, tmp_path):
                 pg.screenshot(path=str(path))
                 with Image.open(path) as image:
                     assert image.size == (viewport["width"], viewport["height"])
-        finally:
-            pg.context.close()
+        assert not page_errors(pg), page_errors(pg)
+    finally:
+        pg.context.close()
 
 
 def test_screenshot_for_the_readme(robot_page, tmp_path):

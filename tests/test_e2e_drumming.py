@@ -1,6 +1,6 @@
 """End-to-end, issue 20 item 6 and the time responses: the Drumming and Steps tabs in real headless Chromium.
 
-The setting of tests/test_e2e_dashboard.py (its helpers; Debian's chromium driven by Playwright,
+The setting of tests/test_e2e_dashboard.py (the helpers of e2e.py; Debian's chromium driven by Playwright,
 the server in this process on a free loopback port, real synthesis and simulation), one tab for
 the module without the 3D arm (the preview runs without it, and software WebGL would redraw it on
 every replay frame). The tests run in order: the empty state, one run, then an upload of the
@@ -17,39 +17,15 @@ import pytest
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
 from playwright.sync_api import expect  # noqa: E402
-from test_e2e_dashboard import (  # noqa: E402 - the browser tests' helpers, one place
-    CHROMIUM, CHROMIUM_ARGS, click_slider, js_number, make_app, notification, open_tab, shown_traces, slider, wait_until,
-)
+from e2e import click_slider, js_number, needs_chromium, notification, shown_traces, slider, upload, wait_until  # noqa: E402
 
 from fjrtune.app.datasets import bundled_frf_paths  # noqa: E402
 from fjrtune.solver.frf import FRFData  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
+pytestmark = needs_chromium
 
 # the plotly figures shown in the active tab
 VISIBLE_PLOTS = "() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)"
-
-
-@pytest.fixture(scope="module")
-def app():
-    dashboard = make_app(show_robot=False)
-    yield dashboard
-    dashboard.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
-def page(app, browser):
-    pg = open_tab(app, browser)
-    yield pg
-    pg.context.close()
 
 
 def test_before_a_run_the_tab_says_what_it_does_with_run_on_top_and_replay_disabled(page):
@@ -144,8 +120,7 @@ def test_own_data_is_said_to_run_the_simulated_panda_with_this_controller(page):
     joint = session.state.joint
     path = next(p for p in bundled_frf_paths() if p.stem == f"joint{joint}")
     text = FRFData.from_csv(path).to_text()  # the same numbers, but a file of the user's
-    field = page.locator(f"[id='file_upload_{session.upload_btn._impl.uuid}']")
-    field.set_input_files(files=[{"name": "my_joint.csv", "mimeType": "text/csv", "buffer": text.encode()}])
+    upload(page, "my_joint.csv", text.encode())
     notification(page, "FRF data loaded")
     page.get_by_role("tab", name="Drumming").click()
     expect(page.get_by_text(f"The data of joint {joint} is your own").first).to_contain_text(

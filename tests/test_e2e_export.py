@@ -2,7 +2,7 @@
 
 The dashboard runs in this process (``--no-robot``) and real headless Chromium uses it like a
 user (issue 20: item 5 and the saved tuning files). Waits are for elements and server states,
-never fixed times; sliders move by clicks on their track (test_e2e_dashboard's helpers).
+never fixed times; sliders move by clicks on their track (the helpers in e2e.py, the fixtures in conftest.py).
 """
 
 from __future__ import annotations
@@ -18,32 +18,9 @@ pytest.importorskip("playwright.sync_api")
 
 from playwright.sync_api import expect  # noqa: E402
 
-from test_e2e_dashboard import (  # noqa: E402, F401 - the browser tests' helpers and fixture, one place
-    CHROMIUM,
-    browser,
-    click_slider,
-    js_number,
-    make_app,
-    open_tab,
-    slider,
-    wait_until,
-)
+from e2e import click_slider, js_number, needs_chromium, slider, upload, wait_until  # noqa: E402 - the browser tests' helpers
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
-
-
-@pytest.fixture(scope="module")
-def page(browser):
-    dashboard = make_app(show_robot=False)
-    pg = open_tab(dashboard, browser)
-    yield pg
-    pg.context.close()
-    dashboard.stop()
-
-
-def upload(pg, name: str, content: bytes) -> None:
-    """The Data folder's upload button (which takes saved tuning and gains files too) given ``content``."""
-    pg.locator(f"[id='file_upload_{pg.session.upload_btn._impl.uuid}']").set_input_files(files=[{"name": name, "mimeType": "application/json", "buffer": content}])
+pytestmark = needs_chromium
 
 
 def download(pg, button: str, path: Path) -> Path:
@@ -73,7 +50,7 @@ def test_save_move_a_slider_load_and_the_saved_tuning_is_back(page, tmp_path):
                f"the design for g_m = {moved}")
     expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(moved), timeout=20_000)
 
-    upload(page, "tuning.json", (tmp_path / "tuning.json").read_bytes())
+    upload(page, "tuning.json", (tmp_path / "tuning.json").read_bytes(), "application/json")
     # the page shows the saved value again, and the server the saved design (not a redesign)
     expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(saved_gm), timeout=120_000)
     wait_until(lambda: session.state.outcome.choice.startswith("loaded from tuning.json"), 120, "the loaded design")
@@ -94,9 +71,9 @@ def test_a_gains_file_for_another_joint_or_a_foreign_file_is_refused_and_the_tab
     other = next(j for j in session.state.joints if j != joint)
     gains = export.outcome_gains(before)
     content = export.gains_json(dataclasses.replace(gains, frf={**gains.frf, "joint": other}))
-    upload(page, "other_joint.json", content)
+    upload(page, "other_joint.json", content, "application/json")
     expect(page.get_by_text(f"is for joint(s) {other}, not joint {joint} shown here").first).to_be_visible(timeout=30_000)
-    upload(page, "foreign.json", b'{"format": "someone-else/1"}')
+    upload(page, "foreign.json", b'{"format": "someone-else/1"}', "application/json")
     expect(page.get_by_text("is JSON but neither a saved tuning file").first).to_be_visible(timeout=30_000)
     assert session.state.outcome is before and session.state.joint == joint
 
@@ -111,7 +88,7 @@ def test_an_exported_gains_file_loads_its_spec_and_controller_onto_the_joint(pag
     click_slider(page, "g_m", moved)
     wait_until(lambda: idle(session) and session.state.outcome.request.settings.gm == pytest.approx(moved), 300,
                f"the design for g_m = {moved}")
-    upload(page, "gains.json", path.read_bytes())
+    upload(page, "gains.json", path.read_bytes(), "application/json")
     expect(slider(page, "g_m")[0]).to_have_attribute("aria-valuenow", js_number(gm), timeout=120_000)
     wait_until(lambda: session.state.outcome.choice.startswith("loaded from gains.json"), 120, "the loaded gains")
     loaded = session.state.outcome

@@ -1,6 +1,6 @@
 """End-to-end, issue 20 items 1-3: the dashboard with a user's own data, uploaded through the page.
 
-The same setting as tests/test_e2e_dashboard.py (its helpers; headless Debian chromium driven by
+The same setting as tests/test_e2e_dashboard.py (the helpers of e2e.py; headless Debian chromium driven by
 Playwright, the server in this process on a free loopback port, real synthesis), each test in a
 tab of its own: an upload changes the tab's data. Tests wait for the element or the server state
 they check, never for a fixed time.
@@ -9,22 +9,18 @@ they check, never for a fixed time.
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from playwright.sync_api import TimeoutError as PlaywrightTimeoutError  # noqa: E402
 from playwright.sync_api import expect  # noqa: E402
-from test_e2e_dashboard import (  # noqa: E402 - the browser tests' helpers, one place
-    CHROMIUM, CHROMIUM_ARGS, js_number, make_app, notification, open_tab, slider, small_upload, wait_until,
-)
+from e2e import clear_notifications, js_number, needs_chromium, notification, open_tab, page_errors, slider, small_upload, upload, wait_until  # noqa: E402
 
 from fjrtune.app.settings import alpha_to_control, default_settings, stiffness_to_control  # noqa: E402
 from fjrtune.solver.specs import Spec  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
+pytestmark = needs_chromium
 
 # The whole-arm line under the status (the Coupled tab repeats it inside #fjrtune-coupled).
 STATUS_LINE = "xpath=//p[contains(., 'Whole arm:') and not(ancestor::*[@id='fjrtune-coupled'])]"
@@ -33,48 +29,14 @@ DATA_REFUSAL = "xpath=//p[contains(., 'Upload refused:')]"
 VIEWER_NOTICE = "File uploaded successfully"  # viser's upload button's own notification text
 
 
-@pytest.fixture(scope="module")
-def app():
-    dashboard = make_app(show_robot=False)
-    yield dashboard
-    dashboard.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
 @pytest.fixture
 def page(app, browser):
     """A new tab (its own data and uploads) after its first design."""
     pg = open_tab(app, browser)
     yield pg
+    errors = page_errors(pg)
     pg.context.close()
-
-
-def upload(pg, name: str, content: bytes) -> None:
-    """Upload ``content`` as file ``name`` through the Upload FRF CSV button's file input (viser
-    names it after the button; the page may have other upload buttons)."""
-    field = pg.locator(f"[id='file_upload_{pg.session.upload_btn._impl.uuid}']")
-    field.set_input_files(files=[{"name": name, "mimeType": "text/csv", "buffer": content}])
-
-
-def clear_notifications(pg) -> None:
-    """Close every notification with its close button, as a user would: the software-WebGL warning
-    and viser's upload notices stay until closed, and they sit over the Data folder's top."""
-    roots = pg.locator(".mantine-Notification-root")
-    for _ in range(20):
-        if roots.count() == 0:
-            return
-        try:
-            roots.first.locator("button").click(timeout=5_000)
-        except PlaywrightTimeoutError:
-            pass  # it went by itself meanwhile
-    expect(roots).to_have_count(0)
+    assert not errors, f"script errors on the page: {errors}"
 
 
 def upload_own_joint(pg, name: str) -> int:

@@ -182,7 +182,7 @@ def test_the_page_is_still_served_to_a_plain_request(app):
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 from playwright.sync_api import expect  # noqa: E402
-from test_e2e_dashboard import CHROMIUM, CHROMIUM_ARGS, browser, small_upload, wait_until  # noqa: E402, F401
+from e2e import CHROMIUM, small_upload, wait_until  # noqa: E402 - the browser tests' helpers (the browser fixture: conftest.py)
 
 needs_chromium = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium package")
 
