@@ -28,6 +28,7 @@ CANVAS_LEFT_PX = 140
 CANVAS_SQUEEZED_PX = 130
 WIDTH_SETTLE_S = 0.7
 WIDTH_STEPS = 6
+WIDTH_QUIET_S = 3.0  # no camera message this long after a width change: the view kept its size
 
 
 class LayoutMixin:
@@ -37,6 +38,10 @@ class LayoutMixin:
         gui = self.gui
         gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(30, 90, 160))
         gui.set_panel_label("fjrtune")
+        if not self.app.show_robot:
+            # nothing to see in the 3D view: the controls docked on the right (placed before they
+            # are built, so that the page does not build them elsewhere first)
+            gui.main_panel.dock_right()
         s = self.state.settings[self.state.joint]
         with gui.add_folder("Data"):
             self._build_data_folder(s)
@@ -89,6 +94,11 @@ class LayoutMixin:
     def _build_plot_tabs(self, spec: Any) -> None:
         gui = self.gui
         self.panel = gui.add_panel()
+        # placed before its figures are added: a plot the page draws and then moves into a docked
+        # column is purged while plotly.js's redraw is still due (its "_redrawFromAutoMarginCount"
+        # page error)
+        self.panel.dock_left()
+        self.panel.set_width(PLOT_PANEL_WIDTH_PX)
         with self.panel.add_tab("Bode L", viser.Icon.CHART_LINE):
             self.fig_loop = gui.add_plotly(plots.draw_loop_bode({}), aspect=0.9)
         with self.panel.add_tab("Bode C", viser.Icon.CHART_LINE):
@@ -109,15 +119,11 @@ class LayoutMixin:
             self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=0.45)
         with self.panel.add_tab("Drumming", viser.Icon.PLAYER_PLAY):
             self.preview.build_tab()
-        self.panel.dock_left()
-        self.panel.set_width(PLOT_PANEL_WIDTH_PX)
         # set once the plots panel has its final width (at once with the 3D arm); the browser tests wait for it
         self.layout_settled = threading.Event()
         if self.app.show_robot:
             self.layout_settled.set()
-        else:
-            # nothing to see in the 3D view: the controls docked on the right, the plots up to them
-            gui.main_panel.dock_right()
+        else:  # the plots up to the controls, docked on the right
             self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
             self.client.camera.on_update(self._fill_width)
 
@@ -145,9 +151,9 @@ class LayoutMixin:
     def _settle_width(self) -> None:
         self._width_timer = None
         seen = self._width_seen
-        if self._closed or seen <= 0:
+        if self._closed:
             return
-        if seen < CANVAS_SQUEEZED_PX:
+        if seen < CANVAS_SQUEEZED_PX:  # a view of width 0 too: squeezed out
             width_px = float(PLOT_PANEL_WIDTH_PX)
         elif abs(seen - CANVAS_LEFT_PX) <= 40:
             width_px = self._width_px
@@ -160,6 +166,8 @@ class LayoutMixin:
         self._set_plot_width(width_px)
         if self._width_steps >= WIDTH_STEPS:
             self.layout_settled.set()
+        else:  # a change the page did not make (its own limit) brings no camera message: settled then
+            self._width_timer = asyncio.get_running_loop().call_later(WIDTH_QUIET_S, self.layout_settled.set)
 
     def _set_plot_width(self, width_px: float) -> None:
         """The plots panel ``width_px`` wide, the figures' aspect (height / width) following so that

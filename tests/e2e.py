@@ -225,11 +225,13 @@ def colourful(png: bytes, box: dict | None = None) -> float:
 
 
 def dismiss_webgl_notice(pg) -> None:
-    """Close viser's notice about software WebGL (headless Chromium has no GPU): it would cover the view."""
+    """Close viser's notice about software WebGL (headless Chromium has no GPU): it would cover the
+    view. Its close button gets the click as a DOM event: a page that renders the 3D arm in
+    software under load can take longer than Playwright's click allows to answer input events."""
     notice = pg.get_by_text("Software WebGL rendering detected")
     if notice.count():
-        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.click()
-        notice.wait_for(state="detached", timeout=10_000)
+        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.dispatch_event("click")
+        notice.wait_for(state="detached", timeout=60_000)
 
 
 def upload(pg, name: str, content: bytes, mime: str = "text/csv") -> None:

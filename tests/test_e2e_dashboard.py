@@ -562,11 +562,7 @@ def test_screenshot_for_the_readme(robot_page, tmp_path):
     page, session = robot_page, robot_page.session
     page.get_by_role("tab", name="Bode L").click()
     wait_until(lambda: not session.worker.busy, 120, "the last design")
-    # viser's own notice about software WebGL (headless Chromium has no GPU) would cover the view
-    notice = page.get_by_text("Software WebGL rendering detected")
-    if notice.count():
-        notice.locator("xpath=ancestor::div[contains(@class, 'Notification-root')][1]").locator("button").first.click()
-        notice.wait_for(state="detached", timeout=10_000)
+    dismiss_webgl_notice(page)
     plot_box = page.locator(".js-plotly-plot:visible").first.bounding_box()
     canvas_box = page.locator("canvas:visible").first.bounding_box()
     # the 3D view is drawn once the meshes have arrived: wait until the drums (red) show
