@@ -72,15 +72,11 @@ def make_app(show_robot: bool) -> Dashboard:
     return Dashboard(data, host="127.0.0.1", port=free_port(), show_robot=show_robot, joint=feasible_joint(data))
 
 
-# plotly.js's promise after a redraw reads the figure's layout; once in a few page loads viser's
-# client has purged that figure meanwhile (viser 1.1.1, plotly.js 3; not traced to anything the
-# server sends: see the closing note of issue 20). Harmless to the page, so not counted.
-KNOWN_PAGE_ERRORS = ("Cannot read properties of undefined (reading '_redrawFromAutoMarginCount')",)
-
-
 def page_errors(pg) -> list[str]:
-    """The page's uncaught script errors so far, but :data:`KNOWN_PAGE_ERRORS`."""
-    return [e for e in pg.errors if e not in KNOWN_PAGE_ERRORS]
+    """The page's uncaught script errors so far (plotly.js's among them: its
+    "_redrawFromAutoMarginCount" error came from a plot moved into a docked panel after it was
+    drawn, issue 20 item 8)."""
+    return list(pg.errors)
 
 
 def open_tab(app: Dashboard, browser, viewport=VIEWPORT):
