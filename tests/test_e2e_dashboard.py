@@ -185,6 +185,7 @@ def test_without_the_robot_the_plots_take_the_width(page, tmp_path):
     assert box["x"] + box["width"] < controls["x"], (box, controls)
     target = Path(os.environ.get("FJRTUNE_SCREENSHOT_DIR", tmp_path))
     target.mkdir(parents=True, exist_ok=True)
+    dismiss_webgl_notice(page)  # it would cover the controls' top in the picture
     page.screenshot(path=str(target / f"{VIEWPORT['width']}x{VIEWPORT['height']}-no-robot.png"))
     assert box["height"] < VIEWPORT["height"] * 1.1, box  # the aspect follows: not taller than before
     assert slider(page, "g_m")[1].bounding_box()["width"] > 100  # the controls keep their width
