@@ -26,7 +26,7 @@ from playwright.sync_api import expect  # noqa: E402
 
 from e2e import (  # noqa: E402 - the browser tests' helpers
     VIEWPORT, click_slider, colourful, db, dismiss_webgl_notice, js_number, needs_chromium, notification, open_tab, page_errors,
-    page_value, settled_box, shown_traces, slider, slider_aim, small_upload, table_text, wait_first_trace, wait_until,
+    page_value, shown_traces, slider, slider_aim, small_upload, table_text, wait_first_trace, wait_until,
 )
 from fjrtune.app.plots import _label  # noqa: E402
 
@@ -513,6 +513,19 @@ def test_two_tabs_tune_independently(app, browser, page):
 # --- with the 3D arm ----------------------------------------------------------------------------
 
 
+# the box of the page's largest canvas (the 3D view; others are small or not laid out yet), or null
+VIEW_BOX = """() => { let best = null;
+    for (const c of document.querySelectorAll('canvas')) {
+        const b = c.getBoundingClientRect();
+        if (b.width * b.height > (best ? best.width * best.height : 0)) best = {x: b.x, y: b.y, width: b.width, height: b.height};
+    }
+    return best; }"""
+
+
+def view_box(pg) -> dict | None:
+    return pg.evaluate(VIEW_BOX)
+
+
 SCREENSHOT_VIEWPORTS = ({"width": 1600, "height": 1000}, {"width": 1280, "height": 800})
 
 
@@ -533,8 +546,8 @@ def test_screenshots_of_every_tab(robot_page, browser, tmp_path):
         dismiss_webgl_notice(pg)
         for viewport in SCREENSHOT_VIEWPORTS:
             pg.set_viewport_size(viewport)
-            canvas = pg.locator("canvas:visible").first
-            wait_until(lambda: colourful(pg.screenshot(clip=settled_box(canvas))) > 0.002, 120, "the arm and drums in the 3D view")
+            wait_until(lambda: (box := view_box(pg)) is not None and colourful(pg.screenshot(clip=box)) > 0.002, 120,
+                       "the arm and drums in the 3D view")
             tabs = pg.get_by_role("tab").all_inner_texts()
             assert {"Bode L", "Bode C", "S T U", "Steps", "Nyquist", "Coupled", "Margins", "Drumming"} <= {t.strip() for t in tabs}, tabs
             for name in tabs:
@@ -565,7 +578,7 @@ def test_screenshot_for_the_readme(robot_page, tmp_path):
     wait_until(lambda: not session.worker.busy, 120, "the last design")
     dismiss_webgl_notice(page)
     plot_box = page.locator(".js-plotly-plot:visible").first.bounding_box()
-    canvas_box = page.locator("canvas:visible").first.bounding_box()
+    canvas_box = wait_until(lambda: view_box(page), 60, "the 3D view")
     # the 3D view is drawn once the meshes have arrived: wait until the drums (red) show
     wait_until(lambda: colourful(page.screenshot(clip=canvas_box)) > 0.002, 120, "the arm and drums in the 3D view")
     target = Path(os.environ.get("FJRTUNE_SCREENSHOT", tmp_path / "screenshot.png"))
