@@ -2,7 +2,6 @@
 design cancelled when its websocket closes."""
 
 import asyncio
-import socket
 import threading
 import time
 
@@ -10,6 +9,7 @@ import msgspec
 import viser
 from websockets.asyncio.client import connect
 
+from e2e import free_port, wait_until  # the tests' server helpers
 from fjrtune.app import design_service
 from fjrtune.app.gui_notify import guarded
 from fjrtune.app.dashboard import Dashboard
@@ -187,28 +187,11 @@ def test_stop_cancels_the_running_request_and_the_thread_ends():
 # --- a tab's design is cancelled when the tab closes ------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 CAMERA = {  # what viser's client sends first; the server sets the tab up on it
     "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [3.0, 0.0, 1.0], "fov": 1.0,
     "near": 0.01, "far": 100.0, "image_height": 600, "image_width": 800, "look_at": [0.0, 0.0, 0.0],
     "up_direction": [0.0, 0.0, 1.0],
 }
-
-
-def wait_until(predicate, timeout: float, what: str):
-    """Poll a condition on the server's state (not a fixed wait)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 async def serve_tab_until(app: Dashboard, predicate, timeout: float):

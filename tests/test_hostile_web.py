@@ -26,6 +26,7 @@ import viser
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
+from e2e import free_port  # the tests' server helpers
 from fjrtune.app.dashboard import Dashboard
 from fjrtune.app.markup import literal
 from fjrtune.app.origin import refusal
@@ -77,14 +78,6 @@ def test_refusal(host, origin, loopback_only, refused):
 
 
 # --- a server, and raw websocket clients -----------------------------------------------------
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
