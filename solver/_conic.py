@@ -126,6 +126,11 @@ class ConeProgram:
         """(A, b, q, rows of the nonnegative cone, dimensions of the second-order cones) of
         minimize q'z, A z + slack = b, slack in K, z = [y; s], with x = M y for M the
         ``coordinates`` (default: the basis, or the identity)."""
+        a, b, q, n_lin, soc = self.dense_form(coordinates)
+        return sp.csc_matrix(a), b, q, n_lin, soc
+
+    def dense_form(self, coordinates: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, list[int]]:
+        """:meth:`standard_form` with A as a dense array."""
         k, n = self.rhs.shape
         p = self.linear.shape[0]
         m = coordinates if coordinates is not None else np.eye(n) if self.basis is None else self.basis
@@ -133,26 +138,25 @@ class ConeProgram:
             rhs, re, im, linear = self.rhs, self.re, self.im, self.linear
         else:
             rhs, re, im, linear = (a @ m for a in (self.rhs, self.re, self.im, self.linear))
+        a = np.zeros((p + 1 + n + 1 + 3 * k, n + 1))
         # nonnegative rows, slack = b - A z >= 0: linear x - lower, then s_cap - s
-        lin = np.zeros((p + 1, n + 1))
-        lin[:p, :n] = -linear
-        lin[p, n] = 1.0
-        b_lin = np.r_[-self.lower, self.s_cap]
+        a[:p, :n] = -linear
+        a[p, n] = 1.0
         # |x| <= 1: slack = (1, x)
-        ball = np.zeros((n + 1, n + 1))
-        ball[1:, :n] = -m
-        b_ball = np.r_[1.0, np.zeros(n)]
+        a[p + 2:p + 2 + n, :n] = -m
         # each cone row: slack = (rhs x - w s, re x, im x), three consecutive rows
-        cones = np.zeros((k, 3, n + 1))
+        cones = a[p + 1 + n + 1:].reshape(k, 3, n + 1)
         cones[:, 0, :n] = -rhs
         cones[:, 0, n] = self.weight
         cones[:, 1, :n] = -re
         cones[:, 2, :n] = -im
-        a = np.vstack([lin, ball, cones.reshape(3 * k, n + 1)])
-        b = np.r_[b_lin, b_ball, np.zeros(3 * k)]
+        b = np.zeros(a.shape[0])
+        b[:p] = -self.lower
+        b[p] = self.s_cap
+        b[p + 1] = 1.0
         q = np.zeros(n + 1)
         q[n] = -1.0
-        return sp.csc_matrix(a), b, q, p + 1, [n + 1] + [3] * k
+        return a, b, q, p + 1, [n + 1] + [3] * k
 
 
 def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
@@ -166,9 +170,16 @@ def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
     x : ndarray or None
         The controller coefficients (s dropped).
     """
-    a, b, q, n_lin, soc = program.standard_form()
-    if not (np.all(np.isfinite(a.data)) and np.all(np.isfinite(b))):
+    dense, b, q, n_lin, soc = program.dense_form()
+    if not (np.all(np.isfinite(dense)) and np.all(np.isfinite(b))):
         return Solve(SolverStatus.NON_FINITE, None), None
+    from . import _ipm  # here, not at import: numba takes ~0.5 s to import, which a command that designs nothing need not wait for
+
+    if _ipm.available():
+        code, y, _, _ = _ipm.solve_dense(dense, b, q, n_lin, np.array(soc))
+        if code == _ipm.SOLVED and y[-1] < program.s_cap - 1e-6:
+            return Solve(SolverStatus.OPTIMAL, "IPM"), (y[:-1] if program.basis is None else program.basis @ y[:-1])
+    a = sp.csc_matrix(dense)
     status, y = _solve_clarabel(a, b, q, n_lin, soc)
     if y is not None:
         return status, (y if program.basis is None else program.basis @ y)

@@ -94,6 +94,9 @@ def _init_worker(shared) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # one process per core; BLAS threads would only compete
+    from . import _ipm
+
+    _ipm.warm()  # inherited when forked from a warm parent; else loaded from numba's cache now, not in a first job
     try:
         # the caller's own descent gives the first answer (the dashboard draws it at once): the
         # workers take the CPU it leaves
@@ -113,13 +116,18 @@ def _get_pool():
     global _pool, _shared
     with _pool_lock:
         if _pool is None:
+            # compiled (or loaded from numba's cache) here first: forked workers inherit it, and
+            # the others find the cache written instead of each compiling it at once
+            from . import _ipm
+
+            _ipm.warm()
             try:
                 method = "fork" if threading.active_count() == 1 else "forkserver"
                 ctx = mp.get_context(method)
                 if method == "forkserver":
                     # imported once, in the forkserver: each worker would import the baselines'
                     # scipy.optimize (slow to import) on its first baseline design
-                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver._baselines"])
+                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver._baselines", "fjrtune.solver._ipm"])
                     # Started with the group's signals blocked, which its workers inherit: a Ctrl-C
                     # while a worker starts waits until its initializer ignores it (else the
                     # worker, with Python's default handler until then, prints a traceback). The

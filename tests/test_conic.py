@@ -48,7 +48,7 @@ def test_known_answer():
     p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
                     linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=10.0)
     status, x = conic.solve(p)
-    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
+    assert status.status == conic.SolverStatus.OPTIMAL
     np.testing.assert_allclose(x, [1.0, 0.0], atol=1e-7)
 
 
@@ -57,7 +57,7 @@ def test_cap_binds():
     p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.array([[0.0, 1.0]]), im=np.zeros((1, 2)), weight=np.ones(1),
                     linear=np.zeros((0, 2)), lower=np.zeros(0), s_cap=0.25)
     status, x = conic.solve(p)
-    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
+    assert status.status == conic.SolverStatus.OPTIMAL
     assert _s_reached(p, x) == pytest.approx(0.25, abs=1e-7)
 
 
@@ -65,7 +65,7 @@ def test_cap_binds():
 def test_same_optimum_as_cvxpy(seed):
     p = _random_program(seed)
     status, x = conic.solve(p)
-    assert status == conic.Solve(conic.SolverStatus.OPTIMAL)
+    assert status.status == conic.SolverStatus.OPTIMAL
     assert np.linalg.norm(x) <= 1 + 1e-7
     assert np.all(p.linear @ x >= p.lower - 1e-7)
     # the s that the returned x allows is the optimum of the plain formulation

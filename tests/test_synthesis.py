@@ -383,10 +383,12 @@ def test_a_subproblem_clarabel_cannot_solve_is_reported(family, monkeypatch):
     # since LoopData.solver_basis, and whether it does depends on the data and the solver's
     # version. So the failure is made certain here: Clarabel gets two interior-point iterations,
     # which no subproblem solves in, and SCS, the last resort, stands in for every one. The result
-    # has to say so.
-    from fjrtune.solver import _conic as conic
+    # has to say so. (Each subproblem goes to fjrtune.solver._ipm first, Clarabel only when that
+    # does not solve it: it gets two iterations too.)
+    from fjrtune.solver import _conic as conic, _ipm
 
     monkeypatch.setattr(conic, "_CLARABEL_ATTEMPTS", ({"max_iter": 2},))
+    monkeypatch.setattr(_ipm, "MAX_ITER", 2)
     _, frf = family
     r = synthesize(frf, PAPER_SPEC, Structure(), max_iterations=4)
     said = [w for w in r.warnings if w.startswith("Clarabel could not solve")]
