@@ -21,7 +21,7 @@ import re
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from fjrtune.robot.coupled_design import MIN_DECAY_1_S, NoMatrixData, arm_matrix
 from fjrtune.robot.params import N_JOINTS
@@ -128,12 +128,108 @@ _DEFAULTS_LOCK = threading.Lock()
 _READY: set[str] = set()  # methods whose defaults default_controllers has made in this process
 
 
+@dataclass(frozen=True)
+class DefaultsProgress:
+    """How far the design of ``method``'s defaults is: its last step as
+    :func:`fjrtune.robot.controllers.design_arm` told it.
+
+    Attributes
+    ----------
+    method : str
+    what : str
+        The step, e.g. ``"joints designed on their bundled FRFs"``.
+    done, total : int or None
+        ``done`` of ``total``; None for a line of its own (how the loop closing starts, how it ended).
+    """
+
+    method: str
+    what: str
+    done: int | None = None
+    total: int | None = None
+
+    def text(self) -> str:
+        """The step in words, e.g. "designing the arm's default controllers (fjrtune, once per
+        server): joints designed on their bundled FRFs, 4 of 7"."""
+        count = f", {self.done} of {self.total}" if self.done is not None and self.total is not None else ""
+        return f"designing the arm's default controllers ({self.method}, once per server): {self.what}{count}"
+
+
+_PROGRESS: dict[str, DefaultsProgress] = {}  # each method's last step while its defaults are made
+_WATCHERS: dict[str, list[Callable[[str], None]]] = {}  # told each step, until the defaults are made
+_PROGRESS_LOCK = threading.Lock()
+
+
+def defaults_text(method: str) -> str:
+    """What a tab says while it waits for ``method``'s defaults: what is being done and how far
+    (:class:`DefaultsProgress`), or that they are starting or done."""
+    if method in _READY:
+        return f"the arm's default controllers ({method}) are designed"
+    with _PROGRESS_LOCK:
+        step = _PROGRESS.get(method)
+    if step is None:
+        return f"designing the arm's default controllers ({method}, once per server: 10-40 s): starting"
+    return step.text()
+
+
+def watch_defaults(method: str, callback: Callable[[str], None]) -> Callable[[], None]:
+    """Call ``callback(text)`` (:func:`defaults_text`) after each step of ``method``'s defaults and
+    once when they are made or failed; then the watch ends by itself (at once when they are made
+    already: no call then).
+
+    ``callback`` runs in the thread designing the defaults, which every tab waits for: it must
+    hand the text on and return at once. Returns a function that ends the watch sooner.
+    """
+    with _PROGRESS_LOCK:
+        if method in _READY:  # made: no step will come (_READY is set before the last _tell)
+            return lambda: None
+        _WATCHERS.setdefault(method, []).append(callback)
+
+    def stop() -> None:
+        with _PROGRESS_LOCK:
+            watchers = _WATCHERS.get(method, [])
+            if callback in watchers:
+                watchers.remove(callback)
+
+    return stop
+
+
+def _tell(method: str, last: bool = False) -> None:
+    """Hand :func:`defaults_text` to ``method``'s watchers; with ``last``, the watch ends."""
+    with _PROGRESS_LOCK:
+        watchers = list(_WATCHERS.get(method, ()))
+        if last:
+            _WATCHERS.pop(method, None)
+            _PROGRESS.pop(method, None)
+    text = defaults_text(method) if not last or method in _READY else (
+        f"the design of the arm's default controllers ({method}) failed")
+    for callback in watchers:
+        try:
+            callback(text)
+        except Exception:  # noqa: BLE001 - a tab's watcher must not stop the design every tab needs
+            import traceback
+
+            traceback.print_exc()
+
+
+def _record(method: str):
+    """The ``progress`` callback of ``method``'s defaults (design_arm's protocol): each step kept
+    for :func:`defaults_text` and told to the watchers."""
+
+    def progress(what: str, done: int | None = None, total: int | None = None) -> None:
+        with _PROGRESS_LOCK:
+            _PROGRESS[method] = DefaultsProgress(method, what, done, total)
+        _tell(method)
+
+    return progress
+
+
 def default_controllers(method: str, cancel: Any = None) -> dict[int, Controller]:
     """The arm's coupled-aware default controllers by ``method`` (joint -> discrete Controller).
 
     :func:`fjrtune.robot.controllers.design_arm` caches them per process; the lock makes tabs
     that ask at once wait for one design instead of each making its own (10-40 s on 2 cores),
     and the wait ends with :class:`~fjrtune.solver.cancel.Cancelled` when ``cancel`` is set.
+    While they are designed, :func:`defaults_text` says how far they are.
     """
     from fjrtune.robot.controllers import design_arm
 
@@ -141,8 +237,13 @@ def default_controllers(method: str, cancel: Any = None) -> dict[int, Controller
         raise_if_cancelled(cancel)
     try:
         raise_if_cancelled(cancel)
-        controllers = dict(design_arm(method).controllers)
-        _READY.add(method)
+        made = method in _READY
+        try:
+            controllers = dict(design_arm(method, progress=None if made else _record(method)).controllers)
+            _READY.add(method)
+        finally:
+            if not made:
+                _tell(method, last=True)
         return controllers
     finally:
         _DEFAULTS_LOCK.release()

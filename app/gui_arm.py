@@ -15,7 +15,7 @@ from typing import Any
 from . import plots
 from .coupled import (CoupledRequest, CoupledVerdict, NoMatrixData, configs_table_html, defaults_ready, own_data, unchecked_html,
                       verdict_html)
-from .gui_notify import guarded
+from .gui_notify import follow_defaults, guarded, ui_poster
 from .gui_render import whole_arm_markdown
 from .markup import literal
 
@@ -72,6 +72,8 @@ def render_coupled(verdict: CoupledVerdict) -> CoupledView:
 class ArmCheckMixin:
     """The whole-arm check of a :class:`~fjrtune.app.dashboard.ClientSession`."""
 
+    _stop_coupled_wait: Any = None  # ends the whole-arm line's account of the defaults (follow_defaults)
+
     @guarded("Whole arm")
     def request_coupled(self) -> None:
         """Hand the tab's current set of designs to the coupled worker (newest wins)."""
@@ -98,13 +100,25 @@ class ArmCheckMixin:
         self.ui.call(self._coupled_done, verdict, view)
 
     def _coupled_busy(self, busy: bool) -> None:
+        self._end_coupled_wait()
         if busy and not self._closed:
             method = self.state.settings[self.state.joint].method
-            wait = "" if defaults_ready(method) else (
-                f" (designing the {literal(method)} coupled-aware defaults of the other joints, once per server: 10-40 s)")
-            self.coupled_md.content = f"**Whole arm:** computing…{wait}"
+            if defaults_ready(method):
+                self.coupled_md.content = "**Whole arm:** computing…"
+            else:  # the line follows the defaults' design step by step until the verdict
+                self._stop_coupled_wait = follow_defaults(method, self._coupled_wait_line, ui_poster(self._loop, self.ui))
+
+    def _coupled_wait_line(self, text: str) -> None:
+        if not self._closed:
+            self.coupled_md.content = f"**Whole arm:** computing…; {literal(text)}"
+
+    def _end_coupled_wait(self) -> None:
+        if self._stop_coupled_wait is not None:
+            self._stop_coupled_wait()
+            self._stop_coupled_wait = None
 
     def _coupled_done(self, verdict: CoupledVerdict, view: CoupledView | None) -> None:
+        self._end_coupled_wait()
         if self._closed:
             return
         if view is not None:
@@ -114,6 +128,7 @@ class ArmCheckMixin:
         self.coupled = verdict
 
     def _coupled_failed(self, _request: CoupledRequest, exc: BaseException) -> None:
+        self._end_coupled_wait()
         if self._closed:
             return
         if isinstance(exc, NoMatrixData):  # no verdict: no matrix data, or none for the user's own joint data

@@ -17,13 +17,15 @@ from typing import Any
 from . import design_service, plots
 from .coupled import own_data
 from .design_service import DesignOutcome, DesignRequest, Waiting
-from .gui_notify import guarded
+from .gui_notify import follow_defaults, guarded, ui_poster
 from .gui_render import DesignView, render_design
 from .markup import literal
 
 
 class DesignMixin:
     """The design requests and their drawing of a :class:`~fjrtune.app.dashboard.ClientSession`."""
+
+    _stop_waiting_line: Any = None  # ends the status line's account of the defaults (follow_defaults)
 
     # --- controls -> request (viser's callback threads) --------------------------------------
 
@@ -90,10 +92,21 @@ class DesignMixin:
 
     def _show_waiting(self, waiting: Waiting) -> None:
         if not self._closed:
-            self.status_md.content = (f"Waiting for the other joints' designs (first time only: the {literal(waiting.method)} "
-                                      "coupled-aware defaults, 10-40 s)…")
+            # the status line follows the defaults' design step by step until the design is back
+            self._end_waiting_line()
+            self._stop_waiting_line = follow_defaults(waiting.method, self._waiting_line, ui_poster(self._loop, self.ui))
+
+    def _waiting_line(self, text: str) -> None:
+        if not self._closed:
+            self.status_md.content = f"Waiting for the other joints' designs: {literal(text)}…"
+
+    def _end_waiting_line(self) -> None:
+        if self._stop_waiting_line is not None:
+            self._stop_waiting_line()
+            self._stop_waiting_line = None
 
     def _design_busy(self, busy: bool) -> None:
+        self._end_waiting_line()
         if self._closed:
             return
         self.progress.visible = busy
@@ -101,6 +114,7 @@ class DesignMixin:
             self.status_md.content = "Designing…"
 
     def _design_done(self, outcome: DesignOutcome, view: DesignView | None, final: bool) -> None:
+        self._end_waiting_line()
         accepted = self.state.accept(outcome)
         if accepted:
             if view is not None:
@@ -119,6 +133,7 @@ class DesignMixin:
             self.coupled_md.content = "**Whole arm:** checked when the search ends…"
 
     def _design_failed(self, request: DesignRequest, exc: BaseException) -> None:
+        self._end_waiting_line()
         kept = self.state.outcomes.get(request.joint)
         self.status_md.content = (
             f"**Design failed** for joint {request.joint}; " + ("showing the last good design." if kept else "no design yet.")

@@ -20,6 +20,7 @@ from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.methods import METHODS
 
 from .exit_codes import ExitCode
+from .progress import Progress
 
 
 def _guard(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -107,7 +108,8 @@ def cmd_measure(args: argparse.Namespace) -> int:
         raise ValueError(f"seed {args.seed} must be an integer >= 0")
     from fjrtune.robot.measurement import measure_joint
 
-    m = measure_joint(args.joint, n_configs=args.configs, seed=args.seed)
+    with Progress(f"measure: joint {args.joint}") as progress:
+        m = measure_joint(args.joint, n_configs=args.configs, seed=args.seed, progress=progress)
     try:
         m.frf.to_csv(args.output)
     except OSError as exc:
@@ -125,7 +127,9 @@ def _measure_all_joints(args: argparse.Namespace) -> int:
 
     check_output(args.output, "-o")  # before minutes of simulation
     controllers = load_controllers(args.gains) if args.gains is not None else None
-    m = coupled_measurement.measure_coupled(n_configs=args.configs, seed=args.seed, controllers=controllers)
+    with Progress("measure: all joints") as progress:
+        m = coupled_measurement.measure_coupled(n_configs=args.configs, seed=args.seed, controllers=controllers,
+                                                progress=progress)
     try:
         m.frf.to_csv(args.output)
     except OSError as exc:
@@ -172,20 +176,20 @@ def _plan(transition_s: float):
     return plan_drumming(build_arm(params), load_drums(), transition_s, params.ts_s)
 
 
-def _design_missing(controllers: dict, gains: str | None, method: str, quiet: bool = False) -> tuple[dict, object | None]:
+def _design_missing(controllers: dict, gains: str | None, method: str,
+                    progress: Progress | None = None) -> tuple[dict, object | None]:
     """The controllers of all joints: ``controllers`` (read from ``gains``), the others designed
-    coupled-aware with ``method`` while the given ones stay closed. Returns them and the
-    CoupledDesign (None when ``controllers`` covers every joint)."""
+    coupled-aware with ``method`` while the given ones stay closed; ``progress`` hears how far
+    the designs are. Returns them and the CoupledDesign (None when ``controllers`` covers every joint)."""
     from fjrtune.robot.controllers import design_arm
 
-    progress = None if quiet else (lambda msg: print(msg, file=sys.stderr))
     controllers = dict(controllers)
     missing = tuple(j for j in range(1, N_JOINTS + 1) if j not in controllers)
     arm = None
     if missing:
-        if gains and not quiet:
-            print(f"joints {', '.join(map(str, missing))} not in '{gains}': designing them with method {method} "
-                  "on their effective plants with the given joints closed", file=sys.stderr)
+        if gains and progress is not None:
+            progress(f"joints {', '.join(map(str, missing))} not in '{gains}': designing them with method {method} "
+                     "on their effective plants with the given joints closed")
         arm = design_arm(method, fixed=controllers, progress=progress)
         controllers.update({j: arm.controllers[j] for j in missing})
     return controllers, arm
@@ -213,10 +217,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             check_output(path, option, example)
     given = load_controllers(args.gains) if args.gains else {}
     plan = _plan(args.transition)
-    controllers, arm = _design_missing(given, args.gains, args.method)
     label = "gains" if args.gains else args.method
-    result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label,
-                          plan=plan)
+    with Progress(f"simulate: {label}") as progress:
+        controllers, arm = _design_missing(given, args.gains, args.method, progress)
+        result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label,
+                              plan=plan, progress=progress)
     print(format_report(result))
     if args.json:
         _write_json(args.json, result.to_dict())
@@ -271,9 +276,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
     for method in METHODS:
-        controllers, arm = _design_missing({}, None, method)
-        result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=method,
-                              plan=plan)
+        with Progress(f"compare: {method}") as progress:
+            controllers, arm = _design_missing({}, None, method, progress)
+            result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward,
+                                  method=method, plan=plan, progress=progress)
         rows.append((method, result.joints))
         sounds.append((method, result.consistency))
         docs.append({"method": method, "realtime_factor": result.realtime_factor,

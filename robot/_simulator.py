@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -166,7 +166,8 @@ class Simulator:
 
     def run(self, x0: np.ndarray, bank: DriveBank, reference: np.ndarray, feedforward: np.ndarray,
             controller_state: np.ndarray | None = None, initial_torque: np.ndarray | None = None,
-            cancel: CancelToken | None = None) -> SimResult:
+            cancel: CancelToken | None = None,
+            progress: Callable[[str, int, int], None] | None = None) -> SimResult:
         """Simulate ``len(reference)`` control samples.
 
         Parameters
@@ -188,6 +189,9 @@ class Simulator:
             plus the gravity compensation at x0).
         cancel : CancelToken, optional
             Checked every 500 samples; when set, :class:`fjrtune.solver.cancel.Cancelled` is raised.
+        progress : callable, optional
+            ``progress("samples simulated", k, n)`` every 500 samples and once at the end (k = n);
+            the callers turn samples into what the user knows (drums played, experiments).
 
         Returns
         -------
@@ -319,6 +323,8 @@ class Simulator:
             log_x[k] = x_log
             if k % 500 == 0:
                 raise_if_cancelled(cancel)  # a closed dashboard tab stops its preview within 0.5 s simulated
+                if progress is not None:
+                    progress("samples simulated", k, n_steps)
             if k % 50 == 0 and not (np.abs(x[:2 * N]).max() < DIVERGED_RAD and np.abs(x[2 * N:4 * N]).max() < DIVERGED_RAD_S):
                 raise SimulationDiverged(
                     f"simulation diverged at t = {k * ts:.3f} s (a joint beyond two turns or faster than "
@@ -428,6 +434,8 @@ class Simulator:
                         contacts.append(current)
                         current = None
         wall = time.perf_counter() - t_start
+        if progress is not None:
+            progress("samples simulated", n_steps, n_steps)
         if current is not None:
             current.end_s = n_steps * ts
             contacts.append(current)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import errno
 import re
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping
 
@@ -175,13 +174,28 @@ def robot_options(method: str, ts_s: float = DRIVE_TS_S) -> dict:
 
 
 def design_arm(method: str = "fjrtune", fixed: Mapping[int, Controller] | None = None, ts_s: float = DRIVE_TS_S,
-               progress: Callable[[str], None] | None = None):
+               progress: Callable[..., None] | None = None):
     """The arm's controllers by ``method``, coupled-aware (:mod:`.coupled_design`).
 
     Each joint not in ``fixed`` is first designed SISO on its bundled FRFs (measured with the other
     joints held); when those designs, with ``fixed``, are stable together on the matrix data they are
     the start of the sequential loop closing, else it starts from open loops. Results without
     ``fixed`` are cached for the process.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`fjrtune.solver.methods.METHODS`.
+    fixed : mapping joint -> Controller, optional
+        Discrete controllers of joints not designed (closed throughout).
+    ts_s : float
+        The drives' sample time.
+    progress : callable, optional
+        ``progress(what, k, n)`` after each counted step: ``"joints designed on their bundled
+        FRFs"``, k of the n joints designed, then per sweep of the loop closing ``"sweep s of at
+        most m on the effective plants"``, k the joint's place in the sweep (the sweep's end
+        tells n); ``progress(what)`` for a line of its own (how the loop closing starts, how it
+        ended, designs reused from the cache).
 
     Returns
     -------
@@ -195,11 +209,11 @@ def design_arm(method: str = "fjrtune", fixed: Mapping[int, Controller] | None =
     if key not in _ARM_CACHE:
         _ARM_CACHE[key] = _design_arm(method, {}, ts_s, progress)
     elif progress is not None:
-        progress(f"{method}: the arm's designs of this process reused")
+        progress("the arm's designs made earlier in this process reused")
     return _ARM_CACHE[key]
 
 
-def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress: Callable[[str], None] | None):
+def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress: Callable[..., None] | None):
     from fjrtune.solver.design import design
 
     from ._bundled import load_frf
@@ -212,18 +226,72 @@ def _design_arm(method: str, fixed: dict[int, Controller], ts_s: float, progress
     matrix = default_matrix()
     configs, source = matrix.configs, matrix.source
     start = {}
-    for j in joints:
-        t0 = time.perf_counter()
+    for k, j in enumerate(joints, 1):
         try:
             start[j] = design(load_frf(j), options[j])
         except ValueError as exc:
             raise ValueError(f"joint {j}, method {method}: synthesis failed: {exc}") from None
         if progress is not None:
-            progress(f"joint {j}: {method} SISO design on its bundled FRFs in {time.perf_counter() - t0:.1f} s")
+            progress("joints designed on their bundled FRFs", k, len(joints))
     start, how = _stable_start(configs, start, fixed)
     if progress is not None:
-        progress(f"{method}: {how} on the matrix data ({source})")
-    return design_coupled(matrix, options, joints, fixed=fixed, f_min_hz=DESIGN_BAND_MIN_HZ, initial=start, progress=progress)
+        progress(f"{how} on the matrix data ({source})")
+    sweeps = None if progress is None else _SweepProgress(joints, progress)
+    arm = design_coupled(matrix, options, joints, fixed=fixed, f_min_hz=DESIGN_BAND_MIN_HZ, initial=start,
+                         progress=sweeps)
+    if sweeps is not None:
+        n = len(arm.sweep_changes)
+        sweeps.end(n)
+        progress(f"loops closed in {n} sweep{'s' if n != 1 else ''} ({'converged' if arm.converged else 'not converged'}), "
+                 f"{'stable' if arm.check.stable else 'UNSTABLE'} together on the matrix data, {arm.seconds:.1f} s")
+    return arm
+
+
+class _SweepProgress:
+    """The loop closing's lines (:func:`fjrtune.solver.multiloop.design_coupled`: ``"sweep s,
+    joint j: ..."`` after each redesign) as counted steps: joint j's place among ``joints`` in
+    sweep s. A joint whose plant did not move tells nothing, so a sweep's end (the next sweep's
+    first line, or :meth:`end`) tells its last count, and a sweep that redesigned no joint is
+    told by :meth:`end`; other lines pass on as they are."""
+
+    _LINE = re.compile(r"sweep (\d+), joint (\d+):")
+
+    def __init__(self, joints: tuple[int, ...], progress: Callable[..., None]) -> None:
+        self.joints = joints
+        self.progress = progress
+        self.sweep = 0
+        self.told = 0
+
+    def what(self) -> str:
+        from fjrtune.solver.multiloop import MAX_SWEEPS
+
+        return f"sweep {self.sweep} of at most {MAX_SWEEPS} on the effective plants"
+
+    def _close(self) -> None:
+        if self.sweep and self.told < len(self.joints):
+            self.told = len(self.joints)
+            self.progress(self.what(), self.told, len(self.joints))
+
+    def __call__(self, line: str) -> None:
+        m = self._LINE.match(line)
+        if m is None or int(m.group(2)) not in self.joints:
+            self.progress(line)
+            return
+        sweep, place = int(m.group(1)), self.joints.index(int(m.group(2))) + 1
+        if sweep != self.sweep:
+            self._close()
+            self.sweep, self.told = sweep, 0
+        if place > self.told:
+            self.told = place
+            self.progress(self.what(), place, len(self.joints))
+
+    def end(self, sweeps: int) -> None:
+        """The loop closing is over after ``sweeps`` sweeps: the last one told goes to n, and each
+        later one (its joints' plants had not moved: no line) is told whole."""
+        self._close()
+        while self.sweep < sweeps:
+            self.sweep, self.told = self.sweep + 1, 0
+            self._close()
 
 
 def _stable_start(configs, start: dict, fixed: Mapping[int, Controller]) -> tuple[dict | None, str]:
@@ -256,7 +324,7 @@ _ARM_CACHE: dict[tuple[str, float], object] = {}
 
 
 def design_controllers(method: str = "fjrtune", joints: tuple[int, ...] = tuple(range(1, N_JOINTS + 1)),
-                       ts_s: float = DRIVE_TS_S, progress: Callable[[str], None] | None = None,
+                       ts_s: float = DRIVE_TS_S, progress: Callable[..., None] | None = None,
                        fixed: Mapping[int, Controller] | None = None) -> dict[int, Controller]:
     """Each joint's discrete controller by ``method``, designed coupled-aware (:func:`design_arm`).
 

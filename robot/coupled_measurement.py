@@ -20,12 +20,13 @@ linearized model.
 from __future__ import annotations
 
 import os
+import queue
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_all_start_methods, get_context
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -207,9 +208,44 @@ def settle_s(arm: Arm, params: RobotParams, q0: np.ndarray, bank: DriveBank, opt
     return float(max(options.settle_s, np.ceil(need * 10.0) / 10.0))
 
 
+# In a worker process of measure_coupled: where _measure_pose tells the parent how many of its
+# experiments are simulated, (pose index, count); None when nobody listens.
+_WORKER_REPORTS = None
+
+
+def _worker_init(reports) -> None:
+    """A pool worker's start: tied to the parent's life, and told where to report its progress."""
+    global _WORKER_REPORTS
+    end_with_parent()
+    _WORKER_REPORTS = reports
+
+
+def _experiments_done(index: int, block: int, tell: Callable[[int, int], None] | None):
+    """The simulator's sample count as experiments done at pose ``index`` (``block`` samples
+    each), told as ``tell(index, count)`` when the count grows; None when nobody listens."""
+    if tell is None:
+        return None
+    told = [0]
+
+    def samples(_what: str, k: int, _n: int) -> None:
+        done = k // block
+        if done > told[0]:
+            told[0] = done
+            tell(index, done)
+
+    return samples
+
+
 def _measure_pose(params: RobotParams, q0: np.ndarray, controllers: Mapping[int, Controller] | None,
-                  options: CoupledOptions, seed: int, index: int, lead_s: float):
-    """One pose: simulate every experiment back to back and estimate G and H (a worker's job)."""
+                  options: CoupledOptions, seed: int, index: int, lead_s: float,
+                  tell: Callable[[int, int], None] | None = None):
+    """One pose: simulate every experiment back to back and estimate G and H (a worker's job).
+
+    ``tell(index, count)`` hears how many experiments are simulated; in a pool worker the
+    parent's queue does (``_WORKER_REPORTS``).
+    """
+    if tell is None and _WORKER_REPORTS is not None:
+        tell = lambda i, k: _WORKER_REPORTS.put((i, k))  # noqa: E731 - one line, the worker's reporter
     arm = build_arm(params)
     bank = holding_drives(arm, params, q0, options.hold_bandwidth_hz, controllers)
     experiments = orthogonal_multisines(np.random.default_rng([seed, index, 7]), options.n_blocks, params.ts_s,
@@ -221,11 +257,12 @@ def _measure_pose(params: RobotParams, q0: np.ndarray, controllers: Mapping[int,
     reference = np.zeros((ff.shape[0], 2 * N))
     reference[:] = x0[:2 * N]
     sim = Simulator(arm, params, seed=seed * 1000 + index)
-    res = sim.run(x0, bank, reference, ff, controller_state=bank.initial_state())
+    block = ff.shape[0] // len(experiments)
+    res = sim.run(x0, bank, reference, ff, controller_state=bank.initial_state(),
+                  progress=_experiments_done(index, block, tell))
     where = f"coupled measurement, pose {index + 1}"
     est = orthogonal_frf(res.tau_cmd, np.hstack([res.q_meas, res.theta_meas]), experiments, options.n_periods,
                          lead, where)
-    block = ff.shape[0] // len(experiments)
     kept = (np.arange(ff.shape[0]) % block) >= lead
     velocity_rms = np.sqrt(np.mean(res.theta_dot[kept] ** 2, axis=0))
     # the applied torque is the clipped drive torque plus the torque noise
@@ -292,9 +329,49 @@ def _metadata(params: RobotParams, options: CoupledOptions, seed: int, names: li
     return meta
 
 
+def _run_poses(jobs: list[tuple], workers: int, per_pose: int, progress: Callable[[str, int, int], None] | None) -> list:
+    """``_measure_pose`` of every job, in this process (one worker or one pose) or in a pool of
+    ``workers``; with ``progress``, the experiments done over all poses as they come."""
+    done = [0] * len(jobs)
+
+    def tell(index: int, count: int) -> None:
+        # a pose's count only grows: a worker's late report after its result changes nothing
+        if count > done[index]:
+            done[index] = count
+            progress("multisine experiments simulated", sum(done), per_pose * len(jobs))
+
+    if workers == 1 or len(jobs) == 1:
+        return [_measure_pose(*job, tell=tell if progress is not None else None) for job in jobs]
+    context = _pool_context()
+    if progress is None:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=end_with_parent) as pool:
+            return list(pool.map(_measure_pose, *zip(*jobs)))
+    # the workers put (pose, experiments done) on a queue; this process reads it while it waits
+    reports = context.Queue()
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init,
+                                 initargs=(reports,)) as pool:
+            futures = [pool.submit(_measure_pose, *job) for job in jobs]
+            pending = set(range(len(futures)))
+            while pending:
+                try:
+                    tell(*reports.get(timeout=0.2))
+                except queue.Empty:
+                    pass
+                for index in [i for i in pending if futures[i].done()]:
+                    pending.discard(index)
+                    if futures[index].exception() is None:
+                        tell(index, per_pose)
+            return [f.result() for f in futures]  # the first failure in pose order, as pool.map raises it
+    finally:
+        reports.close()
+        reports.join_thread()
+
+
 def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int, Controller] | None = None,
                     options: CoupledOptions | None = None, params: RobotParams | None = None,
-                    poses: np.ndarray | None = None, workers: int | None = None) -> CoupledMeasurement:
+                    poses: np.ndarray | None = None, workers: int | None = None,
+                    progress: Callable[[str, int, int], None] | None = None) -> CoupledMeasurement:
     """Measure the 7 x 7 FRF matrix (motor torques -> link angles) at ``n_configs`` poses.
 
     Parameters
@@ -314,6 +391,10 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
         Measure at these poses instead of choosing them.
     workers : int, optional
         Worker processes, one pose each (default :func:`default_workers`); 1 runs in this process.
+    progress : callable, optional
+        ``progress("multisine experiments simulated", k, n)`` as the experiments finish, counted
+        over all poses (n = poses x ``options.n_experiments``; k grows to n, a step may be skipped
+        when a worker's report comes after its pose's result).
 
     Returns
     -------
@@ -340,11 +421,7 @@ def measure_coupled(n_configs: int = 8, seed: int = 0, controllers: Mapping[int,
                       f"coupled measurement, pose {i + 1}") for i, q in enumerate(poses)]
     workers = default_workers(len(poses)) if workers is None else max(1, int(workers))
     jobs = [(params, q, controllers, options, seed, i, lead) for i, (q, lead) in enumerate(zip(poses, leads))]
-    if workers == 1 or len(poses) == 1:
-        results = [_measure_pose(*job) for job in jobs]
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(), initializer=end_with_parent) as pool:
-            results = list(pool.map(_measure_pose, *zip(*jobs)))
+    results = _run_poses(jobs, workers, options.n_experiments, progress)
     data = arm.model.createData()
     names = [f"p{i + 1}" for i in range(len(poses))]
     thetas = [mass_matrix(arm, data, q).diagonal().copy() for q in poses]

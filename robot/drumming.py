@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -304,7 +304,8 @@ def link_drives(controllers: Mapping[int, Controller]) -> DriveBank:
 
 def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.4, feedforward: bool = True,
                  params: RobotParams | None = None, drums: Sequence[Drum] | None = None, seed: int = 0,
-                 method: str | None = None, plan: DrumPlan | None = None, cancel: CancelToken | None = None) -> DrummingResult:
+                 method: str | None = None, plan: DrumPlan | None = None, cancel: CancelToken | None = None,
+                 progress: Callable[[str, int, int], None] | None = None) -> DrummingResult:
     """Simulate the drumming task with the given joint controllers.
 
     Parameters
@@ -317,6 +318,9 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
         Feed forward the rigid inverse dynamics M q''_ref + c + B q''_ref + fv q'_ref (gravity is the drive's).
     cancel : CancelToken, optional
         Stops the simulation (:class:`fjrtune.solver.cancel.Cancelled`) within 0.5 s of simulated time.
+    progress : callable, optional
+        ``progress("drums played", k, n)`` as the simulation passes each drum's last strike
+        (its window included), k = 1..n, n the number of drums.
     """
     params = params or load_params()
     drums = tuple(drums) if drums is not None else load_drums()
@@ -342,9 +346,31 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
     x0 = equilibrium_state(arm, params, plan.q[0])
     reference[:, N_JOINTS:] = x0[N_JOINTS:2 * N_JOINTS]
     sim = Simulator(arm, params, drums, seed=seed)
-    res = sim.run(x0, bank, reference, ff, cancel=cancel)
+    res = sim.run(x0, bank, reference, ff, cancel=cancel, progress=_drums_played(plan, progress))
     joints, strikes = evaluate(plan, res, drums)
     return DrummingResult(plan, res, drums, joints, strikes, method, arm, feedforward)
+
+
+def _drums_played(plan: DrumPlan, progress: Callable[[str, int, int], None] | None):
+    """The simulator's sample count as drums played for ``progress`` (None without one): a drum
+    counts once the simulation is past its last strike's window, the user's notion of how far
+    the task is; each count is told once."""
+    if progress is None:
+        return None
+    last: dict[int, float] = {}
+    for s in plan.strikes:
+        last[s.drum] = max(last.get(s.drum, s.time_s), s.time_s)
+    ends = sorted(t + WINDOW_S for t in last.values())
+    ts = float(plan.t_s[1] - plan.t_s[0])
+    told = [0]
+
+    def samples(_what: str, k: int, n: int) -> None:
+        played = len(ends) if k >= n else sum(k * ts >= e for e in ends)
+        for count in range(told[0] + 1, played + 1):
+            progress("drums played", count, len(ends))
+        told[0] = max(told[0], played)
+
+    return samples
 
 
 def format_report(result: DrummingResult) -> str:

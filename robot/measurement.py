@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -176,7 +177,8 @@ def measure_pose(sim: Simulator, q0: np.ndarray, joint: int, excitations: list[M
 
 
 def measure_joint(joint: int, n_configs: int = 8, seed: int = 0, options: MeasurementOptions | None = None,
-                  params: RobotParams | None = None, poses: np.ndarray | None = None) -> JointMeasurement:
+                  params: RobotParams | None = None, poses: np.ndarray | None = None,
+                  progress: Callable[[str, int, int], None] | None = None) -> JointMeasurement:
     """Measure one joint's FRFs at ``n_configs`` configurations spread over its inertia range.
 
     Parameters
@@ -191,6 +193,8 @@ def measure_joint(joint: int, n_configs: int = 8, seed: int = 0, options: Measur
         Default: the bundled robot parameters.
     poses : ndarray (n, 7), optional
         Measure at these poses instead of choosing them.
+    progress : callable, optional
+        ``progress("configurations measured", k, n)`` after each configuration.
 
     Returns
     -------
@@ -219,6 +223,8 @@ def measure_joint(joint: int, n_configs: int = 8, seed: int = 0, options: Measur
         velocities.append(vel)
         wall += w
         thetas.append(float(mass_matrix(arm, data, q0)[joint - 1, joint - 1]))
+        if progress is not None:
+            progress("configurations measured", i + 1, len(poses))
     names = [f"p{i + 1}" for i in range(len(poses))]
     noise = ";".join(f"{n}={float(np.median(e.rel_std)):.3g}" for n, e in zip(names, estimates))
     n_lines = estimates[0].freq_hz.size
