@@ -143,12 +143,12 @@ def _lead_controller(structure: Structure, nl: int, wc: float, ratio: float, gai
     num = np.array([gain])
     den = np.array([1.0])
     for _ in range(nl):
-        num = np.polymul(num, [1.0 / wz, 1.0])
+        num = np.convolve(num, [1.0 / wz, 1.0])
     for _ in range(structure.qd):
-        den = np.polymul(den, [1.0 / wp, 1.0])
+        den = np.convolve(den, [1.0 / wp, 1.0])
     for _ in range(ni):
-        num = np.polymul(num, [1.0, wi])
-        den = np.polymul(den, [1.0, 0.0])
+        num = np.convolve(num, [1.0, wi])
+        den = np.convolve(den, [1.0, 0.0])
     return Controller(num, den)
 
 

@@ -94,25 +94,23 @@ def apply_w(x, l, off, dims, wl, beta, v, inverse, out):
     """out = W x, or W^-1 x (W = beta (2 v v' - J), W^-1 = (2 J v v' J - J) / beta)."""
     for i in range(l):
         out[i] = x[i] / wl[i] if inverse else x[i] * wl[i]
+    sign = -1.0 if inverse else 1.0  # W^-1 is W with v1 -> -v1 and beta -> 1 / beta
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        if inverse:
-            # J v = (v0, -v1); v' J x = v0 x0 - v1' x1
+        b = 1.0 / beta[k] if inverse else beta[k]
+        if d == 3:
+            v0, v1, v2 = v[o], sign * v[o + 1], sign * v[o + 2]
+            t = 2.0 * (v0 * x[o] + v1 * x[o + 1] + v2 * x[o + 2])
+            out[o] = b * (v0 * t - x[o])
+            out[o + 1] = b * (v1 * t + x[o + 1])
+            out[o + 2] = b * (v2 * t + x[o + 2])
+        else:
             t = v[o] * x[o]
             for j in range(1, d):
-                t -= v[o + j] * x[o + j]
-            b = 1.0 / beta[k]
+                t += sign * v[o + j] * x[o + j]
             out[o] = b * (2.0 * v[o] * t - x[o])
             for j in range(1, d):
-                out[o + j] = b * (-2.0 * v[o + j] * t + x[o + j])
-        else:
-            t = 0.0
-            for j in range(d):
-                t += v[o + j] * x[o + j]
-            b = beta[k]
-            out[o] = b * (2.0 * v[o] * t - x[o])
-            for j in range(1, d):
-                out[o + j] = b * (2.0 * v[o + j] * t + x[o + j])
+                out[o + j] = b * (2.0 * sign * v[o + j] * t + x[o + j])
 
 @_jit
 def apply_w_inv_cols(gt, l, off, dims, wl, beta, v, out):
@@ -149,12 +147,18 @@ def jordan(u, w, l, off, dims, out):
         out[i] = u[i] * w[i]
     for k in range(dims.size):
         o, d = off[k], dims[k]
+        if d == 3:
+            out[o] = u[o] * w[o] + u[o + 1] * w[o + 1] + u[o + 2] * w[o + 2]
+            out[o + 1] = u[o] * w[o + 1] + w[o] * u[o + 1]
+            out[o + 2] = u[o] * w[o + 2] + w[o] * u[o + 2]
+            continue
         t = 0.0
         for j in range(d):
             t += u[o + j] * w[o + j]
         out[o] = t
         for j in range(1, d):
             out[o + j] = u[o] * w[o + j] + w[o] * u[o + j]
+
 
 @_jit
 def jordan_solve(lam, r, l, off, dims, out):
@@ -163,16 +167,22 @@ def jordan_solve(lam, r, l, off, dims, out):
         out[i] = r[i] / lam[i]
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        l1r1 = 0.0
-        l1sq = 0.0
-        for j in range(1, d):
-            l1r1 += lam[o + j] * r[o + j]
-            l1sq += lam[o + j] * lam[o + j]
-        det = (lam[o] - np.sqrt(l1sq)) * (lam[o] + np.sqrt(l1sq))
-        u0 = (lam[o] * r[o] - l1r1) / det
+        if d == 3:
+            l1r1 = lam[o + 1] * r[o + 1] + lam[o + 2] * r[o + 2]
+            l1sq = lam[o + 1] * lam[o + 1] + lam[o + 2] * lam[o + 2]
+        else:
+            l1r1 = 0.0
+            l1sq = 0.0
+            for j in range(1, d):
+                l1r1 += lam[o + j] * r[o + j]
+                l1sq += lam[o + j] * lam[o + j]
+        n1 = np.sqrt(l1sq)
+        u0 = (lam[o] * r[o] - l1r1) / ((lam[o] - n1) * (lam[o] + n1))
         out[o] = u0
+        inv = 1.0 / lam[o]
         for j in range(1, d):
-            out[o + j] = (r[o + j] - u0 * lam[o + j]) / lam[o]
+            out[o + j] = (r[o + j] - u0 * lam[o + j]) * inv
+
 
 @_jit
 def max_step(lam, dv, l, off, dims):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -114,6 +114,8 @@ class LoopData:
     g: np.ndarray
     s_point: np.ndarray
     between: float = 0.0
+    # the last few free denominators' roots (:meth:`_free_roots`)
+    _roots_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @cached_property
     def top_index(self) -> np.ndarray:
@@ -466,9 +468,20 @@ class LoopData:
 
     def _free_roots(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x's free denominator with trailing zero coefficients dropped (lowest power first), and
-        its roots (none below degree 1)."""
-        t = np.trim_zeros(np.asarray(x[self.structure.qn + 1:], dtype=float), "b")
-        return t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
+        its roots (none below degree 1). The last few are kept: a descent asks for the current
+        iterate's many times (every exact check of a step, every bisection step of its length)."""
+        free = np.asarray(x[self.structure.qn + 1:], dtype=float)
+        key = free.tobytes()
+        cache = self._roots_cache
+        if key in cache:
+            return cache[key]
+        nz = np.flatnonzero(free)
+        t = free[:nz[-1] + 1] if nz.size else free[:0]
+        out = t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        cache[key] = out
+        return out
 
     def boundary_grid(self, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi, points: int = BOUNDARY_POINTS) -> np.ndarray:
         """The boundary grid b (points,): b = u exp(j angle) with u = w / omega_scale from w = 0

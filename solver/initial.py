@@ -72,13 +72,15 @@ def _candidate(structure: Structure, omega_c: float, gain: float, spread: float,
         zeros = [wi, wz][: min(structure.qn, 2)]
     else:
         zeros = [wz][: min(structure.qn, 1)]
+    # np.convolve, not np.polymul (which builds two poly1d per product): the same product of
+    # these factors, whose leading coefficients are nonzero, for hundreds of screened candidates
     for w in zeros:
-        num = np.polymul(num, [1.0 / w, 1.0])
+        num = np.convolve(num, [1.0 / w, 1.0])
     den = np.array([1.0])
     for _ in range(structure.qd):  # every free pole at wp: the full degree the synthesis keeps
-        den = np.polymul(den, [1.0 / wp, 1.0])
+        den = np.convolve(den, [1.0 / wp, 1.0])
     if structure.integrator:
-        den = np.polymul(den, [1.0, 0.0])
+        den = np.convolve(den, [1.0, 0.0])
         num = num * wi  # keeps |C| near `gain` at crossover
     c = Controller(num, den)
     return c if structure.ts_s is None else c.discretize(structure.ts_s)
