@@ -175,5 +175,7 @@ class DesignMixin:
                 self.fig_controller.figure = view.controller
             self.table.content = view.table
             self.status_md.content = view.status
+        # sent now, not at the end of viser's 1/60 s window: the user waits for this one
+        self.client.flush()
         self.draws += 1
         self.last_draw_s = time.perf_counter()

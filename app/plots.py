@@ -4,6 +4,11 @@ Every figure takes ``curves``: design method -> per-configuration analyses (obje
 ``theta``, ``freq_hz``, ``L``, ``S``, ``T``, ``U`` and the scalar margins). The first method is
 the active design (solid lines); further methods are baselines (dashed, dotted). Within a method
 the configurations are shaded light to dark by their inertia ``theta``, as in the paper's figures.
+
+What is sent is drawn at screen resolution: a trace with more samples than
+:data:`SCREEN_COLUMNS` columns can show goes as the first, last, smallest and largest sample of each
+column (:func:`decimate`), so a resonance's peak stays where it is; the bundled data (200 lines)
+goes whole. docs/speed.md says what a redraw costs and why.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import base64
 import functools
 import json
 import math
+import re
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -118,7 +124,66 @@ def _plain(value: Any) -> Any:
 
 def _figure(traces: list[dict], layout: dict) -> Figure:
     full = {**_LAYOUT, **layout, "template": _template()}
+    for key, axis in full.items():
+        if _AXIS_KEY.match(key) and isinstance(axis, dict):
+            # plotly's default ("hide past div") measures every tick label's box on each redraw to
+            # hide those past the plot's edge, a quarter of a Bode plot's redraw in the page; with
+            # these margins no label reaches the edge (the figures are pixel-identical either way)
+            axis.setdefault("ticklabeloverflow", "allow")
     return Figure(traces, full)
+
+
+_AXIS_KEY = re.compile(r"^[xy]axis\d*$")
+# Columns a trace is drawn at: about the plot area's width in pixels at the plots panel's width
+# (780 px, gui_layout.PLOT_PANEL_WIDTH_PX), half a pixel or less wider without the 3D arm.
+SCREEN_COLUMNS = 640
+
+
+def decimate(x: np.ndarray, ys: Sequence[np.ndarray], columns: int = SCREEN_COLUMNS, log_x: bool = True,
+             keep: Sequence[int] = ()) -> np.ndarray:
+    """The indices of the samples to draw of a line over ``x`` (increasing) at ``columns`` columns.
+
+    Each column of equal width in ``x`` (in ``log10(x)`` with ``log_x``) keeps its first and last
+    sample and those of the smallest and largest value of every array in ``ys`` (the M4 rule: the
+    line drawn through them covers the same pixels, and every extreme, a resonance's peak among
+    them, keeps its value and its frequency). Non-finite values (gaps) and the indices in ``keep``
+    are kept too. Lines of at most ``2 * columns`` samples are kept whole (a smooth line keeps
+    about two samples a column).
+
+    Returns
+    -------
+    ndarray of int
+        Increasing indices into ``x``.
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    if n <= 2 * columns:
+        return np.arange(n)
+    pos = np.log10(x) if log_x else x
+    lo, hi = pos[0], pos[-1]
+    if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
+        return np.arange(n)
+    col = np.clip(((pos - lo) / (hi - lo) * columns).astype(int), 0, columns - 1)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])  # x increases: a column's samples are contiguous
+    ends = np.r_[starts[1:], n] - 1
+    picked = [starts, ends, np.asarray(keep, dtype=int)]
+    seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
+    for y in ys:
+        y = np.asarray(y, dtype=float)
+        finite = np.isfinite(y)
+        picked.append(np.flatnonzero(~finite))
+        for reduce, fill in ((np.minimum, np.inf), (np.maximum, -np.inf)):
+            v = np.where(finite, y, fill)
+            extreme = reduce.reduceat(v, starts)
+            hits = np.flatnonzero((v == extreme[seg]) & finite)
+            picked.append(hits[np.r_[True, seg[hits][1:] != seg[hits][:-1]]] if hits.size else hits)  # the first per column
+    return np.unique(np.concatenate(picked))
+
+
+def _line(x: np.ndarray, y: np.ndarray) -> dict:
+    """``x`` and ``y`` of a trace over frequency ``x``, at screen resolution (:func:`decimate`)."""
+    k = decimate(x, [y])
+    return dict(x=x, y=y) if k.size == len(x) else dict(x=x[k], y=y[k])
 
 
 def _title(text: str) -> dict:
@@ -187,8 +252,8 @@ def draw_loop_bode(curves: Mapping[str, Sequence[Any]], title: str = "", quantit
     layout = json.loads(_subplot_layout_json(2, (0.6, 0.4), 0.06))
     traces = []
     for a, common in _config_lines(curves):
-        traces.append(_on_row(dict(common, x=a.freq_hz, y=_db(a.L)), 1))
-        traces.append(_on_row(dict(common, x=a.freq_hz, y=np.degrees(np.unwrap(np.angle(a.L))), showlegend=False), 2))
+        traces.append(_on_row(dict(common, **_line(a.freq_hz, _db(a.L))), 1))
+        traces.append(_on_row(dict(common, **_line(a.freq_hz, np.degrees(np.unwrap(np.angle(a.L)))), showlegend=False), 2))
     layout["shapes"] = [_hline(0.0, 1), _hline(-180.0, 2)]
     layout["xaxis"].update(type="log")
     layout["xaxis2"].update(type="log", title=dict(text="frequency [Hz]"))
@@ -215,7 +280,7 @@ def draw_closed_loop(curves: Mapping[str, Sequence[Any]], spec: Spec, zeta_rad_s
     traces = []
     for a, common in _config_lines(curves):
         for row, values in enumerate((a.S, a.T, a.U), start=1):
-            traces.append(_on_row(dict(common, x=a.freq_hz, y=_db(values), showlegend=row == 1), row))
+            traces.append(_on_row(dict(common, **_line(a.freq_hz, _db(values)), showlegend=row == 1), row))
     if zeta_rad_s is not None and zeta_rad_s > 0:
         traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_s(zeta_rad_s, w)), mode="lines", line=_BOUND, name="1/|W_S|"), 1))
     traces.append(_on_row(dict(x=f, y=_db(1.0 / spec.w_t(w)), mode="lines", line=_BOUND, name="1/|W_T|"), 2))
@@ -241,7 +306,12 @@ def draw_nyquist(curves: Mapping[str, Sequence[Any]], spec: Spec, title: str = "
         )
     ]
     for a, common in _config_lines(curves):
-        traces.append(dict(common, type="scatter", x=a.L.real, y=a.L.imag))
+        L = np.asarray(a.L)
+        # the point nearest -1 (the modulus margin's) is kept with each column's extremes
+        distance = np.abs(1.0 + L)
+        nearest = [int(np.argmin(np.where(np.isfinite(distance), distance, np.inf)))] if L.size else []
+        k = decimate(a.freq_hz, [L.real, L.imag], keep=nearest)
+        traces.append(dict(common, type="scatter", x=L.real[k], y=L.imag[k]))
     traces.append(dict(type="scatter", x=[-1.0], y=[0.0], mode="markers", marker=dict(symbol="x", size=12, color="black"), name="-1"))
     reach = spec.sigma + spec.r_m
     layout = dict(

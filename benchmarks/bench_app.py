@@ -1,4 +1,4 @@
-"""Time from a slider move in the browser to updated plots, on a bundled joint.
+"""Time from a slider move in the browser to updated plots, on a bundled joint, stage by stage.
 
 Starts the dashboard on a free loopback port, opens it in headless Chromium (Debian's package,
 via Playwright), moves each spec slider (g_m, phi_m, M_t, alpha, n, tau) a few times to the right with mouse
@@ -6,26 +6,41 @@ clicks on the slider's track (each click aims the fewest whole steps that span 2
 the track is ~120 px for up to 100 steps; the value only ever rises, so every click is a new
 spec), and measures
 
-- server: click -> the tab's plots and table redrawn on the server with the first answer (the
-  multi-start's descent from the last design),
-- browser: click -> the open-loop Bode plot in the page drawn with that first answer (plotly's
-  'plotly_afterplot' event of that plot, timed on the page's clock; ``--polled`` instead polls the
-  plots' data from here every 5 ms, the method used before, which loads the page and this process:
-  the dashboard's server runs in it),
+- first answer: click -> the open-loop Bode plot in the page drawn with the first answer (the
+  multi-start's descent from the last design): plotly's 'plotly_afterplot' event of that plot,
+  timed on the page's clock (``--polled`` instead polls the plots' data from here every 5 ms, the
+  method used before, which loads the page and this process: the dashboard's server runs in it),
+- its stages (the breakdown): the slider's message reaching the server's callback; the design
+  (the solver's descent from the last design); its analysis (the solver's ``_finish``: the drive's
+  C(z), its analysis on the data, the spec checks); the figures, table and status built (the
+  worker's ``render_design``); the wait for viser's event loop; the figures' JSON
+  (``Figure.to_json``) and the rest of the page update on that loop; the wait until the update
+  leaves the server on the websocket (viser sends in windows of 1/60 s) and its bytes (the JSON
+  strings, and the frame on the wire: viser's zstd-compressed msgpack); its way to the page's main
+  thread (viser decodes the frame in a web worker); the page until plotly starts drawing (React,
+  JSON.parse) and plotly's drawing of the Bode plot (Plotly.react -> 'plotly_afterplot'),
 - search: the whole multi-start (design time), and click -> the last redraw (the best start's
   design, when it is better than the first answer).
+
+The stages are timed by wrapping, in this process only, the functions named above (the solver's
+``_finish``, the app's ``render_design``, ``Figure.to_json``, the session's update and the
+websocket's ``send``) and, in the page, viser's web-worker messages, ``JSON.parse`` and
+``Plotly.react``; server and page clocks are both the machine's wall clock.
 
 Every step is a new spec, so nothing comes from the design cache; every slider starts from the
 default settings. The tab designs the joint on its effective plant ("other joints closed", on for
 the bundled data), which needs the fjrtune coupled-aware defaults of the other joints (~10 s once
-per process): the benchmark waits for them before it times anything, and says so. A step that leaves the controller unchanged (the spec not binding) cannot change
-the plot and is timed on the server only. Target: <= 0.3 s for the first answer (issue 8).
+per process): the benchmark waits for them before it times anything, and says so. A step that
+leaves the controller unchanged (the spec not binding) cannot change the plot and is timed on the
+server only. Targets (issue 22): first answer plotted median <= 0.15 s and 90 % <= 0.25 s; the best
+design drawn median <= 1.0 s.
 
 The mouse, not the arrow keys: viser's camera also takes the arrow keys pressed on a slider, and
 each press then re-renders the 3D view, in software here (about 0.8 s of CPU per press), which a
 mouse user never causes. The 3D arm is left out (as ``fjrtune serve --no-robot``) unless
 ``--robot``: headless Chromium renders it in software too, which takes about two cores of this
-machine, not a browser with a GPU.
+machine, not a browser with a GPU. The machine's load (``os.getloadavg``) is printed before and
+after: the figures mean little on a loaded machine.
 
 Run: python benchmarks/bench_app.py [--joint 3] [--steps 6] [--sliders g_m,M_t] [--robot]
 """
@@ -34,18 +49,21 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import replace
+import os
 import re
 import socket
 import statistics
+import threading
 import time
+from dataclasses import replace
 
 import numpy as np
-
+import websockets.asyncio.server
 from playwright.sync_api import sync_playwright
 
-from fjrtune.app import coupled, effective
-from fjrtune.app.dashboard import Dashboard
+import fjrtune.solver.design as solver_design
+from fjrtune.app import coupled, effective, gui_design, plots
+from fjrtune.app.dashboard import ClientSession, Dashboard
 from fjrtune.app.datasets import load_datasets
 from fjrtune.app.design_service import design_one
 from fjrtune.app.settings import TuneSettings, default_settings
@@ -55,21 +73,121 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
         "--disable-sync", "--no-first-run", "--disable-quic"]
 # Clicks to the right per slider from the default settings, at most (each a new spec).
 SLIDER_STEPS = {"g_m": 99, "φ_m": 99, "M_t": 99, "log₁₀ α": 99, "n": 2, "τ": 99}
-# Records when each redraw of the open-loop Bode plot happened (plotly's 'plotly_afterplot' event,
-# emitted when a Plotly.react has drawn it), on the page's clock (ms since the epoch).
+TARGET_MEDIAN_S, TARGET_P90_S, TARGET_BEST_S = 0.15, 0.25, 1.0
+# In the page, from its start: viser's message batches as they reach the main thread from its
+# websocket worker (with the length of the plotly JSON they carry), JSON.parse of large strings
+# and every Plotly.react, on the page's clock (ms since the epoch).
+PAGE_PROBE = """(() => {
+    const now = () => performance.timeOrigin + performance.now();
+    const probe = window.__fjr = {sends: [], batches: [], parses: [], reacts: [], afterplots: []};
+    const desc = Object.getOwnPropertyDescriptor(Worker.prototype, 'onmessage');
+    Object.defineProperty(Worker.prototype, 'onmessage', {
+        configurable: true, get() { return desc.get.call(this); },
+        set(fn) {
+            desc.set.call(this, fn && function (ev) {
+                const d = ev.data;
+                if (d && d.type === 'message_batch') {
+                    let plotly = 0;
+                    for (const m of d.messages) {
+                        const s = m.updates && m.updates._plotly_json_str;
+                        if (typeof s === 'string') plotly += s.length;
+                    }
+                    probe.batches.push({t: now(), n: d.messages.length, plotly});
+                }
+                return fn.call(this, ev);
+            });
+        },
+    });
+    // the page's control messages as they go to viser's websocket worker
+    const post = Worker.prototype.postMessage;
+    Worker.prototype.postMessage = function (data, ...rest) {
+        if (data && data.type === 'send' && data.message && data.message.type === 'GuiUpdateMessage') probe.sends.push(now());
+        return post.call(this, data, ...rest);
+    };
+    const parse = JSON.parse;
+    JSON.parse = function (text, reviver) {
+        if (typeof text !== 'string' || text.length < 20000) return parse.call(this, text, reviver);
+        const t0 = now();
+        const out = parse.call(this, text, reviver);
+        probe.parses.push({t0, t1: now(), n: text.length});
+        return out;
+    };
+})()"""
+# Each step: wrap Plotly.react (once plotly.js is there) and hook every plot's 'plotly_afterplot'.
 HOOK = """() => {
-    window.__fjrLoop = window.__fjrLoop || {times: []};
+    const probe = window.__fjr, now = () => performance.timeOrigin + performance.now();
+    const title = gd => (gd.layout && gd.layout.title && gd.layout.title.text) || '';
+    if (window.Plotly && !window.Plotly.__fjrWrapped) {
+        const react = window.Plotly.react;
+        window.Plotly.react = function (gd, data, layout, config) {
+            const t0 = now();
+            const out = react.apply(this, arguments);
+            probe.reacts.push({t0, t1: now(), title: (layout && layout.title && layout.title.text) || ''});
+            return out;
+        };
+        window.Plotly.__fjrWrapped = true;
+    }
     for (const gd of document.querySelectorAll('.js-plotly-plot')) {
         if (gd.__fjrHooked || !gd.on) continue;
         gd.__fjrHooked = true;
-        gd.on('plotly_afterplot', () => {
-            const title = (gd.layout && gd.layout.title && gd.layout.title.text) || '';
-            if (title.startsWith('Open loop L')) window.__fjrLoop.times.push(performance.timeOrigin + performance.now());
-        });
+        gd.on('plotly_afterplot', () => probe.afterplots.push({t: now(), title: title(gd)}));
     }
 }"""
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
+LOOP_TITLE = "Open loop L"
+# perf_counter -> the wall clock (the page's clock), taken once
+EPOCH_OFFSET = time.time() - time.perf_counter()
+
+
+class ServerProbe:
+    """Time stamps of the server's stages, by wrapping (in this process only) the functions that
+    do them; every record is (perf_counter start, end, extra)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.records: dict[str, list[tuple[float, float, object]]] = {}
+
+    def add(self, kind: str, t0: float, t1: float, extra: object = None) -> None:
+        with self.lock:
+            self.records.setdefault(kind, []).append((t0, t1, extra))
+
+    def wrap(self, owner: object, name: str, kind: str, extra=None) -> None:
+        fn = getattr(owner, name)
+        probe = self
+
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            out = fn(*args, **kwargs)
+            probe.add(kind, t0, time.perf_counter(), None if extra is None else extra(args, out))
+            return out
+
+        setattr(owner, name, timed)
+
+    def install(self) -> None:
+        self.wrap(solver_design, "_finish", "analysis")
+        self.wrap(gui_design, "render_design", "figures")
+        self.wrap(plots.Figure, "to_json", "json", lambda args, out: len(out))
+        self.wrap(ClientSession, "request_design", "request")
+        self.wrap(ClientSession, "_control_message", "message")
+        self.wrap(ClientSession, "_design_done", "update", lambda args, out: args[3])  # final
+        send = websockets.asyncio.server.ServerConnection.send
+        probe = self
+
+        async def timed_send(conn, message, *args, **kwargs):
+            t = time.perf_counter()
+            probe.add("send", t, t, len(message) if isinstance(message, (bytes, bytearray, memoryview, str)) else None)
+            return await send(conn, message, *args, **kwargs)
+
+        websockets.asyncio.server.ServerConnection.send = timed_send
+
+    def after(self, kind: str, t: float, until: float = math.inf) -> list[tuple[float, float, object]]:
+        with self.lock:
+            return [r for r in self.records.get(kind, []) if t <= r[0] < until]
+
+    def first(self, kind: str, t: float) -> tuple[float, float, object] | None:
+        found = self.after(kind, t)
+        return found[0] if found else None
 
 
 def free_port() -> int:
@@ -88,6 +206,37 @@ def wait(predicate, timeout: float = 120.0):
     raise TimeoutError("timed out")
 
 
+def load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
+
+
+# The breakdown's rows: (key, label); seconds unless the key ends in _kb.
+STAGES = (
+    ("to_server", "slider click -> server callback"),
+    ("click_page", "  click -> page sends the value"),
+    ("page_server", "  page -> server's event loop"),
+    ("loop_callback", "  event loop -> viser's callback thread"),
+    ("design", "design: descent from the last design (solver)"),
+    ("analysis", "analysis: drive's C(z), checks (solver _finish)"),
+    ("figures", "figures, table, status built (render_design)"),
+    ("loop_wait", "wait for viser's event loop"),
+    ("json", "figures' JSON (Figure.to_json)"),
+    ("update_rest", "rest of the page update (viser, table, steps)"),
+    ("to_socket", "update -> websocket send (viser's window)"),
+    ("server", "= server: click -> update sent"),
+    ("to_page", "websocket -> page's main thread (decode)"),
+    ("page_pre", "page: until Plotly.react (React, JSON.parse)"),
+    ("parse", "  of which JSON.parse (all plots)"),
+    ("plotly", "plotly: Plotly.react -> afterplot (Bode L)"),
+    ("drawn", "server sent -> Bode L drawn"),
+    ("first", "= first answer drawn: click -> afterplot"),
+    ("best", "best design drawn: click -> last redraw"),
+    ("json_kb", "JSON of the update (kB)"),
+    ("wire_kb", "websocket frame on the wire (kB)"),
+)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--joint", type=int, default=3)
@@ -102,6 +251,7 @@ def main() -> None:
     unknown = [x for x in sliders if x not in SLIDER_STEPS]
     if unknown:
         parser.error(f"unknown slider {', '.join(unknown)}; choose from {', '.join(SLIDER_STEPS)}")
+    print(f"before: {load()}")
     data = load_datasets()
     joint = args.joint
     t0 = time.perf_counter()
@@ -135,23 +285,27 @@ def main() -> None:
     frf = tab_data(joint)
     print(f"joint {joint}: {frf.source}, {len(frf.names)} configurations, "
           f"{sum(c.freq_hz.size for c in frf.configs)} frequency points")
+    probe = ServerProbe()
+    probe.install()
     app = Dashboard(data, port=free_port(), show_robot=args.robot, joint=joint)
+    rows: dict[str, dict[str, list[float]]] = {}
+    unchanged: dict[str, int] = {}
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1500, "height": 950})
+            page.add_init_script(PAGE_PROBE)
             page.goto(app.url)
             page.get_by_text("Upload FRF CSV").wait_for(timeout=60_000)
             session = wait(lambda: next(iter(app.sessions.values()), None))
             wait(lambda: session.draws > 0 and not session.worker.busy)
-            rows: dict[str, tuple[list[float], list[float], list[float]]] = {}
-            unchanged: dict[str, int] = {}
+            wait(session.layout_settled.is_set)
             for label in sliders:
                 reset_settings(session)
                 fid = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
                 track = page.locator(f"[id='{fid}'] .mantine-Slider-track")
                 handle = slider_handle(session, label)
-                server, browser_s, design_s, final_s = rows.setdefault(label, ([], [], [], []))
+                row = rows.setdefault(label, {})
                 for _ in range(min(SLIDER_STEPS[label], args.steps)):
                     wait(lambda: page.evaluate(SIGNATURE))
                     before_sig = page.evaluate(SIGNATURE)
@@ -164,56 +318,135 @@ def main() -> None:
                     start = float(handle.value)
                     target = start + math.ceil(2.5 / px_per_step) * float(handle.step)
                     x = box["x"] + box["width"] * (target - handle.min) / (handle.max - handle.min)
-                    t0, t0_epoch = time.perf_counter(), time.time()
+                    t0 = time.perf_counter()
+                    t0_epoch = t0 + EPOCH_OFFSET
                     page.mouse.click(x, box["y"] + box["height"] / 2)
                     # the first answer: the multi-start's descent from the last design, drawn at once
                     wait(lambda: session.draws > before)
-                    first_s = session.last_draw_s - t0
                     first_c = session.state.outcome.design.controller
                     changed = not (np.allclose(first_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(first_c.den, before_c.den, rtol=1e-9, atol=0))
+                    browser_s = None
                     if changed and args.polled:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)
-                        browser_s.append(time.perf_counter() - t0)
+                        browser_s = time.perf_counter() - t0
                     elif changed:
                         # the first redraw after the click (one of the previous step's may still land before it),
                         # looked for by the page itself every 5 ms in its own record: nothing is read from here meanwhile
-                        after = "t => window.__fjrLoop.times.find(x => x > t)"
+                        after = f"t => window.__fjr.afterplots.find(x => x.t > t && x.title.startsWith('{LOOP_TITLE}'))"
                         page.wait_for_function(after, arg=t0_epoch * 1000.0, polling=5, timeout=120_000)
-                        browser_s.append(page.evaluate(after, t0_epoch * 1000.0) / 1000.0 - t0_epoch)
+                        browser_s = page.evaluate(after, t0_epoch * 1000.0)["t"] / 1000.0 - t0_epoch
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)  # untimed: the plot shows new data
                     # then the whole search: the best start drawn when it is better
                     wait(lambda: not session.worker.busy)
                     if not float(handle.value) > start:  # only rightwards: every click a new spec
                         raise SystemExit(f"{label}: the click set {handle.value}, aiming at {target} from {start}")
-                    server.append(first_s)
-                    design_s.append(session.state.outcome.seconds)
-                    final_s.append(session.last_draw_s - t0)
+                    stages = step_stages(probe, page, t0, browser_s if not args.polled else None)
+                    stages["search"] = session.state.outcome.seconds
+                    stages["best"] = session.last_draw_s - t0
+                    if browser_s is not None:
+                        stages["first"] = browser_s
+                    for k, v in stages.items():
+                        if v is not None:
+                            row.setdefault(k, []).append(v)
                     if not changed:
                         # the spec is not binding: the same controller, so L's plot does not change
                         unchanged[label] = unchanged.get(label, 0) + 1
             browser.close()
     finally:
         app.stop()
+    print_report(rows, unchanged, joint, args.robot)
+    print(f"after: {load()}")
 
-    def line(name: str, xs: list[float]) -> str:
-        return f"{name:<10} n={len(xs):<3} median {statistics.median(xs):6.3f} s   90% {quantile(xs, 0.9):6.3f} s   max {max(xs):6.3f} s"
 
-    print(f"fjrtune method, compare off, joint {joint}; seconds from the click:")
-    for label, (server, browser_s, design_s, final_s) in rows.items():
-        b = f"{statistics.median(browser_s):.3f}" if browser_s else "  -  "
-        print(f"{label:<4} first answer: server {statistics.median(server):.3f}  browser {b};  search {statistics.median(design_s):.3f}, "
-              f"best drawn {statistics.median(final_s):.3f} (medians)   browser steps: " + " ".join(f"{x:.3f}" for x in browser_s))
+def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) -> dict[str, float | None]:
+    """The first answer's stages of the step clicked at ``t0`` (perf_counter), in seconds (kB for
+    the sizes); None where a stage was not seen (the page's when the plot did not change)."""
+    out: dict[str, float | None] = {}
+    request = probe.first("request", t0)
+    update = probe.first("update", t0)  # the first answer's page update (ClientSession._design_done)
+    if request is None or update is None:
+        return out
+    finish = [r for r in probe.after("analysis", request[0], update[0])]
+    figures = [r for r in probe.after("figures", request[0], update[0])]
+    out["to_server"] = request[0] - t0
+    message = probe.first("message", t0)
+    page_sent = page.evaluate("t => window.__fjr.sends.find(x => x >= t) ?? null", (t0 + EPOCH_OFFSET) * 1000.0)
+    if message is not None and page_sent is not None and message[0] <= request[0]:
+        out["click_page"] = page_sent / 1000.0 - EPOCH_OFFSET - t0
+        out["page_server"] = message[0] - (page_sent / 1000.0 - EPOCH_OFFSET)
+        out["loop_callback"] = request[0] - message[0]
+    if finish:
+        out["design"] = finish[-1][0] - request[0]
+        out["analysis"] = finish[-1][1] - finish[-1][0]
+    if figures:
+        out["figures"] = figures[-1][1] - figures[-1][0]
+        out["loop_wait"] = update[0] - figures[-1][1]
+    json_calls = probe.after("json", update[0], update[1])
+    out["json"] = sum(r[1] - r[0] for r in json_calls)
+    out["update_rest"] = (update[1] - update[0]) - out["json"]
+    out["json_kb"] = sum(r[2] for r in json_calls) / 1e3
+    sent = probe.first("send", update[1])
+    if sent is None:
+        return out
+    out["to_socket"] = sent[0] - update[1]
+    out["server"] = sent[0] - t0
+    out["wire_kb"] = (sent[2] or 0) / 1e3
+    if browser_s is None:
+        return out
+    sent_ms = (sent[0] + EPOCH_OFFSET) * 1000.0
+    page_side = page.evaluate("""([t, title]) => {
+        const p = window.__fjr;
+        const batch = p.batches.find(b => b.t >= t - 5 && b.plotly > 0);
+        const react = p.reacts.find(r => r.t0 >= t && r.title.startsWith(title));
+        const drawn = p.afterplots.find(a => a.t >= t && a.title.startsWith(title));
+        const parse = p.parses.filter(x => x.t0 >= t && (!drawn || x.t0 <= drawn.t)).reduce((a, x) => a + x.t1 - x.t0, 0);
+        return {batch: batch ? batch.t : null, react: react ? react.t0 : null, drawn: drawn ? drawn.t : null, parse};
+    }""", [sent_ms, LOOP_TITLE])
+    if page_side["batch"] is not None and page_side["react"] is not None and page_side["drawn"] is not None:
+        out["to_page"] = (page_side["batch"] - sent_ms) / 1e3
+        out["page_pre"] = (page_side["react"] - page_side["batch"]) / 1e3
+        out["parse"] = page_side["parse"] / 1e3
+        out["plotly"] = (page_side["drawn"] - page_side["react"]) / 1e3
+        out["drawn"] = (page_side["drawn"] - sent_ms) / 1e3
+    return out
+
+
+def print_report(rows: dict[str, dict[str, list[float]]], unchanged: dict[str, int], joint: int, robot: bool) -> None:
+    def values(key: str) -> list[float]:
+        return [x for r in rows.values() for x in r.get(key, [])]
+
+    view = "3D robot view on" if robot else "robot view off"
+    print(f"fjrtune method, compare off, joint {joint}, {view}; first answer drawn per slider (medians, s):")
+    for label, r in rows.items():
+        first = r.get("first", [])
+        f = f"{statistics.median(first):.3f}" if first else "  -  "
+        print(f"  {label:<8} first answer: server {statistics.median(r['server']):.3f}  drawn {f};  "
+              f"search {statistics.median(r['search']):.3f}, best drawn {statistics.median(r['best']):.3f}"
+              "   drawn steps: " + " ".join(f"{x:.3f}" for x in first))
     for label, k in unchanged.items():
-        print(f"{label}: {k} step(s) left the controller unchanged (spec not binding), timed on the server only")
-    every = {k: [x for r in rows.values() for x in r[i]] for i, k in enumerate(("server", "browser", "search", "best drawn"))}
-    print("all sliders (first answer: server, browser; the whole multi-start: search, best drawn):")
-    for name in ("server", "browser", "search", "best drawn"):
-        print("  " + line(name, every[name]))
-    met = statistics.median(every["browser"]) <= TARGET_S
-    print(f"target {TARGET_S} s (median slider click -> first answer plotted in the browser): {'met' if met else 'NOT met'}")
-
-
-TARGET_S = 0.3
+        print(f"  {label}: {k} step(s) left the controller unchanged (spec not binding), timed on the server only")
+    print("per-step breakdown of the first answer (all sliders):")
+    for key, label in STAGES:
+        xs = values(key)
+        if not xs:
+            continue
+        unit = "kB" if key.endswith("_kb") else "s "
+        fmt = "{:7.1f}" if key.endswith("_kb") else "{:7.3f}"
+        print(f"  {label:<48} n={len(xs):<3} median {fmt.format(statistics.median(xs))} {unit}  90% {fmt.format(quantile(xs, 0.9))} {unit}")
+    server, design = values("server"), values("design")
+    if server and design and len(server) == len(design):
+        share = statistics.median([d / s for d, s in zip(design, server)])
+        print(f"  the design's share of the server time (median of design / server per step): {share:.0%}")
+    search = values("search")
+    print(f"  whole multi-start (search)                      n={len(search):<3} median {statistics.median(search):7.3f} s   "
+          f"90% {quantile(search, 0.9):7.3f} s")
+    first, best = values("first"), values("best")
+    if first:
+        ok = statistics.median(first) <= TARGET_MEDIAN_S and quantile(first, 0.9) <= TARGET_P90_S
+        print(f"first answer drawn: median {statistics.median(first):.3f} s, 90% {quantile(first, 0.9):.3f} s "
+              f"(target median <= {TARGET_MEDIAN_S} s, 90% <= {TARGET_P90_S} s): {'met' if ok else 'NOT met'}")
+    print(f"best design drawn: median {statistics.median(best):.3f} s, 90% {quantile(best, 0.9):.3f} s "
+          f"(target median <= {TARGET_BEST_S} s): {'met' if statistics.median(best) <= TARGET_BEST_S else 'NOT met'}")
 
 
 def quantile(xs: list[float], q: float) -> float:

@@ -206,3 +206,79 @@ def test_a_mid_search_status_says_it_is_not_final():
     head = status_markdown(_outcome(final=False)).split("<details>")[0]
     assert "searching… best so far ζ = 12.69 rad/s" in head
     assert "searching" not in status_markdown(_outcome()).split("<details>")[0]
+
+
+# --- drawn at screen resolution (plots.decimate) -----------------------------------------------
+
+
+def _resonance(n: int, zeta: float = 0.01, f_n_hz: float = 10.0):
+    """L = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2) on ``n`` lines from 0.1 to 1000 Hz, as the analysis
+    object the figures take. Closed form: |L| peaks at f_n sqrt(1 - 2 zeta^2) with
+    1 / (2 zeta sqrt(1 - zeta^2)) (unit DC gain)."""
+    from types import SimpleNamespace
+
+    f = np.logspace(-1, 3, n)
+    s, w_n = 2j * np.pi * f, 2 * np.pi * f_n_hz
+    L = w_n**2 / (s**2 + 2 * zeta * w_n * s + w_n**2)
+    return SimpleNamespace(name="resonant", theta=0.5, freq_hz=f, L=L, S=1 / (1 + L), T=L / (1 + L), U=L / (1 + L))
+
+
+def test_a_dense_resonance_is_drawn_with_its_peak_where_it_is():
+    zeta, f_n = 0.01, 10.0
+    a = _resonance(20001, zeta, f_n)
+    mag = plots.draw_loop_bode({"fjrtune": [a]}).data[0]
+    full_db = 20 * np.log10(np.abs(a.L))
+    assert len(mag["x"]) <= 4 * plots.SCREEN_COLUMNS < a.freq_hz.size  # decimated
+    # the peak: the very sample of the full data, value and frequency, ...
+    k = int(np.argmax(full_db))
+    assert np.max(mag["y"]) == full_db[k] and mag["x"][int(np.argmax(mag["y"]))] == a.freq_hz[k]
+    # ... which is the closed form's to the grid's resolution (lines 0.05 % apart)
+    np.testing.assert_allclose(10 ** (np.max(mag["y"]) / 20), 1 / (2 * zeta * np.sqrt(1 - zeta**2)), rtol=1e-3)
+    np.testing.assert_allclose(mag["x"][int(np.argmax(mag["y"]))], f_n * np.sqrt(1 - 2 * zeta**2), rtol=5e-4)
+    # every screen column keeps its first, last, smallest and largest sample: the same pixels
+    lo, hi = np.log10(a.freq_hz[0]), np.log10(a.freq_hz[-1])  # the columns as decimate makes them
+    col = lambda x: np.clip(((np.log10(x) - lo) / (hi - lo) * plots.SCREEN_COLUMNS).astype(int), 0, plots.SCREEN_COLUMNS - 1)
+    full_col, kept_col = col(a.freq_hz), col(mag["x"])
+    for c in np.unique(full_col)[::37]:
+        np.testing.assert_array_equal([mag["y"][kept_col == c].min(), mag["y"][kept_col == c].max()],
+                                      [full_db[full_col == c].min(), full_db[full_col == c].max()])
+    # the closed loop's peaks too: max |T| (the table's max|T|) and its frequency
+    t_row = plots.draw_closed_loop({"fjrtune": [a]}, Spec(), None).data[1]
+    full_t = 20 * np.log10(np.abs(a.T))
+    assert np.max(t_row["y"]) == np.max(full_t) and t_row["x"][int(np.argmax(t_row["y"]))] == a.freq_hz[int(np.argmax(full_t))]
+
+
+def test_the_nyquist_curve_keeps_its_point_nearest_minus_one_and_its_extent():
+    a = _resonance(20001)
+    spec = Spec()
+    curve = plots.draw_nyquist({"fjrtune": [a]}, spec).data[1]
+    x, y = np.asarray(curve["x"]), np.asarray(curve["y"])
+    assert len(x) < a.freq_hz.size
+    assert np.min(np.abs(1 + x + 1j * y)) == np.min(np.abs(1 + a.L))  # the modulus margin's point
+    assert (x.min(), x.max(), y.min(), y.max()) == (a.L.real.min(), a.L.real.max(), a.L.imag.min(), a.L.imag.max())
+
+
+def test_data_of_a_few_hundred_lines_goes_whole():
+    # the bundled FRFs have 200 lines: the page plots the analysis's own numbers (the browser tests check them)
+    a = _resonance(2 * plots.SCREEN_COLUMNS)
+    fig = plots.draw_loop_bode({"fjrtune": [a]})
+    np.testing.assert_array_equal(fig.data[0]["x"], a.freq_hz)
+    np.testing.assert_array_equal(fig.data[0]["y"], 20 * np.log10(np.abs(a.L)))
+    np.testing.assert_array_equal(plots.draw_nyquist({"fjrtune": [a]}, Spec()).data[1]["x"], a.L.real)
+
+
+def test_decimation_keeps_gaps_and_given_samples():
+    x = np.logspace(0, 2, 5000)
+    y = np.sin(x)
+    y[1234] = np.nan
+    k = plots.decimate(x, [y], columns=100, keep=[4321])
+    assert 1234 in k and 4321 in k and k[0] == 0 and k[-1] == x.size - 1
+    assert np.all(np.diff(k) > 0) and k.size <= 4 * 100 + 2
+
+
+def test_axes_draw_every_tick_label_without_measuring_it(curves):
+    # ticklabeloverflow "allow": plotly.js then skips a box measurement per tick label and redraw
+    data, spec = curves
+    for fig in _figures(curves):
+        axes = [k for k in fig.layout if k[1:5] == "axis"]
+        assert axes and all(fig.layout[k]["ticklabeloverflow"] == "allow" for k in axes)
