@@ -34,6 +34,8 @@ import scipy.sparse as sp
 # to reach the accuracy the synthesis's exact check needs).
 _CLARABEL_ATTEMPTS = ({}, {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7, "max_iter": 400})
 _SCS_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iters": 2000}
+# An optimal s this close to s_cap is at the cap (solve)
+CAP_TOL = 1e-6
 
 class SolverStatus(str, enum.Enum):
     """How a subproblem's solve ended, in cvxpy's words (which the records used before): the
@@ -62,6 +64,7 @@ class Solve:
     solver: str | None = "CLARABEL"
     scaled: bool = False
     detail: str = ""
+    at_cap: bool = False  # the optimal s reached s_cap (a whole face of optima: see solve)
 
     @property
     def solved(self) -> bool:
@@ -159,9 +162,22 @@ class ConeProgram:
         return a, b, q, p + 1, [n + 1] + [3] * k
 
 
-def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
-    """Solve with Clarabel; on trouble retry with looser settings, then in scaled coordinates,
-    then with SCS.
+def solve(program: ConeProgram, clarabel_first: bool = False) -> tuple[Solve, np.ndarray | None]:
+    """Solve with fjrtune's interior-point method (:mod:`fjrtune.solver._ipm`), or Clarabel
+    where that does not solve it or its optimum is at the step cap; Clarabel on trouble retries
+    with looser settings, then in scaled coordinates, then SCS.
+
+    At the cap the optimum is not unique: every x that reaches s_cap is optimal, and the one an
+    interior-point method returns depends on its path. The synthesis' descents, and so the designs,
+    depend on that choice, and they were made with Clarabel's: there Clarabel decides. Elsewhere the
+    optimum is unique and both solvers return it (to their tolerances).
+
+    Parameters
+    ----------
+    program : ConeProgram
+    clarabel_first : bool
+        Ask Clarabel at once (the caller expects the cap to bind: the last subproblem's did);
+        the same answer as asking it after the interior-point method, without that solve.
 
     Returns
     -------
@@ -175,14 +191,15 @@ def solve(program: ConeProgram) -> tuple[Solve, np.ndarray | None]:
         return Solve(SolverStatus.NON_FINITE, None), None
     from . import _ipm  # here, not at import: numba takes ~0.5 s to import, which a command that designs nothing need not wait for
 
-    if _ipm.available():
-        code, y, _, _ = _ipm.solve_dense(dense, b, q, n_lin, np.array(soc))
-        if code == _ipm.SOLVED and y[-1] < program.s_cap - 1e-6:
-            return Solve(SolverStatus.OPTIMAL, "IPM"), (y[:-1] if program.basis is None else program.basis @ y[:-1])
+    if _ipm.available() and not clarabel_first:
+        code, z, _, _ = _ipm.solve_dense(dense, b, q, n_lin, np.array(soc))
+        if code == _ipm.SOLVED and z[-1] < program.s_cap - CAP_TOL:
+            return Solve(SolverStatus.OPTIMAL, "IPM"), (z[:-1] if program.basis is None else program.basis @ z[:-1])
     a = sp.csc_matrix(dense)
-    status, y = _solve_clarabel(a, b, q, n_lin, soc)
-    if y is not None:
-        return status, (y if program.basis is None else program.basis @ y)
+    status, z = _solve_clarabel(a, b, q, n_lin, soc, full=True)
+    if z is not None:
+        y = z[:-1]
+        return replace(status, at_cap=bool(z[-1] >= program.s_cap - CAP_TOL)), (y if program.basis is None else program.basis @ y)
     m = np.eye(program.rhs.shape[1]) if program.basis is None else program.basis
     # Before SCS: the same program in coordinates whose columns have unit norm over the data rows.
     # Where Clarabel stopped with InsufficientProgress (high-order discrete designs) it solved them
@@ -207,9 +224,10 @@ def _column_norms(program: ConeProgram, m: np.ndarray) -> np.ndarray:
 
 
 def _solve_clarabel(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, soc: list[int],
-                    attempts: tuple[dict, ...] | None = None) -> tuple[Solve, np.ndarray | None]:
+                    attempts: tuple[dict, ...] | None = None, full: bool = False) -> tuple[Solve, np.ndarray | None]:
     """Clarabel with each of ``attempts``' settings in turn (default ``_CLARABEL_ATTEMPTS``):
-    (status, y) of the first that solves, or (why the last failed, None)."""
+    (status, y) of the first that solves, or (why the last failed, None); y with s last when
+    ``full``."""
     attempts = _CLARABEL_ATTEMPTS if attempts is None else attempts
     n = q.size - 1
     p = sp.csc_matrix((n + 1, n + 1))
@@ -228,7 +246,7 @@ def _solve_clarabel(a: sp.csc_matrix, b: np.ndarray, q: np.ndarray, n_lin: int, 
         status = _CLARABEL_STATUS.get(str(solution.status))
         last = Solve(SolverStatus.SOLVER_ERROR, detail=str(solution.status)) if status is None else Solve(status)
         if last.solved:
-            return last, np.asarray(solution.x[:n], dtype=float)
+            return last, np.asarray(solution.x[:n + 1] if full else solution.x[:n], dtype=float)
     return last, None
 
 

@@ -117,6 +117,9 @@ class _Working:
         self.escape = np.zeros(0, dtype=complex)
         # subproblems solved, those Clarabel could not solve, and those of them SCS solved
         self.solves = self.last_resort = self.scs_solved = 0
+        # whether the last subproblem's optimum was at the step cap: the next one's likely is too
+        # (the first iterations of a descent from afar), and Clarabel decides those (_conic.solve)
+        self.capped = False
 
     def stab_set(self) -> np.ndarray:
         """Indices of the stability rows in the subproblem."""
@@ -266,7 +269,9 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
         s_cap=work.step_cap,
         basis=work.loop.solver_basis,
     )
-    return conic.solve(program)
+    solved, x = conic.solve(program, clarabel_first=work.capped)
+    work.capped = solved.at_cap
+    return solved, x
 
 
 def _working_set(act: dict[str, np.ndarray], work: _Working, forced: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
