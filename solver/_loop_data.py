@@ -118,6 +118,11 @@ class LoopData:
     _roots_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @cached_property
+    def same_as_next(self) -> np.ndarray:
+        """(K - 1,) of bool: point k and point k + 1 belong to the same configuration."""
+        return self.config_index[1:] == self.config_index[:-1]
+
+    @cached_property
     def top_index(self) -> np.ndarray:
         """Index of each configuration's highest frequency (computed once: every iteration asks)."""
         return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])

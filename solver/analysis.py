@@ -222,10 +222,15 @@ def nyquist_unstable_poles(L: np.ndarray, open_loop_unstable: int, integrators: 
     finite_at = np.isfinite(L)
     finite = np.all(finite_at, axis=0)
     f = 1.0 + np.where(finite_at, L, 0.0)  # placeholder values, masked out below
-    phase = np.unwrap(np.angle(f), axis=0)
-    along = phase[-1] - phase[0]
-    low_arc = -integrators * np.pi + _wrap(2 * phase[0] + integrators * np.pi)
-    high_close = _wrap(-2 * phase[-1])
+    # the phase change along the data, as np.unwrap's (each step taken modulo 2 pi into [-pi, pi]
+    # where it is pi or more), without the unwrapped phase itself: only its ends are needed
+    p = np.angle(f)
+    dd = np.diff(p, axis=0)
+    ddmod = np.mod(dd + np.pi, 2 * np.pi) - np.pi
+    ddmod[(ddmod == -np.pi) & (dd > 0)] = np.pi
+    along = np.sum(np.where(np.abs(dd) < np.pi, dd, ddmod), axis=0)
+    low_arc = -integrators * np.pi + _wrap(2 * p[0] + integrators * np.pi)
+    high_close = _wrap(-2 * (p[0] + along))
     winding = np.round((2 * along + low_arc + high_close) / (2 * np.pi)).astype(int)
     z = np.where(finite, open_loop_unstable - winding, NYQUIST_NOT_EVALUATED)
     return int(z) if np.ndim(z) == 0 else z

@@ -210,21 +210,45 @@ def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Struc
     return c
 
 
+_packings = itertools.count()
+
+
 def _pack(frf: FRFData) -> tuple:
-    """FRF data as plain picklable parts (its metadata is a read-only mapping proxy)."""
-    return ([c.freq_hz for c in frf.configs], [c.response for c in frf.configs], list(frf.names),
+    """FRF data as plain picklable parts (its metadata is a read-only mapping proxy), with a token
+    that names this packing: a worker unpacks it, and builds its descents' points, once."""
+    return (f"{os.getpid()}:{next(_packings)}", [c.freq_hz for c in frf.configs], [c.response for c in frf.configs], list(frf.names),
             [c.theta for c in frf.configs], dict(frf.metadata), frf.source)
 
 
 def _unpack(packed: tuple) -> FRFData:
     """The FRF data :func:`_pack` took apart."""
-    return FRFData.from_arrays(*packed[:2], names=packed[2], thetas=packed[3], metadata=packed[4], source=packed[5])
+    return FRFData.from_arrays(*packed[1:3], names=packed[3], thetas=packed[4], metadata=packed[5], source=packed[6])
 
 
 def _loops(frf: FRFData, structure: Structure, kwargs: dict) -> tuple[LoopData, LoopData]:
     """A descent's points (lines and between them), and the lines alone, where starts are made."""
     full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
     return full, full.lines_only()
+
+
+# In a worker: the last searches' data, unpacked once, and their descents' points per structure
+# (every job of a search sends the same packing; a job then only descends)
+_unpacked: dict[str, tuple[FRFData, dict]] = {}
+_UNPACKED_KEPT = 4
+
+
+def _worker_data(packed: tuple, structure: Structure, kwargs: dict) -> tuple[FRFData, tuple[LoopData, LoopData]]:
+    """The FRF data of a packing and its descents' points (:func:`_loops`), made once per worker."""
+    hit = _unpacked.get(packed[0])
+    if hit is None:
+        while len(_unpacked) >= _UNPACKED_KEPT:
+            _unpacked.pop(next(iter(_unpacked)))
+        hit = _unpacked[packed[0]] = (_unpack(packed), {})
+    frf, loops = hit
+    key = (structure, kwargs.get("between", BETWEEN_LOG_SPACING))
+    if key not in loops:
+        loops[key] = _loops(frf, structure, kwargs)
+    return frf, loops[key]
 
 
 def _failed(recipe: Recipe, structure: Structure, message: str, seconds: float) -> SynthesisResult:
@@ -240,7 +264,7 @@ def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structu
     or None, why not, seconds)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
-        frf = _unpack(frf)
+        frf, (_, lines) = _worker_data(frf, structure, kwargs)
     if _cancelled(slot):
         raise Cancelled("cancelled")
     try:
@@ -261,7 +285,7 @@ def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure,
     :func:`_pack`, or in the caller, which may pass :func:`_loops`' pair)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
-        frf = _unpack(frf)
+        frf, loops = _worker_data(frf, structure, kwargs)
     full, loop = _loops(frf, structure, kwargs) if loops is None else loops
     try:
         if time.monotonic() > deadline:
@@ -298,7 +322,7 @@ def _lead_recipes(loop: LoopData, spec: Spec, initial: Controller | None, plant_
 def _lead_job(packed: tuple, spec: Spec, structure: Structure, initial: Controller | None, plant_unstable_poles: int,
               max_pole_rad_s: float | None) -> tuple[list[Recipe], str]:
     """:func:`_lead_recipes` in a worker process, on FRF data packed by :func:`_pack`."""
-    return _lead_recipes(LoopData.build(_unpack(packed), structure), spec, initial, plant_unstable_poles, max_pole_rad_s)
+    return _lead_recipes(_worker_data(packed, structure, {})[1][1], spec, initial, plant_unstable_poles, max_pole_rad_s)
 
 
 def _result(future: cf.Future, cancel: CancelToken | None):

@@ -211,24 +211,30 @@ def _violated_peaks(slack: np.ndarray, config_index: np.ndarray) -> np.ndarray:
         return bad
     k = np.flatnonzero(bad)
     # a stretch starts where the previous point is not violated or belongs to another configuration
-    starts = np.r_[True, (np.diff(k) > 1) | (config_index[k[1:]] != config_index[k[:-1]])]
+    starts = np.empty(k.size, dtype=bool)
+    starts[0] = True
+    starts[1:] = (np.diff(k) > 1) | (config_index[k[1:]] != config_index[k[:-1]])
     run = np.cumsum(starts) - 1
     worst = np.full(run[-1] + 1, -1)
     order = np.lexsort((slack[k], run))  # by stretch, then by slack: the first of each is its worst
-    first = np.r_[True, run[order][1:] != run[order][:-1]]
+    first = np.empty(order.size, dtype=bool)
+    first[0] = True
+    first[1:] = run[order][1:] != run[order][:-1]
     worst[run[order][first]] = k[order][first]
     out = np.zeros_like(bad)
     out[worst] = True
     return out
 
 
-def _neighbours(points: np.ndarray, config_index: np.ndarray) -> np.ndarray:
-    """The points next to ``points`` (boolean mask) in the same configuration. A violated peak
-    joins the working set with them: the next step moves the peak a little, usually onto a
-    neighbour, which would otherwise cost another round of constraint generation."""
-    same_left = np.r_[False, config_index[1:] == config_index[:-1]]
-    same_right = np.r_[config_index[:-1] == config_index[1:], False]
-    return (np.r_[points[1:], False] & same_right) | (np.r_[False, points[:-1]] & same_left)
+def _neighbours(points: np.ndarray, same_as_next: np.ndarray) -> np.ndarray:
+    """The points next to ``points`` (boolean mask) in the same configuration (``same_as_next``:
+    :attr:`LoopData.same_as_next`). A violated peak joins the working set with them: the next
+    step moves the peak a little, usually onto a neighbour, which would otherwise cost another
+    round of constraint generation."""
+    out = np.zeros_like(points)
+    out[:-1] = points[1:] & same_as_next
+    out[1:] |= points[:-1] & same_as_next
+    return out
 
 
 def _point_slack(rows: dict, lin: dict, x: np.ndarray, top_index: np.ndarray) -> np.ndarray:
@@ -346,9 +352,12 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
         if not any(np.any(v & ~forced[name]) for name, v in viol.items()) and not stab_viol.any():
             break  # the violated points were in the working set: solver tolerance, shorten
         for name, v in viol.items():
-            forced[name] |= v | _neighbours(v, loop.config_index)
+            forced[name] |= v | _neighbours(v, loop.same_as_next)
         # with their neighbours (the extension's points of one configuration are in frequency order)
-        work.stab_forced |= stab_viol | np.r_[stab_viol[1:], False] | np.r_[False, stab_viol[:-1]]
+        grown = stab_viol.copy()
+        grown[:-1] |= stab_viol[1:]
+        grown[1:] |= stab_viol[:-1]
+        work.stab_forced |= grown
         work.fit(forced)
     return status, x_new, False, rounds
 
