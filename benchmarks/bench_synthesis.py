@@ -4,7 +4,7 @@ The problem (issue 2, section 7): one joint in 4 configurations x 300 frequencie
 inertia spanning 50x, first resonances from 45 down to 10 Hz, a two-sample loop delay at 1 kHz.
 Run: ``python benchmarks/bench_synthesis.py [--repeat 5]``. Prints seconds and zeta of both, the
 single-start synthesis (target: median <= 0.2 s) and the multi-start search in worker processes
-(target: median wall time <= 0.5 s on 2 cores; the pool is started by an untimed first search), with the CPU time the search took in this process and the workers (the
+(target: median wall time <= 0.3 s on 2 cores, issue 22; the pool is started by an untimed first search), with the CPU time the search took in this process and the workers (the
 wall time depends on what else runs on the machine, the CPU time much less: compare both, and
 the load average printed with them), and every start's zeta and seconds.
 """

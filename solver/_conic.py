@@ -1,4 +1,5 @@
-"""The synthesis subproblem written in the conic standard form and solved by Clarabel (SCS last).
+"""The synthesis subproblem written in the conic standard form and solved: by fjrtune.solver._ipm,
+by Clarabel where that does not solve it or the answer must be Clarabel's (:func:`solve`), SCS last.
 
 One iteration of the synthesis (fjrtune.solver.synthesis) solves
 

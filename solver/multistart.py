@@ -405,6 +405,11 @@ def search(
         The best one, with ``starts`` listing every start's outcome (best first is not implied:
         they are in the order of :func:`recipes`) and ``seconds`` the search's wall time.
     """
+    from . import _ipm
+
+    # compiled (or loaded from numba's cache) before the budget starts: a first compile takes
+    # seconds, which the budget would otherwise spend on no design
+    _ipm.warm()
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s
     pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")

@@ -1,6 +1,7 @@
 """Bandwidth-maximizing FRF synthesis over all configurations: a convex-concave iteration.
 
-Every iteration solves one second-order-cone program (Clarabel, in its standard form written by
+Every iteration solves one second-order-cone program (fjrtune.solver._ipm's interior-point method, or
+Clarabel where the answer must be its: fjrtune.solver._conic.solve; in the standard form written by
 fjrtune.solver._conic) in the controller coefficients. Constraints (docs/method.md) at every data point, linearized around the current
 controller x_c so that each is an inner approximation:
 
