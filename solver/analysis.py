@@ -310,21 +310,23 @@ def analyze_config(
         gm, pm, crossover = _margins(L, freq)
         m_plant = estimate_integrators(config) if plant_integrators is None else plant_integrators
         omega_ext, g_ext = low_frequency_extension(config, m_plant)
-        L_ext = g_ext * controller.evaluate(omega_ext)
-        z = nyquist_unstable_poles(np.concatenate([L_ext, L]), plant_unstable_poles + controller.unstable_poles(), m_plant + controller.boundary_poles())
+        C_ext = controller.evaluate(omega_ext)
+        L_ext = g_ext * C_ext
+        boundary = controller.boundary_poles()
+        z = nyquist_unstable_poles(np.concatenate([L_ext, L]), plant_unstable_poles + controller.unstable_poles(), m_plant + boundary)
         circle = None if spec is None else float(np.min(np.abs(L + spec.sigma)) - spec.r_m)
         bandwidth = _bandwidth_hz(T, freq)
         # 1 / |G S| = |1 / G + C| on the data and below it, on the asymptote the Nyquist test
         # uses (an integrating plant's dip 1/G + C ~ 0 near sqrt(C(0) / J) can lie below the data),
         # and its limit C(0) at w -> 0 (an integrating plant: G S -> 1 / C(0))
-        stiffness = np.abs(np.concatenate([1.0 / g_ext + controller.evaluate(omega_ext), 1.0 / config.response + C]))
+        stiffness = np.abs(np.concatenate([1.0 / g_ext + C_ext, 1.0 / config.response + C]))
         at_hz = np.concatenate([omega_ext / (2 * np.pi), freq])
-        if m_plant > 0 and controller.boundary_poles() == 0:
+        if m_plant > 0 and boundary == 0:
             stiffness = np.r_[abs(controller.evaluate(np.zeros(1))[0]), stiffness]
             at_hz = np.r_[0.0, at_hz]
         k_stiff = int(np.nanargmin(stiffness)) if np.any(np.isfinite(stiffness)) else 0
         zeta = spec_check.zeta_rad_s(config.omega_rad_s, 1.0, L)
-        if m_plant + controller.boundary_poles() > 0:
+        if m_plant + boundary > 0:
             w_s, g_s = spec_extension(config, m_plant)
             zeta = min(zeta, spec_check.zeta_rad_s(w_s, 1.0, g_s * controller.evaluate(w_s)))
     return ConfigAnalysis(
