@@ -1,12 +1,22 @@
-"""The browser tests' shared fixtures: one Chromium and one dashboard without the 3D arm per test
-process (xdist worker), shared by the browser test files it runs; each test file gets its own
-tab (``page``). Helpers are in :mod:`e2e`."""
+"""The tests' shared fixtures: the solver compiled once per test process; for the browser tests one
+Chromium and one dashboard without the 3D arm per test process (xdist worker), shared by the
+browser test files it runs; each test file gets its own tab (``page``). Helpers are in :mod:`e2e`."""
 
 from __future__ import annotations
 
 import pytest
 
 from e2e import CHROMIUM, CHROMIUM_ARGS, make_app, open_tab, page_errors, wait_until
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _solver_compiled():
+    """The synthesis' interior-point solver compiled (or loaded from numba's cache) once per test
+    process before any test: on a fresh clone the first compile takes seconds, which would
+    otherwise fall into whichever test designs first (a browser test waiting for its design)."""
+    from fjrtune.solver import _ipm
+
+    _ipm.warm()
 
 
 @pytest.fixture(scope="session")
