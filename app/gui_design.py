@@ -14,6 +14,8 @@ import threading
 import time
 from typing import Any
 
+from viser._messages import RunJavascriptMessage  # how viser itself sends plotly.js to the page
+
 from . import design_service, plots
 from .coupled import own_data
 from .design_service import DesignOutcome, DesignRequest, Waiting
@@ -22,8 +24,42 @@ from .gui_render import DesignView, render_design
 from .markup import literal
 
 
+# Run once in the page (before its first design is drawn): a plot of a tab the user opened before
+# but is not looking at stays mounted, hidden, and viser's element calls Plotly.react for it on
+# every update, the visible plot waiting behind up to five such redraws (docs/speed.md). This
+# keeps a hidden plot's newest figure instead and draws it when the plot is shown again: viser's
+# own redraw on the width's change, or a ResizeObserver when the width did not change.
+DEFER_HIDDEN_PLOTS_JS = """(() => {
+    const P = window.Plotly;
+    if (!P || P.__fjrtuneDeferHidden) return;
+    P.__fjrtuneDeferHidden = true;
+    const react = P.react, pending = new WeakMap();
+    const shown = new ResizeObserver(entries => {
+        for (const entry of entries) {
+            const gd = entry.target, args = pending.get(gd);
+            if (!args || gd.offsetParent === null) continue;
+            pending.delete(gd);
+            shown.unobserve(gd);
+            const layout = args[2] || {};
+            if (layout.width) react.apply(P, args);  // else viser redraws it at its new width
+        }
+    });
+    P.react = function (gd, ...rest) {
+        if (gd && gd.offsetParent === null && gd._fullLayout) {  // drawn before, hidden now
+            pending.set(gd, [gd, ...rest]);
+            shown.observe(gd);
+            return Promise.resolve(gd);
+        }
+        pending.delete(gd);
+        return react.call(P, gd, ...rest);
+    };
+})();"""
+
+
 class DesignMixin:
     """The design requests and their drawing of a :class:`~fjrtune.app.dashboard.ClientSession`."""
+
+    _hidden_plots_deferred = False  # DEFER_HIDDEN_PLOTS_JS sent to the page
 
     _stop_waiting_line: Any = None  # ends the status line's account of the defaults (follow_defaults)
 
@@ -166,6 +202,10 @@ class DesignMixin:
     @guarded("Drawing")
     def show(self, view: DesignView) -> None:
         """Put a rendered design on the page, in one update."""
+        if not self._hidden_plots_deferred:
+            # after plotly.js, which viser sent with the first plot (messages arrive in order)
+            self.client.gui._websock_interface.queue_message(RunJavascriptMessage(source=DEFER_HIDDEN_PLOTS_JS))
+            self._hidden_plots_deferred = True
         with self.client.atomic():
             self.fig_loop.figure = view.loop
             self.fig_closed.figure = view.closed

@@ -136,6 +136,7 @@ HOOK = """() => {
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
     .map(gd => (gd._fullData || []).reduce((acc, tr) => acc + Array.from(tr.y || []).reduce((a, v) => a + (Number.isFinite(v) ? Math.abs(v) : 0), 0), 0))"""
 LOOP_TITLE = "Open loop L"
+VISITED_TABS = ("Bode C", "S T U", "Steps", "Nyquist", "Coupled", "Margins")
 # perf_counter -> the wall clock (the page's clock), taken once
 EPOCH_OFFSET = time.time() - time.perf_counter()
 
@@ -211,7 +212,7 @@ def load() -> str:
     return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
 
 
-# The breakdown's rows: (key, label); seconds unless the key ends in _kb.
+# The breakdown's rows: (key, label); seconds, kB for a key ending in _kb, a count for _n.
 STAGES = (
     ("to_server", "slider click -> server callback"),
     ("click_page", "  click -> page sends the value"),
@@ -230,6 +231,8 @@ STAGES = (
     ("parse", "  of which JSON.parse (all plots)"),
     ("plotly", "plotly: Plotly.react -> afterplot (Bode L)"),
     ("drawn", "server sent -> Bode L drawn"),
+    ("reacts_n", "plots redrawn by the update (count)"),
+    ("reacts", "  their Plotly.react calls, in all"),
     ("first", "= first answer drawn: click -> afterplot"),
     ("best", "best design drawn: click -> last redraw"),
     ("json_kb", "JSON of the update (kB)"),
@@ -243,6 +246,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6, help="clicks per slider (n has room for 2)")
     parser.add_argument("--robot", action="store_true", help="also draw the 3D Panda (software-rendered in headless Chromium: it takes ~2 cores here)")
     parser.add_argument("--sliders", default=",".join(SLIDER_STEPS), help="comma-separated slider labels")
+    parser.add_argument("--visit-tabs", action="store_true",
+                        help="open every tab once before timing (then Bode L again), as a user who has looked around: "
+                             "viser keeps a visited tab's plots mounted, hidden, and redraws them on every update")
     parser.add_argument("--polled", action="store_true",
                         help="time the browser by polling the plots' data from here every 5 ms (the method before the page's "
                              "redraw event was used: the polling itself loads the page and this process)")
@@ -300,6 +306,11 @@ def main() -> None:
             session = wait(lambda: next(iter(app.sessions.values()), None))
             wait(lambda: session.draws > 0 and not session.worker.busy)
             wait(session.layout_settled.is_set)
+            if args.visit_tabs:
+                for tab in (*VISITED_TABS, "Bode L"):
+                    page.get_by_role("tab", name=tab).click()
+                    page.wait_for_function("() => Array.from(document.querySelectorAll('.js-plotly-plot'))"
+                                           ".some(gd => gd.offsetParent !== null && gd._fullLayout)", timeout=30_000)
             for label in sliders:
                 reset_settings(session)
                 fid = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first.get_attribute("for")
@@ -400,7 +411,12 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
         const react = p.reacts.find(r => r.t0 >= t && r.title.startsWith(title));
         const drawn = p.afterplots.find(a => a.t >= t && a.title.startsWith(title));
         const parse = p.parses.filter(x => x.t0 >= t && (!drawn || x.t0 <= drawn.t)).reduce((a, x) => a + x.t1 - x.t0, 0);
-        return {batch: batch ? batch.t : null, react: react ? react.t0 : null, drawn: drawn ? drawn.t : null, parse};
+        // every plot redrawn for this update's batch (hidden ones of visited tabs too), before the next batch came
+        const next = batch ? p.batches.find(b => b.t > batch.t) : null;
+        const batchReacts = batch ? p.reacts.filter(r => r.t0 >= batch.t && (!next || r.t0 < next.t)) : [];
+        const reactsMs = batchReacts.reduce((a, r) => a + r.t1 - r.t0, 0);
+        return {batch: batch ? batch.t : null, react: react ? react.t0 : null, drawn: drawn ? drawn.t : null, parse,
+                reacts: batchReacts.length, reactsMs};
     }""", [sent_ms, LOOP_TITLE])
     if page_side["batch"] is not None and page_side["react"] is not None and page_side["drawn"] is not None:
         out["to_page"] = (page_side["batch"] - sent_ms) / 1e3
@@ -408,6 +424,8 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
         out["parse"] = page_side["parse"] / 1e3
         out["plotly"] = (page_side["drawn"] - page_side["react"]) / 1e3
         out["drawn"] = (page_side["drawn"] - sent_ms) / 1e3
+        out["reacts_n"] = page_side["reacts"]
+        out["reacts"] = page_side["reactsMs"] / 1e3
     return out
 
 
@@ -430,8 +448,8 @@ def print_report(rows: dict[str, dict[str, list[float]]], unchanged: dict[str, i
         xs = values(key)
         if not xs:
             continue
-        unit = "kB" if key.endswith("_kb") else "s "
-        fmt = "{:7.1f}" if key.endswith("_kb") else "{:7.3f}"
+        unit = "kB" if key.endswith("_kb") else "  " if key.endswith("_n") else "s "
+        fmt = "{:7.1f}" if key.endswith(("_kb", "_n")) else "{:7.3f}"
         print(f"  {label:<48} n={len(xs):<3} median {fmt.format(statistics.median(xs))} {unit}  90% {fmt.format(quantile(xs, 0.9))} {unit}")
     server, design = values("server"), values("design")
     if server and design and len(server) == len(design):
