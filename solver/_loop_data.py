@@ -227,15 +227,23 @@ class LoopData:
         """Per configuration, L on the low-frequency extension then on the data lines, frequency on
         the first axis; x (n,) or (M, n) -> arrays (K_i,) or (K_i, M)."""
         low = (x @ self.low_n_row.T) * self.low_g / (x @ self.low_d_row.T)
-        _, d, gn = self.values(x)
-        data = gn / d
+        # the lines only: the test is the one fjrtune.solver.analysis runs on the data
+        rows, bounds = self._nyquist_rows
+        data = (x @ self.gn_row[rows].T) / (x @ self.d_row[rows].T)
         out = []
         for i in range(len(self.names)):
-            # the lines only: the test is the one fjrtune.solver.analysis runs on the data
-            rows = (self.config_index == i) & self.line & self.measured
             ext = slice(i * LOW_EXTENSION_POINTS, (i + 1) * LOW_EXTENSION_POINTS)
-            out.append(np.concatenate([low[..., ext], data[..., rows]], axis=-1).T)
+            out.append(np.concatenate([low[..., ext], data[..., bounds[i]:bounds[i + 1]]], axis=-1).T)
         return out
+
+    @cached_property
+    def _nyquist_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The measured lines' points in configuration order, and where each configuration's begin
+        and end among them (:meth:`nyquist_loops` evaluates the loop there only)."""
+        keep = self.line & self.measured
+        rows = np.flatnonzero(keep)
+        counts = np.bincount(self.config_index[rows], minlength=len(self.names))
+        return rows, np.concatenate([[0], np.cumsum(counts)])
 
     @property
     def n_params(self) -> int:
