@@ -32,11 +32,14 @@ if numba is not None:
     _jit = numba.njit(cache=True, nogil=True)
     # the dot products over the rows may be summed in any order (SIMD): rounding-level changes only
     _jit_sum = numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+    # a small piece of the kernels, inlined where it is called (a call per cone was measured 65 %
+    # slower on a search's subproblems)
+    _jit_inline = numba.njit(cache=True, nogil=True, inline="always")
 else:  # pragma: no cover
     def _jit(f):
         return f
 
-    _jit_sum = _jit
+    _jit_sum = _jit_inline = _jit
 
 # Status codes of :func:`solve_dense`.
 SOLVED = 0
@@ -51,6 +54,17 @@ MAX_ITER = 60
 _STEP = 0.99  # fraction of the step to the cone's boundary
 
 
+@_jit_inline
+def _dot1(a, b, o, d):
+    """a1' b1 of the cone at offset o, dimension d (the parts after the first entry)."""
+    if d == 3:  # most cones: straight-line code
+        return a[o + 1] * b[o + 1] + a[o + 2] * b[o + 2]
+    t = 0.0
+    for j in range(1, d):
+        t += a[o + j] * b[o + j]
+    return t
+
+
 @_jit
 def scale(s, z, l, off, dims, wl, beta, v):
     """NT scaling of (s, z): for the linear rows wl = sqrt(s/z); per cone beta and v
@@ -61,24 +75,13 @@ def scale(s, z, l, off, dims, wl, beta, v):
         wl[i] = np.sqrt(s[i] / z[i])
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        if d == 3:  # most cones: straight-line code
-            s1 = s[o + 1] * s[o + 1] + s[o + 2] * s[o + 2]
-            z1 = z[o + 1] * z[o + 1] + z[o + 2] * z[o + 2]
-        else:
-            s1 = 0.0
-            z1 = 0.0
-            for j in range(1, d):
-                s1 += s[o + j] * s[o + j]
-                z1 += z[o + j] * z[o + j]
-        s1 = np.sqrt(s1)
-        z1 = np.sqrt(z1)
+        s1 = np.sqrt(_dot1(s, s, o, d))
+        z1 = np.sqrt(_dot1(z, z, o, d))
         if s[o] <= s1 or z[o] <= z1:
             return False
         sn = np.sqrt((s[o] - s1) * (s[o] + s1))
         zn = np.sqrt((z[o] - z1) * (z[o] + z1))
-        dot = 0.0
-        for j in range(d):
-            dot += s[o + j] * z[o + j]
+        dot = s[o] * z[o] + _dot1(s, z, o, d)
         gamma = np.sqrt(0.5 * (1.0 + dot / (sn * zn)))
         beta[k] = np.sqrt(sn / zn)
         # w = (s/sn + J z/zn) / (2 gamma); v = (w + e) / sqrt(2 (w0 + 1))
@@ -167,16 +170,8 @@ def jordan_solve(lam, r, l, off, dims, out):
         out[i] = r[i] / lam[i]
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        if d == 3:
-            l1r1 = lam[o + 1] * r[o + 1] + lam[o + 2] * r[o + 2]
-            l1sq = lam[o + 1] * lam[o + 1] + lam[o + 2] * lam[o + 2]
-        else:
-            l1r1 = 0.0
-            l1sq = 0.0
-            for j in range(1, d):
-                l1r1 += lam[o + j] * r[o + j]
-                l1sq += lam[o + j] * lam[o + j]
-        n1 = np.sqrt(l1sq)
+        l1r1 = _dot1(lam, r, o, d)
+        n1 = np.sqrt(_dot1(lam, lam, o, d))
         u0 = (lam[o] * r[o] - l1r1) / ((lam[o] - n1) * (lam[o] + n1))
         out[o] = u0
         inv = 1.0 / lam[o]
@@ -193,18 +188,9 @@ def max_step(lam, dv, l, off, dims):
             a = min(a, -lam[i] / dv[i])
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        if d == 3:
-            l1 = lam[o + 1] * lam[o + 1] + lam[o + 2] * lam[o + 2]
-            d1 = dv[o + 1] * dv[o + 1] + dv[o + 2] * dv[o + 2]
-            ld = lam[o + 1] * dv[o + 1] + lam[o + 2] * dv[o + 2]
-        else:
-            l1 = 0.0
-            d1 = 0.0
-            ld = 0.0
-            for j in range(1, d):
-                l1 += lam[o + j] * lam[o + j]
-                d1 += dv[o + j] * dv[o + j]
-                ld += lam[o + j] * dv[o + j]
+        l1 = _dot1(lam, lam, o, d)
+        d1 = _dot1(dv, dv, o, d)
+        ld = _dot1(lam, dv, o, d)
         # f(a) = (l0 + a d0)^2 - |l1 + a d1|^2 = qa a^2 + qb a + qc, qc > 0
         qa = dv[o] * dv[o] - d1
         qb = 2.0 * (lam[o] * dv[o] - ld)
@@ -237,10 +223,7 @@ def shift_interior(u, l, off, dims):
         m = min(m, u[i])
     for k in range(dims.size):
         o, d = off[k], dims[k]
-        t = 0.0
-        for j in range(1, d):
-            t += u[o + j] * u[o + j]
-        m = min(m, u[o] - np.sqrt(t))
+        m = min(m, u[o] - np.sqrt(_dot1(u, u, o, d)))
     if m <= 0.0:
         sh = 1.0 - m
         for i in range(l):

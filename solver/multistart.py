@@ -116,11 +116,6 @@ def _get_pool():
     global _pool, _shared
     with _pool_lock:
         if _pool is None:
-            # compiled (or loaded from numba's cache) here first: forked workers inherit it, and
-            # the others find the cache written instead of each compiling it at once
-            from . import _ipm
-
-            _ipm.warm()
             try:
                 method = "fork" if threading.active_count() == 1 else "forkserver"
                 ctx = mp.get_context(method)
@@ -407,8 +402,9 @@ def search(
     """
     from . import _ipm
 
-    # compiled (or loaded from numba's cache) before the budget starts: a first compile takes
-    # seconds, which the budget would otherwise spend on no design
+    # compiled (or loaded from numba's cache) before the budget starts, and before the pool: a
+    # first compile takes seconds, which the budget would otherwise spend on no design; forked
+    # workers inherit it, the others find the cache written instead of each compiling it at once
     _ipm.warm()
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import clarabel
 import numpy as np
 import pytest
+from test_conic import _random_program
 
 from fjrtune.solver import _conic as conic, _ipm
 from fjrtune.solver._conic import ConeProgram
@@ -33,18 +36,11 @@ def _cone_margin(slack: np.ndarray, n_lin: int, soc: list[int]) -> float:
 
 
 def _program(seed: int, k: int, n: int, cap: float) -> ConeProgram:
-    """A subproblem of the synthesis' form: cone rows with room at x0 (feasible, bounded)."""
+    """A subproblem of the synthesis' form (test_conic's random program: feasible, bounded), with s
+    in some cone rows only, as the S cones, and the given step cap."""
+    p = _random_program(seed, k, n)
     rng = np.random.default_rng(seed)
-    x0 = rng.normal(size=n)
-    x0 /= 2 * np.linalg.norm(x0)
-    re, im = rng.normal(size=(k, n)), rng.normal(size=(k, n))
-    rhs = rng.normal(size=(k, n))
-    need = np.hypot(re @ x0, im @ x0) + rng.uniform(0.01, 1.0, k)
-    rhs += np.outer((need - rhs @ x0) / (x0 @ x0), x0)
-    weight = np.where(rng.uniform(size=k) < 0.4, rng.uniform(0.0, 2.0, k), 0.0)  # s in some rows only, as the S cones
-    linear = rng.normal(size=(3 * n, n))
-    lower = linear @ x0 - rng.uniform(0.0, 0.5, 3 * n)
-    return ConeProgram(rhs, re, im, weight, linear, lower, s_cap=cap)
+    return replace(p, weight=np.where(rng.uniform(size=k) < 0.4, p.weight, 0.0), s_cap=cap)
 
 
 def test_known_answer():
