@@ -13,6 +13,7 @@ from typing import Any
 
 import viser
 from viser._messages import GuiUpdateMessage  # the page's control messages, as the websocket delivers them
+from viser._messages import SetCameraFovMessage  # to ask the page for its camera (its 3D view's width)
 
 from fjrtune.solver.methods import METHODS
 
@@ -28,7 +29,7 @@ CANVAS_LEFT_PX = 140
 CANVAS_SQUEEZED_PX = 130
 WIDTH_SETTLE_S = 0.7
 WIDTH_STEPS = 6
-WIDTH_QUIET_S = 3.0  # no camera message this long after a width change: the view kept its size
+WIDTH_QUIET_S = 3.0  # no camera message this long after a width change or a question: the page is asked (again)
 
 
 class LayoutMixin:
@@ -125,6 +126,7 @@ class LayoutMixin:
             self.layout_settled.set()
         else:  # the plots up to the controls, docked on the right
             self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
+            self._width_confirmed: float | None = None
             self.client.camera.on_update(self._fill_width)
 
     async def _fill_width(self, camera: Any) -> None:
@@ -132,15 +134,17 @@ class LayoutMixin:
         control panel, docked on the right then.
 
         The camera messages give the 3D view's width (``image_width``, device pixels, taken as CSS
-        pixels); they also come while the page lays itself out (the first may be of the page
-        without its panels), and late. So the width is set only once the view has kept its size
-        for :data:`WIDTH_SETTLE_S`, to leave :data:`CANVAS_LEFT_PX` of it, and checked again after
-        each change, at most :data:`WIDTH_STEPS` times. A view at viser's minimum
-        (:data:`CANVAS_SQUEEZED_PX`) means that a step overshot (a measurement of the page before
-        its layout, or at a browser zoom above 100 %) and viser squeezed the controls: the plots go
-        back to their first width and the next message measures again. The figures' aspect
-        (height / width) follows, so that their height stays. A resize by the user afterwards
-        stays theirs."""
+        pixels). They come while the page lays itself out (the first may be of the page without its
+        panels), during the panel's width animation (each frame a width), late, and with the width
+        the canvas had before a change (the page reads it before it resizes the canvas). So a width
+        is used only once the view has kept it for :data:`WIDTH_SETTLE_S` and a fresh message,
+        asked for then (:meth:`_ask_width`), gives it again. The plots are then set to leave
+        :data:`CANVAS_LEFT_PX` of the view, and checked again the same way after each change, at
+        most :data:`WIDTH_STEPS` times. A view at viser's minimum (:data:`CANVAS_SQUEEZED_PX`) means
+        that a step overshot (a measurement of the page before its layout, or at a browser zoom
+        above 100 %) and viser squeezed the controls: the plots go back to their first width and
+        are measured again. The figures' aspect (height / width) follows, so that their height
+        stays. A resize by the user afterwards stays theirs."""
         self._width_seen = float(camera.image_width)
         if self._width_timer is not None:
             self._width_timer.cancel()
@@ -148,10 +152,24 @@ class LayoutMixin:
         if not self.layout_settled.is_set():
             self._width_timer = asyncio.get_running_loop().call_later(WIDTH_SETTLE_S, self._settle_width)
 
+    def _ask_width(self) -> None:
+        """Make the page send a camera message now, with the 3D view's width as it is now: the
+        field of view the page has, sent again (viser's page answers each one with its camera;
+        the camera handle's setter sends nothing for an unchanged value)."""
+        self.client._websock_connection.queue_message(SetCameraFovMessage(self.client.camera.fov))
+        self.client.flush()
+
     def _settle_width(self) -> None:
         self._width_timer = None
+        if self._closed or self.layout_settled.is_set():
+            return
         seen = self._width_seen
-        if self._closed:
+        loop = asyncio.get_running_loop()
+        if seen != self._width_confirmed:  # not yet given again by a message asked for after it
+            self._width_confirmed = seen
+            self._ask_width()
+            # no answer at all (a page that sends none): the width seen stands then
+            self._width_timer = loop.call_later(WIDTH_QUIET_S, self._settle_width)
             return
         if seen < CANVAS_SQUEEZED_PX:  # a view of width 0 too: squeezed out
             width_px = float(PLOT_PANEL_WIDTH_PX)
@@ -159,20 +177,23 @@ class LayoutMixin:
             width_px = self._width_px
         else:
             width_px = max(float(PLOT_PANEL_WIDTH_PX), self._width_px + seen - CANVAS_LEFT_PX)
-        if width_px == self._width_px:  # nothing to change (at the first width too: a small window)
+        if width_px == self._width_px or self._width_steps >= WIDTH_STEPS:
+            # nothing to change (at the first width too: a small window), or no more steps: a
+            # squeezed view still goes back to the first width
+            if seen < CANVAS_SQUEEZED_PX and self._width_px != PLOT_PANEL_WIDTH_PX:
+                self._set_plot_width(float(PLOT_PANEL_WIDTH_PX))
             self.layout_settled.set()
             return
         self._width_steps += 1
         self._set_plot_width(width_px)
-        if self._width_steps >= WIDTH_STEPS:
-            self.layout_settled.set()
-        else:  # a change the page did not make (its own limit) brings no camera message: settled then
-            self._width_timer = asyncio.get_running_loop().call_later(WIDTH_QUIET_S, self.layout_settled.set)
+        # a change the page did not make (its own limit) brings no camera message: ask then
+        self._width_timer = loop.call_later(WIDTH_QUIET_S, self._settle_width)
 
     def _set_plot_width(self, width_px: float) -> None:
         """The plots panel ``width_px`` wide, the figures' aspect (height / width) following so that
         their height stays (event loop)."""
         self.panel.set_width(width_px)
+        self._width_confirmed = None  # the view's next width must be given twice again
         for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta):
             handle.aspect = handle.aspect * self._width_px / width_px
         self._width_px = width_px
