@@ -82,6 +82,10 @@ def page_errors(pg) -> list[str]:
 def open_tab(app: Dashboard, browser, viewport=VIEWPORT):
     """A new browser tab on ``app`` after its first design; ``tab.session`` is its server session."""
     context = browser.new_context(viewport=viewport, accept_downloads=True)
+    # Playwright's own waits (a click until the element takes it, a screenshot until the page
+    # renders) get the time a loaded 2-core machine needs with the 3D arm drawn in software: at
+    # its default 30 s a screenshot and a click of the robot tab timed out there under load
+    context.set_default_timeout(90_000)
     pg = context.new_page()
     pg.errors = []  # the page's uncaught script errors (plotly's among them)
     pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
