@@ -12,12 +12,10 @@ them (a few milliseconds), the UI layer draws them.
 
 from __future__ import annotations
 
+import json
 import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
-
-import plotly.graph_objects as go
-from plotly.subplots import make_subplots
 
 from fjrtune.solver.frf import FRFData
 from fjrtune.solver.time_response import StepResponse, default_duration_s, step_responses
@@ -76,26 +74,33 @@ def design_steps(outcome: DesignOutcome) -> tuple[dict[str, list[StepResponse]],
     return curves, left_out
 
 
-def draw_steps(curves: Mapping[str, Sequence[StepResponse]], title: str = "") -> go.Figure:
+def draw_steps(curves: Mapping[str, Sequence[StepResponse]], title: str = "") -> plots.Figure:
     """Reference step (top, rad/rad) and load-disturbance step (bottom, mrad per Nm) of every
-    configuration and method, shaded by inertia as in the other plots (plots.METHOD_STYLE)."""
-    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08)
+    configuration and method, shaded by inertia as in the other plots (plots.METHOD_STYLE).
+
+    Built as the other figures are (:class:`~fjrtune.app.plots.Figure`, plain dicts): plotly's own
+    ``go.Figure`` with ``make_subplots`` took 0.10 s of the server's Python per design drawn, in a
+    thread that holds the interpreter lock while the next answer is designed and sent
+    (docs/speed.md)."""
+    layout = json.loads(plots._subplot_layout_json(2, None, 0.08))
+    traces = []
     for method, steps in curves.items():
         scale, dash = plots.METHOD_STYLE.get(method, ("Greys", "solid"))
         for s, color in zip(steps, plots.shades([s.theta for s in steps], scale)):
             theta = "" if s.theta is None else f" (θ = {s.theta:.3g} kg m²)"
             common = dict(mode="lines", line=dict(color=color, dash=dash, width=1.5), legendgroup=f"{method}/{s.name}",
                           name=f"{literal(method)}: {literal(s.name)}{theta}")
-            fig.add_trace(go.Scatter(x=s.t_s, y=s.reference_rad_per_rad, **common), row=1, col=1)
-            fig.add_trace(go.Scatter(x=s.t_s, y=1e3 * s.disturbance_rad_per_nm, showlegend=False, **common), row=2, col=1)
-    fig.add_hline(y=1.0, line=dict(color="gray", width=1, dash="dot"), row=1, col=1)
-    fig.update_yaxes(title_text="y / r [rad/rad]", row=1, col=1)
-    fig.update_yaxes(title_text="y per torque step [mrad/Nm]", row=2, col=1)
-    fig.update_xaxes(title_text="time after the step [s]", row=2, col=1)
-    fig.update_layout(template="plotly_white", margin=dict(l=60, r=20, t=34, b=50), uirevision="keep",
-                      title=dict(text=title or "Reference step (top) and load-disturbance step (bottom)", x=0.01, font=dict(size=13)),
-                      legend=dict(orientation="h", yanchor="top", y=-0.1, x=0, font=dict(size=10)))
-    return fig
+            traces.append(plots._on_row(dict(common, x=s.t_s, y=s.reference_rad_per_rad), 1))
+            traces.append(plots._on_row(dict(common, x=s.t_s, y=1e3 * s.disturbance_rad_per_nm, showlegend=False), 2))
+    # the reference's final value, as plotly's add_hline draws it
+    layout["shapes"] = [dict(type="line", xref="x domain", x0=0, x1=1, yref="y", y0=1.0, y1=1.0,
+                             line=dict(color="gray", width=1, dash="dot"))]
+    layout["yaxis"]["title"] = dict(text="y / r [rad/rad]")
+    layout["yaxis2"]["title"] = dict(text="y per torque step [mrad/Nm]")
+    layout["xaxis2"]["title"] = dict(text="time after the step [s]")
+    layout["title"] = dict(text=title or "Reference step (top) and load-disturbance step (bottom)", x=0.01, font=dict(size=13))
+    layout["legend"] = dict(orientation="h", yanchor="top", y=-0.1, x=0, font=dict(size=10))
+    return plots._figure(traces, layout)
 
 
 def render_steps(outcome: DesignOutcome) -> StepsView:
