@@ -91,6 +91,14 @@ class LoopData:
     between : float
         The largest log-frequency step of the points held between neighbouring lines
         (:func:`fjrtune.solver._between.between_lines`; 0: the data lines only).
+    s_weight, s_floor : ndarray (K,) or None
+        Per point, the factor of the S weight (zeta is then min over the ``s_point`` of
+        w |P| / (s_weight |D|)) and a fixed crossover the S cone holds besides it: a gain-scheduled
+        design's zeta is the worst ratio of each configuration's crossover to its own reference,
+        never below its floor (fjrtune.solver.scheduled_synthesis). None: factor 1, no floor.
+    spec_relax : ndarray (K,) or None
+        Per point, a factor >= 1 by which the spec's bounds (margin, T, U, G S, roll-off) are
+        loosened there (a scheduled design's FRFs interpolated between configurations). None: 1.
     """
 
     structure: Structure
@@ -114,6 +122,9 @@ class LoopData:
     g: np.ndarray
     s_point: np.ndarray
     between: float = 0.0
+    s_weight: np.ndarray | None = None
+    s_floor: np.ndarray | None = None
+    spec_relax: np.ndarray | None = None
     # the last few free denominators' roots (:meth:`_free_roots`)
     _roots_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -128,8 +139,10 @@ class LoopData:
         return np.flatnonzero(np.r_[self.config_index[1:] != self.config_index[:-1], True])
 
     @classmethod
-    def build(cls, frf: FRFData, structure: Structure, between: float = 0.0) -> "LoopData":
-        """Flatten ``frf`` for ``structure``; choose the scalings from the data lines.
+    def build(cls, frf: FRFData, structure: Structure, between: float = 0.0, scales: tuple[float, float] | None = None) -> "LoopData":
+        """Flatten ``frf`` for ``structure``; choose the scalings from the data lines (or take
+        ``scales`` = (omega_scale, gain_scale), so that coefficient vectors carry over from
+        another LoopData).
 
         With ``between > 0`` points are added between neighbouring lines of each configuration, at
         most ``between`` apart in ln(w) and at least one per interval, with the plant estimated
@@ -154,6 +167,8 @@ class LoopData:
         if not np.any(near):
             near = np.ones_like(omega, dtype=bool)
         gain_scale = float(np.exp(-np.mean(np.log(np.abs(g[near])))))
+        if scales is not None:
+            omega_scale, gain_scale = (float(v) for v in scales)
         integrators = [estimate_integrators(c) for c in frf.configs]
         # each configuration's lines, the points between them and the extension below them
         parts = [between_lines(c.omega_rad_s, c.response, between) if between > 0 else (np.zeros(0), np.zeros(0, dtype=complex))
@@ -199,7 +214,10 @@ class LoopData:
         keep = self.line
         return replace(self, omega_rad_s=self.omega_rad_s[keep], config_index=self.config_index[keep], n_row=self.n_row[keep],
                        d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], measured=self.measured[keep],
-                       g=self.g[keep], s_point=self.s_point[keep], between=0.0)
+                       g=self.g[keep], s_point=self.s_point[keep], between=0.0,
+                       s_weight=None if self.s_weight is None else self.s_weight[keep],
+                       s_floor=None if self.s_floor is None else self.s_floor[keep],
+                       spec_relax=None if self.spec_relax is None else self.spec_relax[keep])
 
     @cached_property
     def measured_min_rad_s(self) -> float:
@@ -625,16 +643,25 @@ class LoopData:
         # S in the order the synthesis has always walked the terms in
         act = {"margin": terms.pop("margin"), "T": terms.pop("T"),
                "S": np.where(self.s_point, abs_d / (self.omega_rad_s * np.abs(d + gn)), 0.0), **terms}
+        if self.s_weight is not None:
+            act["S"] = act["S"] * self.s_weight
         top = np.zeros_like(abs_d)
         k = self.top_index
         top[..., k] = np.abs(gn[..., k]) / (TOP_LOOP_GAIN * abs_d[..., k])
         act["rolloff"] = top
+        if self.spec_relax is not None:
+            for name in act:
+                if name != "S":
+                    act[name] = act[name] / self.spec_relax
         return act
 
     def zeta(self, x: np.ndarray) -> float:
         """The largest zeta with |zeta/(j w) S| <= 1 at every ``s_point``: min w |P| / |D|."""
         _, d, gn = self.values(x)
-        return spec_check.zeta_rad_s(self.omega_rad_s[self.s_point], d[..., self.s_point], gn[..., self.s_point])
+        w = self.omega_rad_s[self.s_point]
+        if self.s_weight is not None:
+            w = w / self.s_weight[self.s_point]
+        return spec_check.zeta_rad_s(w, d[..., self.s_point], gn[..., self.s_point])
 
 
 def _ray_damping(angle: float) -> float:

@@ -245,7 +245,112 @@ def random_family(
     return plants, FRFData.from_arrays(freq, np.column_stack(responses), names=names, thetas=thetas, metadata=meta, source=f"random_family({kind})")
 
 
-def _joint_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int) -> tuple[list[FlexibleJoint], list[float]]:
+@dataclass(frozen=True)
+class JointFamily:
+    """A flexible joint whose link inertia theta varies: the true plant at any theta.
+
+    The chain motor - (gear -) link of :func:`random_family`'s ``two_mass`` and ``three_mass``
+    kinds: inertias ``j_motor_kgm2 * [1, *inner_ratios]`` and the link's theta, springs
+    ``stiffnesses_nm_per_rad``, modal damping ``etas`` (one (anti-resonance, resonance) pair per
+    mode), friction corner ``f_friction_hz`` (the rigid-body damping follows the total inertia),
+    a loop delay.
+    """
+
+    j_motor_kgm2: float
+    inner_ratios: tuple[float, ...]
+    stiffnesses_nm_per_rad: tuple[float, ...]
+    etas: tuple[tuple[float, float], ...]
+    f_friction_hz: float
+    delay_s: float
+
+    def plant(self, theta_kgm2: float) -> FlexibleJoint:
+        """The joint with link inertia ``theta_kgm2``."""
+        inertias = self.j_motor_kgm2 * np.array([1.0, *self.inner_ratios, theta_kgm2 / self.j_motor_kgm2])
+        wa, wn = chain_modes(inertias, self.stiffnesses_nm_per_rad)
+        j_total = float(inertias.sum())
+        modes = tuple((float(a), float(e[0]), float(n), float(e[1])) for a, n, e in zip(wa, wn, self.etas))
+        return FlexibleJoint(j_total, j_total * 2 * np.pi * self.f_friction_hz, modes, self.delay_s)
+
+
+@dataclass(frozen=True)
+class ChainFamily:
+    """A physical chain motor - (gear -) link with dashpots, whose link inertia theta varies.
+
+    Unlike :class:`JointFamily` (modal damping fixed per mode while the modes move), every
+    parameter but theta is fixed: springs ``stiffnesses_nm_per_rad``, dashpots in parallel with
+    them ``dampings_nms_per_rad``, viscous friction ``friction_nms_per_rad`` on the motor, and a
+    loop delay. Its collocated response (motor torque -> motor angle) at each theta is then the
+    exact response of one linear system in which theta is one body's inertia, as a physical
+    joint's is (fjrtune.solver._theta_interp: a Moebius function of theta at each frequency).
+    """
+
+    inertias_kgm2: tuple[float, ...]  # motor (and gear): the link's is theta
+    stiffnesses_nm_per_rad: tuple[float, ...]
+    dampings_nms_per_rad: tuple[float, ...]
+    friction_nms_per_rad: float
+    delay_s: float
+
+    def plant(self, theta_kgm2: float) -> FlexibleJoint:
+        """The joint with link inertia ``theta_kgm2``, in the rigid-body-and-modes form."""
+        j = np.array([*self.inertias_kgm2, theta_kgm2], dtype=float)
+        n = j.size
+        stiff, damp = np.zeros((n, n)), np.zeros((n, n))
+        for i, (k, c) in enumerate(zip(self.stiffnesses_nm_per_rad, self.dampings_nms_per_rad)):
+            block = np.array([[1.0, -1.0], [-1.0, 1.0]])
+            stiff[np.ix_([i, i + 1], [i, i + 1])] += k * block
+            damp[np.ix_([i, i + 1], [i, i + 1])] += c * block
+        damp[0, 0] += self.friction_nms_per_rad
+        # G = [(M s^2 + C s + K)^-1]_00 = det(A without row and column 0) / det(A), polynomials in s
+        den = _poly_det([[np.array([j[r] * (r == q), damp[r, q], stiff[r, q]]) for q in range(n)] for r in range(n)])
+        num = _poly_det([[np.array([j[r] * (r == q), damp[r, q], stiff[r, q]]) for q in range(1, n)] for r in range(1, n)])
+        poles, zeros = np.roots(den), np.roots(num)
+        pairs_n = sorted((p for p in poles if p.imag > 0), key=abs)
+        pairs_a = sorted((z for z in zeros if z.imag > 0), key=abs)
+        # the rigid body's poles: s = 0 and the friction pole -B / J (the real one nearest 0 besides it)
+        real = np.sort(np.abs(poles[np.abs(poles.imag) <= 1e-9 * np.maximum(np.abs(poles), 1.0)].real))
+        rigid = -float(real[1]) if real.size > 1 else 0.0
+        modes = tuple((float(abs(a)), float(-a.real / abs(a)), float(abs(p)), float(-p.real / abs(p))) for a, p in zip(pairs_a, pairs_n))
+        # J such that the form's gain is the chain's: (1 / J) prod (w_n / w_a)^2 = num_0 / den_0
+        j_form = float(np.prod([(m[2] / m[0]) ** 2 for m in modes])) * den[0] / num[0]
+        return FlexibleJoint(j_form, -rigid * j_form, modes, self.delay_s)
+
+
+def _poly_det(m: list[list[np.ndarray]]) -> np.ndarray:
+    """Determinant of a small matrix of polynomials (highest power first), by cofactors."""
+    if len(m) == 1:
+        return m[0][0]
+    out = np.zeros(1)
+    for q in range(len(m)):
+        minor = [row[:q] + row[q + 1:] for row in m[1:]]
+        term = np.polymul(m[0][q], _poly_det(minor))
+        out = np.polyadd(out, term if q % 2 == 0 else -term)
+    return out
+
+
+def random_chain_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int) -> tuple[ChainFamily, list[float]]:
+    """A random :class:`ChainFamily` drawn as :func:`random_joint_family` draws its joints (the
+    lightest configuration's top resonance at 25-70 Hz, damping ratios about 0.03-0.1 there), and
+    ``n_configs`` link inertias spanning ``spread`` (geometric)."""
+    j_motor = _log_uniform(rng, 0.2, 2.0)
+    inner = [] if masses == 2 else [j_motor * _log_uniform(rng, 0.1, 1.0)]
+    link = j_motor * _log_uniform(rng, 0.05, 0.3) * np.geomspace(1.0, spread, n_configs)
+    k_ratios = np.array([1.0] if masses == 2 else [1.0, _log_uniform(rng, 0.3, 3.0)])
+    etas = rng.uniform(0.03, 0.1, size=masses - 1)
+    f_top_hz = _log_uniform(rng, 25.0, 70.0)
+    f_friction_hz = _log_uniform(rng, 0.001, 0.02)
+    light = np.array([j_motor, *inner, link[0]])
+    _, wn_light = chain_modes(light, k_ratios)
+    k = (2 * np.pi * f_top_hz / wn_light[-1]) ** 2 * k_ratios
+    # a dashpot per spring: damping ratio eta for the two bodies it joins alone (lightest pose)
+    c = [2 * e * np.sqrt(kk * light[i] * light[i + 1] / (light[i] + light[i + 1])) for i, (kk, e) in enumerate(zip(k, etas))]
+    friction = 2 * np.pi * f_friction_hz * float(light.sum())
+    family = ChainFamily((j_motor, *inner), tuple(float(v) for v in k), tuple(float(v) for v in c), friction, delay_s)
+    return family, [float(v) for v in link]
+
+
+def random_joint_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int) -> tuple[JointFamily, list[float]]:
+    """A random :class:`JointFamily` and ``n_configs`` link inertias spanning ``spread``
+    (geometric), as :func:`random_family` draws them."""
     j_motor = _log_uniform(rng, 0.2, 2.0)
     # inertias of the chain relative to the motor: [motor, (gear,) link]; the link one varies
     inner = [] if masses == 2 else [_log_uniform(rng, 0.1, 1.0)]
@@ -257,15 +362,14 @@ def _joint_family(rng: np.random.Generator, n_configs: int, spread: float, delay
     # Stiffness: the lightest configuration's highest resonance at f_top (modes scale as sqrt(k)).
     _, wn_light = chain_modes(j_motor * np.array([1.0, *inner, link_ratios[0]]), k_ratios)
     k_scale = (2 * np.pi * f_top_hz / wn_light[-1]) ** 2
-    plants, thetas = [], []
-    for r in link_ratios:
-        inertias = j_motor * np.array([1.0, *inner, r])
-        wa, wn = chain_modes(inertias, k_scale * np.asarray(k_ratios))
-        j_total = float(inertias.sum())
-        modes = tuple((float(a), float(e[0]), float(n), float(e[1])) for a, n, e in zip(wa, wn, etas))
-        plants.append(FlexibleJoint(j_total, j_total * 2 * np.pi * f_friction_hz, modes, delay_s))
-        thetas.append(float(j_motor * r))
-    return plants, thetas
+    family = JointFamily(j_motor, tuple(inner), tuple(float(k) for k in k_scale * np.asarray(k_ratios)),
+                         tuple((float(a), float(b)) for a, b in etas), f_friction_hz, delay_s)
+    return family, [float(j_motor * r) for r in link_ratios]
+
+
+def _joint_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int) -> tuple[list[FlexibleJoint], list[float]]:
+    family, thetas = random_joint_family(rng, n_configs, spread, delay_s, masses)
+    return [family.plant(t) for t in thetas], thetas
 
 
 def _transmission_modes_rad_s(pulley_kgm2: float, load_kgm2: float, k1: float, k2: float) -> np.ndarray:

@@ -175,18 +175,31 @@ def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: floa
     """Complex left-side rows of each cone, scaled like the right sides; the spec's cones divided
     by ``relax`` (>= 1 while feasibility is being restored), the S rows for zeta = ``zeta_c``."""
     w = loop.omega_rad_s
+    top_relax, margin = relax, spec.r_m / relax
+    if loop.spec_relax is not None:  # per point (a scheduled design between its configurations)
+        relax, top_relax = relax * loop.spec_relax, relax * loop.spec_relax[loop.top_index]
+        margin = (spec.r_m / relax)[:, None]
     rows = {
-        "margin": (spec.r_m / relax) * loop.d_row / lin["abs_x"][:, None],
+        "margin": margin * loop.d_row / lin["abs_x"][:, None],
         "T": (np.abs(spec.w_t(w)) / (relax * lin["abs_p"]))[:, None] * loop.gn_row,
         # between the lines only Re(conj(P_c) P) >= 0 (zero left side): zeta is the data lines' figure
-        "S": (np.where(loop.s_point, zeta_c, 0.0) / (w * lin["abs_p"]))[:, None] * loop.d_row,
+        "S": (np.where(loop.s_point, _s_target(loop, zeta_c), 0.0) / (w * lin["abs_p"]))[:, None] * loop.d_row,
     }
     if spec.alpha > 0:
         rows["U"] = (spec.alpha * loop.gain_scale / (relax * lin["abs_p"]))[:, None] * loop.n_row
     if spec.stiffness > 0:  # |G S| <= 1/K: K |G| |D| <= |P| (G = g / gain_scale)
         rows["GS"] = (spec.stiffness * np.abs(loop.g) / (loop.gain_scale * relax * lin["abs_p"]))[:, None] * loop.d_row
-    rows["rolloff"] = loop.gn_row[loop.top_index] / (relax * TOP_LOOP_GAIN * lin["abs_d"])[:, None]
+    rows["rolloff"] = loop.gn_row[loop.top_index] / (top_relax * TOP_LOOP_GAIN * lin["abs_d"])[:, None]
     return rows
+
+
+def _s_target(loop: LoopData, zeta_c: float) -> float | np.ndarray:
+    """The crossover the S cone holds at each point: zeta_c, or with per-point weights and floors
+    (a gain-scheduled design, :attr:`LoopData.s_weight`) zeta_c times the weight, at least the floor."""
+    if loop.s_weight is None:
+        return zeta_c
+    target = zeta_c * loop.s_weight
+    return target if loop.s_floor is None else np.maximum(target, loop.s_floor)
 
 
 def _kind_slack(rows: dict, lin: dict, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -758,6 +771,8 @@ def _descend(work: _Working, d: _Descent, positive: bool, plant_unstable_poles: 
             forced[name] &= act[name] >= _KEEP
         weights = {name: np.zeros_like(act["S"]) for name in work.names}
         weights["S"] = act["S"]  # zeta_c |D_c| / (w |P_c|): s is a relative rise of zeta
+        if loop.s_floor is not None:  # a point held at its floor does not rise with s
+            weights["S"] = np.where(zeta * loop.s_weight >= loop.s_floor, act["S"], 0.0)
         solver_status_, x_new, clean, solves = _generate(work, lin, rows, act, weights, np.zeros(loop.top_index.size), x, forced, positive)
         if x_new is None:
             d.status, d.diagnosis = Status.SOLVER_FAILED, f"iteration {it}: the convex subproblem could not be solved ({solver_status_}); kept the best controller so far"

@@ -1,0 +1,176 @@
+"""Gain-scheduled synthesis on theta (issue 21): the controller, the FRFs between configurations,
+and the design on generated families whose true model at any theta is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fjrtune.solver import plants
+from fjrtune.solver import _theta_interp as theta_interp
+from fjrtune.solver._true_plant_check import true_check
+from fjrtune.solver.controller import Controller, Structure
+from fjrtune.solver.frf import FRFConfig, FRFData
+from fjrtune.solver.scheduled import ScheduledController
+from fjrtune.solver.scheduled_synthesis import between_thetas, scheduling_values, synthesize_scheduled
+from fjrtune.solver.specs import Spec
+
+SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)  # the paper's margins: sigma = 1, r_m = 0.5
+
+
+def _family(seed: int, masses: int, n_configs: int, spread: float, noise: float = 0.01, n_freq: int = 150):
+    rng = np.random.default_rng(seed)
+    family, thetas = plants.random_chain_family(rng, n_configs, spread, 0.001, masses)
+    freq = np.geomspace(0.1, 100.0, n_freq)
+    responses = [family.plant(t).evaluate(2 * np.pi * freq) for t in thetas]
+    if noise:
+        responses = plants.noisy(responses, rng, noise)
+    frf = FRFData.from_arrays(freq, np.column_stack(responses), names=[f"J{t:.3g}" for t in thetas], thetas=thetas)
+    return family, frf
+
+
+# --- the controller ---------------------------------------------------------------------------
+
+
+def test_a_scheduled_controller_frozen_at_theta_is_the_polynomial_sum():
+    # C(s; x) = (1 + 2x + 3x^2) s + (4 - x) over s^2 + (5 + x) s, x = (theta - 2) / 1.5
+    c = ScheduledController(num=([1.0, 4.0], [2.0, -1.0], [3.0, 0.0]), den=([1.0, 5.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]),
+                            center=2.0, scale=1.5, theta_range=(0.5, 3.5))
+    x = (3.0 - 2.0) / 1.5
+    frozen = c.at(3.0)
+    expected = Controller(np.array([1 + 2 * x + 3 * x**2, 4 - x]), np.array([1.0, 5 + x, 0.0]))
+    np.testing.assert_allclose(frozen.num, expected.num, rtol=1e-14)
+    np.testing.assert_allclose(frozen.den, expected.den, rtol=1e-14)
+    assert c.degree == 2 and c.verified(3.5) and not c.verified(3.6)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(num=([1.0],), den=([1.0, 0.0], [0.0, 1.0])), "as many numerator as denominator"),
+    (dict(num=([1.0], [1.0, 2.0]), den=([1.0, 0.0], [0.0, 1.0])), "one length"),
+    (dict(num=([1.0],), den=([1.0, 0.0],), scale=0.0), "scale must be positive"),
+    (dict(num=([np.nan],), den=([1.0, 0.0],)), "finite"),
+])
+def test_a_bad_scheduled_controller_is_refused_with_the_reason(kwargs, match):
+    args = dict(center=1.0, scale=1.0, theta_range=(0.0, 2.0)) | kwargs
+    with pytest.raises(ValueError, match=match):
+        ScheduledController(**args)
+
+
+# --- the data ---------------------------------------------------------------------------------
+
+
+def test_data_without_a_varying_theta_is_refused_with_what_to_do():
+    _, frf = _family(0, 2, 3, 10.0)
+    same = FRFData(tuple(FRFConfig(c.name, c.freq_hz, c.response, 1.0) for c in frf.configs), {}, None)
+    with pytest.raises(ValueError, match="theta that varies"):
+        scheduling_values(same)
+    none = FRFData(tuple(FRFConfig(c.name, c.freq_hz, c.response, None) for c in frf.configs), {}, None)
+    with pytest.raises(ValueError, match="theta column"):
+        scheduling_values(none)
+    with pytest.raises(ValueError, match="degree 3 is not supported"):
+        synthesize_scheduled(frf, SPEC, Structure(), 3)
+
+
+def test_the_frf_between_configurations_is_exact_for_a_physical_chain():
+    # A chain whose link inertia is theta (springs, dashpots, motor friction fixed): every transfer
+    # function is a Moebius function of theta (_theta_interp's docstring), so three configurations
+    # give any theta between them, here to rounding (1e-13 measured).
+    for masses in (2, 3):
+        family, thetas = plants.random_chain_family(np.random.default_rng(7), 4, 49.0, 0.0, masses)
+        freq = np.geomspace(0.1, 100.0, 200)
+        frf = FRFData.from_arrays(freq, np.column_stack([family.plant(t).evaluate(2 * np.pi * freq) for t in thetas]),
+                                  names=[str(t) for t in thetas], thetas=thetas)
+        between = between_thetas(np.array(thetas), 3)
+        true = np.column_stack([family.plant(t).evaluate(2 * np.pi * freq) for t in between])
+        np.testing.assert_allclose(theta_interp.interpolate(frf, between), true, rtol=1e-9)
+        # a linear interpolation of G is far off near the moving modes
+        g = np.column_stack([c.response for c in frf.configs])
+        lam = (between[1] - thetas[0]) / (thetas[1] - thetas[0])
+        assert np.max(np.abs(((1 - lam) * g[:, 0] + lam * g[:, 1]) / true[:, 1] - 1)) > 0.5
+
+
+def test_the_chain_family_is_the_chain():
+    # the rigid-body-and-modes form of ChainFamily.plant against (M s^2 + C s + K)^-1 [0, 0] directly
+    family, thetas = plants.random_chain_family(np.random.default_rng(2), 3, 20.0, 0.0, 3)
+    w = 2 * np.pi * np.geomspace(0.1, 100.0, 50)
+    for t in thetas:
+        j = np.array([*family.inertias_kgm2, t])
+        k_m, c_m = np.zeros((3, 3)), np.zeros((3, 3))
+        for i, (k, c) in enumerate(zip(family.stiffnesses_nm_per_rad, family.dampings_nms_per_rad)):
+            block = np.array([[1.0, -1.0], [-1.0, 1.0]])
+            k_m[i:i + 2, i:i + 2] += k * block
+            c_m[i:i + 2, i:i + 2] += c * block
+        c_m[0, 0] += family.friction_nms_per_rad
+        direct = np.array([np.linalg.inv(np.diag(j) * s**2 + c_m * s + k_m)[0, 0] for s in 1j * w])
+        np.testing.assert_allclose(family.plant(t).evaluate(w), direct, rtol=1e-9)
+
+
+def test_the_frf_between_configurations_is_close_on_noisy_data():
+    # with 1 % measurement noise the interpolated FRF is off by about the noise (median)
+    family, frf = _family(3, 2, 4, 49.0)
+    between = between_thetas(np.array(frf.thetas), 3)
+    freq = frf.configs[0].freq_hz
+    true = np.column_stack([family.plant(t).evaluate(2 * np.pi * freq) for t in between])
+    error = np.abs(theta_interp.interpolate(frf, between) / true - 1)
+    assert np.median(error) < 0.02
+
+
+def test_configurations_on_different_lines_are_refused():
+    _, frf = _family(0, 2, 3, 10.0)
+    c = frf.configs[1]
+    moved = FRFData((frf.configs[0], FRFConfig(c.name, c.freq_hz * 1.01, c.response, c.theta), frf.configs[2]), {}, None)
+    with pytest.raises(ValueError, match="same lines"):
+        synthesize_scheduled(moved, SPEC, Structure(), 1)
+
+
+# --- the design on generated families ---------------------------------------------------------
+
+
+FAMILIES = [  # (seed, masses, configurations, inertia spread): two- and three-mass, 3-5 configurations, 5x-100x,
+    # neighbouring configurations at most 4x apart in theta (see the next test)
+    (3, 2, 4, 49.0),
+    (11, 2, 3, 5.0),
+    (4, 3, 5, 100.0),
+]
+
+
+@pytest.mark.parametrize("seed, masses, n_configs, spread", FAMILIES)
+def test_every_frozen_loop_meets_the_spec_on_the_true_plant_at_and_between_the_configurations(seed, masses, n_configs, spread):
+    family, frf = _family(seed, masses, n_configs, spread)
+    result = synthesize_scheduled(frf, SPEC, Structure(), 1, parallel=False)
+    assert result.feasible, result.diagnosis
+    sched = result.controller
+    # no configuration below the fixed design (its floor), and the ratio is what the zetas say
+    assert all(z >= f * (1 - 1e-6) for z, f in zip(result.zetas, result.fixed_zetas)), (result.zetas, result.fixed_zetas)
+    assert result.ratio == pytest.approx(min(z / r for z, r in zip(result.zetas, result.alone_zetas)))
+    thetas = np.array(frf.thetas)
+    assert sched.theta_range == (thetas.min(), thetas.max())
+    freq = frf.configs[0].freq_hz
+    for theta in np.r_[thetas, between_thetas(thetas, 3)]:
+        plant = family.plant(theta)
+        config = FRFConfig(f"theta={theta:.4g}", freq, plant.evaluate(2 * np.pi * freq), float(theta))
+        check = true_check(sched.at(theta), [plant], SPEC, FRFData((config,), {}, None))
+        assert check.ok, (theta, check.violations)
+
+
+def test_the_light_configurations_gain_bandwidth_over_the_fixed_design():
+    # benchmark_family: link inertia 50x, first resonance 45 -> 10 Hz; the fixed design is held by
+    # the heavy pose, the light ones designed alone reach more (numbers of this design: fixed
+    # zeta_i 87, 68, 40, 16.4 rad/s; alone 109, 80, 42, 16.6)
+    _, frf = plants.benchmark_family(n_freq=200)
+    result = synthesize_scheduled(frf, SPEC, Structure(), 1, parallel=False)
+    assert result.feasible, result.diagnosis
+    assert result.zetas[0] > 1.15 * result.fixed_zetas[0]
+    assert result.ratio > 0.95
+    assert result.gain > 1.05
+
+
+def test_a_step_in_theta_too_wide_to_interpolate_is_said_with_what_to_measure():
+    # three configurations over 100x (10x apart) with 1 % noise: at theta = 0.042 the FRF
+    # interpolated between the first two is off by 160 % at 22.7 Hz, where |L| = 3, and the fixed
+    # design fails the Nyquist test on it while it is stable on the true plant there
+    _, frf = _family(11, 2, 3, 100.0)
+    result = synthesize_scheduled(frf, SPEC, Structure(), 1, parallel=False)
+    assert not result.feasible and result.controller is None
+    assert "measure a configuration between" in result.diagnosis and "10x apart" in result.diagnosis, result.diagnosis
+    assert result.fixed.feasible  # the fixed design stays the answer
