@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Iterator, NoReturn, Sequence
 
 from fjrtune.solver.methods import DRIVE_TS_S, METHODS
+from fjrtune.solver.scheduled import SCHEDULE_DEGREES
 
 from .exit_codes import ExitCode
 
@@ -56,6 +57,9 @@ def _add_synth(sub) -> None:
     p.add_argument("--discrete", action="store_true", help="synthesize in z at --ts directly")
     p.add_argument("--ts", type=float, default=DRIVE_TS_S, help=f"drive sample time in s, {MIN_TS_S:g} to {MAX_TS_S:g}, default {DRIVE_TS_S:g}")
     p.add_argument("--method", choices=METHODS, default="fjrtune")
+    p.add_argument("--schedule", type=int, choices=SCHEDULE_DEGREES, metavar="D",
+                   help="gain-schedule the controller on the FRF's theta column: coefficients polynomial in theta of degree D "
+                        "(1 affine, 2 quadratic); needs a theta that varies between configurations")
     p.add_argument("-o", "--output", help="gains file to write (JSON, fjrtune.gains/1)")
     p.set_defaults(func=run_synth)
 
@@ -112,6 +116,37 @@ def _format_summary(d) -> str:
     return "\n".join(lines)
 
 
+def _format_schedule(sd) -> str:
+    """The scheduled design's table: each configuration's zeta fixed, alone and scheduled."""
+    r = sd.result
+    if r.controller is None:
+        return "\n".join([f"schedule: none ({r.diagnosis})"] + [f"warning: schedule: {w}" for w in r.warnings])
+    c = r.controller
+    lines = [f"schedule of degree {c.degree} on theta (x = (theta - {c.center:.6g}) / {c.scale:.6g}): worst ratio to each "
+             f"configuration designed alone {r.ratio:.3f}, geometric-mean gain over the fixed design {r.gain:.3f}, {r.seconds:.2f} s; "
+             f"verified for theta in [{c.theta_range[0]:.6g}, {c.theta_range[1]:.6g}] ({r.verified_thetas.size} values between "
+             "the configurations)",
+             f"{'configuration':<16}{'theta':>10}{'zeta fixed':>12}{'alone':>10}{'scheduled':>11}  stable"]
+    for cfg, a, z, f, al in zip(sd.fixed.frf.configs, r.analysis, r.zetas, r.fixed_zetas, r.alone_zetas):
+        lines.append(f"{cfg.name[:15]:<16}{cfg.theta:>10.4g}{f:>12.4g}{al:>10.4g}{z:>11.4g}  {'yes' if a.stable else 'NO'}")
+    lines.extend(f"warning: schedule: {w}" for w in r.warnings)
+    lines.extend(f"warning: scheduled drive controller (ts={sd.fixed.options.ts_s} s): {v}" for v in sd.discrete_violations)
+    return "\n".join(lines)
+
+
+def _schedule_unmet(sd) -> str | None:
+    """Why a scheduled design must not be written (None when it may)."""
+    r = sd.result
+    if r.controller is None:
+        return f"no schedule: {r.diagnosis}; the fixed design above meets the spec (run without --schedule to write it)"
+    bad = [a.name for a in r.analysis if not a.stable] + [a.name for a in sd.discrete_analysis if not a.stable]
+    if bad:
+        return f"the scheduled controller is unstable on configuration '{bad[0]}'"
+    if sd.discrete_violations:
+        return f"the scheduled drive controller misses the spec: {sd.discrete_violations[0]}"
+    return None
+
+
 def _unmet(d) -> str | None:
     """Why a finished design must not be written: its first problem on the data in words (the
     controller as designed, then the drive's discrete one), or None when both meet the spec."""
@@ -151,7 +186,13 @@ def run_synth(args: argparse.Namespace) -> int:
         frf = FRFData.from_csv(path)
         spec = Spec(**{f.name: getattr(args, f.name) for f in fields(Spec)})
         options = DesignOptions(spec=spec, order=args.order, integrator=args.integrator, discrete=args.discrete, ts_s=args.ts, method=args.method)
-        result = design(frf, options)
+        if args.schedule is not None:
+            from fjrtune.solver.scheduled_design import design_scheduled
+
+            scheduled = design_scheduled(frf, options, args.schedule)
+            result = scheduled.fixed
+        else:
+            scheduled, result = None, design(frf, options)
     except DesignError as exc:
         print(f"fjrtune synth: the spec cannot be met: {exc}", file=sys.stderr)
         return ExitCode.NOT_MET
@@ -160,7 +201,11 @@ def run_synth(args: argparse.Namespace) -> int:
         return ExitCode.BAD_INPUT
     print(f"FRF: {frf.source} ({len(frf.configs)} configurations{', joint ' + frf.joint if frf.joint else ''})")
     print(_format_summary(result))
+    if scheduled is not None:
+        print(_format_schedule(scheduled))
     problem = _unmet(result)
+    if problem is None and scheduled is not None:
+        problem = _schedule_unmet(scheduled)
     if problem is not None:
         # Not a success: no gains file, the diagnosis on stderr (issue 10: an unstable drive
         # controller used to be written with exit status 0).
@@ -169,7 +214,7 @@ def run_synth(args: argparse.Namespace) -> int:
         return ExitCode.NOT_MET
     if args.output:
         try:
-            write_gains(args.output, result.gains())
+            write_gains(args.output, (scheduled or result).gains())
         except OSError as exc:
             print(f"fjrtune synth: cannot write gains file '{args.output}': {exc.strerror}", file=sys.stderr)
             return ExitCode.BAD_INPUT

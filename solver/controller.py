@@ -139,25 +139,31 @@ class Controller:
             raise ValueError("controller is already discrete")
         if method != "tustin":
             raise ValueError(f"unknown discretization method {method!r}; use 'tustin'")
-        if not ts_s > 0:
-            raise ValueError(f"sample time ts={ts_s} s must be positive")
-        if prewarp_hz is None:
-            c = 2.0 / ts_s
-        else:
-            w = 2 * np.pi * prewarp_hz
-            if not 0 < w * ts_s < np.pi:
-                raise ValueError(f"prewarp frequency {prewarp_hz} Hz must lie in (0, {0.5 / ts_s} Hz)")
-            c = w / np.tan(w * ts_s / 2.0)
+        c = tustin_constant(ts_s, prewarp_hz)
         order = self.den.size - 1
-        # s = c (z - 1)/(z + 1); multiply through by (z + 1)^order.
-        def substitute(poly: np.ndarray) -> np.ndarray:
-            out = np.zeros(order + 1)
-            for k, a in enumerate(poly[::-1]):  # a multiplies s^k; at most order + 1 terms
-                term = a * c**k * np.polymul(np.poly(np.ones(k)), np.poly(-np.ones(order - k)))
-                out = np.polyadd(out, term)
-            return out
+        return Controller(tustin_substitute(self.num, order, c), tustin_substitute(self.den, order, c), ts_s)
 
-        return Controller(substitute(self.num), substitute(self.den), ts_s)
+
+def tustin_constant(ts_s: float, prewarp_hz: float | None = None) -> float:
+    """c of Tustin's s = c (z - 1) / (z + 1): 2 / ts, or prewarped to match at ``prewarp_hz``."""
+    if not ts_s > 0:
+        raise ValueError(f"sample time ts={ts_s} s must be positive")
+    if prewarp_hz is None:
+        return 2.0 / ts_s
+    w = 2 * np.pi * prewarp_hz
+    if not 0 < w * ts_s < np.pi:
+        raise ValueError(f"prewarp frequency {prewarp_hz} Hz must lie in (0, {0.5 / ts_s} Hz)")
+    return float(w / np.tan(w * ts_s / 2.0))
+
+
+def tustin_substitute(poly: np.ndarray, order: int, c: float) -> np.ndarray:
+    """The polynomial in z of ``poly`` (in s, highest power first, degree <= ``order``) with
+    s = c (z - 1) / (z + 1), multiplied through by (z + 1)^order: linear in ``poly``."""
+    out = np.zeros(order + 1)
+    for k, a in enumerate(np.asarray(poly, dtype=float)[::-1]):  # a multiplies s^k
+        term = a * c**k * np.polymul(np.poly(np.ones(k)), np.poly(-np.ones(order - k)))
+        out = np.polyadd(out, term)
+    return out
 
 
 def _point(omega_rad_s: np.ndarray, ts_s: float | None) -> np.ndarray:

@@ -37,12 +37,13 @@ MAX_Z_COEFFICIENT = 1e30
 # read_gains_any's ``warn`` (a misspelt "gmm" would otherwise drop the spec without a word).
 # ``achieved`` and a set's ``coupled`` are results, free in form.
 _KNOWN_KEYS = {
-    "": ("format", "method", "signals", "controller", "discrete", "spec", "achieved", "frf"),
+    "": ("format", "method", "signals", "controller", "discrete", "spec", "achieved", "frf", "scheduled"),
     "signals": ("e", "u", "convention"),
     "controller": ("variable", "ts", "num", "den"),
     "discrete": ("ts", "method", "num", "den"),
     "spec": ("gm", "pm_deg", "mt", "alpha", "n", "tau_s", "stiffness", "order", "integrator", "discrete", "ts_s"),
     "frf": ("source", "sha256", "configs", "joint", "provenance"),
+    "scheduled": ("variable", "center", "scale", "degree", "theta_range", "controller_variable", "ts", "num", "den", "discrete"),
 }
 _SET_KEYS = ("format", "joints", "coupled")
 # The FRF formats' units (docs/formats.md): link angle per motor torque.
@@ -95,6 +96,10 @@ class Gains:
     signals : dict
         The units of e and u and the sign convention (:func:`signals_block`; a file without the
         block gets the formats' rad -> Nm).
+    scheduled : dict or None
+        A gain-scheduled design (``fjrtune synth --schedule``): the ``scheduled`` block of
+        docs/formats.md, its ``discrete`` part the drive's. ``controller`` and ``discrete`` then
+        hold the fixed design it started from, valid on every configuration.
     """
 
     controller: Controller
@@ -105,6 +110,16 @@ class Gains:
     achieved: Mapping[str, Any] = field(default_factory=dict)
     frf: Mapping[str, Any] = field(default_factory=dict)
     signals: Mapping[str, str] = field(default_factory=signals_block)
+    scheduled: Mapping[str, Any] | None = None
+
+    def scheduled_controllers(self) -> tuple["ScheduledController", "ScheduledController"] | None:
+        """The scheduled design and the drive's discrete form of it (None without a schedule)."""
+        from .scheduled import ScheduledController
+
+        if not self.scheduled:
+            return None
+        return (ScheduledController.from_dict(dict(self.scheduled), "scheduled"),
+                ScheduledController.from_dict(dict(self.scheduled["discrete"]), "scheduled.discrete"))
 
     def stored_spec(self) -> Spec | None:
         """The ``spec`` block as a :class:`~fjrtune.solver.specs.Spec` (:meth:`Spec.from_dict`);
@@ -138,7 +153,7 @@ class Gains:
             "spec": dict(self.spec),
             "achieved": dict(self.achieved),
             "frf": dict(self.frf),
-        }
+        } | ({"scheduled": dict(self.scheduled)} if self.scheduled else {})
 
     @classmethod
     def from_dict(cls, doc: Any, where: str = "gains", warn: Callable[[str], None] | None = None) -> "Gains":
@@ -173,7 +188,22 @@ class Gains:
             achieved=_optional_block(doc, "achieved", where),
             frf=_optional_block(doc, "frf", where),
             signals=_signals(doc, where),
+            scheduled=_scheduled_block(doc, where),
         )
+
+
+def _scheduled_block(doc: dict, where: str) -> dict | None:
+    """The ``scheduled`` block, checked (its controller and its ``discrete`` part parse), or None."""
+    from .scheduled import ScheduledController
+
+    if "scheduled" not in doc:
+        return None
+    block = doc["scheduled"]
+    ScheduledController.from_dict(block, f"{where}: scheduled")
+    if not isinstance(block.get("discrete"), dict):
+        raise ValueError(f"{where}: scheduled.discrete (the drive's scheduled controller) is missing")
+    ScheduledController.from_dict(block["discrete"], f"{where}: scheduled.discrete")
+    return dict(block)
 
 
 def _signals(doc: dict, where: str) -> dict[str, str]:

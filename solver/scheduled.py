@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, tustin_constant, tustin_substitute
 
 # The scheduling degrees fjrtune designs: 1 affine, 2 quadratic.
 SCHEDULE_DEGREES = (1, 2)
@@ -84,3 +84,56 @@ class ScheduledController:
     def verified(self, theta: float) -> bool:
         """Whether ``theta`` lies in the verified range."""
         return self.theta_range[0] <= theta <= self.theta_range[1]
+
+    def discretize(self, ts_s: float, prewarp_hz: float | None = None) -> "ScheduledController":
+        """Tustin of every term (optionally prewarped): the frozen discrete controller at each theta
+        is then the Tustin discretization of the frozen continuous one, since the substitution,
+        multiplied through by (z + 1)^q (q the denominator's degree, the same for every term), is
+        linear in the coefficients."""
+        if self.ts_s is not None:
+            raise ValueError("scheduled controller is already discrete")
+        c = tustin_constant(ts_s, prewarp_hz)
+        order = self.den[0].size - 1
+        return ScheduledController(tuple(tustin_substitute(n, order, c) for n in self.num), tuple(tustin_substitute(d, order, c) for d in self.den),
+                                   self.center, self.scale, self.theta_range, ts_s)
+
+    def to_dict(self) -> dict:
+        """The gains file's ``scheduled`` block (docs/formats.md)."""
+        out = {"variable": "theta", "center": self.center, "scale": self.scale, "degree": self.degree,
+               "theta_range": list(self.theta_range), "controller_variable": "s" if self.ts_s is None else "z"}
+        if self.ts_s is not None:
+            out["ts"] = self.ts_s
+        out["num"] = [[float(v) for v in n] for n in self.num]
+        out["den"] = [[float(v) for v in d] for d in self.den]
+        return out
+
+    @classmethod
+    def from_dict(cls, block: dict, where: str = "scheduled") -> "ScheduledController":
+        """Parse a ``scheduled`` block (or its ``discrete`` part); ValueError names the bad key."""
+        if not isinstance(block, dict):
+            raise ValueError(f"{where}: expected a JSON object")
+        for key in ("center", "scale", "theta_range", "num", "den"):
+            if key not in block:
+                raise ValueError(f"{where}: the key '{key}' is missing")
+        if block.get("variable", "theta") != "theta":
+            raise ValueError(f"{where}: variable is {block.get('variable')!r}, expected 'theta'")
+
+        def terms(key: str) -> tuple[np.ndarray, ...]:
+            value = block[key]
+            if not isinstance(value, list) or not value or not all(isinstance(t, list) and t for t in value):
+                raise ValueError(f"{where}: '{key}' must be a list of coefficient lists (one per power of x)")
+            try:
+                return tuple(np.array([float(v) for v in t]) for t in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: '{key}' holds a value that is not a number") from None
+
+        try:
+            center, scale = float(block["center"]), float(block["scale"])
+            lo, hi = (float(v) for v in block["theta_range"])
+            ts = float(block["ts"]) if "ts" in block else None
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: center, scale, theta_range [lo, hi] and ts must be numbers") from None
+        out = cls(terms("num"), terms("den"), center, scale, (lo, hi), ts)
+        if "degree" in block and block["degree"] != out.degree:
+            raise ValueError(f"{where}: degree {block['degree']!r} but {out.degree + 1} terms")
+        return out

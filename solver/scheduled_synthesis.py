@@ -290,16 +290,23 @@ def _unreliable(names: list[str], thetas: np.ndarray, i: int, n_real: int) -> st
             "modes that move (the data's noise moves them); measure a configuration between them")
 
 
-def _check(loop: _ScheduledLoop, spec: Spec, c: np.ndarray, integrators: list[int], unstable: int, pup: int,
-           spec_tol: float = None) -> np.ndarray:
-    """Per configuration of ``loop``, whether c's frozen controller misses the spec (S excepted) by
-    more than :data:`VERIFY_TOL` or fails the Nyquist test there."""
+def _worst_activity(loop: LoopData, spec: Spec, c: np.ndarray) -> np.ndarray:
+    """Per configuration the largest spec activity (S excepted) of c's frozen controller."""
     act = loop.activities(c, spec)
     act.pop("S")
     worst = np.zeros(len(loop.names))
     for a in act.values():
         np.maximum.at(worst, loop.config_index, a)
-    bad = worst > 1 + (VERIFY_TOL if spec_tol is None else spec_tol)
+    return worst
+
+
+def _check(loop: _ScheduledLoop, spec: Spec, c: np.ndarray, integrators: list[int], unstable: int, pup: int,
+           spec_tol: float = None, allowed: np.ndarray | float = 1.0) -> np.ndarray:
+    """Per configuration of ``loop``, whether c's frozen controller misses the spec (S excepted) by
+    more than :data:`VERIFY_TOL` (or more than ``allowed``, per configuration: the fixed design's own
+    level there) or fails the Nyquist test there."""
+    worst = _worst_activity(loop, spec, c)
+    bad = worst > np.maximum(1 + (VERIFY_TOL if spec_tol is None else spec_tol), allowed)
     for i, L in enumerate(loop.nyquist_loops(c)):
         bad[i] |= int(np.atleast_1d(nyquist_unstable_poles(L, pup + unstable, integrators[i]))[0]) != 0
     return bad
@@ -392,7 +399,10 @@ def synthesize_scheduled(
         ver, _ = _with_between(frf, dense)
         vloop = _lift_only(ver, structure, scales, center, scale, degree)
         first = loop.controller(c0)
-        bad = _check(vloop, spec, c, [m + first.boundary_poles() for m in vloop.integrators], first.unstable_poles(), plant_unstable_poles)
+        # no worse than the spec, or than the fixed design where it misses the spec itself there
+        allowed = _worst_activity(vloop, spec, np.r_[c0[:loop.base.n_params], np.zeros(c0.size - loop.base.n_params)]) * (1 + 1e-6)
+        bad = _check(vloop, spec, c, [m + first.boundary_poles() for m in vloop.integrators], first.unstable_poles(), plant_unstable_poles,
+                     allowed=allowed)
         if not bad.any():
             result_c, verified = c, dense
             break
@@ -466,16 +476,19 @@ def _descend(loop: _ScheduledLoop, spec: Spec, structure: Structure, c0: np.ndar
     if bad.any():
         warnings.append(_unreliable(loop.names, thetas, int(np.flatnonzero(bad)[0]), n_real))
         return None
-    # between the configurations the spec is held within VERIFY_TOL of the start's own level there
-    # (the interpolated FRFs are noisy: a fixed design that meets the spec on the true plants
-    # missed it by 0.8 % on them): each interpolated configuration's bounds loosened to the start's
-    act = loop.activities(c0, spec)
-    act.pop("S")
-    worst = np.zeros(len(loop.names))
-    for a in act.values():
-        np.maximum.at(worst, loop.config_index, a)
+    # between the configurations the spec is held, or where the start itself misses it on the
+    # interpolated FRFs (noisy: a fixed design that meets the spec on the true plants missed it by
+    # 0.8 % on them), the start's own level there: each interpolated configuration's bounds
+    # loosened to the start's
+    worst = _worst_activity(loop, spec, c0)
     virtual = np.arange(len(loop.names)) >= n_real
-    relax_cfg = np.where(virtual, np.clip(worst * (1 + 1e-9), 1.0, 1.0 + VERIFY_TOL), 1.0)
+    relax_cfg = np.where(virtual, np.maximum(worst * (1 + 1e-9), 1.0), 1.0)
+    if np.any(relax_cfg > 1.0 + VERIFY_TOL):
+        # more than the interpolation's noise explains: held to the fixed design's own level there
+        # (the design the user would run otherwise), and said
+        k = int(np.argmax(relax_cfg))
+        warnings.append(f"the fixed design misses the spec by {100 * (relax_cfg[k] - 1):.1f}% on the FRF interpolated at "
+                        f"theta = {thetas[k]:.4g}; the schedule is held to the fixed design's level there")
     if np.any(relax_cfg > 1.0):
         loop = replace(loop, spec_relax=relax_cfg[loop.config_index])
         work = fs._Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(c0), loop.pole_angle(c0))

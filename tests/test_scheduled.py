@@ -174,3 +174,80 @@ def test_a_step_in_theta_too_wide_to_interpolate_is_said_with_what_to_measure():
     assert not result.feasible and result.controller is None
     assert "measure a configuration between" in result.diagnosis and "10x apart" in result.diagnosis, result.diagnosis
     assert result.fixed.feasible  # the fixed design stays the answer
+
+
+# --- the gains file and the command line ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scheduled_file(tmp_path_factory):
+    """A generated four-configuration family as an FRF CSV (theta column), and its true family."""
+    family, frf = _family(3, 2, 4, 49.0, n_freq=120)
+    path = tmp_path_factory.mktemp("scheduled") / "joint.csv"
+    path.write_text(frf.to_text())
+    return path, family
+
+
+def test_synth_schedule_writes_a_scheduled_block_that_reads_back(scheduled_file, tmp_path, capsys):
+    from fjrtune.app.cli import main
+    from fjrtune.solver.gains import read_gains
+
+    path, family = scheduled_file
+    out = tmp_path / "gains.json"
+    assert main(["synth", str(path), "--schedule", "1", "-o", str(out)]) == 0
+    text, err = capsys.readouterr()
+    assert "schedule of degree 1 on theta" in text and f"gains written to {out}" in text
+    gains = read_gains(out)
+    sched, drive = gains.scheduled_controllers()
+    frf = FRFData.from_csv(path)
+    assert sched.degree == 1 and drive.ts_s == 0.001
+    assert gains.scheduled["theta_range"] == [min(frf.thetas), max(frf.thetas)]
+    configs = gains.achieved["configs"]
+    assert [c["name"] for c in configs] == frf.names
+    assert all(c["zeta_rad_s"] >= c["fixed_zeta_rad_s"] * (1 - 1e-6) for c in configs)
+    # the fixed design stays in the controller block: a reader without schedules runs it
+    assert gains.controller.num.size > 0 and gains.discrete.ts_s == 0.001
+    # the drive's frozen controller at a configuration is the Tustin of the frozen continuous one
+    # (up to the gain factor the drive's check may have applied to every numerator term alike)
+    theta = frf.thetas[1]
+    a, b = drive.at(theta), sched.at(theta).discretize(0.001)
+    np.testing.assert_allclose(a.den, b.den, rtol=1e-12, atol=1e-14)
+    ratio = a.num / b.num
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-10)
+    # and it stabilizes the true plant between the configurations (discrete drive, continuous plant: its FRF)
+    for theta in between_thetas(np.array(frf.thetas), 2):
+        config = FRFConfig("t", frf.configs[0].freq_hz, family.plant(theta).evaluate(2 * np.pi * frf.configs[0].freq_hz), theta)
+        from fjrtune.solver.analysis import analyze_config
+
+        assert analyze_config(drive.at(theta), config, SPEC).stable
+
+
+def test_synth_schedule_without_theta_is_a_clear_error(tmp_path, capsys):
+    from fjrtune.app.cli import main
+    from fjrtune.app.exit_codes import ExitCode
+
+    _, frf = _family(0, 2, 3, 10.0, n_freq=60)
+    plain = FRFData(tuple(FRFConfig(c.name, c.freq_hz, c.response, None) for c in frf.configs), {}, None)
+    path = tmp_path / "no_theta.csv"
+    path.write_text(plain.to_text())
+    assert main(["synth", str(path), "--schedule", "1"]) == ExitCode.BAD_INPUT
+    _, err = capsys.readouterr()
+    assert "have no theta" in err and "theta column" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exc:  # argparse: choose 1 or 2
+        main(["synth", str(path), "--schedule", "3"])
+    assert exc.value.code == ExitCode.BAD_INPUT and "choose from 1, 2" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("block, match", [
+    ({"center": 1.0, "scale": 1.0, "theta_range": [0, 2], "num": [[1.0]]}, "'den' is missing"),
+    ({"center": 1.0, "scale": 1.0, "theta_range": [0, 2], "num": [[1.0]], "den": [["a", 1.0]]}, "not a number"),
+    ({"center": 1.0, "scale": -1.0, "theta_range": [0, 2], "num": [[1.0]], "den": [[1.0, 0.0]]}, "scale must be positive"),
+    ({"center": 1.0, "scale": 1.0, "theta_range": [0, 2], "num": [[1.0]], "den": [[1.0, 0.0]], "degree": 2}, "degree 2 but 1 terms"),
+])
+def test_a_bad_scheduled_block_names_the_key(block, match):
+    from fjrtune.solver.gains import Gains
+
+    doc = Gains(Controller(np.array([1.0]), np.array([1.0, 0.0])), Controller(np.array([1.0]), np.array([1.0, -1.0]), 0.001)).to_dict()
+    doc["scheduled"] = block | {"discrete": block}
+    with pytest.raises(ValueError, match=match):
+        Gains.from_dict(doc, "g.json")
