@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import dataclasses
 import contextlib
 import errno
 import importlib.resources
@@ -61,6 +62,7 @@ def _add_synth(sub) -> None:
                    help="gain-schedule the controller on the FRF's theta column: coefficients polynomial in theta of degree D "
                         "(1 affine, 2 quadratic); needs a theta that varies between configurations")
     p.add_argument("-o", "--output", help="gains file to write (JSON, fjrtune.gains/1)")
+    p.add_argument("--header", help="C header to write: the drive's controller as biquads, and with --schedule its schedule on theta")
     p.set_defaults(func=run_synth)
 
 
@@ -182,6 +184,10 @@ def run_synth(args: argparse.Namespace) -> int:
             from .robot_commands import check_output
 
             check_output(args.output, "-o", "gains.json")  # before the design, not after it
+        if args.header:
+            from .robot_commands import check_output
+
+            check_output(args.header, "--header", "fjrtune_gains.h")
         path = Path(args.frf) if args.frf else bundled_path(SAMPLE_FRF)
         frf = FRFData.from_csv(path)
         spec = Spec(**{f.name: getattr(args, f.name) for f in fields(Spec)})
@@ -219,6 +225,19 @@ def run_synth(args: argparse.Namespace) -> int:
             print(f"fjrtune synth: cannot write gains file '{args.output}': {exc.strerror}", file=sys.stderr)
             return ExitCode.BAD_INPUT
         print(f"gains written to {args.output}")
+    if args.header:
+        from .export import DriveJoint, c_header
+
+        joint = int(frf.joint) if frf.joint and str(frf.joint).isdigit() else 1
+        drive = DriveJoint.of(result, f"fjrtune synth on {frf.source}")
+        if scheduled is not None:
+            drive = dataclasses.replace(drive, scheduled=scheduled.discrete)
+        try:
+            Path(args.header).write_text(c_header({joint: drive}, ts_s=args.ts))
+        except OSError as exc:
+            print(f"fjrtune synth: cannot write C header '{args.header}': {exc.strerror}", file=sys.stderr)
+            return ExitCode.BAD_INPUT
+        print(f"C header written to {args.header}")
     return ExitCode.OK
 
 

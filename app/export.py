@@ -136,6 +136,9 @@ class DriveJoint:
         The gain applied after Tustin so that C(z) meets the spec on the data (1: none).
     signals : mapping
         The units of e and u (:func:`fjrtune.solver.gains.signals_block`).
+    scheduled : ScheduledController or None
+        The drive's gain-scheduled controller (in z at the drive's sample time), written beside
+        ``controller`` (the fixed design, valid on every configuration).
     """
 
     controller: Controller
@@ -146,6 +149,7 @@ class DriveJoint:
     phase_margin_deg: float | None = None
     discrete_gain_factor: float = 1.0
     signals: Mapping[str, str] = field(default_factory=signals_block)
+    scheduled: Any = None
 
     @classmethod
     def of(cls, design: Any, provenance: str, signals: Mapping[str, str] | None = None) -> "DriveJoint":
@@ -301,6 +305,60 @@ def _spec_text(spec: Mapping[str, Any]) -> str:
     return ", ".join(parts)
 
 
+_DFI_LINES = [
+    "/* One sample of C(z) = b(z) / a(z) (a[0] = 1, highest power of z first, order n) in direct form I:",
+    " * e_hist[i] = e[k-1-i], u_hist[i] = u[k-1-i] (n entries each, zeroed at start). Its state is the",
+    " * past signals, which do not jump when a schedule moves the coefficients. */",
+    "static inline double fjrtune_dfi_step(const double *b, const double *a, int n, double *e_hist, double *u_hist, double e)",
+    "{",
+    "    double u = b[0] * e;",
+    "    for (int i = 1; i <= n; ++i) u += b[i] * e_hist[i - 1] - a[i] * u_hist[i - 1];",
+    "    for (int i = n - 1; i > 0; --i) { e_hist[i] = e_hist[i - 1]; u_hist[i] = u_hist[i - 1]; }",
+    "    if (n > 0) { e_hist[0] = e; u_hist[0] = u; }",
+    "    return u;",
+    "}",
+    "",
+]
+
+
+def _schedule_lines(joint: int, sched: Any, ts_s: float) -> list[str]:
+    """The C of one joint's schedule: its terms and ``fjrtune_joint<J>_coefficients(theta, b, a)``."""
+    if sched.ts_s is None or abs(sched.ts_s - ts_s) > 1e-12 * ts_s:
+        raise ValueError(f"joint {joint}: scheduled controller sample time {sched.ts_s} s is not the drive's {ts_s} s")
+    order = sched.den[0].size - 1
+    pad = [np.concatenate([np.zeros(order + 1 - n.size), n]) for n in sched.num]
+    lo, hi = sched.theta_range
+
+    def table(name: str, terms: list) -> list[str]:
+        rows = ["    {" + ", ".join(f"{v:.17g}" for v in t) + "}," for t in terms]
+        return [f"static const double fjrtune_joint{joint}_{name}[{len(terms)}][{order + 1}] = {{", *rows, "};"]
+
+    p = f"FJRTUNE_JOINT{joint}_SCHEDULE"
+    return [
+        f"/* Joint {joint}, gain-scheduled on theta (docs/formats.md, \"scheduled\"): C(z; theta) = b(z) / a(z), each",
+        f" * coefficient a polynomial of degree {sched.degree} in x = (theta - {sched.center:.17g}) / {sched.scale:.17g}: row k of",
+        f" * _num and _den holds the coefficients of x^k (highest power of z first). Verified for theta in",
+        f" * [{lo:.17g}, {hi:.17g}]; fjrtune_joint{joint}_coefficients clamps theta to it. Run it with",
+        " * fjrtune_dfi_step. */",
+        f"#define {p}_ORDER {order}",
+        f"#define {p}_DEGREE {sched.degree}",
+        *table("num", pad),
+        *table("den", list(sched.den)),
+        f"static inline void fjrtune_joint{joint}_coefficients(double theta, double b[{order + 1}], double a[{order + 1}])",
+        "{",
+        f"    if (theta < {lo:.17g}) theta = {lo:.17g};",
+        f"    if (theta > {hi:.17g}) theta = {hi:.17g};",
+        f"    double x = (theta - {sched.center:.17g}) / {sched.scale:.17g}, p = 1.0;",
+        f"    for (int i = 0; i <= {p}_ORDER; ++i) b[i] = a[i] = 0.0;",
+        f"    for (int k = 0; k <= {p}_DEGREE; ++k, p *= x)",
+        f"        for (int i = 0; i <= {p}_ORDER; ++i) {{ b[i] += p * fjrtune_joint{joint}_num[k][i]; a[i] += p * fjrtune_joint{joint}_den[k][i]; }}",
+        "    double a0 = a[0];",
+        f"    for (int i = 0; i <= {p}_ORDER; ++i) {{ b[i] /= a0; a[i] /= a0; }}",
+        "}",
+        "",
+    ]
+
+
 def c_header(joints: Mapping[int, DriveJoint], coupled: str = "", ts_s: float = DRIVE_TS_S) -> str:
     """A C header with every joint's discrete controller as biquads, for a drive at ``ts_s``.
 
@@ -354,6 +412,9 @@ def c_header(joints: Mapping[int, DriveJoint], coupled: str = "", ts_s: float = 
         for b0, b1, b2, _a0, a1, a2 in sos:
             lines.append("    {" + ", ".join(f"{v:.17g}" for v in (b0, b1, b2, a1, a2)) + "},")
         lines += ["};", ""]
+        if item.scheduled is not None:
+            lines += _schedule_lines(joint, item.scheduled, ts_s)
+    lines += _DFI_LINES if any(item.scheduled is not None for item in joints.values()) else []
     lines += [
         "typedef struct { double z1, z2; } fjrtune_biquad_state;",
         "",

@@ -6,7 +6,8 @@ most 4x apart, 1 % noise, 150 lines on 0.1-100 Hz, one sample of delay), a spec 
 fjrtune.solver.plants.random_spec, order 2. Per case: the fixed design (multi-start search), each
 configuration designed alone, and the scheduled design of degree 1 (and 2 with --degree 2); each
 frozen loop checked on the true plant at the configurations and at 3 values of theta between each
-pair (fjrtune.solver._true_plant_check.true_check).
+pair (fjrtune.solver._true_plant_check.true_check): unstable, or missing the spec where the fixed
+design meets it there (the fixed design itself can miss it between the configurations).
 
 gain = geometric mean over the configurations of zeta_i (scheduled) / zeta_i (fixed); allowed =
 the same with zeta_i designed alone (what the per-pose optima allow). The issue's target: gain >=
@@ -47,17 +48,23 @@ def family(seed: int, n_freq: int = 150):
     return fam, frf, plants.random_spec(rng, frf), masses
 
 
-def true_ok(fam, frf: FRFData, controller, spec) -> tuple[int, int]:
-    """(frozen loops that fail on the true plant, loops checked), at and between the configurations."""
+def true_ok(fam, frf: FRFData, controller, fixed, spec) -> tuple[int, int, int, int]:
+    """On the true plant at and between the configurations: (frozen loops unstable, loops that miss
+    the spec where the fixed design meets it, values where the fixed design misses it, values
+    checked)."""
     thetas = np.array(frf.thetas)
     freq = frf.configs[0].freq_hz
-    fails = 0
+    unstable = worse = fixed_misses = 0
     values = np.r_[thetas, between_thetas(thetas, 3)]
     for theta in values:
         plant = fam.plant(theta)
-        config = FRFConfig("t", freq, plant.evaluate(2 * np.pi * freq), float(theta))
-        fails += not true_check(controller.at(theta), [plant], spec, FRFData((config,), {}, None)).ok
-    return fails, values.size
+        data = FRFData((FRFConfig("t", freq, plant.evaluate(2 * np.pi * freq), float(theta)),), {}, None)
+        check = true_check(controller.at(theta), [plant], spec, data)
+        fixed_ok = true_check(fixed, [plant], spec, data).ok
+        unstable += not check.stable
+        worse += check.stable and not check.ok and fixed_ok
+        fixed_misses += not fixed_ok
+    return unstable, worse, fixed_misses, values.size
 
 
 def main() -> None:
@@ -82,8 +89,8 @@ def main() -> None:
         if not result.feasible:
             print(f"{head}  no schedule: {result.diagnosis}")
             continue
-        bad, checked = true_ok(fam, frf, result.controller, spec)
-        failures += bad > 0
+        unstable, worse, fixed_misses, checked = true_ok(fam, frf, result.controller, fixed.controller, spec)
+        failures += unstable + worse > 0
         allow = float(np.exp(np.mean(np.log(np.array(result.alone_zetas) / np.array(result.fixed_zetas)))))
         gains.append(result.gain)
         allowed.append(allow)
@@ -92,7 +99,8 @@ def main() -> None:
         sched_s.append(t_sched)
         light = result.zetas[int(np.argmin(th))] / result.fixed_zetas[int(np.argmin(th))]
         print(f"{head}  gain {result.gain:5.3f} (allowed {allow:5.3f}, lightest {light:5.3f}) ratio {result.ratio:5.3f} "
-              f"true-plant failures {bad}/{checked}")
+              f"true plant: unstable {unstable}/{checked}, spec missed where the fixed meets it {worse}/{checked} "
+              f"(the fixed design misses it at {fixed_misses})")
     if not gains:
         return
     g, a = np.array(gains), np.array(allowed)
@@ -109,7 +117,7 @@ def main() -> None:
     time_ratio = np.array(sched_s) / np.array(fixed_s)
     print(f"time: fixed search median {statistics.median(fixed_s):.2f} s, scheduled (its fixed design included) median "
           f"{statistics.median(sched_s):.2f} s, ratio median {np.median(time_ratio):.2f} (target <= 3)")
-    print(f"cases with a frozen loop failing on the true plant: {failures}")
+    print(f"cases with a frozen loop unstable on the true plant, or missing the spec where the fixed design meets it: {failures}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

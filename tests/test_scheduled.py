@@ -251,3 +251,36 @@ def test_a_bad_scheduled_block_names_the_key(block, match):
     doc["scheduled"] = block | {"discrete": block}
     with pytest.raises(ValueError, match=match):
         Gains.from_dict(doc, "g.json")
+
+
+def test_synth_schedule_header_compiles_and_runs_the_frozen_controller_at_a_theta(scheduled_file, tmp_path, capsys):
+    # the C header's fjrtune_joint1_coefficients(theta) and fjrtune_dfi_step against the gains
+    # file's drive schedule frozen at that theta (scipy.signal.lfilter of its b, a); gcc is
+    # installed by scripts/install-system-deps.sh
+    import subprocess
+
+    from scipy import signal
+
+    from fjrtune.app.cli import main
+    from fjrtune.solver.gains import read_gains
+
+    path, _ = scheduled_file
+    header, gains_path = tmp_path / "fjrtune_gains.h", tmp_path / "g.json"
+    assert main(["synth", str(path), "--schedule", "1", "-o", str(gains_path), "--header", str(header)]) == 0
+    assert f"C header written to {header}" in capsys.readouterr().out
+    _, drive = read_gains(gains_path).scheduled_controllers()
+    theta = 0.5 * (drive.theta_range[0] + drive.theta_range[1])
+    order = drive.den[0].size - 1
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "fjrtune_gains.h"\n'
+        f"int main(void) {{ double b[{order + 1}], a[{order + 1}], eh[{order}] = {{0}}, uh[{order}] = {{0}};\n"
+        f"  fjrtune_joint1_coefficients({theta!r}, b, a);\n"
+        f"  for (int k = 0; k < 60; ++k) printf(\"%.17g\\n\", fjrtune_dfi_step(b, a, {order}, eh, uh, k == 0 ? 1.0 : 0.0));\n"
+        "  return 0; }\n"
+    )
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-o", str(tmp_path / "run"), str(tmp_path / "main.c")], check=True)
+    got = np.array([float(v) for v in subprocess.run([str(tmp_path / "run")], check=True, capture_output=True, text=True).stdout.split()])
+    frozen = drive.at(theta)
+    impulse = np.r_[1.0, np.zeros(59)]
+    num = np.concatenate([np.zeros(frozen.den.size - frozen.num.size), frozen.num])
+    np.testing.assert_allclose(got, signal.lfilter(num, frozen.den, impulse), rtol=1e-9, atol=1e-9 * np.max(np.abs(got)))
