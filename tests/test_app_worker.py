@@ -194,9 +194,10 @@ CAMERA = {  # what viser's client sends first; the server sets the tab up on it
 }
 
 
-async def serve_tab_until(app: Dashboard, predicate, timeout: float):
+async def serve_tab_until(app: Dashboard, predicate, timeout: float, received: list | None = None):
     """Open a tab on the dashboard's websocket as viser's client does, read what the server sends
-    (as a browser would) until ``predicate()`` holds, and close the tab; the tab's session then."""
+    (as a browser would) until ``predicate()`` holds, and close the tab; the tab's session then.
+    ``received`` gets every frame."""
     protocol = f"viser-v{viser.__version__}"
     url = f"ws://127.0.0.1:{app.server.get_port()}"
     async with connect(url, subprotocols=[protocol], max_size=None) as ws:
@@ -205,10 +206,23 @@ async def serve_tab_until(app: Dashboard, predicate, timeout: float):
         while not predicate():
             assert time.monotonic() < end, f"timed out after {timeout} s"
             try:
-                await asyncio.wait_for(ws.recv(), 0.05)
+                frame = await asyncio.wait_for(ws.recv(), 0.05)
             except TimeoutError:
-                pass
+                continue
+            if received is not None:
+                received.append(frame)
         return next(iter(app.sessions.values()), None)
+
+
+def frame_messages(frame: bytes) -> list[dict]:
+    """The messages of one of viser's websocket frames (viser/infra/_infra.py, _message_producer:
+    8 bytes the msgpack's size, 8 bytes its zstd-compressed size, the compressed msgpack, then raw
+    binary buffers)."""
+    import zstandard
+
+    size, compressed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed], max_output_size=size)
+    return list(msgspec.msgpack.decode(inner)["messages"])
 
 
 class PausingToken:
@@ -364,3 +378,42 @@ def test_the_ui_layer_runs_the_workers_deliveries_on_the_event_loop_in_order():
         loop.call_soon_threadsafe(loop.stop)
         thread.join(5)
         loop.close()
+
+
+def test_a_design_goes_to_the_page_bode_l_first_then_the_other_plots():
+    # docs/speed.md: the open-loop Bode plot (the tab the dashboard opens on) goes with the table
+    # and the status in a frame of its own, sent at once; the other plots follow in a later frame
+    # and the Steps tab's figure later still, never in the frame the user waits for.
+    data = load_datasets()
+    fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
+    app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
+    frames: list[bytes] = []
+    try:
+        def drawn() -> bool:
+            session = next(iter(app.sessions.values()), None)
+            return (session is not None and session.draws > 0 and not session.worker.busy
+                    and session.time_tab.drawn is session.state.outcome)
+
+        session = asyncio.run(serve_tab_until(app, drawn, 180, frames))
+        plots = {session.fig_loop._impl.uuid: "loop", session.fig_closed._impl.uuid: "closed",
+                 session.fig_nyquist._impl.uuid: "nyquist", session.fig_zeta._impl.uuid: "zeta",
+                 session.fig_controller._impl.uuid: "controller", session.time_tab.fig._impl.uuid: "steps"}
+        shown = {"loop": session.fig_loop._plotly_json_str, "steps": session.time_tab.fig._plotly_json_str}
+        updated = []  # per frame: the plots whose figure it sets
+        for frame in frames:
+            names = {plots[m["uuid"]] for m in frame_messages(frame)
+                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") in plots and "_plotly_json_str" in m["updates"]}
+            updated.append(names)
+        # the frame that put the design's Bode L plot on the page (its figure as drawn)
+        first = next(i for i, f in enumerate(frames) for m in frame_messages(f)
+                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == session.fig_loop._impl.uuid
+                     and m["updates"].get("_plotly_json_str") == shown["loop"])
+        assert updated[first] == {"loop"}, updated[first]
+        later = set().union(*updated[first + 1:])
+        assert {"closed", "nyquist", "zeta", "controller"} <= later
+        steps = next(i for i, f in enumerate(frames) for m in frame_messages(f)
+                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == session.time_tab.fig._impl.uuid
+                     and m["updates"].get("_plotly_json_str") == shown["steps"])
+        assert steps > first
+    finally:
+        app.stop()
