@@ -163,7 +163,7 @@ class ConeProgram:
         return a, b, q, p + 1, [n + 1] + [3] * k
 
 
-def solve(program: ConeProgram, clarabel_first: bool = False) -> tuple[Solve, np.ndarray | None]:
+def solve(program: ConeProgram, clarabel_first: bool = False, any_point_at_cap: bool = False) -> tuple[Solve, np.ndarray | None]:
     """Solve with fjrtune's interior-point method (:mod:`fjrtune.solver._ipm`), or Clarabel
     where that does not solve it or its optimum is at the step cap; Clarabel on trouble retries
     with looser settings, then in scaled coordinates, then SCS.
@@ -179,6 +179,10 @@ def solve(program: ConeProgram, clarabel_first: bool = False) -> tuple[Solve, np
     clarabel_first : bool
         Ask Clarabel at once (the caller expects the cap to bind: the last subproblem's did);
         the same answer as asking it after the interior-point method, without that solve.
+    any_point_at_cap : bool
+        Take the interior-point method's point at the cap too: for a caller with no designs of
+        Clarabel's to keep (the gain-scheduled synthesis, fjrtune.solver.scheduled_synthesis,
+        whose large subproblems Clarabel took 0.16 s each to solve).
 
     Returns
     -------
@@ -192,10 +196,11 @@ def solve(program: ConeProgram, clarabel_first: bool = False) -> tuple[Solve, np
         return Solve(SolverStatus.NON_FINITE, None), None
     from . import _ipm  # here, not at import: numba takes ~0.5 s to import, which a command that designs nothing need not wait for
 
-    if _ipm.available() and not clarabel_first:
+    if _ipm.available() and (not clarabel_first or any_point_at_cap):
         code, z, _, _ = _ipm.solve_dense(dense, b, q, n_lin, np.array(soc))
-        if code == _ipm.SOLVED and z[-1] < program.s_cap - CAP_TOL:
-            return Solve(SolverStatus.OPTIMAL, "IPM"), (z[:-1] if program.basis is None else program.basis @ z[:-1])
+        if code == _ipm.SOLVED and (any_point_at_cap or z[-1] < program.s_cap - CAP_TOL):
+            at_cap = bool(z[-1] >= program.s_cap - CAP_TOL)
+            return Solve(SolverStatus.OPTIMAL, "IPM", at_cap=at_cap), (z[:-1] if program.basis is None else program.basis @ z[:-1])
     a = sp.csc_matrix(dense)
     status, z = _solve_clarabel(a, b, q, n_lin, soc, full=True)
     if z is not None:

@@ -246,13 +246,20 @@ class LoopData:
         the first axis; x (n,) or (M, n) -> arrays (K_i,) or (K_i, M)."""
         low = (x @ self.low_n_row.T) * self.low_g / (x @ self.low_d_row.T)
         # the lines only: the test is the one fjrtune.solver.analysis runs on the data
-        rows, bounds = self._nyquist_rows
-        data = (x @ self.gn_row[rows].T) / (x @ self.d_row[rows].T)
+        gn, d, bounds = self._nyquist_data
+        data = (x @ gn.T) / (x @ d.T)
         out = []
         for i in range(len(self.names)):
             ext = slice(i * LOW_EXTENSION_POINTS, (i + 1) * LOW_EXTENSION_POINTS)
             out.append(np.concatenate([low[..., ext], data[..., bounds[i]:bounds[i + 1]]], axis=-1).T)
         return out
+
+    @cached_property
+    def _nyquist_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The G N and D rows of :attr:`_nyquist_rows`' points (taken once: every Nyquist test
+        of a descent asks), and the configurations' bounds among them."""
+        rows, bounds = self._nyquist_rows
+        return self.gn_row[rows], self.d_row[rows], bounds
 
     @cached_property
     def _nyquist_rows(self) -> tuple[np.ndarray, np.ndarray]:

@@ -91,6 +91,18 @@ class _ScheduledLoop(LoopData):
     def _up(self, rows: np.ndarray, i: int) -> np.ndarray:
         return (self.powers[i][:, None] * rows[:, None, :]).reshape(rows.shape[0], -1) if rows.size else np.zeros((0, self.n_params))
 
+    @cached_property
+    def _split_rows(self) -> tuple[np.ndarray, ...]:
+        """The N, D and G N rows' real and imaginary parts, transposed (n, K) and contiguous:
+        two real products per row set instead of one complex one with x cast to complex (the
+        lifted rows are many: every configuration, those between them too)."""
+        return tuple(np.ascontiguousarray(part(r).T) for r in (self.n_row, self.d_row, self.gn_row) for part in (np.real, np.imag))
+
+    def values(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        nr, ni, dr, di, gr, gi = self._split_rows
+        x = np.asarray(x, dtype=float)
+        return x @ nr + 1j * (x @ ni), x @ dr + 1j * (x @ di), x @ gr + 1j * (x @ gi)
+
     def controller(self, c: np.ndarray) -> Controller:
         """The controller at x = 0 (theta = center): the c_0 terms (the iteration's records)."""
         return self.base.controller(np.asarray(c)[: self.base.n_params])
@@ -422,6 +434,14 @@ def synthesize_scheduled(
                            verified, warnings, time.perf_counter() - t0)
 
 
+def _working(loop: "_ScheduledLoop", spec: Spec, points_per_config: int, linear: np.ndarray, step_cap: float, c0: np.ndarray):
+    """The fixed synthesis' working sets for the scheduled loop; any optimal point at the step cap
+    will do (no earlier designs' paths to keep: fjrtune.solver._conic.solve)."""
+    work = fixed_synthesis._Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(c0), loop.pole_angle(c0))
+    work.any_point_at_cap = True
+    return work
+
+
 def _config_zetas(loop: LoopData, c: np.ndarray) -> np.ndarray:
     """Per configuration the crossover zeta_i of c's frozen controller over its ``s_point``
     (infinity for a configuration without any: those between the measured ones)."""
@@ -469,7 +489,7 @@ def _descend(loop: _ScheduledLoop, spec: Spec, structure: Structure, c0: np.ndar
     linear = loop.root_rows(c0, max_pole_rad_s)
     if positive:
         linear = np.vstack([linear, loop.positivity_rows()])
-    work = fs._Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(c0), loop.pole_angle(c0))
+    work = _working(loop, spec, points_per_config, linear, step_cap, c0)
     first = loop.controller(c0)
     integrators = [m + first.boundary_poles() for m in loop.integrators]
     bad = _check(loop, spec, c0, integrators, first.unstable_poles(), pup, spec_tol=np.inf)
@@ -491,7 +511,7 @@ def _descend(loop: _ScheduledLoop, spec: Spec, structure: Structure, c0: np.ndar
                         f"theta = {thetas[k]:.4g}; the schedule is held to the fixed design's level there")
     if np.any(relax_cfg > 1.0):
         loop = replace(loop, spec_relax=relax_cfg[loop.config_index])
-        work = fs._Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(c0), loop.pole_angle(c0))
+        work = _working(loop, spec, points_per_config, linear, step_cap, c0)
     relax = fs._spec_activity(loop, spec, c0)
     if relax > 1.0 + spec_check.SPEC_TOL:
         c0, relax, message = fs._restore_feasibility(work, c0, relax, False, fs._RESTORE_ITERATIONS, cancel)
@@ -501,7 +521,7 @@ def _descend(loop: _ScheduledLoop, spec: Spec, structure: Structure, c0: np.ndar
         warnings.append("the fixed design misses the spec between the configurations; the schedule starts from it brought inside")
         # the floors: no configuration below the start, which may now lie below the fixed design
         loop = replace(loop, s_floor=np.minimum(loop.s_floor, _config_zetas(loop, c0)[loop.config_index]))
-        work = fs._Working(loop, spec, points_per_config, linear, step_cap, loop.pole_disc(c0), loop.pole_angle(c0))
+        work = _working(loop, spec, points_per_config, linear, step_cap, c0)
     d = fs._Descent(c0, loop.zeta(c0), first)
     fs._descend(work, d, False, pup, max_iterations, rel_tol, cancel, None, None)
     # the last accepted iterate the Nyquist test accepts on every configuration

@@ -121,6 +121,8 @@ class _Working:
         # whether the last subproblem's optimum was at the step cap: the next one's likely is too
         # (the first iterations of a descent from afar), and Clarabel decides those (_conic.solve)
         self.capped = False
+        # unless any optimal point at the cap will do (_conic.solve's any_point_at_cap)
+        self.any_point_at_cap = False
 
     def stab_set(self) -> np.ndarray:
         """Indices of the stability rows in the subproblem."""
@@ -289,7 +291,7 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
         s_cap=work.step_cap,
         basis=work.loop.solver_basis,
     )
-    solved, x = conic.solve(program, clarabel_first=work.capped)
+    solved, x = conic.solve(program, clarabel_first=work.capped, any_point_at_cap=work.any_point_at_cap)
     work.capped = solved.at_cap
     return solved, x
 
