@@ -29,12 +29,15 @@ except ImportError:  # pragma: no cover - numba is a dependency; without it Clar
     numba = None
 
 if numba is not None:
-    _jit = numba.njit(cache=True, nogil=True)
+    # error_model="numpy": a division by zero gives inf or nan instead of raising, so that the
+    # loops need no zero test per division and are vectorized; the kernels' own tests (the cone's
+    # interior, a finite step) catch such values
+    _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
     # the dot products over the rows may be summed in any order (SIMD): rounding-level changes only
-    _jit_sum = numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+    _jit_sum = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
     # a small piece of the kernels, inlined where it is called (a call per cone was measured 65 %
     # slower on a search's subproblems)
-    _jit_inline = numba.njit(cache=True, nogil=True, inline="always")
+    _jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 else:  # pragma: no cover
     def _jit(f):
         return f
@@ -54,11 +57,17 @@ MAX_ITER = 60
 _STEP = 0.99  # fraction of the step to the cone's boundary
 
 
+# The cones as the kernels walk them (:func:`_cone_layout`): each cone of another dimension than 3
+# (the ball) on its own, the cones of dimension 3 (nearly all rows) in runs of consecutive ones.
+# A run's loop indexes a view of its rows (3 j, 3 j + 1, 3 j + 2), which the compiler turns into
+# vector instructions; walked one cone at a time through an offset table, with a return inside the
+# loop, the same arithmetic ran one cone at a time. Each cone's arithmetic is written as before,
+# so that the results are the same to the last bit.
+
+
 @_jit_inline
 def _dot1(a, b, o, d):
     """a1' b1 of the cone at offset o, dimension d (the parts after the first entry)."""
-    if d == 3:  # most cones: straight-line code
-        return a[o + 1] * b[o + 1] + a[o + 2] * b[o + 2]
     t = 0.0
     for j in range(1, d):
         t += a[o + j] * b[o + j]
@@ -66,15 +75,38 @@ def _dot1(a, b, o, d):
 
 
 @_jit
-def scale(s, z, l, off, dims, wl, beta, v):
+def _cone_layout(l, dims):
+    """(offset, dimension, index) of each cone whose dimension is not 3, and (offset, count,
+    index of the first) of each run of consecutive cones of dimension 3."""
+    nk = dims.size
+    gen = np.empty((nk, 3), dtype=np.int64)
+    runs = np.empty((nk, 3), dtype=np.int64)
+    ng, nr = 0, 0
+    o = l
+    for k in range(nk):
+        d = dims[k]
+        if d != 3:
+            gen[ng, 0], gen[ng, 1], gen[ng, 2] = o, d, k
+            ng += 1
+        elif nr > 0 and runs[nr - 1, 0] + 3 * runs[nr - 1, 1] == o:
+            runs[nr - 1, 1] += 1
+        else:
+            runs[nr, 0], runs[nr, 1], runs[nr, 2] = o, 1, k
+            nr += 1
+        o += d
+    return gen[:ng].copy(), runs[:nr].copy()
+
+
+@_jit
+def scale(s, z, l, gen, runs, wl, beta, v):
     """NT scaling of (s, z): for the linear rows wl = sqrt(s/z); per cone beta and v
     (W = beta (2 v v' - J)). Returns False when a point left the cone's interior."""
+    outside = 0  # counted, not returned at once: a loop with an exit is not vectorized
     for i in range(l):
-        if s[i] <= 0.0 or z[i] <= 0.0:
-            return False
+        outside += (s[i] <= 0.0) + (z[i] <= 0.0)
         wl[i] = np.sqrt(s[i] / z[i])
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
+    for g in range(gen.shape[0]):
+        o, d, k = gen[g, 0], gen[g, 1], gen[g, 2]
         s1 = np.sqrt(_dot1(s, s, o, d))
         z1 = np.sqrt(_dot1(z, z, o, d))
         if s[o] <= s1 or z[o] <= z1:
@@ -90,146 +122,208 @@ def scale(s, z, l, off, dims, wl, beta, v):
         v[o] = (w0 + 1.0) * c
         for j in range(1, d):
             v[o + j] = (s[o + j] / sn - z[o + j] / zn) / (2.0 * gamma) * c
-    return True
+    for q in range(runs.shape[0]):
+        o, r, k = runs[q, 0], runs[q, 1], runs[q, 2]
+        sr, zr, vr, br = s[o:o + 3 * r], z[o:o + 3 * r], v[o:o + 3 * r], beta[k:k + r]
+        for j in range(r):
+            i = 3 * j
+            s1 = np.sqrt(sr[i + 1] * sr[i + 1] + sr[i + 2] * sr[i + 2])
+            z1 = np.sqrt(zr[i + 1] * zr[i + 1] + zr[i + 2] * zr[i + 2])
+            outside += (sr[i] <= s1) + (zr[i] <= z1)
+            sn = np.sqrt((sr[i] - s1) * (sr[i] + s1))
+            zn = np.sqrt((zr[i] - z1) * (zr[i] + z1))
+            dot = sr[i] * zr[i] + (sr[i + 1] * zr[i + 1] + sr[i + 2] * zr[i + 2])
+            gamma = np.sqrt(0.5 * (1.0 + dot / (sn * zn)))
+            br[j] = np.sqrt(sn / zn)
+            w0 = (sr[i] / sn + zr[i] / zn) / (2.0 * gamma)
+            c = 1.0 / np.sqrt(2.0 * (w0 + 1.0))
+            vr[i] = (w0 + 1.0) * c
+            vr[i + 1] = (sr[i + 1] / sn - zr[i + 1] / zn) / (2.0 * gamma) * c
+            vr[i + 2] = (sr[i + 2] / sn - zr[i + 2] / zn) / (2.0 * gamma) * c
+    return outside == 0
+
 
 @_jit
-def apply_w(x, l, off, dims, wl, beta, v, inverse, out):
+def apply_w(x, l, gen, runs, wl, beta, v, inverse, out):
     """out = W x, or W^-1 x (W = beta (2 v v' - J), W^-1 = (2 J v v' J - J) / beta)."""
     for i in range(l):
         out[i] = x[i] / wl[i] if inverse else x[i] * wl[i]
     sign = -1.0 if inverse else 1.0  # W^-1 is W with v1 -> -v1 and beta -> 1 / beta
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
+    for g in range(gen.shape[0]):
+        o, d, k = gen[g, 0], gen[g, 1], gen[g, 2]
         b = 1.0 / beta[k] if inverse else beta[k]
-        if d == 3:
-            v0, v1, v2 = v[o], sign * v[o + 1], sign * v[o + 2]
-            t = 2.0 * (v0 * x[o] + v1 * x[o + 1] + v2 * x[o + 2])
-            out[o] = b * (v0 * t - x[o])
-            out[o + 1] = b * (v1 * t + x[o + 1])
-            out[o + 2] = b * (v2 * t + x[o + 2])
-        else:
-            t = v[o] * x[o]
-            for j in range(1, d):
-                t += sign * v[o + j] * x[o + j]
-            out[o] = b * (2.0 * v[o] * t - x[o])
-            for j in range(1, d):
-                out[o + j] = b * (2.0 * sign * v[o + j] * t + x[o + j])
+        t = v[o] * x[o]
+        for j in range(1, d):
+            t += sign * v[o + j] * x[o + j]
+        out[o] = b * (2.0 * v[o] * t - x[o])
+        for j in range(1, d):
+            out[o + j] = b * (2.0 * sign * v[o + j] * t + x[o + j])
+    for q in range(runs.shape[0]):
+        o, r, k = runs[q, 0], runs[q, 1], runs[q, 2]
+        xr, vr, outr, br = x[o:o + 3 * r], v[o:o + 3 * r], out[o:o + 3 * r], beta[k:k + r]
+        for j in range(r):
+            i = 3 * j
+            b = 1.0 / br[j] if inverse else br[j]
+            v0, v1, v2 = vr[i], sign * vr[i + 1], sign * vr[i + 2]
+            t = 2.0 * (v0 * xr[i] + v1 * xr[i + 1] + v2 * xr[i + 2])
+            outr[i] = b * (v0 * t - xr[i])
+            outr[i + 1] = b * (v1 * t + xr[i + 1])
+            outr[i + 2] = b * (v2 * t + xr[i + 2])
+
 
 @_jit
-def apply_w_inv_cols(gt, l, off, dims, wl, beta, v, out):
+def apply_w_inv_cols(gt, l, gen, runs, wl, beta, v, out):
     """out' = W^-1 G for gt = G' (n x rows: each coefficient's column of G as a row)."""
     n = gt.shape[0]
-    for i in range(l):
-        r = 1.0 / wl[i]
-        for c in range(n):
-            out[c, i] = gt[c, i] * r
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
-        b = 1.0 / beta[k]
-        if d == 3:
-            v0, v1, v2 = v[o], v[o + 1], v[o + 2]
-            for c in range(n):
-                g0, g1, g2 = gt[c, o], gt[c, o + 1], gt[c, o + 2]
+    for c in range(n):
+        gc, oc = gt[c], out[c]
+        for i in range(l):
+            oc[i] = gc[i] * (1.0 / wl[i])
+        for g in range(gen.shape[0]):
+            o, d, k = gen[g, 0], gen[g, 1], gen[g, 2]
+            b = 1.0 / beta[k]
+            t = v[o] * gc[o]
+            for j in range(1, d):
+                t -= v[o + j] * gc[o + j]
+            oc[o] = b * (2.0 * v[o] * t - gc[o])
+            for j in range(1, d):
+                oc[o + j] = b * (-2.0 * v[o + j] * t + gc[o + j])
+        for q in range(runs.shape[0]):
+            o, r, k = runs[q, 0], runs[q, 1], runs[q, 2]
+            gr, vr, outr, br = gc[o:o + 3 * r], v[o:o + 3 * r], oc[o:o + 3 * r], beta[k:k + r]
+            for j in range(r):
+                i = 3 * j
+                b = 1.0 / br[j]
+                v0, v1, v2 = vr[i], vr[i + 1], vr[i + 2]
+                g0, g1, g2 = gr[i], gr[i + 1], gr[i + 2]
                 t = 2.0 * (v0 * g0 - v1 * g1 - v2 * g2)
-                out[c, o] = b * (v0 * t - g0)
-                out[c, o + 1] = b * (g1 - v1 * t)
-                out[c, o + 2] = b * (g2 - v2 * t)
-        else:
-            for c in range(n):
-                t = v[o] * gt[c, o]
-                for j in range(1, d):
-                    t -= v[o + j] * gt[c, o + j]
-                out[c, o] = b * (2.0 * v[o] * t - gt[c, o])
-                for j in range(1, d):
-                    out[c, o + j] = b * (-2.0 * v[o + j] * t + gt[c, o + j])
+                outr[i] = b * (v0 * t - g0)
+                outr[i + 1] = b * (g1 - v1 * t)
+                outr[i + 2] = b * (g2 - v2 * t)
+
 
 @_jit
-def jordan(u, w, l, off, dims, out):
+def jordan(u, w, l, gen, runs, out):
     """out = u o w (Jordan product, per cone)."""
     for i in range(l):
         out[i] = u[i] * w[i]
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
-        if d == 3:
-            out[o] = u[o] * w[o] + u[o + 1] * w[o + 1] + u[o + 2] * w[o + 2]
-            out[o + 1] = u[o] * w[o + 1] + w[o] * u[o + 1]
-            out[o + 2] = u[o] * w[o + 2] + w[o] * u[o + 2]
-            continue
+    for g in range(gen.shape[0]):
+        o, d = gen[g, 0], gen[g, 1]
         t = 0.0
         for j in range(d):
             t += u[o + j] * w[o + j]
         out[o] = t
         for j in range(1, d):
             out[o + j] = u[o] * w[o + j] + w[o] * u[o + j]
+    for q in range(runs.shape[0]):
+        o, r = runs[q, 0], runs[q, 1]
+        ur, wr, outr = u[o:o + 3 * r], w[o:o + 3 * r], out[o:o + 3 * r]
+        for j in range(r):
+            i = 3 * j
+            outr[i] = ur[i] * wr[i] + ur[i + 1] * wr[i + 1] + ur[i + 2] * wr[i + 2]
+            outr[i + 1] = ur[i] * wr[i + 1] + wr[i] * ur[i + 1]
+            outr[i + 2] = ur[i] * wr[i + 2] + wr[i] * ur[i + 2]
 
 
 @_jit
-def jordan_solve(lam, r, l, off, dims, out):
+def jordan_solve(lam, r_, l, gen, runs, out):
     """out with lam o out = r (per cone)."""
     for i in range(l):
-        out[i] = r[i] / lam[i]
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
-        l1r1 = _dot1(lam, r, o, d)
+        out[i] = r_[i] / lam[i]
+    for g in range(gen.shape[0]):
+        o, d = gen[g, 0], gen[g, 1]
+        l1r1 = _dot1(lam, r_, o, d)
         n1 = np.sqrt(_dot1(lam, lam, o, d))
-        u0 = (lam[o] * r[o] - l1r1) / ((lam[o] - n1) * (lam[o] + n1))
+        u0 = (lam[o] * r_[o] - l1r1) / ((lam[o] - n1) * (lam[o] + n1))
         out[o] = u0
         inv = 1.0 / lam[o]
         for j in range(1, d):
-            out[o + j] = (r[o + j] - u0 * lam[o + j]) * inv
+            out[o + j] = (r_[o + j] - u0 * lam[o + j]) * inv
+    for q in range(runs.shape[0]):
+        o, r = runs[q, 0], runs[q, 1]
+        lr, rr, outr = lam[o:o + 3 * r], r_[o:o + 3 * r], out[o:o + 3 * r]
+        for j in range(r):
+            i = 3 * j
+            l1r1 = lr[i + 1] * rr[i + 1] + lr[i + 2] * rr[i + 2]
+            n1 = np.sqrt(lr[i + 1] * lr[i + 1] + lr[i + 2] * lr[i + 2])
+            u0 = (lr[i] * rr[i] - l1r1) / ((lr[i] - n1) * (lr[i] + n1))
+            outr[i] = u0
+            inv = 1.0 / lr[i]
+            outr[i + 1] = (rr[i + 1] - u0 * lr[i + 1]) * inv
+            outr[i + 2] = (rr[i + 2] - u0 * lr[i + 2]) * inv
+
+
+@_jit_inline
+def _cone_step(l0, l1, d0, d1, ld):
+    """Largest a with (l0, l_) + a (d0, d_) in the second-order cone, from l0, |l_|^2, d0, |d_|^2
+    and l_'d_ (the point in the interior); inf when unbounded."""
+    # f(a) = (l0 + a d0)^2 - |l1 + a d1|^2 = qa a^2 + qb a + qc, qc > 0. Written with selects, not
+    # branches, so that a run's loop is vectorized: every expression is computed (a division by
+    # zero gives inf or nan, which a select then drops)
+    qa = d0 * d0 - d1
+    qb = 2.0 * (l0 * d0 - ld)
+    qc = (l0 - np.sqrt(l1)) * (l0 + np.sqrt(l1))
+    linear = -qc / qb if qb < 0.0 else np.inf
+    disc = qb * qb - 4.0 * qa * qc
+    sq = np.sqrt(disc if disc >= 0.0 else 0.0)
+    # both roots, computed stably; the smallest positive one
+    q = -0.5 * (qb + sq) if qb >= 0.0 else -0.5 * (qb - sq)
+    r1 = q / qa
+    r2 = qc / q if q != 0.0 else np.inf
+    root = r1 if r1 > 0.0 else np.inf
+    root = r2 if r2 > 0.0 and r2 < root else root
+    root = root if disc >= 0.0 else np.inf
+    return linear if qa == 0.0 else root
 
 
 @_jit
-def max_step(lam, dv, l, off, dims):
-    """Largest a with lam + a dv in the cone (lam in its interior); inf when unbounded."""
+def max_step(lam, dv, l, gen, runs, work):
+    """Largest a with lam + a dv in the cone (lam in its interior); inf when unbounded. ``work``
+    holds at least as many numbers as the cones."""
     a = np.inf
     for i in range(l):
         if dv[i] < 0.0:
             a = min(a, -lam[i] / dv[i])
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
-        l1 = _dot1(lam, lam, o, d)
-        d1 = _dot1(dv, dv, o, d)
-        ld = _dot1(lam, dv, o, d)
-        # f(a) = (l0 + a d0)^2 - |l1 + a d1|^2 = qa a^2 + qb a + qc, qc > 0
-        qa = dv[o] * dv[o] - d1
-        qb = 2.0 * (lam[o] * dv[o] - ld)
-        qc = (lam[o] - np.sqrt(l1)) * (lam[o] + np.sqrt(l1))
-        root = np.inf
-        if qa == 0.0:
-            if qb < 0.0:
-                root = -qc / qb
-        else:
-            disc = qb * qb - 4.0 * qa * qc
-            if disc >= 0.0:
-                sq = np.sqrt(disc)
-                # both roots, computed stably; the smallest positive one
-                q = -0.5 * (qb + sq) if qb >= 0.0 else -0.5 * (qb - sq)
-                r1 = q / qa
-                r2 = qc / q if q != 0.0 else np.inf
-                if r1 > 0.0:
-                    root = min(root, r1)
-                if r2 > 0.0:
-                    root = min(root, r2)
-        a = min(a, root)
+    for g in range(gen.shape[0]):
+        o, d = gen[g, 0], gen[g, 1]
+        a = min(a, _cone_step(lam[o], _dot1(lam, lam, o, d), dv[o], _dot1(dv, dv, o, d), _dot1(lam, dv, o, d)))
+    for q in range(runs.shape[0]):
+        o, r = runs[q, 0], runs[q, 1]
+        lr, dr = lam[o:o + 3 * r], dv[o:o + 3 * r]
+        # each cone's step first (vectorized), then their minimum (a reduction by comparisons is not)
+        for j in range(r):
+            i = 3 * j
+            work[j] = _cone_step(lr[i], lr[i + 1] * lr[i + 1] + lr[i + 2] * lr[i + 2], dr[i],
+                                 dr[i + 1] * dr[i + 1] + dr[i + 2] * dr[i + 2], lr[i + 1] * dr[i + 1] + lr[i + 2] * dr[i + 2])
+        for j in range(r):
+            a = min(a, work[j])
     return a
 
+
 @_jit
-def shift_interior(u, l, off, dims):
+def shift_interior(u, l, gen, runs):
     """u moved into the cone's interior as CVXOPT's coneqp starts: u + (1 + a) e when its
     smallest 'eigenvalue' a' = -a is not positive."""
     m = np.inf
     for i in range(l):
         m = min(m, u[i])
-    for k in range(dims.size):
-        o, d = off[k], dims[k]
+    for g in range(gen.shape[0]):
+        o, d = gen[g, 0], gen[g, 1]
         m = min(m, u[o] - np.sqrt(_dot1(u, u, o, d)))
+    for q in range(runs.shape[0]):
+        o, r = runs[q, 0], runs[q, 1]
+        for j in range(r):
+            i = o + 3 * j
+            m = min(m, u[i] - np.sqrt(u[i + 1] * u[i + 1] + u[i + 2] * u[i + 2]))
     if m <= 0.0:
         sh = 1.0 - m
         for i in range(l):
             u[i] += sh
-        for k in range(dims.size):
-            u[off[k]] += sh
+        for g in range(gen.shape[0]):
+            u[gen[g, 0]] += sh
+        for q in range(runs.shape[0]):
+            for j in range(runs[q, 1]):
+                u[runs[q, 0] + 3 * j] += sh
 
 @_jit
 def cholesky(a, out):
@@ -252,10 +346,9 @@ def cholesky(a, out):
     return True
 
 @_jit
-def chol_solve(lo, b):
-    """x with (lo lo') x = b."""
+def chol_solve(lo, b, y):
+    """y with (lo lo') y = b."""
     n = b.size
-    y = np.empty(n)
     for i in range(n):
         t = b[i]
         for k in range(i):
@@ -266,7 +359,6 @@ def chol_solve(lo, b):
         for k in range(i + 1, n):
             t -= lo[k, i] * y[k]
         y[i] = t / lo[i, i]
-    return y
 
 @_jit_sum
 def mat_t_vec(at, x, out):
@@ -306,15 +398,19 @@ def gram(at, out):
             out[q, p] = t
 
 @_jit
+def _abs_max(a):
+    """max |a| (0 for none)."""
+    m = 0.0
+    for i in range(a.size):
+        m = max(m, abs(a[i]))
+    return m
+
+@_jit
 def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
     """The iteration (:func:`solve_dense`, with G given as G')."""
     n, rows = gt.shape
     nk = dims.size
-    off = np.empty(nk, dtype=np.int64)
-    o = l
-    for k in range(nk):
-        off[k] = o
-        o += dims[k]
+    gen, runs = _cone_layout(l, dims)
     nu = l + nk  # the cone's degree
     # start: x from least squares (G'G x = G'h - c), s = h - G x, z = -G (G'G)^-1 c, both shifted in
     gtg = np.empty((n, n))
@@ -325,22 +421,29 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
     if not cholesky(gtg, chol):
         return NUMERICAL, np.zeros(n), 0, np.zeros(4)
     vn = np.empty(n)
+    rn = np.empty(n)
+    x = np.empty(n)
+    dx = np.empty(n)
+    dd = np.empty(n)
     mat_t_vec(gt, h, vn)
-    x = chol_solve(chol, vn - c)
+    chol_solve(chol, vn - c, x)
     s = np.empty(rows)
     mat_vec(gt, x, s)
     s = h - s
     z = np.empty(rows)
-    mat_vec(gt, chol_solve(chol, c), z)
+    chol_solve(chol, c, dd)
+    mat_vec(gt, dd, z)
     z = -z
-    shift_interior(s, l, off, dims)
-    shift_interior(z, l, off, dims)
+    shift_interior(s, l, gen, runs)
+    shift_interior(z, l, gen, runs)
     wl = np.empty(l)
     beta = np.empty(nk)
     v = np.empty(rows)
     gs = np.empty((n, rows))
     hm = np.empty((n, n))
     lam = np.empty(rows)
+    lam2 = np.empty(rows)
+    wrz = np.empty(rows)
     tmp = np.empty(rows)
     tmp2 = np.empty(rows)
     u = np.empty(rows)
@@ -351,24 +454,30 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
     dsa = np.empty(rows)
     rx = np.empty(n)
     rz = np.empty(rows)
+    h_max = max(1.0, _abs_max(h))
+    c_max = max(1.0, _abs_max(c))
     for it in range(max_iter):
         mat_t_vec(gt, z, rx)
         rx += c
         mat_vec(gt, x, rz)
-        rz += s - h
+        for i in range(rows):
+            rz[i] += s[i] - h[i]
         gap = np.sum(s * z)
         pcost = np.sum(c * x)
         dcost = -np.sum(h * z)
         # residuals relative to the terms they are made of (infinity norms, as Clarabel)
-        pres = np.max(np.abs(rz)) / max(1.0, np.max(np.abs(h)), np.max(np.abs(s)))
-        dres = np.max(np.abs(rx)) / max(1.0, np.max(np.abs(c)), np.max(np.abs(rx - c)))
+        pres = _abs_max(rz) / max(h_max, _abs_max(s))
+        gz_max = 0.0  # |G'z| = |rx - c|
+        for i in range(n):
+            gz_max = max(gz_max, abs(rx[i] - c[i]))
+        dres = _abs_max(rx) / max(c_max, gz_max)
         rel = abs(pcost - dcost) / max(1e-300, min(abs(pcost), abs(dcost)))
         if pres <= tol_feas and dres <= tol_feas and (gap <= tol_abs or gap <= tol_rel * max(1e-300, min(abs(pcost), abs(dcost)))):
             return SOLVED, x, it, np.array([pres, dres, gap, rel])
-        if not scale(s, z, l, off, dims, wl, beta, v):
+        if not scale(s, z, l, gen, runs, wl, beta, v):
             return NUMERICAL, x, it, np.array([pres, dres, gap, rel])  # a point left its cone: rounding
-        apply_w(z, l, off, dims, wl, beta, v, False, lam)  # lambda = W z
-        apply_w_inv_cols(gt, l, off, dims, wl, beta, v, gs)  # (W^-1 G)'
+        apply_w(z, l, gen, runs, wl, beta, v, False, lam)  # lambda = W z
+        apply_w_inv_cols(gt, l, gen, runs, wl, beta, v, gs)  # (W^-1 G)'
         gram(gs, hm)
         for i in range(n):
             hm[i, i] += 1e-13 * (1.0 + hm[i, i])
@@ -377,26 +486,33 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
             return NUMERICAL, x, it, np.array([pres, dres, gap, rel])  # normal equations not positive definite
         mu = gap / nu
         sigma = 0.0
+        alpha = 0.0
+        # the same in both directions: lam o lam and W^-1 rz
+        jordan(lam, lam, l, gen, runs, lam2)
+        apply_w(rz, l, gen, runs, wl, beta, v, True, wrz)
         for step in range(2):
             # r_s: -lam o lam (predictor); then - dsa o dza + sigma mu e (corrector)
-            jordan(lam, lam, l, off, dims, rs)
             for i in range(rows):
-                rs[i] = -rs[i]
+                rs[i] = -lam2[i]
             if step == 1:
-                jordan(dsa, dza, l, off, dims, tmp)
+                jordan(dsa, dza, l, gen, runs, tmp)
                 for i in range(rows):
                     rs[i] -= tmp[i]
                 for i in range(l):
                     rs[i] += sigma * mu
-                for k in range(nk):
-                    rs[off[k]] += sigma * mu
-            jordan_solve(lam, rs, l, off, dims, u)  # u = lam \ r_s
+                for g in range(gen.shape[0]):
+                    rs[gen[g, 0]] += sigma * mu
+                for q in range(runs.shape[0]):
+                    for j in range(runs[q, 1]):
+                        rs[runs[q, 0] + 3 * j] += sigma * mu
+            jordan_solve(lam, rs, l, gen, runs, u)  # u = lam \ r_s
             # G'W^-2 G dx = -rx - G'W^-1 (W^-1 rz + u)
-            apply_w(rz, l, off, dims, wl, beta, v, True, tmp)
             for i in range(rows):
-                tmp[i] += u[i]
+                tmp[i] = wrz[i] + u[i]
             mat_t_vec(gs, tmp, vn)
-            dx = chol_solve(chol, -rx - vn)
+            for i in range(n):
+                rn[i] = -rx[i] - vn[i]
+            chol_solve(chol, rn, dx)
             # dz~ = W dz = W^-1 G dx + W^-1 rz + u; ds~ = u - dz~
             mat_vec(gs, dx, dzt)
             for i in range(rows):
@@ -405,14 +521,17 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
             # H formed from rows scaled by up to 1/mu loses what the step needs near the end
             for _ in range(2):
                 mat_t_vec(gs, dzt, vn)
-                dd = chol_solve(chol, -rx - vn)
-                dx += dd
+                for i in range(n):
+                    rn[i] = -rx[i] - vn[i]
+                chol_solve(chol, rn, dd)
+                for i in range(n):
+                    dx[i] += dd[i]
                 mat_vec(gs, dd, tmp2)
                 for i in range(rows):
                     dzt[i] += tmp2[i]
             for i in range(rows):
                 dst[i] = u[i] - dzt[i]
-            a = min(max_step(lam, dst, l, off, dims), max_step(lam, dzt, l, off, dims))
+            a = min(max_step(lam, dst, l, gen, runs, tmp2), max_step(lam, dzt, l, gen, runs, tmp2))
             if step == 0:
                 alpha = min(1.0, a)
                 sigma = (1.0 - alpha) ** 3
@@ -421,8 +540,8 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
             else:
                 alpha = min(1.0, _STEP * a)
         # back from the scaled directions: dz = W^-1 dz~, ds = W ds~
-        apply_w(dzt, l, off, dims, wl, beta, v, True, tmp)
-        apply_w(dst, l, off, dims, wl, beta, v, False, tmp2)
+        apply_w(dzt, l, gen, runs, wl, beta, v, True, tmp)
+        apply_w(dst, l, gen, runs, wl, beta, v, False, tmp2)
         for i in range(n):
             x[i] += alpha * dx[i]
         for i in range(rows):

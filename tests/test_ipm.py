@@ -66,6 +66,35 @@ def test_same_optimum_as_clarabel(seed):
     assert _cone_margin(b - a @ z, n_lin, soc) >= -1e-7
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_cones_in_any_order(seed):
+    # the solver stores the cones of dimension 3 apart from the others (_ipm's layout): cones of
+    # dimensions 3, 4, 6 and the ball interleaved in the caller's order solve as Clarabel solves them
+    rng = np.random.default_rng(seed)
+    n, n_lin = 5, 4
+    dims = [3, 6, 3, 3, n + 1, 4, 3, 3][seed % 2:]  # the ball |x| <= 2 among them
+    rows = n_lin + sum(dims)
+    g = rng.normal(size=(rows, n))
+    slack = rng.uniform(0.1, 1.0, rows)  # strictly inside every cone at x0: a feasible program
+    o = n_lin
+    for d in dims:
+        slack[o] += np.linalg.norm(slack[o + 1:o + d])
+        o += d
+    ball = n_lin + sum(dims[:dims.index(n + 1)])
+    g[ball:ball + n + 1] = np.vstack([np.zeros(n), -np.eye(n)])  # slack = (2, x): bounded
+    x0 = rng.normal(size=n)
+    x0 *= 0.5 / np.linalg.norm(x0)
+    h = g @ x0 + slack
+    h[ball:ball + n + 1] = np.r_[2.0, np.zeros(n)]
+    c = rng.normal(size=n)
+    status, x, _, _ = _ipm.solve_dense(g, h, c, n_lin, np.array(dims))
+    assert status == _ipm.SOLVED
+    ref_status, x_ref = _clarabel(g, h, c, n_lin, dims)
+    assert ref_status == "Solved"
+    assert c @ x == pytest.approx(c @ x_ref, abs=1e-7)
+    assert _cone_margin(h - g @ x, n_lin, dims) >= -1e-7
+
+
 def test_an_infeasible_problem_is_not_called_solved():
     # x1 >= 2 with |x| <= 1: the synthesis then asks Clarabel (and SCS), whose certificates say infeasible
     p = ConeProgram(rhs=np.array([[1.0, 0.0]]), re=np.zeros((1, 2)), im=np.zeros((1, 2)), weight=np.ones(1),
