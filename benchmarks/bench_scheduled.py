@@ -13,7 +13,7 @@ gain = geometric mean over the configurations of zeta_i (scheduled) / zeta_i (fi
 the same with zeta_i designed alone (what the per-pose optima allow). The issue's target: gain >=
 1.3 where allowed >= 1.5, and a scheduled search within 3x a fixed one.
 
-Run: ``python benchmarks/bench_scheduled.py [--cases 8] [--seed0 0] [--degree 1]``.
+Run: ``python benchmarks/bench_scheduled.py [--cases 8] [--seed0 0] [--degree 1] [--spec random|paper]``.
 """
 
 from __future__ import annotations
@@ -31,11 +31,15 @@ from fjrtune.solver.controller import Structure
 from fjrtune.solver.frf import FRFConfig, FRFData
 from fjrtune.solver.multistart import search
 from fjrtune.solver.scheduled_synthesis import between_thetas, synthesize_scheduled
+from fjrtune.solver.specs import Spec
 
 MAX_STEP = 4.0  # neighbouring configurations at most this far apart in theta
 
 
-def family(seed: int, n_freq: int = 150):
+PAPER_SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)  # the paper's margins (sigma = 1, r_m = 0.5), no U bound, no roll-off
+
+
+def family(seed: int, n_freq: int = 150, spec: str = "random"):
     """One random case: (true family, FRF, spec, masses)."""
     rng = np.random.default_rng(seed)
     masses = 2 + int(rng.integers(0, 2))
@@ -45,7 +49,8 @@ def family(seed: int, n_freq: int = 150):
     freq = np.geomspace(0.1, 100.0, n_freq)
     responses = plants.noisy([fam.plant(t).evaluate(2 * np.pi * freq) for t in thetas], rng, 0.01)
     frf = FRFData.from_arrays(freq, np.column_stack(responses), names=[f"J{t:.3g}" for t in thetas], thetas=thetas)
-    return fam, frf, plants.random_spec(rng, frf), masses
+    drawn = plants.random_spec(rng, frf)
+    return fam, frf, (drawn if spec == "random" else PAPER_SPEC), masses
 
 
 def true_ok(fam, frf: FRFData, controller, fixed, spec) -> tuple[int, int, int, int]:
@@ -72,11 +77,14 @@ def main() -> None:
     parser.add_argument("--cases", type=int, default=8)
     parser.add_argument("--seed0", type=int, default=0)
     parser.add_argument("--degree", type=int, default=1)
+    parser.add_argument("--spec", choices=("random", "paper"), default="random",
+                        help="random: fjrtune.solver.plants.random_spec (U bounds and roll-offs in half the cases each); "
+                             "paper: the paper's margins only, where the light poses can reach far more than the heavy one")
     args = parser.parse_args()
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     gains, allowed, ratios, fixed_s, sched_s, failures, rows = [], [], [], [], [], 0, []
     for seed in range(args.seed0, args.seed0 + args.cases):
-        fam, frf, spec, masses = family(seed)
+        fam, frf, spec, masses = family(seed, spec=args.spec)
         th = np.array(frf.thetas)
         t0 = time.perf_counter()
         fixed = search(frf, spec, Structure())

@@ -25,6 +25,8 @@ from fjrtune.solver.gains import Gains, read_gains, write_gains
 from fjrtune.solver.interop import frf_from_control, frf_to_control, from_control, to_control
 from fjrtune.solver.specs import Spec
 from fjrtune.solver.result import Status
+from fjrtune.solver.scheduled import ScheduledController
+from fjrtune.solver.scheduled_design import ScheduledDesign, design_scheduled
 
 try:
     __version__ = _version("fjrtune")
@@ -39,6 +41,8 @@ __all__ = [
     "Spec", "Structure", "DesignOptions",
     # designing and judging
     "design", "Design", "DesignError", "Status", "Controller", "analyze", "ConfigAnalysis",
+    # gain scheduling on theta
+    "design_scheduled", "ScheduledDesign", "ScheduledController",
     # the whole arm: all joint loops closed together on matrix data
     "check_decentralized", "CoupledCheck",
     # files
