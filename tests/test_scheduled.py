@@ -126,20 +126,22 @@ def test_configurations_on_different_lines_are_refused():
 # --- the design on generated families ---------------------------------------------------------
 
 
-FAMILIES = [  # (seed, masses, configurations, inertia spread): two- and three-mass, 3-5 configurations, 5x-100x,
-    # neighbouring configurations at most 4x apart in theta (see the next test)
-    (3, 2, 4, 49.0),
-    (11, 2, 3, 5.0),
-    (4, 3, 5, 100.0),
+FAMILIES = [  # (seed, masses, configurations, inertia spread, degree): two- and three-mass, 3-5 configurations,
+    # 5x-100x, neighbouring configurations at most 4x apart in theta (see the last test of this part)
+    (3, 2, 4, 49.0, 1),
+    (11, 2, 3, 5.0, 1),
+    (4, 3, 5, 100.0, 1),
+    (3, 2, 4, 49.0, 2),
 ]
 
 
-@pytest.mark.parametrize("seed, masses, n_configs, spread", FAMILIES)
-def test_every_frozen_loop_meets_the_spec_on_the_true_plant_at_and_between_the_configurations(seed, masses, n_configs, spread):
+@pytest.mark.parametrize("seed, masses, n_configs, spread, degree", FAMILIES)
+def test_every_frozen_loop_meets_the_spec_on_the_true_plant_at_and_between_the_configurations(seed, masses, n_configs, spread, degree):
     family, frf = _family(seed, masses, n_configs, spread)
-    result = synthesize_scheduled(frf, SPEC, Structure(), 1, parallel=False)
+    result = synthesize_scheduled(frf, SPEC, Structure(), degree, parallel=False)
     assert result.feasible, result.diagnosis
     sched = result.controller
+    assert sched.degree == degree
     # no configuration below the fixed design (its floor), and the ratio is what the zetas say
     assert all(z >= f * (1 - 1e-6) for z, f in zip(result.zetas, result.fixed_zetas)), (result.zetas, result.fixed_zetas)
     assert result.ratio == pytest.approx(min(z / r for z, r in zip(result.zetas, result.alone_zetas)))
