@@ -14,7 +14,10 @@ torque; its smoothing velocity keeps that explicit update stable.
 
 Drive realism: every sample k the encoders are read (link and motor angles, quantized), the
 seven discrete controllers compute a torque; the command ``tau_cmd`` is that torque plus the
-feedforward of sample k. Like the Panda's torque interface, the drive adds gravity compensation
+feedforward of sample k. A scheduled joint's controller (:class:`.drives.ScheduledDrives`) is
+evaluated at theta_j = M(q_meas)[j, j] of the measured link angles of sample k (one Pinocchio
+CRBA per sample, only when a joint is scheduled), clamped to its verified range, and run in
+direct form I, whose state (past errors and commands) does not jump when the coefficients move. Like the Panda's torque interface, the drive adds gravity compensation
 g(q_meas) from the measured link angles (``gravity_compensation``); the sum, saturated at the
 torque limit, plus torque noise, is applied, zero-order held, during sample k + ``delay_samples``
 (1: during the next sample).
@@ -183,7 +186,8 @@ class Simulator:
             Torque added to the controller output at each sample (feedforward, excitation);
             gravity compensation is the drive's (see ``gravity_compensation``).
         controller_state : ndarray, optional
-            Initial controller state (default zeros).
+            Initial state of the fixed controllers (``bank.n_states``, default zeros); scheduled
+            joints start at rest (zero past errors and commands).
         initial_torque : ndarray (7,), optional
             The torque applied before the first computed one arrives (default: feedforward[0]
             plus the gravity compensation at x0).
@@ -248,6 +252,12 @@ class Simulator:
         w = np.empty(N + nc)
         controllers = g_mat.dot
         w_u, w_x = w[:N], w[N:]
+        # scheduled joints: direct form I at theta = M(q_meas)[j, j]; None keeps the fixed path as it was
+        sched = bank.scheduled_drives()
+        if sched is not None:
+            crba = pin.crba
+            s_joints, s_cols = sched.joints, sched.columns
+            s_step = sched.step
         delay = p.delay_samples
         gcomp = self.gravity_compensation
         gravity = pin.computeGeneralizedGravity
@@ -337,6 +347,8 @@ class Simulator:
             sub(reference[k], m, out=z_e)
             controllers(z, w)
             z_x[:] = w_x
+            if sched is not None:
+                w_u[s_joints] = s_step(crba(model, data, m_q)[s_joints, s_joints], z_e[s_cols])
             cmd = log_cmd[k]
             add(w_u, feedforward[k], out=cmd)
             if gcomp:

@@ -2,11 +2,19 @@
 
 Each joint runs a discrete C(z) = num/den (a gains file's ``discrete`` block) on the error of one
 measured angle: the link angle (the controllers fjrtune designs) or the motor angle (the stiff
-holding loops used while measuring an FRF). Stacking the seven in direct-form II transposed gives
+holding loops used while measuring an FRF). Stacking the fixed ones in direct-form II transposed
+gives
 
     [u; x_next] = G @ [x; e],   e = r - m   (m = [link angles; motor angles], 14 values)
 
-so one sample of all controllers is one matrix-vector product.
+so one sample of all fixed controllers is one matrix-vector product.
+
+A scheduled joint (a gains file's ``scheduled.discrete`` block, :class:`ScheduledDrives`) runs
+its controller frozen at theta = M(q)[j, j] of the measured link angles, the coefficients
+evaluated every sample, in direct form I: its state is the past errors and commands, which are
+signals and do not jump when the coefficients move (the state of direct form II, or of any
+realization with internal states, is scaled by the coefficients, so a change of theta would
+change what the stored state means). Its rows of G are zero.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from typing import Literal, Sequence
 import numpy as np
 
 from fjrtune.solver.controller import Controller
+from fjrtune.solver.scheduled import ScheduledController
 
 from .params import N_JOINTS
 
@@ -25,9 +34,14 @@ Feedback = Literal["link", "motor"]
 
 @dataclass(frozen=True)
 class JointDrive:
-    """One joint's discrete controller and the angle it feeds back."""
+    """One joint's discrete controller and the angle it feeds back.
 
-    controller: Controller
+    ``controller`` is a fixed :class:`~fjrtune.solver.controller.Controller` or a
+    :class:`~fjrtune.solver.scheduled.ScheduledController` scheduled on the joint's reflected link
+    inertia theta = M(q)[j, j] (kg m^2) of the measured link angles.
+    """
+
+    controller: Controller | ScheduledController
     feedback: Feedback = "link"
 
     def __post_init__(self) -> None:
@@ -35,6 +49,102 @@ class JointDrive:
             raise ValueError("a drive controller must be discrete (in z, with a sample time)")
         if self.feedback not in ("link", "motor"):
             raise ValueError(f"feedback {self.feedback!r} must be 'link' or 'motor'")
+
+    @property
+    def scheduled(self) -> bool:
+        """Whether the controller is scheduled on theta."""
+        return isinstance(self.controller, ScheduledController)
+
+    def frozen(self, theta: float) -> "JointDrive":
+        """This drive with its controller frozen at ``theta`` (clamped to the verified range as the
+        drive does); a fixed drive is returned as it is."""
+        if not self.scheduled:
+            return self
+        lo, hi = self.controller.theta_range
+        return JointDrive(self.controller.at(min(max(float(theta), lo), hi)), self.feedback)
+
+
+class ScheduledDrives:
+    """The scheduled joints of a bank, vectorized over them, in direct form I.
+
+    For joint s with theta clamped to its verified range and x = (theta - center) / scale,
+    b(x) = sum_k x^k num_k and a(x) = sum_k x^k den_k (in z^-1: the polynomials in z, the numerator
+    padded to the denominator's length; joints of lower order padded with zeros at the end), and
+
+        u_k = (sum_i b_i(x_k) e_{k-i} - sum_{i>=1} a_i(x_k) u_{k-i}) / a_0(x_k)
+
+    The state is the past e and u only: it means the same thing whatever the coefficients, so a
+    moving theta changes the next command through the coefficients alone (no jump of a stored
+    state). It starts at rest (zero past errors and commands).
+
+    Parameters
+    ----------
+    joints : tuple of int
+        The 0-based joints (rows of the bank) that are scheduled.
+    columns : ndarray of int
+        Per scheduled joint, the column of the 14 measured angles its error is taken from.
+    controllers : tuple of ScheduledController
+    """
+
+    def __init__(self, joints: tuple[int, ...], columns: np.ndarray, controllers: tuple[ScheduledController, ...]) -> None:
+        self.joints = np.asarray(joints, dtype=int)
+        self.columns = np.asarray(columns, dtype=int)
+        self.controllers = tuple(controllers)
+        n_terms = max(c.degree for c in controllers) + 1
+        length = max(c.den[0].size for c in controllers)
+        s = len(controllers)
+        # weights[k, s] = [num_k; -den_k[1:]] of joint s (zero for its missing higher terms), lead[k, s] = den_k[0]
+        self.weights = np.zeros((n_terms, s, 2 * length - 1))
+        self.lead = np.zeros((n_terms, s))
+        for i, c in enumerate(controllers):
+            na = c.den[0].size
+            for k, (num, den) in enumerate(zip(c.num, c.den)):
+                b = np.zeros(length)
+                b[na - num.size:na] = num
+                self.weights[k, i, :length] = b
+                self.weights[k, i, length:length + na - 1] = -den[1:]
+                self.lead[k, i] = den[0]
+        self.x_lo = np.array([(c.theta_range[0] - c.center) / c.scale for c in controllers])
+        self.x_hi = np.array([(c.theta_range[1] - c.center) / c.scale for c in controllers])
+        self.center = np.array([c.center for c in controllers])
+        self.inv_scale = 1.0 / np.array([c.scale for c in controllers])
+        self.length = length
+        self.n_terms = n_terms
+        # history h = [e_k, e_{k-1}, ..., e_{k-L+1}, u_{k-1}, ..., u_{k-L+1}] per joint
+        self.history = np.zeros((s, 2 * length - 1))
+
+    def reset(self) -> None:
+        """Back to rest: zero past errors and commands."""
+        self.history[:] = 0.0
+
+    def step(self, theta: np.ndarray, error: np.ndarray) -> np.ndarray:
+        """The commands of one sample from each scheduled joint's ``theta`` and ``error``; the
+        history moves one sample on.
+
+        Parameters
+        ----------
+        theta : ndarray (S,)
+            Each scheduled joint's scheduling value M(q)[j, j] (kg m^2) this sample.
+        error : ndarray (S,)
+            Each scheduled joint's error r - m (rad) this sample.
+
+        Returns
+        -------
+        ndarray (S,)
+            The commands (Nm).
+        """
+        h = self.history
+        length = self.length
+        h[:, 1:length] = h[:, :length - 1]
+        h[:, 0] = error
+        x = np.clip((theta - self.center) * self.inv_scale, self.x_lo, self.x_hi)
+        powers = x ** np.arange(self.n_terms)[:, None]  # (K, S)
+        terms = np.einsum("ksl,sl->ks", self.weights, h)
+        u = (powers * terms).sum(axis=0) / (powers * self.lead).sum(axis=0)
+        if length > 1:
+            h[:, length + 1:] = h[:, length:-1]
+            h[:, length] = u
+        return u
 
 
 def state_space(controller: Controller) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -80,7 +190,9 @@ class DriveBank:
         ts = {d.controller.ts_s for d in drives}
         if len(ts) != 1:
             raise ValueError(f"all joint controllers must share one sample time, got {sorted(ts)} s")
-        blocks = [state_space(d.controller) for d in drives]
+        # a scheduled drive has no states in G and a zero row: ScheduledDrives computes its command
+        blocks = [state_space(d.controller) if not d.scheduled else (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
+                  for d in drives]
         n = sum(b[0].shape[0] for b in blocks)
         g = np.zeros((N_JOINTS + n, n + 2 * N_JOINTS))
         off = 0
@@ -94,6 +206,26 @@ class DriveBank:
             off += k
         return cls(drives, g, n, ts.pop())
 
+    @property
+    def scheduled_joints(self) -> tuple[int, ...]:
+        """The 0-based joints whose controller is scheduled on theta."""
+        return tuple(j for j, d in enumerate(self.drives) if d.scheduled)
+
+    def scheduled_drives(self) -> ScheduledDrives | None:
+        """A fresh (at rest) direct-form-I runner of the scheduled joints, None without any."""
+        joints = self.scheduled_joints
+        if not joints:
+            return None
+        cols = np.array([j + (N_JOINTS if self.drives[j].feedback == "motor" else 0) for j in joints])
+        return ScheduledDrives(joints, cols, tuple(self.drives[j].controller for j in joints))
+
+    def frozen(self, theta: np.ndarray) -> "DriveBank":
+        """The bank with every scheduled controller frozen at its joint's ``theta[j]`` (clamped to
+        its verified range): the fixed bank the linearization at a pose closes."""
+        if not self.scheduled_joints:
+            return self
+        return DriveBank.from_drives([d.frozen(float(theta[j])) for j, d in enumerate(self.drives)])
+
     def initial_state(self, u0: np.ndarray | None = None) -> np.ndarray:
         """Controller state giving output ``u0`` at zero error in steady state (default zeros).
 
@@ -104,6 +236,8 @@ class DriveBank:
             return x
         off = 0
         for j, d in enumerate(self.drives):
+            if d.scheduled:
+                continue  # no states in G: its direct-form-I history starts at rest
             a, b, c, dd = state_space(d.controller)
             k = a.shape[0]
             if k and abs(np.polyval(d.controller.den, 1.0)) < 1e-9:

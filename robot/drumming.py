@@ -24,6 +24,7 @@ import pinocchio as pin
 
 from fjrtune.solver.cancel import CancelToken
 from fjrtune.solver.controller import Controller
+from fjrtune.solver.scheduled import ScheduledController
 
 from .drives import DriveBank, JointDrive
 from .drums import Drum, load_drums
@@ -294,15 +295,16 @@ def evaluate(plan: DrumPlan, sim: SimResult, drums: Sequence[Drum]) -> tuple[lis
     return joints, strikes
 
 
-def link_drives(controllers: Mapping[int, Controller]) -> DriveBank:
-    """Link-angle feedback drives from one discrete controller per joint (keys 1..7)."""
+def link_drives(controllers: Mapping[int, Controller | ScheduledController]) -> DriveBank:
+    """Link-angle feedback drives from one discrete controller per joint (keys 1..7), fixed or
+    scheduled on the joint's M(q)[j, j]."""
     missing = [j for j in range(1, N_JOINTS + 1) if j not in controllers]
     if missing:
         raise ValueError(f"no controller for joint(s) {', '.join(map(str, missing))}; give one per joint 1..{N_JOINTS}")
     return DriveBank.from_drives([JointDrive(controllers[j], "link") for j in range(1, N_JOINTS + 1)])
 
 
-def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.4, feedforward: bool = True,
+def run_drumming(controllers: Mapping[int, Controller | ScheduledController], transition_s: float = 0.4, feedforward: bool = True,
                  params: RobotParams | None = None, drums: Sequence[Drum] | None = None, seed: int = 0,
                  method: str | None = None, plan: DrumPlan | None = None, cancel: CancelToken | None = None,
                  progress: Callable[[str, int, int], None] | None = None) -> DrummingResult:
@@ -310,8 +312,10 @@ def run_drumming(controllers: Mapping[int, Controller], transition_s: float = 0.
 
     Parameters
     ----------
-    controllers : mapping joint (1..7) -> Controller
-        Discrete controllers (in z) at the drive's sample time, acting on the link-angle error.
+    controllers : mapping joint (1..7) -> Controller or ScheduledController
+        Discrete controllers (in z) at the drive's sample time, acting on the link-angle error; a
+        scheduled one runs frozen at the joint's M(q_meas)[j, j] every sample
+        (:class:`.drives.ScheduledDrives`).
     transition_s : float
         Duration of the moves between drums.
     feedforward : bool
