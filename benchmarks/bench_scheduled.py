@@ -13,7 +13,8 @@ gain = geometric mean over the configurations of zeta_i (scheduled) / zeta_i (fi
 the same with zeta_i designed alone (what the per-pose optima allow). The issue's target: gain >=
 1.3 where allowed >= 1.5, and a scheduled search within 3x a fixed one.
 
-Run: ``python benchmarks/bench_scheduled.py [--cases 8] [--seed0 0] [--degree 1] [--spec random|paper]``.
+Run: ``python benchmarks/bench_scheduled.py [--cases 8] [--seed0 0] [--degree 1] [--spec random|paper] [--output motor|link]``
+(link: the response at the link angle, as the arm's FRFs are; motor: collocated).
 """
 
 from __future__ import annotations
@@ -39,13 +40,13 @@ MAX_STEP = 4.0  # neighbouring configurations at most this far apart in theta
 PAPER_SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)  # the paper's margins (sigma = 1, r_m = 0.5), no U bound, no roll-off
 
 
-def family(seed: int, n_freq: int = 150, spec: str = "random"):
+def family(seed: int, n_freq: int = 150, spec: str = "random", output: str = "motor"):
     """One random case: (true family, FRF, spec, masses)."""
     rng = np.random.default_rng(seed)
     masses = 2 + int(rng.integers(0, 2))
     spread = float(np.exp(rng.uniform(np.log(5.0), np.log(100.0))))
     n_configs = max(int(rng.integers(3, 9)), int(np.ceil(np.log(spread) / np.log(MAX_STEP))) + 1)
-    fam, thetas = plants.random_chain_family(rng, min(n_configs, 8), spread, 0.001, masses)
+    fam, thetas = plants.random_chain_family(rng, min(n_configs, 8), spread, 0.001, masses, output)
     freq = np.geomspace(0.1, 100.0, n_freq)
     responses = plants.noisy([fam.plant(t).evaluate(2 * np.pi * freq) for t in thetas], rng, 0.01)
     frf = FRFData.from_arrays(freq, np.column_stack(responses), names=[f"J{t:.3g}" for t in thetas], thetas=thetas)
@@ -77,14 +78,16 @@ def main() -> None:
     parser.add_argument("--cases", type=int, default=8)
     parser.add_argument("--seed0", type=int, default=0)
     parser.add_argument("--degree", type=int, default=1)
+    parser.add_argument("--output", choices=("motor", "link"), default="motor",
+                        help="the FRF's output: the motor angle (collocated) or the link angle (the arm's FRFs)")
     parser.add_argument("--spec", choices=("random", "paper"), default="random",
                         help="random: fjrtune.solver.plants.random_spec (U bounds and roll-offs in half the cases each); "
                              "paper: the paper's margins only, where the light poses can reach far more than the heavy one")
     args = parser.parse_args()
-    print(f"load average before: {os.getloadavg()[0]:.2f}")
+    print(f"load average before: {os.getloadavg()[0]:.2f}; spec {args.spec}, output {args.output}, degree {args.degree}")
     gains, allowed, ratios, fixed_s, sched_s, failures, rows = [], [], [], [], [], 0, []
     for seed in range(args.seed0, args.seed0 + args.cases):
-        fam, frf, spec, masses = family(seed, spec=args.spec)
+        fam, frf, spec, masses = family(seed, spec=args.spec, output=args.output)
         th = np.array(frf.thetas)
         t0 = time.perf_counter()
         fixed = search(frf, spec, Structure())

@@ -104,7 +104,7 @@ def pade_valid_wt(order: int) -> float:
 def _pade_order(controller: Controller, plant: FlexibleJoint, omega_scale_rad_s: float) -> int:
     """The first of PADE_ORDERS valid wherever |L| >= 1: on a log grid of 12 decades around
     ``omega_scale_rad_s`` and at the resonances of the controller and the plant (where |L| peaks)."""
-    peaks = np.abs(np.concatenate([controller.poles().imag, [m[2] for m in plant.modes]]))
+    peaks = np.abs(np.concatenate([controller.poles().imag, plant.resonances]))
     w = np.sort(np.concatenate([np.geomspace(1e-6, 1e6, 6000) * omega_scale_rad_s, peaks[peaks > 0]]))
     with np.errstate(all="ignore"):
         loud = w[~(np.abs(controller.evaluate(w) * plant.evaluate(w)) < 1.0)]

@@ -35,14 +35,21 @@ class FlexibleJoint:
     inertia_kgm2, damping_nms_per_rad : float
         J and B of the rigid-body part.
     modes : tuple of (w_a, eta_a, w_n, eta_n)
-        Anti-resonance and resonance pairs, w in rad/s.
+        Anti-resonance and resonance pairs, w in rad/s (a collocated response: they interlace).
     delay_s : float
+    link_modes : tuple of (w_n, eta_n)
+        Resonances without an anti-resonance, each w_n^2 / (s^2 + 2 eta_n w_n s + w_n^2): the
+        response at the link of a chain driven at the motor (non-collocated).
+    zeros_rad_s : tuple of float
+        Real zeros at -z (the link response's spring-dashpot zeros), each (1 + s / z).
     """
 
     inertia_kgm2: float
     damping_nms_per_rad: float = 0.0
     modes: tuple[tuple[float, float, float, float], ...] = ()
     delay_s: float = 0.0
+    link_modes: tuple[tuple[float, float], ...] = ()
+    zeros_rad_s: tuple[float, ...] = ()
 
     def evaluate(self, omega_rad_s: np.ndarray) -> np.ndarray:
         """G(j w)."""
@@ -50,7 +57,16 @@ class FlexibleJoint:
         g = np.exp(-s * self.delay_s) / (self.inertia_kgm2 * s**2 + self.damping_nms_per_rad * s)
         for wa, ea, wn, en in self.modes:
             g = g * (wn**2 / wa**2) * (s**2 + 2 * ea * wa * s + wa**2) / (s**2 + 2 * en * wn * s + wn**2)
+        for wn, en in self.link_modes:
+            g = g * wn**2 / (s**2 + 2 * en * wn * s + wn**2)
+        for z in self.zeros_rad_s:
+            g = g * (1.0 + s / z)
         return g
+
+    @property
+    def resonances(self) -> list[float]:
+        """Every resonance w_n (rad/s), of ``modes`` and ``link_modes``."""
+        return [m[2] for m in self.modes] + [m[0] for m in self.link_modes]
 
     def tf(self):
         """The delay-free part as a python-control TransferFunction."""
@@ -60,6 +76,11 @@ class FlexibleJoint:
         for wa, ea, wn, en in self.modes:
             num = np.polymul(num, (wn**2 / wa**2) * np.array([1.0, 2 * ea * wa, wa**2]))
             den = np.polymul(den, [1.0, 2 * en * wn, wn**2])
+        for wn, en in self.link_modes:
+            num = num * wn**2
+            den = np.polymul(den, [1.0, 2 * en * wn, wn**2])
+        for z in self.zeros_rad_s:
+            num = np.polymul(num, [1.0 / z, 1.0])
         return control.tf(num, den)
 
     @property
@@ -290,8 +311,11 @@ class ChainFamily:
     friction_nms_per_rad: float
     delay_s: float
 
+    output: Literal["motor", "link"] = "motor"
+
     def plant(self, theta_kgm2: float) -> FlexibleJoint:
-        """The joint with link inertia ``theta_kgm2``, in the rigid-body-and-modes form."""
+        """The joint with link inertia ``theta_kgm2`` (motor torque to the motor angle, or to the
+        link angle with ``output="link"``), in the rigid-body-and-modes form."""
         j = np.array([*self.inertias_kgm2, theta_kgm2], dtype=float)
         n = j.size
         stiff, damp = np.zeros((n, n)), np.zeros((n, n))
@@ -302,6 +326,12 @@ class ChainFamily:
         damp[0, 0] += self.friction_nms_per_rad
         # G = [(M s^2 + C s + K)^-1]_00 = det(A without row and column 0) / det(A), polynomials in s
         den = _poly_det([[np.array([j[r] * (r == q), damp[r, q], stiff[r, q]]) for q in range(n)] for r in range(n)])
+        if self.output == "link":
+            # the corner cofactor of the tridiagonal A: the product of the springs-and-dashpots c s + k
+            num = np.array([1.0])
+            for k, c in zip(self.stiffnesses_nm_per_rad, self.dampings_nms_per_rad):
+                num = np.polymul(num, [c, k])
+            return _link_form(num, den, self.delay_s)
         num = _poly_det([[np.array([j[r] * (r == q), damp[r, q], stiff[r, q]]) for q in range(1, n)] for r in range(1, n)])
         poles, zeros = np.roots(den), np.roots(num)
         pairs_n = sorted((p for p in poles if p.imag > 0), key=abs)
@@ -313,6 +343,27 @@ class ChainFamily:
         # J such that the form's gain is the chain's: (1 / J) prod (w_n / w_a)^2 = num_0 / den_0
         j_form = float(np.prod([(m[2] / m[0]) ** 2 for m in modes])) * den[0] / num[0]
         return FlexibleJoint(j_form, -rigid * j_form, modes, self.delay_s)
+
+
+def _rigid_and_pairs(den: np.ndarray) -> tuple[float, list[complex]]:
+    """The friction pole's -B / J (the real root nearest 0 besides s = 0) and the complex pole
+    pairs (upper half, by frequency) of a chain's determinant."""
+    poles = np.roots(den)
+    real = np.sort(np.abs(poles[np.abs(poles.imag) <= 1e-9 * np.maximum(np.abs(poles), 1.0)].real))
+    return (-float(real[1]) if real.size > 1 else 0.0), sorted((p for p in poles if p.imag > 0), key=abs)
+
+
+def _link_form(num: np.ndarray, den: np.ndarray, delay_s: float) -> FlexibleJoint:
+    """G = num / den of a chain's link response in the rigid-body, link-modes and real-zeros form."""
+    rigid, pairs = _rigid_and_pairs(den)
+    zeros = np.roots(num).real  # real, left: -k / c
+    link_modes = tuple((float(abs(p)), float(-p.real / abs(p))) for p in pairs)
+    # J with the form's low-frequency gain the chain's: num(0) / (den's s^1 coefficient) = 1 / B ...
+    # matched through the leading coefficients: G ~ num_0 s^m / (den_0 s^(2n)) at high frequency
+    gain = num[0] / den[0]
+    form_gain = float(np.prod([m[0] ** 2 for m in link_modes]) * np.prod([1.0 / -z for z in zeros]))
+    j_form = form_gain / gain
+    return FlexibleJoint(j_form, -rigid * j_form, (), delay_s, link_modes, tuple(float(-z) for z in zeros))
 
 
 def _poly_det(m: list[list[np.ndarray]]) -> np.ndarray:
@@ -327,7 +378,8 @@ def _poly_det(m: list[list[np.ndarray]]) -> np.ndarray:
     return out
 
 
-def random_chain_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int) -> tuple[ChainFamily, list[float]]:
+def random_chain_family(rng: np.random.Generator, n_configs: int, spread: float, delay_s: float, masses: int,
+                        output: Literal["motor", "link"] = "motor") -> tuple[ChainFamily, list[float]]:
     """A random :class:`ChainFamily` drawn as :func:`random_joint_family` draws its joints (the
     lightest configuration's top resonance at 25-70 Hz, damping ratios about 0.03-0.1 there), and
     ``n_configs`` link inertias spanning ``spread`` (geometric)."""
@@ -344,7 +396,7 @@ def random_chain_family(rng: np.random.Generator, n_configs: int, spread: float,
     # a dashpot per spring: damping ratio eta for the two bodies it joins alone (lightest pose)
     c = [2 * e * np.sqrt(kk * light[i] * light[i + 1] / (light[i] + light[i + 1])) for i, (kk, e) in enumerate(zip(k, etas))]
     friction = 2 * np.pi * f_friction_hz * float(light.sum())
-    family = ChainFamily((j_motor, *inner), tuple(float(v) for v in k), tuple(float(v) for v in c), friction, delay_s)
+    family = ChainFamily((j_motor, *inner), tuple(float(v) for v in k), tuple(float(v) for v in c), friction, delay_s, output)
     return family, [float(v) for v in link]
 
 

@@ -18,9 +18,9 @@ from fjrtune.solver.specs import Spec
 SPEC = Spec(gm=2.0, pm_deg=28.955, mt=1.3)  # the paper's margins: sigma = 1, r_m = 0.5
 
 
-def _family(seed: int, masses: int, n_configs: int, spread: float, noise: float = 0.01, n_freq: int = 150):
+def _family(seed: int, masses: int, n_configs: int, spread: float, noise: float = 0.01, n_freq: int = 150, output: str = "motor"):
     rng = np.random.default_rng(seed)
-    family, thetas = plants.random_chain_family(rng, n_configs, spread, 0.001, masses)
+    family, thetas = plants.random_chain_family(rng, n_configs, spread, 0.001, masses, output)
     freq = np.geomspace(0.1, 100.0, n_freq)
     responses = [family.plant(t).evaluate(2 * np.pi * freq) for t in thetas]
     if noise:
@@ -89,9 +89,10 @@ def test_the_frf_between_configurations_is_exact_for_a_physical_chain():
         assert np.max(np.abs(((1 - lam) * g[:, 0] + lam * g[:, 1]) / true[:, 1] - 1)) > 0.5
 
 
-def test_the_chain_family_is_the_chain():
-    # the rigid-body-and-modes form of ChainFamily.plant against (M s^2 + C s + K)^-1 [0, 0] directly
-    family, thetas = plants.random_chain_family(np.random.default_rng(2), 3, 20.0, 0.0, 3)
+@pytest.mark.parametrize("output, row", [("motor", 0), ("link", -1)])
+def test_the_chain_family_is_the_chain(output, row):
+    # the rigid-body-and-modes form of ChainFamily.plant against (M s^2 + C s + K)^-1 [out, 0] directly
+    family, thetas = plants.random_chain_family(np.random.default_rng(2), 3, 20.0, 0.0, 3, output)
     w = 2 * np.pi * np.geomspace(0.1, 100.0, 50)
     for t in thetas:
         j = np.array([*family.inertias_kgm2, t])
@@ -101,8 +102,12 @@ def test_the_chain_family_is_the_chain():
             k_m[i:i + 2, i:i + 2] += k * block
             c_m[i:i + 2, i:i + 2] += c * block
         c_m[0, 0] += family.friction_nms_per_rad
-        direct = np.array([np.linalg.inv(np.diag(j) * s**2 + c_m * s + k_m)[0, 0] for s in 1j * w])
-        np.testing.assert_allclose(family.plant(t).evaluate(w), direct, rtol=1e-9)
+        direct = np.array([np.linalg.inv(np.diag(j) * s**2 + c_m * s + k_m)[row, 0] for s in 1j * w])
+        plant = family.plant(t)
+        np.testing.assert_allclose(plant.evaluate(w), direct, rtol=1e-9)
+        # and its transfer function (the true-plant check's closed-loop poles come from it)
+        tf = plant.tf()
+        np.testing.assert_allclose(np.polyval(tf.num[0][0], 1j * w) / np.polyval(tf.den[0][0], 1j * w), direct, rtol=1e-8)
 
 
 def test_the_frf_between_configurations_is_close_on_noisy_data():
@@ -126,18 +131,21 @@ def test_configurations_on_different_lines_are_refused():
 # --- the design on generated families ---------------------------------------------------------
 
 
-FAMILIES = [  # (seed, masses, configurations, inertia spread, degree): two- and three-mass, 3-5 configurations,
-    # 5x-100x, neighbouring configurations at most 4x apart in theta (see the last test of this part)
-    (3, 2, 4, 49.0, 1),
-    (11, 2, 3, 5.0, 1),
-    (4, 3, 5, 100.0, 1),
-    (3, 2, 4, 49.0, 2),
+FAMILIES = [  # (seed, masses, configurations, inertia spread, degree, output): two- and three-mass, 3-5
+    # configurations, 5x-100x, neighbouring configurations at most 4x apart in theta (see the last
+    # test of this part), the motor angle (collocated) or the link angle (as the arm's FRFs)
+    (3, 2, 4, 49.0, 1, "motor"),
+    (11, 2, 3, 5.0, 1, "motor"),
+    (4, 3, 5, 100.0, 1, "motor"),
+    (3, 2, 4, 49.0, 2, "motor"),
+    (2, 3, 4, 12.0, 1, "link"),
+    (6, 2, 4, 14.0, 1, "link"),
 ]
 
 
-@pytest.mark.parametrize("seed, masses, n_configs, spread, degree", FAMILIES)
-def test_every_frozen_loop_meets_the_spec_on_the_true_plant_at_and_between_the_configurations(seed, masses, n_configs, spread, degree):
-    family, frf = _family(seed, masses, n_configs, spread)
+@pytest.mark.parametrize("seed, masses, n_configs, spread, degree, output", FAMILIES)
+def test_every_frozen_loop_meets_the_spec_on_the_true_plant_at_and_between_the_configurations(seed, masses, n_configs, spread, degree, output):
+    family, frf = _family(seed, masses, n_configs, spread, output=output)
     result = synthesize_scheduled(frf, SPEC, Structure(), degree, parallel=False)
     assert result.feasible, result.diagnosis
     sched = result.controller
