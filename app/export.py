@@ -337,7 +337,7 @@ def _schedule_lines(joint: int, sched: Any, ts_s: float) -> list[str]:
     return [
         f"/* Joint {joint}, gain-scheduled on theta (docs/formats.md, \"scheduled\"): C(z; theta) = b(z) / a(z), each",
         f" * coefficient a polynomial of degree {sched.degree} in x = (theta - {sched.center:.17g}) / {sched.scale:.17g}: row k of",
-        f" * _num and _den holds the coefficients of x^k (highest power of z first). Verified for theta in",
+        " * _num and _den holds the coefficients of x^k (highest power of z first). Verified for theta in",
         f" * [{lo:.17g}, {hi:.17g}]; fjrtune_joint{joint}_coefficients clamps theta to it. Run it with",
         " * fjrtune_dfi_step. */",
         f"#define {p}_ORDER {order}",

@@ -313,7 +313,7 @@ def _worst_activity(loop: LoopData, spec: Spec, c: np.ndarray) -> np.ndarray:
 
 
 def _check(loop: _ScheduledLoop, spec: Spec, c: np.ndarray, integrators: list[int], unstable: int, pup: int,
-           spec_tol: float = None, allowed: np.ndarray | float = 1.0) -> np.ndarray:
+           spec_tol: float | None = None, allowed: np.ndarray | float = 1.0) -> np.ndarray:
     """Per configuration of ``loop``, whether c's frozen controller misses the spec (S excepted) by
     more than :data:`VERIFY_TOL` (or more than ``allowed``, per configuration: the fixed design's own
     level there) or fails the Nyquist test there."""
