@@ -462,9 +462,17 @@ def _solve_compiled(gt, h, c, l, dims, tol_feas, tol_abs, tol_rel, max_iter):
         mat_vec(gt, x, rz)
         for i in range(rows):
             rz[i] += s[i] - h[i]
-        gap = np.sum(s * z)
-        pcost = np.sum(c * x)
-        dcost = -np.sum(h * z)
+        # summed in order, as numba's np.sum of the products (the same numbers), without the arrays
+        gap = 0.0
+        for i in range(rows):
+            gap += s[i] * z[i]
+        pcost = 0.0
+        for i in range(n):
+            pcost += c[i] * x[i]
+        dcost = 0.0
+        for i in range(rows):
+            dcost += h[i] * z[i]
+        dcost = -dcost
         # residuals relative to the terms they are made of (infinity norms, as Clarabel)
         pres = _abs_max(rz) / max(h_max, _abs_max(s))
         gz_max = 0.0  # |G'z| = |rx - c|
