@@ -87,6 +87,13 @@ def zoh(a: np.ndarray, b: np.ndarray, ts_s: float) -> tuple[np.ndarray, np.ndarr
     return e[:n, :n], e[:n, n:]
 
 
+def _frozen_at_pose(arm: Arm, bank: DriveBank, q0: np.ndarray) -> DriveBank:
+    """``bank`` with its scheduled joints frozen at theta = M(q0)[j, j] (the bank itself without any)."""
+    if not bank.scheduled_joints:
+        return bank
+    return bank.frozen(np.diag(mass_matrix(arm, arm.model.createData(), np.asarray(q0, dtype=float))))
+
+
 def _gravity_gain(arm: Arm, q0: np.ndarray) -> np.ndarray:
     data = arm.model.createData()
     return pin.computeGeneralizedGravityDerivatives(arm.model, data, np.asarray(q0, dtype=float)).copy()
@@ -100,9 +107,10 @@ def measured_frf(arm: Arm, params: RobotParams, q0: np.ndarray, joint: int, bank
     The loop of ``joint`` itself is left open (the indirect estimate removes it); the others'
     discrete controllers act on their measured angles with the drive delay, as in the simulator.
     Coulomb friction as in :func:`linear_model`; pass the measurement's motor velocity rms to
-    compare with a multisine measurement.
+    compare with a multisine measurement. Scheduled joints are frozen at M(q0)[j, j].
     """
     j = int(joint) - 1
+    bank = _frozen_at_pose(arm, bank, q0)
     a, b = linear_model(arm, params, q0, coulomb, motor_velocity_rms_rad_s)
     ad, bd = zoh(a, b, params.ts_s)
     z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * params.ts_s)
@@ -158,8 +166,10 @@ def closed_loop_poles(arm: Arm, params: RobotParams, q0: np.ndarray, bank: Drive
                       gravity_compensation: bool = True) -> np.ndarray:
     """Eigenvalues (z-plane) of the linearized arm under ``bank`` at pose ``q0``, drive delay included.
 
-    All magnitudes < 1 means the controllers stabilize the arm at that pose.
+    All magnitudes < 1 means the controllers stabilize the arm at that pose. A scheduled joint
+    is frozen at the pose's M(q0)[j, j] (what its drive runs there while the arm rests).
     """
+    bank = _frozen_at_pose(arm, bank, q0)
     a, b = linear_model(arm, params, q0, coulomb)
     ad, bd = zoh(a, b, params.ts_s)
     nc = bank.n_states

@@ -15,7 +15,12 @@ here is what is about the arm:
   zero, so starting the band at 0.5 Hz (3.1 rad/s) keeps fjrtune's modes faster than
   ``MIN_DECAY_1_S``;
 - :func:`task_pole_radii`, a set of controllers checked on the linearized arm at poses along the
-  whole task (drive delay included).
+  whole task (drive delay included);
+- scheduled joints (a :class:`~fjrtune.solver.scheduled.ScheduledController` on the joint's
+  theta = M(q)[j, j]) frozen at each pose's theta: :func:`pose_thetas`, :func:`frozen_at`,
+  :func:`scheduled_effective_frf` and :func:`check_frozen` on the matrix data, and
+  :func:`task_pole_radii` on the linearized arm (:func:`fjrtune.robot._linearize.closed_loop_poles`
+  freezes them at its pose).
 """
 
 from __future__ import annotations
@@ -23,12 +28,17 @@ from __future__ import annotations
 import re
 from importlib import resources
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
+from fjrtune.solver import coupled
+from fjrtune.solver.cancel import CancelToken
 from fjrtune.solver.controller import Controller
+from fjrtune.solver.frf import FRFData
 from fjrtune.solver.frf_matrix import FRFMatrixConfig, FRFMatrixData
+from fjrtune.solver.scheduled import ScheduledController
+from fjrtune.solver.specs import Spec
 
 from .params import N_JOINTS, RobotParams, load_params
 
@@ -149,7 +159,100 @@ def default_matrix() -> FRFMatrixData:
     return model_matrix(design_poses(), source="linearized arm at the drumming task's poses")
 
 
-def task_pole_radii(controllers: Mapping[int, Controller], transition_s: float = 0.4, step_s: float = 0.05,
+def pose_thetas(matrix: FRFMatrixData, params: RobotParams | None = None) -> np.ndarray:
+    """Each configuration's theta per joint, M(q)[j, j] (kg m^2): (P, n), from the data's theta
+    columns, or from the configuration's pose with the arm's mass matrix where it has none.
+
+    Raises
+    ------
+    ValueError
+        For a configuration with neither (a scheduled joint cannot be frozen there).
+    """
+    from .model import build_arm, mass_matrix
+
+    out = np.empty((len(matrix.configs), matrix.size))
+    arm = data = None
+    for i, cfg in enumerate(matrix.configs):
+        if cfg.theta is not None:
+            out[i] = cfg.theta
+        elif cfg.pose is not None:
+            if arm is None:
+                arm = build_arm(params or load_params())
+                data = arm.model.createData()
+            out[i] = np.diag(mass_matrix(arm, data, cfg.pose))
+        else:
+            raise ValueError(f"FRF matrix configuration '{cfg.name}' has neither a theta nor a pose: a scheduled "
+                             "joint cannot be frozen there")
+    return out
+
+
+def frozen_at(controllers: Mapping[int, Controller | ScheduledController], theta: np.ndarray) -> dict[int, Controller]:
+    """Each joint's controller at one pose: a scheduled one frozen at ``theta[j - 1]`` clamped to its
+    verified range (what the drive runs there, :class:`.drives.ScheduledDrives`), a fixed one as it is."""
+    out = {}
+    for j, c in controllers.items():
+        if isinstance(c, ScheduledController):
+            lo, hi = c.theta_range
+            c = c.at(min(max(float(theta[j - 1]), lo), hi))
+        out[j] = c
+    return out
+
+
+def check_frozen(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController],
+                 specs: Sequence[Spec | None] | None = None, cancel: CancelToken | None = None) -> coupled.CoupledCheck:
+    """:func:`fjrtune.solver.multiloop.check_controllers` with every scheduled joint frozen at each
+    configuration's theta (:func:`pose_thetas`): each configuration is checked with the
+    controllers the drives run at its pose."""
+    from fjrtune.solver.multiloop import check_controllers
+
+    if not any(isinstance(c, ScheduledController) for c in controllers.values()):
+        return check_controllers(matrix, controllers, specs, cancel)
+    thetas = pose_thetas(matrix)
+    configs, ts = [], None
+    for cfg, theta in zip(matrix.configs, thetas):
+        one = FRFMatrixData((cfg,), matrix.labels, matrix.metadata, matrix.source)
+        part = check_controllers(one, frozen_at(controllers, theta), specs, cancel)
+        configs += part.configs
+        ts = part.ts_s
+    return coupled.CoupledCheck(list(matrix.labels), configs, ts, matrix.source or "matrix data")
+
+
+def stable_together(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController]) -> list[bool]:
+    """Per configuration, whether all loops closed together are stable (the generalized Nyquist
+    test alone), scheduled joints frozen at its theta."""
+    thetas = pose_thetas(matrix)
+    n = matrix.size
+    out = []
+    for cfg, theta in zip(matrix.configs, thetas):
+        frozen = frozen_at(controllers, theta)
+        out.append(coupled.closed_loop_stability(cfg.freq_hz, cfg.response, [frozen[j] for j in range(1, n + 1)]).stable)
+    return out
+
+
+def scheduled_effective_frf(matrix: FRFMatrixData, joint: int, controllers: Mapping[int, Controller | ScheduledController],
+                            f_min_hz: float = DESIGN_BAND_MIN_HZ, ts_s: float | None = None) -> FRFData:
+    """Joint ``joint``'s effective plant on every configuration (the other loops closed, scheduled
+    ones frozen at the configuration's theta), its ``theta`` the joint's own M(q)[j, j] of the
+    configuration's pose: the scheduling value the drive computes, not the effective plant's
+    rigid-body inertia that :func:`fjrtune.solver.multiloop.effective_frf` records."""
+    from fjrtune.solver.multiloop import effective_frf
+
+    thetas = pose_thetas(matrix)
+    n = matrix.size
+    c = []
+    for cfg, theta in zip(matrix.configs, thetas):
+        frozen = frozen_at(controllers, theta)
+        w = 2 * np.pi * np.asarray(cfg.freq_hz, dtype=float)
+        c.append(np.stack([frozen[j].evaluate(w) if j in frozen else np.zeros(w.size, complex)
+                           for j in range(1, n + 1)], axis=1))
+    eff = effective_frf(matrix, joint, c, f_min_hz, ts_s)
+    metadata = dict(eff.metadata) | {"theta": f"reflected link inertia M(q)[{joint},{joint}] of the pose in kg m^2"}
+    return FRFData.from_arrays([cf.freq_hz for cf in eff.configs], [cf.response for cf in eff.configs],
+                               names=[cf.name for cf in eff.configs], thetas=[float(t) for t in thetas[:, joint - 1]],
+                               metadata=metadata, source=eff.source)
+
+
+def task_pole_radii(controllers: Mapping[int, Controller | ScheduledController], transition_s: float = 0.4, step_s: float = 0.05,
                     params: RobotParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Largest closed-loop pole radius of the linearized arm at poses along the drumming task.
 
@@ -161,7 +264,7 @@ def task_pole_radii(controllers: Mapping[int, Controller], transition_s: float =
     t_s : ndarray (P,)
     radius : ndarray (P,)
         max |z| of the closed-loop poles; <= exp(-MIN_DECAY_1_S ts) ~ 0.998 means every mode decays
-        at MIN_DECAY_1_S or faster.
+        at MIN_DECAY_1_S or faster. A scheduled joint is frozen at each pose's M(q)[j, j].
     """
     from .drumming import link_drives
     from ._linearize import closed_loop_poles
