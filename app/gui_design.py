@@ -63,7 +63,6 @@ class DesignMixin:
     """The design requests and their drawing of a :class:`~fjrtune.app.dashboard.ClientSession`."""
 
     _hidden_plots_deferred = False  # DEFER_HIDDEN_PLOTS_JS sent to the page
-    _view_shown: DesignView | None = None  # the newest design put on the page (show)
 
     _stop_waiting_line: Any = None  # ends the status line's account of the defaults (follow_defaults)
 
@@ -161,8 +160,8 @@ class DesignMixin:
                 self.show(view)
             else:
                 self.draw_outcome(outcome)
-            # the Steps tab follows the design drawn (gui_time), after the design's first update has
-            # gone: its figure would otherwise join that update's frame, which the user waits for
+            # the Steps tab follows the design drawn (gui_time), once the design's update has gone:
+            # its figure (built in milliseconds) would otherwise join the frame the user waits for
             self._after_taken(lambda: self.time_tab.submit(outcome))
             self.confirm_controls()
             for note in outcome.notes:
@@ -202,43 +201,26 @@ class DesignMixin:
 
     @guarded("Drawing")
     def draw_outcome(self, outcome: DesignOutcome) -> None:
-        """Render ``outcome`` and put it on the page (:meth:`show`)."""
+        """Render ``outcome`` and put it on the page."""
         self.show(render_design(outcome))
 
     @guarded("Drawing")
     def show(self, view: DesignView) -> None:
-        """Put a rendered design on the page: the open-loop Bode plot with the table and status
-        first, in one update sent at once, then the other plots once viser has taken that update
-        for the websocket.
-
-        The Bode L plot is the tab the dashboard opens on (viser does not tell the server which
-        tab is shown): its update goes alone, a quarter of the figures' bytes, so the page decodes
-        and draws it without waiting for the rest; on another tab its plot's update follows within
-        a window of viser's (docs/speed.md). ``draws`` counts a design once all of it is queued.
-        """
+        """Put a rendered design on the page, in one update."""
         if not self._hidden_plots_deferred:
             # after plotly.js, which viser sent with the first plot (messages arrive in order)
             self.client.gui._websock_interface.queue_message(RunJavascriptMessage(source=DEFER_HIDDEN_PLOTS_JS))
             self._hidden_plots_deferred = True
-        self._view_shown = view
         with self.client.atomic():
             self.fig_loop.figure = view.loop
-            self.table.content = view.table
-            self.status_md.content = view.status
-        # sent now, not at the end of viser's 1/60 s window: the user waits for this one
-        self.client.flush()
-        self._after_taken(lambda: self._show_rest(view))
-
-    @guarded("Drawing")
-    def _show_rest(self, view: DesignView) -> None:
-        if self._closed or self._view_shown is not view:
-            return  # a newer design is on its way to the page and draws all of its own
-        with self.client.atomic():
             self.fig_closed.figure = view.closed
             self.fig_nyquist.figure = view.nyquist
             self.fig_zeta.figure = view.zeta
             if view.controller is not None:
                 self.fig_controller.figure = view.controller
+            self.table.content = view.table
+            self.status_md.content = view.status
+        # sent now, not at the end of viser's 1/60 s window: the user waits for this one
         self.client.flush()
         self.draws += 1
         self.last_draw_s = time.perf_counter()

@@ -13,12 +13,10 @@ spec), and measures
 - its stages (the breakdown): the slider's message reaching the server's callback; the design
   (the solver's descent from the last design); its analysis (the solver's ``_finish``: the drive's
   C(z), its analysis on the data, the spec checks); the figures, table and status built (the
-  worker's ``render_design``); the wait for viser's event loop; the first update's figure JSON
-  (``Figure.to_json``: the Bode L plot's, which goes with the table and the status before the other
-  plots, see ``DesignMixin.show``) and the rest of that update on the loop; the wait until it
+  worker's ``render_design``); the wait for viser's event loop; the figures' JSON
+  (``Figure.to_json``) and the rest of the page update on that loop; the wait until the update
   leaves the server on the websocket (viser sends in windows of 1/60 s) and its bytes (the JSON
-  strings, and the frame on the wire: viser's zstd-compressed msgpack); when the other plots'
-  update follows it and its JSON's size; the first update's way to the page's main
+  strings, and the frame on the wire: viser's zstd-compressed msgpack); its way to the page's main
   thread (viser decodes the frame in a web worker); the page until plotly starts drawing (React,
   JSON.parse) and plotly's drawing of the Bode plot (Plotly.react -> 'plotly_afterplot'),
 - search: the whole multi-start (design time), and click -> the last redraw (the best start's
@@ -174,7 +172,6 @@ class ServerProbe:
         self.wrap(ClientSession, "request_design", "request")
         self.wrap(ClientSession, "_control_message", "message")
         self.wrap(ClientSession, "_design_done", "update", lambda args, out: args[3])  # final
-        self.wrap(ClientSession, "_show_rest", "rest")  # the other plots, after the first update
         send = websockets.asyncio.server.ServerConnection.send
         probe = self
 
@@ -225,11 +222,10 @@ STAGES = (
     ("analysis", "analysis: drive's C(z), checks (solver _finish)"),
     ("figures", "figures, table, status built (render_design)"),
     ("loop_wait", "wait for viser's event loop"),
-    ("json", "Bode L figure's JSON (Figure.to_json)"),
-    ("update_rest", "rest of the first update (viser, table, status)"),
+    ("json", "figures' JSON (Figure.to_json)"),
+    ("update_rest", "rest of the page update (viser, table, steps)"),
     ("to_socket", "update -> websocket send (viser's window)"),
     ("server", "= server: click -> update sent"),
-    ("others_sent", "  the other plots' update sent after it"),
     ("to_page", "websocket -> page's main thread (decode)"),
     ("page_pre", "page: until Plotly.react (React, JSON.parse)"),
     ("parse", "  of which JSON.parse (all plots)"),
@@ -239,9 +235,8 @@ STAGES = (
     ("reacts", "  their time, in all (a hidden plot's: ~0)"),
     ("first", "= first answer drawn: click -> afterplot"),
     ("best", "best design drawn: click -> last redraw"),
-    ("json_kb", "JSON of the first update (kB)"),
-    ("wire_kb", "its websocket frame on the wire (kB)"),
-    ("others_json_kb", "JSON of the other plots' update (kB)"),
+    ("json_kb", "JSON of the update (kB)"),
+    ("wire_kb", "websocket frame on the wire (kB)"),
 )
 
 
@@ -407,13 +402,6 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
     out["to_socket"] = sent[0] - update[1]
     out["server"] = sent[0] - t0
     out["wire_kb"] = (sent[2] or 0) / 1e3
-    rest = probe.first("rest", update[1])
-    if rest is not None:
-        others = probe.after("json", rest[0], rest[1])
-        out["others_json_kb"] = sum(r[2] for r in others) / 1e3
-        rest_sent = probe.first("send", rest[1])
-        if rest_sent is not None:
-            out["others_sent"] = rest_sent[0] - sent[0]
     if browser_s is None:
         return out
     sent_ms = (sent[0] + EPOCH_OFFSET) * 1000.0

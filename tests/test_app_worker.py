@@ -380,10 +380,10 @@ def test_the_ui_layer_runs_the_workers_deliveries_on_the_event_loop_in_order():
         loop.close()
 
 
-def test_a_design_goes_to_the_page_bode_l_first_then_the_other_plots():
-    # docs/speed.md: the open-loop Bode plot (the tab the dashboard opens on) goes with the table
-    # and the status in a frame of its own, sent at once; the other plots follow in a later frame
-    # and the Steps tab's figure later still, never in the frame the user waits for.
+def test_the_steps_figure_is_not_sent_with_the_design_it_follows():
+    # docs/speed.md: a design's five plots, its table and status go in one frame, sent at once; the
+    # Steps tab's figure (built in milliseconds since it is plain dicts) is asked for only once
+    # viser has taken that frame, so it never joins the frame the user waits for.
     data = load_datasets()
     fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
     app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
@@ -398,22 +398,14 @@ def test_a_design_goes_to_the_page_bode_l_first_then_the_other_plots():
         plots = {session.fig_loop._impl.uuid: "loop", session.fig_closed._impl.uuid: "closed",
                  session.fig_nyquist._impl.uuid: "nyquist", session.fig_zeta._impl.uuid: "zeta",
                  session.fig_controller._impl.uuid: "controller", session.time_tab.fig._impl.uuid: "steps"}
-        shown = {"loop": session.fig_loop._plotly_json_str, "steps": session.time_tab.fig._plotly_json_str}
-        updated = []  # per frame: the plots whose figure it sets
-        for frame in frames:
-            names = {plots[m["uuid"]] for m in frame_messages(frame)
-                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") in plots and "_plotly_json_str" in m["updates"]}
-            updated.append(names)
-        # the frame that put the design's Bode L plot on the page (its figure as drawn)
-        first = next(i for i, f in enumerate(frames) for m in frame_messages(f)
-                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == session.fig_loop._impl.uuid
-                     and m["updates"].get("_plotly_json_str") == shown["loop"])
-        assert updated[first] == {"loop"}, updated[first]
-        later = set().union(*updated[first + 1:])
-        assert {"closed", "nyquist", "zeta", "controller"} <= later
-        steps = next(i for i, f in enumerate(frames) for m in frame_messages(f)
-                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == session.time_tab.fig._impl.uuid
-                     and m["updates"].get("_plotly_json_str") == shown["steps"])
-        assert steps > first
+        figures = [{plots[m["uuid"]]: m["updates"]["_plotly_json_str"] for m in frame_messages(frame)
+                    if m.get("type") == "GuiUpdateMessage" and m.get("uuid") in plots and "_plotly_json_str" in m["updates"]}
+                   for frame in frames]
+        # the frame that put the design shown on the page, and the one with its steps
+        design = next(i for i, f in enumerate(figures) if f.get("loop") == session.fig_loop._plotly_json_str)
+        steps = next(i for i, f in enumerate(figures) if f.get("steps") == session.time_tab.fig._plotly_json_str)
+        assert {"loop", "closed", "nyquist", "zeta", "controller"} <= set(figures[design]), set(figures[design])
+        assert steps > design
+        assert not any("steps" in f for f in figures if {"loop", "closed"} <= set(f))
     finally:
         app.stop()
