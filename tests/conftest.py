@@ -19,9 +19,12 @@ def _solver_compiled():
     _ipm.warm()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
-    """Debian's headless Chromium, driven by Playwright."""
+    """Debian's headless Chromium, driven by Playwright; one per test file: while Playwright's
+    sync API runs, its event loop is the thread's running loop, and asyncio.run() in a later
+    file of the same process (tests/test_app_worker.py) fails ("cannot be called from a running
+    event loop"), which a session-wide browser made depend on the order xdist gave the files."""
     playwright_sync = pytest.importorskip("playwright.sync_api")
     with playwright_sync.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
