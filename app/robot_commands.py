@@ -202,6 +202,34 @@ def _save_gains(path: str, arm) -> None:
     _write_json(path, gains_set_to_dict({j: d.gains() for j, d in arm.designs.items()}, arm.check.to_dict()))
 
 
+SCHEDULED_LABEL = "fjrtune scheduled"
+
+
+def _scheduled_arm(degree: int, progress: Progress):
+    """fjrtune's coupled design with scheduled joints (:func:`fjrtune.robot.controllers.design_arm_scheduled`),
+    its whole-arm check and the linearization along the task told on ``progress``. Returns the
+    ScheduledArm and the task's largest pole radius."""
+    from fjrtune.robot.controllers import design_arm_scheduled
+    from fjrtune.robot.coupled_design import task_pole_radii
+
+    arm = design_arm_scheduled(degree, progress=progress)
+    _, radius = task_pole_radii(arm.controllers)
+    progress(f"linearized arm along the task, scheduled joints frozen at each pose: largest pole radius "
+             f"{radius.max():.5f}")
+    return arm, float(radius.max())
+
+
+def _scheduled_doc(arm, radius: float) -> dict:
+    """The JSON ``design`` part of a scheduled run."""
+    return {"source": arm.source, "degree": arm.degree, "scheduled_joints": list(arm.scheduled_joints),
+            "coupled_stable": arm.check.stable, "max_task_pole_radius": radius, "notes": arm.notes,
+            "zetas_rad_s": {str(j): d.result.zetas for j, d in arm.designs.items()},
+            "fixed_zetas_rad_s": {str(j): d.result.fixed_zetas for j, d in arm.designs.items()},
+            "theta_range": {str(j): list(d.discrete.theta_range) for j, d in arm.designs.items()},
+            "fixed_design": {"sweeps": len(arm.fixed.sweep_changes), "converged": arm.fixed.converged,
+                             "coupled_stable": arm.fixed.check.stable}}
+
+
 @_guard
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run the drumming task with the given or synthesized joint controllers."""
@@ -211,23 +239,43 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     # every argument before the designs and the simulation
     if args.save_gains and args.gains:
         raise ValueError("--save-gains writes the joints this run designs; leave out --gains")
+    if args.schedule is not None and (args.gains or args.method != "fjrtune"):
+        raise ValueError("--schedule designs every joint with fjrtune's scheduled synthesis; leave out --gains and --method")
     for option, path, example in (("--json", args.json, "out.json"), ("--html", args.html, "replay.html"),
                                   ("--save-gains", args.save_gains, "gains.json")):
         if path:
             check_output(path, option, example)
     given = load_controllers(args.gains) if args.gains else {}
     plan = _plan(args.transition)
-    label = "gains" if args.gains else args.method
+    label = "gains" if args.gains else SCHEDULED_LABEL if args.schedule is not None else args.method
     with Progress(f"simulate: {label}") as progress:
-        controllers, arm = _design_missing(given, args.gains, args.method, progress)
+        if args.schedule is not None:
+            arm, radius = _scheduled_arm(args.schedule, progress)
+            controllers = arm.controllers
+        else:
+            controllers, arm = _design_missing(given, args.gains, args.method, progress)
         result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward, method=label,
                               plan=plan, progress=progress)
     print(format_report(result))
+    if args.schedule is not None:
+        print(f"\nscheduled on M(q)[j,j] (degree {args.schedule}): joints {', '.join(map(str, arm.scheduled_joints)) or 'none'}; "
+              f"{'stable' if arm.check.stable else 'UNSTABLE'} together on the matrix data frozen at each pose; "
+              f"largest pole radius along the task {radius:.5f}")
+        for note in arm.notes:
+            print(note)
     if args.json:
-        _write_json(args.json, result.to_dict())
+        doc = result.to_dict()
+        if args.schedule is not None:
+            doc["design"] = _scheduled_doc(arm, radius)
+        _write_json(args.json, doc)
         print(f"-> {args.json}")
     if args.save_gains:
-        _save_gains(args.save_gains, arm)
+        if args.schedule is not None:
+            from fjrtune.solver.gains import gains_set_to_dict
+
+            _write_json(args.save_gains, gains_set_to_dict(arm.gains(), arm.check.to_dict()))
+        else:
+            _save_gains(args.save_gains, arm)
         print(f"-> {args.save_gains}")
     if args.html:
         from fjrtune.robot.replay import write_replay
@@ -243,41 +291,52 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------- compare
 def compare_table(rows: Sequence[tuple[str, list]]) -> str:
     """RMS error per joint per method, without and with impact (like the paper's Fig. 11)."""
-    head = "joint  " + "  ".join(f"{m + ' free':>14}  {m + ' impact':>14}" for m, _ in rows)
+    # 14 as ever (a heading up to 2 longer overflows, as "heuristic impact" always did); a name
+    # whose "free" heading does not fit gets columns as wide as its "impact" heading
+    widths = [14 if len(m) + 5 <= 14 else len(m) + 7 for m, _ in rows]
+    head = "joint  " + "  ".join(f"{m + ' free':>{w}}  {m + ' impact':>{w}}" for (m, _), w in zip(rows, widths))
     lines = ["RMS tracking error [mrad] outside (free) and inside (impact) the strike windows", head]
     for j in range(len(rows[0][1])):
-        cells = "  ".join(f"{1e3 * joints[j].rms_no_impact_rad:14.3f}  {1e3 * joints[j].rms_impact_rad:14.3f}"
-                          for _, joints in rows)
+        cells = "  ".join(f"{1e3 * joints[j].rms_no_impact_rad:{w}.3f}  {1e3 * joints[j].rms_impact_rad:{w}.3f}"
+                          for (_, joints), w in zip(rows, widths))
         lines.append(f"{j + 1:5d}  {cells}")
     return "\n".join(lines)
 
 
 def acoustic_table(rows: Sequence[tuple[str, list]]) -> str:
     """Per drum and method, the mismatch between its two strikes (like the paper's Fig. 13)."""
-    head = "drum  " + "  ".join(f"{m + ' dF [N]':>16}  {m + ' dt [ms]':>16}" for m, _ in rows)
+    widths = [16 if len(m) + 7 <= 16 else len(m) + 8 for m, _ in rows]  # as compare_table's
+    head = "drum  " + "  ".join(f"{m + ' dF [N]':>{w}}  {m + ' dt [ms]':>{w}}" for (m, _), w in zip(rows, widths))
     lines = ["acoustic consistency: mismatch between the two strikes on each drum, peak force (dF) and timing (dt)", head]
     for k, first in enumerate(rows[0][1]):
         cells = []
-        for _, drums in rows:
+        for (_, drums), w in zip(rows, widths):
             c = drums[k]
-            cells.append("missed".rjust(34) if c.force_mismatch_n is None
-                         else f"{c.force_mismatch_n:16.1f}  {1e3 * c.timing_mismatch_s:16.1f}")
+            cells.append("missed".rjust(2 * w + 2) if c.force_mismatch_n is None
+                         else f"{c.force_mismatch_n:{w}.1f}  {1e3 * c.timing_mismatch_s:{w}.1f}")
         lines.append(f"{first.drum:>4}  " + "  ".join(cells))
     return "\n".join(lines)
 
 
 @_guard
 def cmd_compare(args: argparse.Namespace) -> int:
-    """Run the drumming task for every method and tabulate the RMS errors and the acoustic consistency."""
+    """Run the drumming task for every method (and, with --schedule, fjrtune's scheduled design) and
+    tabulate the RMS errors and the acoustic consistency."""
     from fjrtune.robot.drumming import run_drumming
 
     if args.json:
         check_output(args.json, "--json", "compare.json")
     plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
-    for method in METHODS:
+    for method in METHODS + ((SCHEDULED_LABEL,) if args.schedule is not None else ()):
         with Progress(f"compare: {method}") as progress:
-            controllers, arm = _design_missing({}, None, method, progress)
+            if method == SCHEDULED_LABEL:
+                arm, radius = _scheduled_arm(args.schedule, progress)
+                controllers, design_doc = arm.controllers, _scheduled_doc(arm, radius)
+            else:
+                controllers, arm = _design_missing({}, None, method, progress)
+                design_doc = {"source": arm.source, "sweeps": len(arm.sweep_changes), "converged": arm.converged,
+                              "coupled_stable": arm.check.stable, "notes": arm.notes}
             result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward,
                                   method=method, plan=plan, progress=progress)
         rows.append((method, result.joints))
@@ -286,8 +345,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                      "joints": [j.to_dict() for j in result.joints],
                      "strikes": [s.to_dict() for s in result.strikes],
                      "acoustic": [c.to_dict() for c in result.consistency],
-                     "design": {"source": arm.source, "sweeps": len(arm.sweep_changes), "converged": arm.converged,
-                                "coupled_stable": arm.check.stable, "notes": arm.notes}})
+                     "design": design_doc})
         missed = sum(s.time_s is None for s in result.strikes)
         print(f"{method}: {len(result.strikes) - missed}/{len(result.strikes)} strikes, "
               f"real-time factor {result.realtime_factor:.1f}x", file=sys.stderr)
@@ -344,11 +402,15 @@ def register(subparsers) -> None:
     p.add_argument("--html", default=None, metavar="replay.html", help="standalone 3D replay (meshcat static HTML)")
     p.add_argument("--save-gains", default=None, metavar="OUT.json",
                    help="write the designed controllers as a gains set with their coupled check")
+    p.add_argument("--schedule", type=int, choices=(1, 2), default=None, metavar="D",
+                   help="fjrtune's coupled design with each joint whose theta M(q)[j,j] varies scheduled on it "
+                        "(1 affine, 2 quadratic); the others keep their fixed design")
     p.set_defaults(func=cmd_simulate, command="simulate")
 
     p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side",
                               description="Design the arm's seven joints with every method (fjrtune, model, heuristic; "
-                                          "the coupled procedure on the bundled FRFs), run the drumming task on the "
+                                          "the coupled procedure on the bundled FRFs; with --schedule also fjrtune's "
+                                          "design scheduled on M(q)[j,j]), run the drumming task on the "
                                           "simulated Panda with each set and print the RMS tracking errors per joint "
                                           "(free motion and impacts) and the strikes' acoustic consistency side by side.")
     p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S",
@@ -356,6 +418,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                    help="feedback only: no inverse-dynamics feedforward of the reference")
     p.add_argument("--json", default=None, metavar="OUT.json")
+    p.add_argument("--schedule", type=int, choices=(1, 2), default=None, metavar="D",
+                   help="add a 'fjrtune scheduled' column: fjrtune's coupled design with each joint whose theta "
+                        "M(q)[j,j] varies scheduled on it (1 affine, 2 quadratic), as simulate --schedule D")
     p.set_defaults(func=cmd_compare, command="compare")
 
 

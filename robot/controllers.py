@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping
 
@@ -321,6 +322,142 @@ def _stable_start(configs, start: dict, fixed: Mapping[int, Controller]) -> tupl
 
 # design_arm's results without fixed joints, per (method, ts_s), for the process
 _ARM_CACHE: dict[tuple[str, float], object] = {}
+
+
+@dataclass
+class ScheduledArm:
+    """The arm's controllers with gain-scheduled joints (:func:`design_arm_scheduled`).
+
+    Attributes
+    ----------
+    degree : int
+        The schedules' degree in theta (1 affine, 2 quadratic).
+    fixed : CoupledDesign
+        fjrtune's fixed coupled-aware design it starts from (:func:`design_arm`).
+    controllers : dict joint -> Controller or ScheduledController
+        The drives' discrete controllers: a schedule on M(q)[j, j] where one was found and kept,
+        else the fixed design's controller.
+    designs : dict joint -> ScheduledDesign
+        The scheduled designs kept, on the joints' effective plants.
+    notes : list of str
+        Per joint that runs its fixed design, why.
+    check : CoupledCheck
+        The whole-arm check on the matrix data, scheduled joints frozen at each pose's theta
+        (:func:`.coupled_design.check_frozen`).
+    source : str
+    seconds : float
+        The schedules' time (the fixed design's not included).
+    """
+
+    degree: int
+    fixed: object
+    controllers: dict
+    designs: dict
+    notes: list[str]
+    check: object
+    source: str
+    seconds: float
+
+    @property
+    def scheduled_joints(self) -> tuple[int, ...]:
+        return tuple(sorted(self.designs))
+
+    def gains(self) -> dict:
+        """Per joint its gains file: the scheduled design's (its ``scheduled`` block) or the fixed one's."""
+        return {j: (self.designs[j].gains() if j in self.designs else d.gains()) for j, d in self.fixed.designs.items()}
+
+
+def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
+                         progress: Callable[..., None] | None = None) -> ScheduledArm:
+    """fjrtune's coupled-aware design with each joint's controller scheduled on theta = M(q)[j, j].
+
+    From fjrtune's fixed coupled design (:func:`design_arm`), one sweep over the joints: joint j
+    gets :func:`fjrtune.solver.scheduled_design.design_scheduled` with the robot's options
+    (:func:`robot_options`) on its effective plant on the matrix data, the other loops closed at
+    their current controllers (scheduled ones frozen at each pose), each configuration's theta the
+    pose's M(q)[j, j] (:func:`.coupled_design.scheduled_effective_frf`). The schedule is kept
+    when all loops stay stable together on every configuration; otherwise, or where no schedule
+    is found (a theta that does not vary, none verified between the configurations), the joint
+    runs its fixed design, and a note says why. Why the effective plants and not the bundled
+    SISO FRFs: schedules designed on those (measured with the other joints held) are, like the
+    fixed SISO designs, not stable together on the matrix data at their full gain (docs/arm.md).
+    Results are cached for the process.
+
+    Parameters
+    ----------
+    degree : int
+        1 affine, 2 quadratic in theta.
+    ts_s : float
+    progress : callable, optional
+        ``progress("joints scheduled on their effective plants", k, n)`` after each joint, and a
+        line of its own for each joint that keeps its fixed design (told again when the cached
+        designs are reused); the fixed design's lines first.
+
+    Returns
+    -------
+    ScheduledArm
+    """
+    import time
+
+    from fjrtune.solver.scheduled import SCHEDULE_DEGREES
+    from fjrtune.solver.scheduled_design import design_scheduled
+
+    from .coupled_design import DESIGN_BAND_MIN_HZ, check_frozen, default_matrix, scheduled_effective_frf, stable_together
+
+    if degree not in SCHEDULE_DEGREES:
+        raise ValueError(f"schedule degree {degree!r} must be one of {', '.join(map(str, SCHEDULE_DEGREES))} (1 affine, 2 quadratic)")
+    key = (int(degree), float(ts_s))
+    if key in _SCHEDULED_CACHE:
+        if progress is not None:
+            progress("the arm's scheduled designs made earlier in this process reused")
+            for note in _SCHEDULED_CACHE[key].notes:  # which joints run their fixed design, every time
+                progress(note)
+        return _SCHEDULED_CACHE[key]
+    fixed = design_arm("fjrtune", None, ts_s, progress)
+    t0 = time.perf_counter()
+    matrix = default_matrix()
+    options = robot_options("fjrtune", ts_s)
+    controllers: dict = dict(fixed.controllers)
+    designs, notes = {}, []
+    joints = tuple(range(1, N_JOINTS + 1))
+
+    def keeps_fixed(j: int, why: str) -> None:
+        notes.append(f"joint {j}: {why}: its fixed design runs")
+        if progress is not None:
+            progress(notes[-1])
+
+    for k, j in enumerate(joints, 1):
+        frf = scheduled_effective_frf(matrix, j, controllers, DESIGN_BAND_MIN_HZ, ts_s)
+        try:
+            d = design_scheduled(frf, options[j], degree)
+        except ValueError as exc:  # a theta that does not vary, or a spec the fixed design misses there
+            keeps_fixed(j, f"no schedule ({exc})")
+        else:
+            if d.discrete is None:
+                keeps_fixed(j, f"no schedule found ({d.result.diagnosis})")
+            else:
+                trial = controllers | {j: d.discrete}
+                together = stable_together(matrix, trial)
+                if all(together):
+                    controllers, designs[j] = trial, d
+                else:
+                    bad = ", ".join(cfg.name for cfg, ok in zip(matrix.configs, together) if not ok)
+                    keeps_fixed(j, f"its schedule is not stable with the other loops on configuration(s) {bad}")
+        if progress is not None:
+            progress("joints scheduled on their effective plants", k, len(joints))
+    check = check_frozen(matrix, controllers, [options[j].spec for j in joints])
+    arm = ScheduledArm(int(degree), fixed, controllers, designs, notes, check, matrix.source or "matrix data",
+                       time.perf_counter() - t0)
+    if progress is not None:
+        progress(f"joints {', '.join(map(str, arm.scheduled_joints)) or 'none'} scheduled on M(q)[j,j] (degree {degree}), "
+                 f"{'stable' if check.stable else 'UNSTABLE'} together on the matrix data frozen at each pose, "
+                 f"{arm.seconds:.1f} s")
+    _SCHEDULED_CACHE[key] = arm
+    return arm
+
+
+# design_arm_scheduled's results per (degree, ts_s), for the process
+_SCHEDULED_CACHE: dict[tuple[int, float], ScheduledArm] = {}
 
 
 def design_controllers(method: str = "fjrtune", joints: tuple[int, ...] = tuple(range(1, N_JOINTS + 1)),

@@ -7,6 +7,11 @@ ahead of the model-based design on joints 1 and 3 without impact, ahead of the h
 without impact). The paper's claim (Fig. 11: fjrtune lowest on joints 1-6, free and impact) does
 not hold on joint 2 and, with impact, on joints 4 and 5 (docs/results.md, "The drumming task"); it is
 a strict xfail, so that it is noticed when it starts to hold. Designs come from the process cache of robot.controllers (made once).
+
+The "fjrtune scheduled" column (issue 21, ``--schedule 1``): fjrtune's coupled design with joints
+scheduled on M(q)[j, j]; it is stable together frozen at every pose, and ahead of the fixed fjrtune design by
+at least 5 % on joints 1-3 without impact and on joints 1 and 3 with impact (the joints of the
+largest inertia spreads; docs/arm.md, "Gain-scheduled joints").
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from fjrtune.app import robot_commands
 @pytest.fixture(scope="module")
 def fast(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare") / "fast.json"
-    assert robot_commands.run(["compare", "--transition", "0.4", "--json", str(out)]) == 0
+    assert robot_commands.run(["compare", "--transition", "0.4", "--schedule", "1", "--json", str(out)]) == 0
     return json.loads(out.read_text())
 
 
@@ -32,9 +37,13 @@ def rms(doc, method: str, joint: int, key: str) -> float:
 
 def test_compare_reports_rms_and_acoustic_consistency(fast):
     assert fast["format"] == "fjrtune.drumming-compare/1" and fast["transition_s"] == 0.4
-    assert [m["method"] for m in fast["methods"]] == ["fjrtune", "model", "heuristic"]
+    assert [m["method"] for m in fast["methods"]] == ["fjrtune", "model", "heuristic", "fjrtune scheduled"]
     for m in fast["methods"]:
-        assert m["design"]["coupled_stable"] and m["design"]["converged"]
+        if m["method"] == "fjrtune scheduled":
+            assert m["design"]["coupled_stable"] and m["design"]["fixed_design"]["converged"]
+            assert m["design"]["max_task_pole_radius"] <= 0.998  # every mode along the task decays at 2 1/s or faster
+        else:
+            assert m["design"]["coupled_stable"] and m["design"]["converged"]
         assert all(s["time_s"] is not None for s in m["strikes"])           # 8 of 8 strikes land
         assert [a["drum"] for a in m["acoustic"]] == ["D1", "D2", "D3", "D4"]
         for a in m["acoustic"]:
@@ -68,6 +77,23 @@ def test_paper_claim_fjrtune_lowest_on_joints_1_to_6(fast):
     for joint in range(1, 7):
         for key in ("rms_no_impact_rad", "rms_impact_rad"):
             assert rms(fast, "fjrtune", joint, key) < min(rms(fast, m, joint, key) for m in ("model", "heuristic"))
+
+
+@pytest.mark.parametrize("joint, key", [(j, "rms_no_impact_rad") for j in (1, 2, 3)] + [(j, "rms_impact_rad") for j in (1, 3)])
+def test_the_schedule_tracks_better_than_the_fixed_design(fast, joint, key):
+    assert rms(fast, "fjrtune scheduled", joint, key) < 0.95 * rms(fast, "fjrtune", joint, key)
+
+
+def test_the_table_has_the_scheduled_column():
+    from fjrtune.app.robot_commands import compare_table
+    from fjrtune.robot.drumming import JointReport
+
+    rows = [(m, [JointReport(1, 1e-3, 2e-3, 3e-3)]) for m in ("fjrtune", "fjrtune scheduled")]
+    head, line = compare_table(rows).splitlines()[1:]
+    assert head == f"joint  {'fjrtune free':>14}  {'fjrtune impact':>14}  {'fjrtune scheduled free':>24}  {'fjrtune scheduled impact':>24}"
+    # the fixed columns as before (14 wide); each value under its own heading's end
+    assert line == f"{1:5d}  {1.0:14.3f}  {2.0:14.3f}  {1.0:24.3f}  {2.0:24.3f}"
+    assert len(head) == len(line)
 
 
 def test_compare_slow_transition_table(tmp_path, capsys):

@@ -124,11 +124,14 @@ def test_moving_theta_follows_the_measured_pose(setup):
 
 
 def test_scheduled_drives_step_against_lfilter_and_the_clamp():
-    """The runner alone, two joints of different order at held theta values, one outside its
-    range (the verified range's end is used)."""
+    """The runner alone, two joints of different order and degree at held theta values, one
+    outside its range (the verified range's end is used)."""
     c2 = pd_controller(30.0, 2.0, TS_S)
     c3 = Controller(np.array([2.0, -3.1, 1.2]), np.array([1.0, -1.5, 0.56]), TS_S)  # poles 0.7, 0.8
-    s2, s3 = schedule_of(c2, (1.0, 3.0)), schedule_of(c3, (0.2, 0.4))
+    affine = schedule_of(c2, (1.0, 3.0))
+    # joint 2 quadratic, joint 5 affine: the runner pads the missing x^2 term with zeros
+    s2 = dataclasses.replace(affine, num=affine.num + (0.1 * c2.num,), den=affine.den + (np.array([0.0, 0.01]),))
+    s3 = schedule_of(c3, (0.2, 0.4))
     drives = [JointDrive(pd_controller(1.0, 0.1, TS_S))] * N_JOINTS
     drives[1], drives[4] = JointDrive(s2), JointDrive(s3, "motor")
     bank = DriveBank.from_drives(drives)
@@ -138,7 +141,7 @@ def test_scheduled_drives_step_against_lfilter_and_the_clamp():
     np.testing.assert_array_equal(runner.columns, [1, N_JOINTS + 4])
     e = np.random.default_rng(0).standard_normal((400, 2))
     theta = np.array([2.5, 0.9])  # joint 5 far above its range: frozen at 0.4
-    u = np.array([runner.step(theta, ek) for ek in e])
+    u = np.array([runner.step(theta, ek).copy() for ek in e])  # step returns its own buffer
     for i, (sc, th) in enumerate(((s2, 2.5), (s3, 0.4))):
         c = sc.at(th)
         np.testing.assert_allclose(u[:, i], scipy.signal.lfilter(c.num, c.den, e[:, i]), rtol=1e-12, atol=1e-12)
@@ -151,3 +154,115 @@ def test_a_bank_refuses_a_continuous_schedule():
     c = Controller(np.array([1.0, 2.0]), np.array([1.0, 5.0]))
     with pytest.raises(ValueError, match="discrete"):
         JointDrive(ScheduledController((c.num,), (c.den,), 1.0, 1.0, (0.5, 1.5)))
+
+
+# --------------------------------------------------------------------------- frozen at each pose
+@pytest.fixture(scope="module")
+def coupled_arm():
+    from fjrtune.robot.controllers import design_arm
+    from fjrtune.robot.coupled_design import default_matrix
+
+    return design_arm("fjrtune"), default_matrix()
+
+
+def test_whole_arm_check_freezes_each_pose_at_its_own_theta(setup, coupled_arm):
+    """check_frozen closes every configuration with the schedule at that pose's M(q)[1, 1],
+    recomputed here from the pose with the arm's mass matrix."""
+    from fjrtune.robot.coupled_design import check_frozen
+    from fjrtune.solver.frf_matrix import FRFMatrixData
+    from fjrtune.solver.multiloop import check_controllers
+
+    p, arm, _, _ = setup
+    fixed, matrix = coupled_arm
+    data = arm.model.createData()
+    theta = np.array([mass_matrix(arm, data, cfg.pose)[0, 0] for cfg in matrix.configs])
+    sched = schedule_of(fixed.controllers[1], (float(theta.min()), float(theta.max())), gain_slope=0.2, pole_slope=0.0)
+    controllers = dict(fixed.controllers) | {1: sched}
+    check = check_frozen(matrix, controllers)
+    wrong = check_controllers(matrix, dict(fixed.controllers) | {1: sched.at(sched.center)})
+    for cfg, th, got, other in zip(matrix.configs, theta, check.configs, wrong.configs):
+        one = FRFMatrixData((cfg,), matrix.labels, matrix.metadata, matrix.source)
+        expected = check_controllers(one, dict(fixed.controllers) | {1: sched.at(th)}).configs[0]
+        assert got.name == cfg.name and got.summary(check.labels) == expected.summary(check.labels)
+        if abs(th - sched.center) > 0.3 * sched.scale:  # the pose's own controller, not one theta for all
+            assert got.loops[0].summary() != other.loops[0].summary()
+    # zero terms above x^0: the fixed check itself
+    flat = ScheduledController((fixed.controllers[1].num, 0 * fixed.controllers[1].num),
+                               (fixed.controllers[1].den, 0 * fixed.controllers[1].den), 1.0, 1.0, (0.0, 5.0), TS_S)
+    same = check_frozen(matrix, dict(fixed.controllers) | {1: flat})
+    reference = check_controllers(matrix, fixed.controllers)
+    assert [c.summary(same.labels) for c in same.configs] == [c.summary(same.labels) for c in reference.configs]
+
+
+def test_task_pole_radii_freeze_each_task_pose(setup, coupled_arm):
+    """The linearized arm at each task pose with the schedule frozen at that pose's M(q)[1, 1],
+    against closing a fixed bank built here per pose."""
+    from fjrtune.robot._linearize import closed_loop_poles
+    from fjrtune.robot.coupled_design import task_pole_radii, task_poses
+    from fjrtune.robot.drumming import link_drives
+
+    p, arm, _, _ = setup
+    fixed, _ = coupled_arm
+    data = arm.model.createData()
+    _, q = task_poses(0.4, 0.5, p)
+    theta = np.array([mass_matrix(arm, data, qk)[0, 0] for qk in q])
+    sched = schedule_of(fixed.controllers[1], (float(theta.min()), float(theta.max())), gain_slope=0.5, pole_slope=0.0)
+    t, radius = task_pole_radii(dict(fixed.controllers) | {1: sched}, step_s=0.5, params=p)
+    expected = [np.abs(closed_loop_poles(arm, p, qk, link_drives(dict(fixed.controllers) | {1: sched.at(th)}))).max()
+                for qk, th in zip(q, theta)]
+    np.testing.assert_allclose(radius, expected, rtol=1e-12)
+    at_centre = task_pole_radii(dict(fixed.controllers) | {1: sched.at(sched.center)}, step_s=0.5, params=p)[1]
+    assert np.abs(radius - at_centre).max() > 1e-6
+
+
+# ------------------------------------------------------------------------------ the commands
+def test_simulate_schedule_refuses_gains_and_other_methods(tmp_path, capsys):
+    from fjrtune.app import robot_commands
+
+    assert robot_commands.run(["simulate", "--schedule", "1", "--gains", str(tmp_path)]) == 2
+    assert "--schedule designs every joint" in capsys.readouterr().err
+    assert robot_commands.run(["simulate", "--schedule", "1", "--method", "model"]) == 2
+    assert "leave out --gains and --method" in capsys.readouterr().err
+    assert robot_commands.run(["simulate", "--schedule", "3"]) == 2  # argparse: 1 or 2
+    capsys.readouterr()
+
+
+def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
+    """fjrtune simulate --schedule 1: joints 1 and 3 (the largest inertia spreads) scheduled, joint 7
+    (one M77 at every pose) fixed and said so; the arm stable together frozen at every pose of
+    the matrix data and every mode of the linearized arm along the task decaying at
+    MIN_DECAY_1_S or faster; the saved gains hold the scheduled blocks the drives ran."""
+    import json
+
+    from fjrtune.app import robot_commands
+    from fjrtune.robot.controllers import design_arm_scheduled, load_controllers
+    from fjrtune.robot.coupled_design import MIN_DECAY_1_S
+    from fjrtune.solver.gains import read_gains_any
+
+    out, gains = tmp_path / "sim.json", tmp_path / "gains.json"
+    assert robot_commands.run(["simulate", "--schedule", "1", "--json", str(out), "--save-gains", str(gains)]) == 0
+    captured = capsys.readouterr()
+    assert "joint 7: no schedule" in captured.out and "its fixed design runs" in captured.out
+    assert "joints scheduled on their effective plants: 7/7" in captured.err
+    assert "simulate: fjrtune scheduled: drums played: 4/4" in captured.err and "largest pole radius" in captured.err
+    doc = json.loads(out.read_text())
+    design = doc["design"]
+    assert {1, 3} <= set(design["scheduled_joints"]) and 7 not in design["scheduled_joints"]
+    assert design["coupled_stable"] and design["max_task_pole_radius"] <= np.exp(-MIN_DECAY_1_S * TS_S)
+    assert all(s["time_s"] is not None for s in doc["strikes"])
+    told = []
+    arm = design_arm_scheduled(1, progress=lambda *a: told.append(a))  # the process cache: the designs the command ran
+    assert told[0] == ("the arm's scheduled designs made earlier in this process reused",)
+    assert [t[0] for t in told[1:]] == arm.notes and any(n.startswith("joint 7: no schedule") for n in arm.notes)
+    for j in design["scheduled_joints"]:
+        # never below the fixed design on its effective plant, on any configuration
+        assert min(np.subtract(design["zetas_rad_s"][str(j)], design["fixed_zetas_rad_s"][str(j)])) >= -1e-9
+        assert isinstance(arm.controllers[j], ScheduledController)
+    saved = read_gains_any(gains)
+    for j in range(1, N_JOINTS + 1):
+        pair = saved[j].scheduled_controllers()
+        assert (pair is not None) == (j in design["scheduled_joints"])
+        if pair is not None:
+            np.testing.assert_allclose(np.concatenate(pair[1].num), np.concatenate(arm.controllers[j].num), rtol=1e-12)
+    fixed_of_file = load_controllers(gains)  # the fixed parts, as a gains file without schedules runs
+    assert set(fixed_of_file) == set(range(1, N_JOINTS + 1))
