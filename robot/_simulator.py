@@ -257,6 +257,7 @@ class Simulator:
         if sched is not None:
             crba = pin.crba
             s_joints, s_cols = sched.joints, sched.columns
+            s_diag = s_joints * (N + 1)  # M[j, j] in the flattened 7 x 7 (take: the cheapest gather)
             s_step = sched.step
         delay = p.delay_samples
         gcomp = self.gravity_compensation
@@ -348,7 +349,7 @@ class Simulator:
             controllers(z, w)
             z_x[:] = w_x
             if sched is not None:
-                w_u[s_joints] = s_step(crba(model, data, m_q)[s_joints, s_joints], z_e[s_cols])
+                w_u[s_joints] = s_step(crba(model, data, m_q).take(s_diag), z_e[s_cols])
             cmd = log_cmd[k]
             add(w_u, feedforward[k], out=cmd)
             if gcomp:

@@ -93,17 +93,21 @@ class ScheduledDrives:
         n_terms = max(c.degree for c in controllers) + 1
         length = max(c.den[0].size for c in controllers)
         s = len(controllers)
-        # weights[k, s] = [num_k; -den_k[1:]] of joint s (zero for its missing higher terms), lead[k, s] = den_k[0]
-        self.weights = np.zeros((n_terms, s, 2 * length - 1))
-        self.lead = np.zeros((n_terms, s))
+        width = 2 * length - 1
+        # One sample is a few fixed-size products (the simulator calls this every 1 kHz sample, so
+        # the count of numpy calls is its cost): terms = weights @ h, with row k*S + s holding
+        # [num_k; -den_k[1:]] of joint s in its block of the flattened history h (S, 2L - 1);
+        # numerator(x) = summing @ (x^k * terms) and a_0(x) = leads @ x^k, x^k stacked as (K*S,).
+        self.weights = np.zeros((n_terms * s, s * width))
+        self.leads = np.zeros((s, n_terms * s))
         for i, c in enumerate(controllers):
             na = c.den[0].size
             for k, (num, den) in enumerate(zip(c.num, c.den)):
-                b = np.zeros(length)
-                b[na - num.size:na] = num
-                self.weights[k, i, :length] = b
-                self.weights[k, i, length:length + na - 1] = -den[1:]
-                self.lead[k, i] = den[0]
+                row = self.weights[k * s + i, i * width:(i + 1) * width]
+                row[na - num.size:na] = num  # the numerator padded to the denominator's length
+                row[length:length + na - 1] = -den[1:]
+                self.leads[i, k * s + i] = den[0]
+        self.summing = np.tile(np.eye(s), n_terms)
         self.x_lo = np.array([(c.theta_range[0] - c.center) / c.scale for c in controllers])
         self.x_hi = np.array([(c.theta_range[1] - c.center) / c.scale for c in controllers])
         self.center = np.array([c.center for c in controllers])
@@ -111,7 +115,13 @@ class ScheduledDrives:
         self.length = length
         self.n_terms = n_terms
         # history h = [e_k, e_{k-1}, ..., e_{k-L+1}, u_{k-1}, ..., u_{k-L+1}] per joint
-        self.history = np.zeros((s, 2 * length - 1))
+        self.history = np.zeros((s, width))
+        self._h = self.history.reshape(-1)  # a view: the same memory, flat for the product
+        self._powers = np.ones(n_terms * s)  # x^0 (ones), x^1, ... of every joint
+        self._x = self._powers[s:2 * s] if n_terms > 1 else np.empty(s)
+        self._terms = np.empty(n_terms * s)
+        self._u = np.empty(s)
+        self._den = np.empty(s)
 
     def reset(self) -> None:
         """Back to rest: zero past errors and commands."""
@@ -131,16 +141,26 @@ class ScheduledDrives:
         Returns
         -------
         ndarray (S,)
-            The commands (Nm).
+            The commands (Nm); a buffer the next step overwrites.
         """
-        h = self.history
-        length = self.length
+        h, length, s = self.history, self.length, self.x_lo.size
         h[:, 1:length] = h[:, :length - 1]
         h[:, 0] = error
-        x = np.clip((theta - self.center) * self.inv_scale, self.x_lo, self.x_hi)
-        powers = x ** np.arange(self.n_terms)[:, None]  # (K, S)
-        terms = np.einsum("ksl,sl->ks", self.weights, h)
-        u = (powers * terms).sum(axis=0) / (powers * self.lead).sum(axis=0)
+        x = self._x
+        np.subtract(theta, self.center, out=x)
+        np.multiply(x, self.inv_scale, out=x)
+        np.maximum(x, self.x_lo, out=x)
+        np.minimum(x, self.x_hi, out=x)
+        powers = self._powers
+        for k in range(2, self.n_terms):
+            np.multiply(powers[(k - 1) * s:k * s], x, out=powers[k * s:(k + 1) * s])
+        terms = self._terms
+        self.weights.dot(self._h, out=terms)
+        np.multiply(terms, powers, out=terms)
+        u = self._u
+        self.summing.dot(terms, out=u)
+        self.leads.dot(powers, out=self._den)
+        np.divide(u, self._den, out=u)
         if length > 1:
             h[:, length + 1:] = h[:, length:-1]
             h[:, length] = u
