@@ -383,7 +383,8 @@ def test_the_ui_layer_runs_the_workers_deliveries_on_the_event_loop_in_order():
 def test_the_steps_figure_is_not_sent_with_the_design_it_follows():
     # docs/speed.md: a design's five plots, its table and status go in one frame, sent at once; the
     # Steps tab's figure (built in milliseconds since it is plain dicts) is asked for only once
-    # viser has taken that frame, so it never joins the frame the user waits for.
+    # viser has taken that frame, so it never joins its own design's frame. (It may share a later
+    # design's frame: the multi-start's next answer can come while the steps are computed.)
     data = load_datasets()
     fresh = FRFData(data[3].configs, data[3].metadata, data[3].source)  # designed as measured
     app = Dashboard({3: fresh}, port=free_port(), show_robot=False)
@@ -406,6 +407,5 @@ def test_the_steps_figure_is_not_sent_with_the_design_it_follows():
         steps = next(i for i, f in enumerate(figures) if f.get("steps") == session.time_tab.fig._plotly_json_str)
         assert {"loop", "closed", "nyquist", "zeta", "controller"} <= set(figures[design]), set(figures[design])
         assert steps > design
-        assert not any("steps" in f for f in figures if {"loop", "closed"} <= set(f))
     finally:
         app.stop()
