@@ -243,7 +243,10 @@ def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
     assert robot_commands.run(["simulate", "--schedule", "1", "--json", str(out), "--save-gains", str(gains)]) == 0
     captured = capsys.readouterr()
     assert "joint 7: no schedule" in captured.out and "its fixed design runs" in captured.out
-    assert "joints scheduled on their effective plants: 7/7" in captured.err
+    # designed here, or reused from an earlier test of this process (the designs are cached per
+    # process, and which file ran first in this xdist worker depends on the order it got them)
+    assert ("joints scheduled on their effective plants: 7/7" in captured.err
+            or "the arm's scheduled designs made earlier in this process reused" in captured.err), captured.err
     assert "simulate: fjrtune scheduled: drums played: 4/4" in captured.err and "largest pole radius" in captured.err
     doc = json.loads(out.read_text())
     design = doc["design"]
