@@ -32,8 +32,6 @@ TUNING_FORMAT = "fjrtune.tuning/1"
 MAX_TUNING_BYTES = 2 * MAX_FRF_BYTES
 _KEYS = ("format", "joint", "config", "settings", "frf", "gains")
 _SETTINGS_KEYS = tuple(f.name for f in fields(TuneSettings))
-# Settings a file saved before they existed may lack: their defaults then (schedule off).
-_OPTIONAL_SETTINGS = ("schedule",)
 
 
 @dataclass(frozen=True)
@@ -149,7 +147,7 @@ def _settings(block: Any, where: str) -> TuneSettings:
     if not isinstance(block, dict):
         raise ValueError(f"{where}: missing 'settings' object")
     unknown = [k for k in block if k not in _SETTINGS_KEYS]
-    missing = [k for k in _SETTINGS_KEYS if k not in block and k not in _OPTIONAL_SETTINGS]
+    missing = [k for k in _SETTINGS_KEYS if k not in block]
     if unknown or missing:
         raise ValueError(f"{where}: settings " + "; ".join(
             part for part in (f"unknown {', '.join(map(_short, unknown[:3]))}" if unknown else "",
@@ -158,7 +156,7 @@ def _settings(block: Any, where: str) -> TuneSettings:
     for key, value in block.items():
         if key in ("integrator", "compare", "closed"):
             ok = isinstance(value, bool)
-        elif key in ("method", "schedule"):
+        elif key == "method":
             ok = isinstance(value, str)
         else:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
