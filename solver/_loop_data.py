@@ -560,12 +560,21 @@ class LoopData:
             The rows always in the subproblem: all but the extension's points between every
             LOW_STRIDE-th (the others enter by constraint generation).
         """
-        st = self.structure
+        return self.with_extension_rows(self.free_denominator_rows(x_c, disc, angle), x_c)
+
+    def free_denominator_rows(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
+        """The free denominator's rows of :meth:`stability_rows` (the boundary grid, the points
+        nearest D_c's roots and, continuous, the leading term)."""
         rows_d = self.denominator_rows(x_c, np.r_[self.boundary_grid(disc, angle), self.boundary_points_at_roots(x_c, disc, angle)], disc, angle)
-        if st.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
+        if self.structure.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
             lead = np.zeros((1, self.n_params))
             lead[0, -1] = 1.0 / x_c[-1] if x_c[-1] != 0.0 else 0.0
             rows_d = np.vstack([rows_d, lead])
+        return rows_d
+
+    def with_extension_rows(self, rows_d: np.ndarray, x_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rows_d`` with the Re(conj(P_c) P) rows of the extension below the data and w -> 0
+        after them, and the mask of :meth:`stability_rows`."""
         p_row = self.low_d_row + self.low_g[:, None] * self.low_n_row
         p_dc = self.dc_d_row + self.dc_g[:, None] * self.dc_n_row
         p_row = np.vstack([p_row, p_dc])

@@ -32,7 +32,7 @@ import numpy as np
 from . import _spec_check as spec_check
 from . import _theta_interp as theta_interp
 from ._between import BETWEEN_LOG_SPACING
-from ._loop_data import LOW_EXTENSION_POINTS, LOW_STRIDE, LoopData
+from ._loop_data import LOW_EXTENSION_POINTS, LoopData
 from .analysis import ConfigAnalysis, analyze_config, nyquist_unstable_poles
 from .cancel import CancelToken
 from .controller import Controller, Structure
@@ -134,28 +134,14 @@ class _ScheduledLoop(LoopData):
         return list(zip(discs, angles))
 
     def stability_rows(self, x_c, disc=(0.0, 1.0), angle=0.5 * np.pi):
-        st = self.structure
         rows_d = []
         for i, (x_i, (d_i, a_i)) in enumerate(zip(self.frozen(x_c), self._regions(disc, angle))):
-            b = self.base
             if not np.any(x_i):
                 # no controller there (c = ones asks for the rows' layout only, and its frozen
                 # vector vanishes at x = -1): rows of the same layout
                 x_i = np.ones_like(x_i)
-            r = b.denominator_rows(x_i, np.r_[b.boundary_grid(d_i, a_i), b.boundary_points_at_roots(x_i, d_i, a_i)], d_i, a_i)
-            if st.ts_s is None:
-                lead = np.zeros((1, b.n_params))
-                lead[0, -1] = 1.0 / x_i[-1] if x_i[-1] != 0.0 else 0.0
-                r = np.vstack([r, lead])
-            rows_d.append(self._up(r, i))
-        rows_d = np.vstack(rows_d)
-        p_row = np.vstack([self.low_d_row + self.low_g[:, None] * self.low_n_row, self.dc_d_row + self.dc_g[:, None] * self.dc_n_row])
-        p_c = p_row @ x_c
-        rows_p = (np.conj(p_c)[:, None] * p_row).real / (np.abs(p_c) ** 2)[:, None]
-        n_ext = self.low_d_row.shape[0]
-        base = np.ones(rows_d.shape[0] + rows_p.shape[0], dtype=bool)
-        base[rows_d.shape[0]:][:n_ext] = np.arange(n_ext) % LOW_STRIDE == 0
-        return np.vstack([rows_d, rows_p]), base
+            rows_d.append(self._up(self.base.free_denominator_rows(x_i, d_i, a_i), i))
+        return self.with_extension_rows(np.vstack(rows_d), x_c)
 
     def escape_points(self, x, disc=(0.0, 1.0), angle=0.5 * np.pi) -> np.ndarray:
         # no rows at escaped roots (they would be per configuration): such a step is shortened
