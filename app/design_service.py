@@ -79,6 +79,10 @@ class DesignOutcome:
         it as the best so far).
     redesign_zeta_rad_s : float or None
         With ``choice``: the zeta the redesign on the effective plant reached (the status's details).
+    scheduled : ScheduledDesign or None
+        With the schedule on (``settings.schedule``): the scheduled design, whose ``fixed`` is
+        ``design``. Its curves are each configuration's with its own frozen controller when a
+        schedule was found (``scheduled.result.controller``), else the fixed design's.
     """
 
     request: DesignRequest
@@ -91,6 +95,12 @@ class DesignOutcome:
     choice: str = ""
     final: bool = True
     redesign_zeta_rad_s: float | None = None
+    scheduled: Any = None
+
+    @property
+    def schedule(self) -> Any:
+        """The schedule found (a ``ScheduledController``), or None (off, or none found)."""
+        return None if self.scheduled is None else self.scheduled.result.controller
 
     @property
     def data(self) -> FRFData:
@@ -106,14 +116,17 @@ class DesignOutcome:
     @property
     def curves(self) -> dict[str, list]:
         """Method -> per-configuration analyses, active design first."""
-        out = {self.request.settings.method: list(self.design.analysis)}
+        active = self.scheduled.result.analysis if self.schedule is not None else self.design.analysis
+        out = {self.request.settings.method: list(active)}
         out.update({m: list(d.analysis) for m, d in self.baselines.items()})
         return out
 
     @property
     def zetas(self) -> dict[str, float | None]:
         """Method -> sensitivity crossover zeta (rad/s)."""
-        out = {self.request.settings.method: _zeta(self.design)}
+        # a schedule's zeta is its worst configuration's, as the fixed design's (the table has each one)
+        z = min(self.scheduled.result.zetas) if self.schedule is not None else _zeta(self.design)
+        out = {self.request.settings.method: None if z is None else float(z)}
         out.update({m: _zeta(d) for m, d in self.baselines.items()})
         return out
 
@@ -129,11 +142,19 @@ class DesignOutcome:
         rejected, a missed spec, subproblems only the last-resort solver solved); empty for a
         baseline."""
         synthesis = getattr(self.design, "synthesis", None)
-        return list(getattr(synthesis, "warnings", None) or [])
+        out = list(getattr(synthesis, "warnings", None) or [])
+        if self.scheduled is not None:
+            r = self.scheduled.result
+            if r.controller is None:
+                out.append(f"no {self.request.settings.schedule} schedule: {r.diagnosis}; the fixed design is shown")
+            out.extend(r.warnings)
+            out.extend(f"the drive's schedule: {v}" for v in self.scheduled.discrete_violations)
+        return out
 
     def gains(self) -> Any:
         """The active design as a gains file, ``frf.source`` naming the data's file."""
-        gains = self.design.gains(source_name=self.data.source)
+        source = self.scheduled if self.scheduled is not None else self.design
+        gains = source.gains(source_name=self.data.source)
         frf = dict(gains.frf)
         frf.setdefault("source", self.data.source)
         frf["joint"] = self.request.joint
@@ -295,6 +316,8 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     if progress is not None:
         def on_progress(d: Any) -> None:
             progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf, final=False))
+    if settings.schedule != "off":
+        return _run_scheduled(request, cache, cancel, floor, t0)
     main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
     redesign_zeta = _zeta(main)
     main, choice = against_default(main, incumbent, frf)
@@ -331,3 +354,23 @@ def _baselines(data: FRFData, settings: TuneSettings, cache: DesignCache, cancel
         except ValueError as exc:
             notes.append(f"baseline '{method}': {exc}")
     return baselines, notes
+
+
+def _run_scheduled(request: DesignRequest, cache: DesignCache, cancel: Any, floor: float | None, t0: float) -> DesignOutcome:
+    """A scheduled design of the request's own FRF (cached as the fixed ones): the fixed
+    multi-start, then the schedule; compare adds the baselines' fixed designs as usual.
+
+    The multi-start's early designs are not shown: the schedule starts from its final design, and
+    an early fixed design drawn under a "scheduled" control would be another controller.
+    """
+    from fjrtune.solver.scheduled_design import design_scheduled
+
+    settings = request.settings
+    key = settings.design_key(settings.method) + (floor, "scheduled", settings.schedule_degree)
+    found = cache.get(request.frf, key)
+    cached = found is not None
+    if found is None:
+        found = design_scheduled(request.frf, settings.options(settings.method, floor), settings.schedule_degree, cancel=cancel)
+        cache.put(request.frf, key, found)
+    baselines, notes = _baselines(request.frf, settings, cache, cancel, floor) if settings.compare else ({}, [])
+    return DesignOutcome(request, found.fixed, baselines, notes, time.perf_counter() - t0, cached, None, scheduled=found)

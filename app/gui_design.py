@@ -219,6 +219,9 @@ class DesignMixin:
             if view.controller is not None:
                 self.fig_controller.figure = view.controller
             self.table.content = view.table
+            if view.schedule_table is not None:
+                self.schedule_html.content = view.schedule_table
+                self.fig_schedule.figure = view.schedule
             self.status_md.content = view.status
         # sent now, not at the end of viser's 1/60 s window: the user waits for this one
         self.client.flush()

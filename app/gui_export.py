@@ -129,7 +129,18 @@ class ExportMixin:
 
     @guarded("Download C header")
     def _on_download_header(self, _event: Any) -> None:
-        self._export_all("fjrtune_gains.h", lambda cs: export.c_header(cs.drive, cs.coupled_line).encode("utf-8"))
+        self._export_all("fjrtune_gains.h", lambda cs: export.c_header(self._with_schedules(cs), cs.coupled_line).encode("utf-8"))
+
+    def _with_schedules(self, checked: export.CheckedSet) -> dict[int, export.DriveJoint]:
+        """The header's joints, each scheduled design's drive schedule beside its fixed controller.
+
+        The schedule is the design's own (``ScheduledDesign.discrete``) of the outcome whose fixed
+        design the set holds: the set's verdict checked that fixed design, not the schedule."""
+        drive = dict(checked.drive)
+        for j, outcome in dict(self.state.outcomes).items():
+            if j in drive and outcome.schedule is not None and drive[j].controller is outcome.design.discrete:
+                drive[j] = dataclasses.replace(drive[j], scheduled=outcome.scheduled.discrete)
+        return drive
 
     def _export_all(self, filename: str, render: Callable[[export.CheckedSet], bytes]) -> None:
         """Wait for the set on screen off the callback thread, then send the file."""
@@ -216,12 +227,21 @@ class ExportMixin:
                 data = design_service.design_data(closed, cancel=self.closing)
                 floor = design_service.zero_floor_hz(request.frf, request.settings)
                 where = f"'{name}'"
-                try:
-                    design = tuning_file.loaded_design(gains, data if data is not None else request.frf, request.settings,
-                                                       floor, f"loaded from {name}")
-                except ValueError as exc:
-                    raise ValueError(f"{where}: {exc}") from None
-                outcome = DesignOutcome(request, design, design_frf=data, choice=f"loaded from {name}, not redesigned")
+                if request.settings.schedule != "off":
+                    # the page's schedule plots need the whole scheduled design (its per-configuration
+                    # analyses and zetas), which the file does not hold: designed again from its settings
+                    try:
+                        outcome = design_service.run_design(request, cancel=self.closing)
+                    except ValueError as exc:
+                        raise ValueError(f"{where}: its {request.settings.schedule} schedule: {exc}") from None
+                    outcome = dataclasses.replace(outcome, choice=f"loaded from {name}, its schedule designed again")
+                else:
+                    try:
+                        design = tuning_file.loaded_design(gains, data if data is not None else request.frf, request.settings,
+                                                           floor, f"loaded from {name}")
+                    except ValueError as exc:
+                        raise ValueError(f"{where}: {exc}") from None
+                    outcome = DesignOutcome(request, design, design_frf=data, choice=f"loaded from {name}, not redesigned")
                 view = render_design(outcome)
             except ValueError as exc:  # the tab is unchanged
                 ui.call(self._refuse_upload, name, exc, KEPT)

@@ -19,7 +19,8 @@ from fjrtune.solver.methods import METHODS
 
 from . import plots
 from .gui_time import TimeResponseTab
-from .settings import ORDER_MAX, ORDER_MIN, SPEC_CONTROLS, TuneSettings, default_settings
+from .gui_notify import guarded
+from .settings import ORDER_MAX, ORDER_MIN, SCHEDULE_DEGREES, SPEC_CONTROLS, TuneSettings, default_settings
 
 PLOT_PANEL_WIDTH_PX = 780
 # --no-robot: the strip of the empty 3D view left between the plots and the docked controls (viser
@@ -88,6 +89,10 @@ class LayoutMixin:
         self.integrator = gui.add_checkbox("integrator", initial_value=s.integrator)
         self.method = gui.add_dropdown("method", list(METHODS), initial_value=s.method)
         self.compare = gui.add_checkbox("compare baselines", initial_value=s.compare, hint="overlay the model and heuristic designs")
+        self.schedule_dd = gui.add_dropdown(
+            "schedule", list(SCHEDULE_DEGREES), initial_value=s.schedule,
+            hint="gain scheduling on theta (the FRF's theta column): the controller's coefficients affine or quadratic "
+                 "in theta, verified between the configurations; designed on the joint's own FRF (fjrtune, 3-20 s)")
         self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
         self.status_md = gui.add_markdown("Designing…")
         self.coupled_md = gui.add_markdown("**Whole arm:** checked after the first design")
@@ -118,6 +123,9 @@ class LayoutMixin:
             self.table = gui.add_html(plots.margins_table_html({}))
             # viser's aspect is height / width: a low strip under the table
             self.fig_zeta = gui.add_plotly(plots.draw_zeta_history([]), aspect=0.45)
+        with self.panel.add_tab("Schedule", viser.Icon.CHART_LINE):
+            self.schedule_html = gui.add_html(plots.schedule_table_html(None))
+            self.fig_schedule = gui.add_plotly(plots.draw_schedule(None), aspect=0.7)
         with self.panel.add_tab("Drumming", viser.Icon.PLAYER_PLAY):
             self.preview.build_tab()
         # set once the plots panel has its final width (at once with the 3D arm); the browser tests wait for it
@@ -194,7 +202,8 @@ class LayoutMixin:
         their height stays (event loop)."""
         self.panel.set_width(width_px)
         self._width_confirmed = None  # the view's next width must be given twice again
-        for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta):
+        for handle in (self.fig_loop, self.fig_controller, self.fig_closed, self.fig_nyquist, self.fig_coupled, self.fig_zeta,
+                       self.fig_schedule):
             handle.aspect = handle.aspect * self._width_px / width_px
         self._width_px = width_px
 
@@ -208,6 +217,7 @@ class LayoutMixin:
         self.reset_spec.on_click(lambda _event: self.load_settings(self._default_spec()))
         self.joint_dd.on_update(self._on_joint)
         self.closed_cb.on_update(self._on_closed)
+        self.schedule_dd.on_update(self._on_schedule)
         self.config_dd.on_update(self._on_config)
         self.upload_btn.on_upload(self._on_upload)
         self._watch_upload_notices()  # a refused upload takes viser's "uploaded successfully" notice down (gui_data)
@@ -224,13 +234,14 @@ class LayoutMixin:
     def controls(self) -> tuple:
         """The inputs a design depends on, and the data selectors."""
         return (self.joint_dd, self.config_dd, self.closed_cb, *self.spec_sliders, self.order, self.integrator, self.method,
-                self.compare)
+                self.compare, self.schedule_dd)
 
     def settings_from_controls(self) -> TuneSettings:
         """The settings the controls show (ValueError, with the reason, for an impossible spec)."""
         spec = {c.field: c.from_control(getattr(self, c.attr).value) for c in SPEC_CONTROLS}
         return TuneSettings(**spec, order=int(round(self.order.value)), integrator=bool(self.integrator.value),
-                            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value))
+                            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value),
+                            schedule=self.schedule_dd.value)
 
     def _load_controls(self, s: TuneSettings) -> None:
         self._loading = True
@@ -240,6 +251,7 @@ class LayoutMixin:
             self.order.value = s.order
             self.integrator.value, self.method.value, self.compare.value = s.integrator, s.method, s.compare
             self.closed_cb.value = s.closed
+            self.schedule_dd.value = s.schedule
         finally:
             self._loading = False
 
@@ -248,8 +260,56 @@ class LayoutMixin:
         (:func:`.settings.default_settings`: the robot's for the bundled arm)."""
         current = dataclasses.replace(
             self.state.settings[self.state.joint], order=int(round(self.order.value)), integrator=bool(self.integrator.value),
-            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value))
+            method=self.method.value, compare=bool(self.compare.value), closed=bool(self.closed_cb.value),
+            schedule=self.schedule_dd.value)
         return current.with_spec(default_settings(self.state.joint, self.state.frf).spec())
+
+    @guarded("Schedule")
+    def _on_schedule(self, _event: Any) -> None:
+        """The schedule control: refused (the control back to what it was, a notification saying
+        why) for data without a theta that varies; a schedule designs on the joint's own FRF with
+        fjrtune, so it turns "other joints closed" off and the method to fjrtune, and says so."""
+        if self._loading:
+            return
+        from fjrtune.solver.scheduled_synthesis import scheduling_values
+
+        value = self.schedule_dd.value
+        kept = self.state.settings[self.state.joint]
+        if value != "off":
+            try:
+                scheduling_values(self.state.frf)
+            except ValueError as exc:
+                self._loading = True
+                try:
+                    self.schedule_dd.value = kept.schedule
+                finally:
+                    self._loading = False
+                self.notify_error("Schedule refused", ValueError(f"joint {self.state.joint}'s data {self.state.frf.source!r}: {exc}"))
+                return
+            changed = []
+            self._loading = True
+            try:
+                if self.closed_cb.value:
+                    self.closed_cb.value = False
+                    changed.append("'other joints closed' off (the schedule's theta is the joint's own configurations')")
+                if self.method.value != "fjrtune":
+                    self.method.value = "fjrtune"
+                    changed.append("method fjrtune (the schedule is its synthesis)")
+            finally:
+                self._loading = False
+            if changed:
+                self.notify("Schedule", "; ".join(changed))
+        self.request_design()
+        self._loading = True
+        try:  # the settings the server holds now (the old ones when the request was refused)
+            s = self.state.settings[self.state.joint]
+            self.schedule_dd.value, self.closed_cb.value, self.method.value = s.schedule, s.closed, s.method
+            self.config_dd.options = self.state.names
+            self.config_dd.value = self.state.config
+        finally:
+            self._loading = False
+        self._draw_data()
+        self._show_pose()
 
     def load_settings(self, settings: TuneSettings) -> None:
         """Set every control to ``settings`` and design with them (one request, not one per control)."""

@@ -16,7 +16,8 @@ from .markup import literal
 
 @dataclass(frozen=True)
 class DesignView:
-    """What the page shows of one design: the five figures, the margins table, the status line."""
+    """What the page shows of one design: the five figures, the margins table, the status line,
+    and the Schedule tab's table and figure (its "off" text and empty axes without a schedule)."""
 
     loop: Any
     closed: Any
@@ -25,6 +26,8 @@ class DesignView:
     table: str
     status: str
     controller: Any = None
+    schedule_table: str | None = None
+    schedule: Any = None
 
 
 def render_design(outcome: DesignOutcome) -> DesignView:
@@ -41,6 +44,9 @@ def render_design(outcome: DesignOutcome) -> DesignView:
         table=plots.margins_table_html(curves, outcome.zetas, caption=margins_caption(outcome)),
         status=status_markdown(outcome),
         controller=plots.draw_controller_bode(outcome.design, f"Controller C of joint {req.joint} ({literal(req.settings.method)})"),
+        schedule_table=plots.schedule_table_html(outcome.scheduled),
+        schedule=plots.draw_schedule(outcome.scheduled, f"|C(jω; θ)| against θ · joint {req.joint} ({literal(req.settings.schedule)})"
+                                     if outcome.schedule is not None else ""),
     )
 
 
@@ -57,6 +63,9 @@ def drive_controller_text(design: Any) -> str:
 
 def margins_caption(outcome: DesignOutcome) -> str:
     """Which controller the Margins tab's rows are (plain text)."""
+    if outcome.schedule is not None:
+        return (f"Each configuration with its own frozen controller C(s; θ) of the {outcome.request.settings.schedule} "
+                "schedule, on the data it was designed on; the Schedule tab has each one's ζ against the fixed design's.")
     drive = drive_controller_text(outcome.design)
     return (f"The continuous design C(s) on the data it was designed on. {drive[0].upper() + drive[1:]} "
             "differs a little: its margins are in the Coupled tab (design loop / SISO loop rows).")
@@ -69,6 +78,8 @@ def status_markdown(outcome: DesignOutcome) -> str:
     drive's controller, each warning; escaped: they name configurations from the data)."""
     req = outcome.request
     method = literal(req.settings.method)
+    if outcome.schedule is not None:  # zeta is then the worst configuration's; the Schedule tab has each one
+        method += f", {literal(req.settings.schedule)} schedule"
     z = outcome.zetas.get(req.settings.method)
     zeta = "" if z is None else f"ζ = {z:.4g} rad/s"
     if not outcome.final:

@@ -549,3 +549,98 @@ def margins_table_html(curves: Mapping[str, Sequence[Any]], zetas: Mapping[str, 
         + "<table style='border-collapse:collapse;width:100%'><thead><tr style='border-bottom:1px solid #999'>" + head
         + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>" + note_block + "</div>"
     )
+
+
+# The Schedule tab's frequencies: this many, log-spaced from half the lowest configuration's zeta
+# to twice the highest one's (where the schedule moves the loop's crossover, and above it).
+SCHEDULE_FREQS = 4
+SCHEDULE_THETAS = 121  # points of each |C| curve over the verified theta range
+
+
+def _theta_grid(lo: float, hi: float, n: int) -> np.ndarray:
+    """``n`` thetas from ``lo`` to ``hi``: geometric when both are positive (the inertias span
+    decades), else even."""
+    return np.geomspace(lo, hi, n) if lo > 0 and hi > lo else np.linspace(lo, hi, n)
+
+
+def schedule_freqs_hz(zetas_rad_s: Sequence[float]) -> np.ndarray:
+    """The Schedule tab's frequencies (Hz, 3 significant digits) for the configurations' zetas."""
+    z = np.asarray([v for v in zetas_rad_s if v is not None and np.isfinite(v) and v > 0], dtype=float)
+    if z.size == 0:
+        return np.zeros(0)
+    f = np.geomspace(0.5 * z.min(), 2.0 * z.max(), SCHEDULE_FREQS) / (2 * np.pi)
+    return np.array([float(f"{v:.3g}") for v in f])
+
+
+def draw_schedule(scheduled: Any, title: str = "") -> Figure:
+    """|C(j w; theta)| against theta over the schedule's verified range, at a few frequencies
+    (:func:`schedule_freqs_hz`), the measured configurations marked, the fixed design's |C| at the
+    same frequencies dashed beside them.
+
+    ``scheduled`` is a ``ScheduledDesign`` (None, or one without a schedule, draws empty axes)."""
+    traces: list[dict] = []
+    controller = None if scheduled is None else scheduled.result.controller
+    if controller is not None:
+        r = scheduled.result
+        thetas = np.array([c.theta for c in scheduled.fixed.frf.configs], dtype=float)
+        lo, hi = controller.theta_range
+        grid = _theta_grid(lo, hi, SCHEDULE_THETAS)
+        f_hz = schedule_freqs_hz(r.zetas)
+        omega = 2 * np.pi * f_hz
+        with np.errstate(all="ignore"):
+            mag = np.array([_db(controller.at(t).evaluate(omega)) for t in grid])  # (theta, frequency)
+            at_configs = np.array([_db(controller.at(t).evaluate(omega)) for t in thetas])
+            fixed = _db(scheduled.fixed.controller.evaluate(omega))
+        colours = sample_colorscale("Viridis", list(np.linspace(0.0, 0.85, max(len(f_hz), 2))))
+        for k, f in enumerate(f_hz):
+            name = f"{f:.3g} Hz"
+            line = dict(color=colours[k], width=2)
+            traces.append(dict(type="scatter", mode="lines", x=grid, y=mag[:, k], line=line, name=f"|C| at {name}",
+                               legendgroup=name))
+            traces.append(dict(type="scatter", mode="markers", x=thetas, y=at_configs[:, k], legendgroup=name,
+                               marker=dict(color=colours[k], size=8, symbol="circle"), showlegend=k == 0,
+                               name="measured configurations", text=[c.name for c in scheduled.fixed.frf.configs]))
+            traces.append(dict(type="scatter", mode="lines", x=[lo, hi], y=[fixed[k], fixed[k]], legendgroup=name,
+                               line=dict(color=colours[k], width=1, dash="dash"), showlegend=k == 0,
+                               name="fixed design"))
+    else:
+        # one empty trace: plotly then draws the axes as a figure (an empty figure reads as not drawn yet)
+        traces.append(dict(type="scatter", mode="lines", x=[], y=[], name="", showlegend=False))
+    layout: dict = {
+        "xaxis": dict(title=dict(text=f"θ [{THETA_UNIT}] (verified range)"),
+                      type="log" if controller is not None and controller.theta_range[0] > 0 else "linear"),
+        "yaxis": dict(title=dict(text="|C(jω; θ)| [dB re 1 Nm/rad]")),
+        "title": _title(title or ("Schedule: |C| against θ" if controller is not None
+                                  else "Schedule: off (choose affine or quadratic in the Controller folder)")),
+    }
+    return _figure(traces, layout)
+
+
+def schedule_table_html(scheduled: Any, element_id: str = "fjrtune-schedule") -> str:
+    """The Schedule tab's table: each configuration's theta and zeta (fixed design, designed alone,
+    scheduled), the verified theta range and the worst ratio to the alone design.
+
+    Each zeta cell carries its value in ``data-zeta`` (full precision: what the browser tests read)."""
+    if scheduled is None:
+        return f"<div id='{element_id}'><p>Schedule off: one fixed controller for every configuration.</p></div>"
+    r = scheduled.result
+    if r.controller is None:
+        return (f"<div id='{element_id}'><p><b>No schedule found:</b> {literal(r.diagnosis or 'no reason given')}. "
+                "The fixed design is shown.</p></div>")
+    lo, hi = r.controller.theta_range
+    head = "".join(f"<th style='{_CELL}'>{literal(h)}</th>" for h in
+                   ("configuration", f"θ [{THETA_UNIT}]", "ζ fixed", "ζ alone", "ζ scheduled", "scheduled / fixed"))
+    rows = []
+    for cfg, z, zf, za in zip(scheduled.fixed.frf.configs, r.zetas, r.fixed_zetas, r.alone_zetas):
+        cells = [literal(cfg.name), _fmt(cfg.theta, 4)]
+        cells += [f"<span class='fjrtune-zeta-{kind}' data-zeta='{float(v)!r}'>{_fmt(v, 4)}</span>"
+                  for kind, v in (("fixed", zf), ("alone", za), ("scheduled", z))]
+        cells.append(_fmt(z / zf if zf else None, 3))
+        rows.append("<tr>" + "".join(f"<td style='{_CELL};white-space:nowrap'>{c}</td>" for c in cells) + "</tr>")
+    summary = (f"<p style='margin:4px 0'>{literal(scheduled.fixed.options.method)}, degree {r.controller.degree} in θ · "
+               f"verified for θ from <span class='fjrtune-theta-lo'>{_fmt(lo, 4)}</span> to "
+               f"<span class='fjrtune-theta-hi'>{_fmt(hi, 4)}</span> {THETA_UNIT} · worst ζ / alone = {_fmt(r.ratio, 3)} · "
+               f"ζ in rad/s</p>")
+    return (f"<div id='{element_id}' style='font-size:11px;overflow-x:auto'>" + summary
+            + "<table style='border-collapse:collapse;width:100%'><thead><tr style='border-bottom:1px solid #999'>" + head
+            + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table></div>")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 from fjrtune.solver.frf import FRFData
 from fjrtune.solver.limits import MAX_ORDER
@@ -18,6 +18,10 @@ from fjrtune.solver.methods import DRIVE_TS_S, METHODS, Method
 from fjrtune.solver.specs import Spec
 
 from .datasets import is_bundled
+
+Schedule = Literal["off", "affine", "quadratic"]
+# The schedule control's choices and the polynomial degree in theta each designs (issue 21).
+SCHEDULE_DEGREES: dict[str, int] = {"off": 0, "affine": 1, "quadratic": 2}
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,9 @@ class TuneSettings(Spec):
     closed : bool
         Design on the joint's effective plant (the matrix data with the other joints closed,
         :mod:`.effective`) instead of its own FRF.
+    schedule : {"off", "affine", "quadratic"}
+        Gain scheduling on theta (:func:`fjrtune.solver.scheduled_design.design_scheduled` of
+        degree 1 or 2 on the joint's own FRF); "off": one fixed controller.
     """
 
     order: int = 2
@@ -48,14 +55,27 @@ class TuneSettings(Spec):
     method: Method = "fjrtune"
     compare: bool = False
     closed: bool = False
+    schedule: Schedule = "off"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r} must be one of {', '.join(METHODS)}")
+        if self.schedule not in SCHEDULE_DEGREES:
+            raise ValueError(f"schedule {self.schedule!r} must be one of {', '.join(SCHEDULE_DEGREES)}")
+        if self.schedule != "off" and self.method != "fjrtune":
+            raise ValueError(f"a gain schedule is fjrtune's synthesis; method {self.method!r} has none (set schedule off)")
+        if self.schedule != "off" and self.closed:
+            # the schedule's theta is the joint's own configurations' (the FRF's theta column)
+            raise ValueError("a gain schedule is designed on the joint's own FRF: turn 'other joints closed' off first")
         # the dashboard designs a controller with dynamics (order >= 1), up to the solver's limit
         if int(self.order) != self.order or not 1 <= self.order <= MAX_ORDER:
             raise ValueError(f"controller order {self.order} must be an integer from 1 to {MAX_ORDER}")
+
+    @property
+    def schedule_degree(self) -> int:
+        """The schedule's polynomial degree in theta (0: off)."""
+        return SCHEDULE_DEGREES[self.schedule]
 
     def spec(self) -> Spec:
         """The specification alone."""

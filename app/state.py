@@ -98,6 +98,14 @@ class SessionState:
         if settings.closed and not self.matrix_names:
             raise ValueError("no matrix data applies to the arm, so a joint cannot be designed with the other joints closed")
         with self._lock:
+            if settings.schedule != "off":
+                from fjrtune.solver.scheduled_synthesis import scheduling_values
+
+                # refused here, before the fixed design's seconds: the data need a theta that varies
+                try:
+                    scheduling_values(self.datasets[self.joint])
+                except ValueError as exc:
+                    raise ValueError(f"no {settings.schedule} schedule for joint {self.joint}'s data: {exc}") from None
             self.settings[self.joint] = settings
             self._keep_config()
             return self.request()
@@ -118,7 +126,8 @@ class SessionState:
         """Make ``frf`` the active data of ``joint`` (added if new) and select that joint.
 
         The joint is then designed on ``frf`` as measured ("other joints closed" off): the
-        effective plant would come from the matrix data, not from the file just uploaded. Its
+        effective plant would come from the matrix data, not from the file just uploaded. The schedule goes
+        off too (the new data may have no theta). Its
         spec is the default for ``frf`` (:func:`~fjrtune.app.settings.default_settings`, what
         Reset spec gives: the margins alone for data other than the bundled arm's, whose drive is
         unknown); the controller structure and the method stay.
@@ -127,7 +136,8 @@ class SessionState:
             self.datasets[joint] = frf
             self.datasets = dict(sorted(self.datasets.items()))
             kept = self.settings.get(joint, TuneSettings())
-            self.settings[joint] = replace(kept.with_spec(default_settings(joint, frf).spec()), closed=False)
+            # a schedule needs the new data's theta: off, as "other joints closed"
+            self.settings[joint] = replace(kept.with_spec(default_settings(joint, frf).spec()), closed=False, schedule="off")
             self.joint = joint
             self.config = frf.names[0]
             return self.request()

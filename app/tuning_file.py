@@ -32,6 +32,8 @@ TUNING_FORMAT = "fjrtune.tuning/1"
 MAX_TUNING_BYTES = 2 * MAX_FRF_BYTES
 _KEYS = ("format", "joint", "config", "settings", "frf", "gains")
 _SETTINGS_KEYS = tuple(f.name for f in fields(TuneSettings))
+# Settings a file saved before they existed may lack: their defaults then (schedule off).
+_OPTIONAL_SETTINGS = ("schedule",)
 
 
 @dataclass(frozen=True)
@@ -147,7 +149,7 @@ def _settings(block: Any, where: str) -> TuneSettings:
     if not isinstance(block, dict):
         raise ValueError(f"{where}: missing 'settings' object")
     unknown = [k for k in block if k not in _SETTINGS_KEYS]
-    missing = [k for k in _SETTINGS_KEYS if k not in block]
+    missing = [k for k in _SETTINGS_KEYS if k not in block and k not in _OPTIONAL_SETTINGS]
     if unknown or missing:
         raise ValueError(f"{where}: settings " + "; ".join(
             part for part in (f"unknown {', '.join(map(_short, unknown[:3]))}" if unknown else "",
@@ -156,7 +158,7 @@ def _settings(block: Any, where: str) -> TuneSettings:
     for key, value in block.items():
         if key in ("integrator", "compare", "closed"):
             ok = isinstance(value, bool)
-        elif key == "method":
+        elif key in ("method", "schedule"):
             ok = isinstance(value, str)
         else:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)

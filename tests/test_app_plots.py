@@ -282,3 +282,47 @@ def test_axes_draw_every_tick_label_without_measuring_it(curves):
     for fig in _figures(curves):
         axes = [k for k in fig.layout if k[1:5] == "axis"]
         assert axes and all(fig.layout[k]["ticklabeloverflow"] == "allow" for k in axes)
+
+
+def _schedule_stub():
+    """A scheduled design as the Schedule tab reads one: C(s; theta) = ((1 + x/2) s + 2) / (s + 10),
+    x = (theta - 1) / 0.5, verified on theta in [0.5, 2], configurations at 0.5, 1 and 2."""
+    from types import SimpleNamespace
+
+    from fjrtune.solver.controller import Controller
+    from fjrtune.solver.scheduled import ScheduledController
+
+    c = ScheduledController(num=(np.array([1.0, 2.0]), np.array([0.5, 0.0])), den=(np.array([1.0, 10.0]), np.zeros(2)),
+                            center=1.0, scale=0.5, theta_range=(0.5, 2.0))
+    configs = [SimpleNamespace(name=f"p{k}", theta=t) for k, t in enumerate((0.5, 1.0, 2.0))]
+    result = SimpleNamespace(controller=c, zetas=[30.0, 20.0, 10.0], fixed_zetas=[9.0, 9.5, 10.0],
+                             alone_zetas=[40.0, 25.0, 10.0], ratio=0.75, diagnosis=None)
+    fixed = SimpleNamespace(frf=SimpleNamespace(configs=configs), controller=Controller([1.0, 2.0], [1.0, 10.0]),
+                            options=SimpleNamespace(method="fjrtune"))
+    return SimpleNamespace(result=result, fixed=fixed)
+
+
+def test_the_schedule_plot_is_c_against_theta_at_a_few_frequencies_with_the_configurations_marked():
+    stub = _schedule_stub()
+    fig = _decoded(json.loads(plots.draw_schedule(stub).to_json()))
+    f_hz = plots.schedule_freqs_hz(stub.result.zetas)
+    # from half the lowest zeta to twice the highest, log-spaced: 5 to 60 rad/s
+    np.testing.assert_allclose(f_hz[[0, -1]], [5.0 / (2 * np.pi), 60.0 / (2 * np.pi)], rtol=2e-3)
+    lines = [t for t in fig["data"] if t["name"].startswith("|C| at")]
+    marks = [t for t in fig["data"] if t["mode"] == "markers"]
+    assert len(lines) == len(marks) == plots.SCHEDULE_FREQS
+    for line, mark, f in zip(lines, marks, f_hz):
+        assert line["x"][0] == pytest.approx(0.5) and line["x"][-1] == pytest.approx(2.0)
+        s = 2j * np.pi * f
+        for theta, y in zip(mark["x"], mark["y"]):  # the closed form of the stub's C(s; theta)
+            x = (theta - 1.0) / 0.5
+            assert y == pytest.approx(20 * np.log10(abs(((1 + x / 2) * s + 2) / (s + 10))), abs=1e-9)
+    empty = json.loads(plots.draw_schedule(None).to_json())
+    assert all(not _decoded(t)["y"] for t in empty["data"]) and "Schedule: off" in empty["layout"]["title"]["text"]
+
+
+def test_the_schedule_table_has_each_configuration_s_zetas_and_the_verified_range():
+    html = plots.schedule_table_html(_schedule_stub())
+    assert html.count("class='fjrtune-zeta-scheduled'") == 3 and "data-zeta='30.0'" in html
+    assert "<span class='fjrtune-theta-lo'>0.5</span>" in html and "<span class='fjrtune-theta-hi'>2</span>" in html
+    assert "Schedule off" in plots.schedule_table_html(None)

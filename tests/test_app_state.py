@@ -2,6 +2,7 @@
 
 import dataclasses
 import html
+import re
 import threading
 
 import numpy as np
@@ -275,3 +276,65 @@ def test_a_refused_upload_is_said_in_the_data_panel_with_its_names_escaped():
     assert "<b>x" not in shown and "Upload refused" in shown
     assert html.unescape(shown).endswith(f"**{title}**: {text}</span>")
     assert refusal_markdown(None) == ""
+
+
+def _without_theta(frf: FRFData) -> FRFData:
+    """``frf`` with no configuration's theta (as data from a CSV without the theta column)."""
+    return FRFData(tuple(dataclasses.replace(c, theta=None) for c in frf.configs), dict(frf.metadata), "no_theta.csv")
+
+
+def test_the_schedule_setting_is_checked():
+    assert TuneSettings().schedule == "off" and TuneSettings().schedule_degree == 0
+    assert TuneSettings(schedule="quadratic").schedule_degree == 2
+    with pytest.raises(ValueError, match="schedule 'cubic' must be one of off, affine, quadratic"):
+        TuneSettings(schedule="cubic")
+    with pytest.raises(ValueError, match="method 'model' has none"):
+        TuneSettings(schedule="affine", method="model")
+    with pytest.raises(ValueError, match="turn 'other joints closed' off"):
+        TuneSettings(schedule="affine", closed=True)
+
+
+def test_a_schedule_on_data_without_theta_is_refused_and_the_previous_settings_stay(joint1):
+    state = SessionState({1: _without_theta(joint1)})
+    before = state.settings[1]
+    with pytest.raises(ValueError, match="no affine schedule for joint 1's data: .*have no theta"):
+        state.update_settings(dataclasses.replace(before, schedule="affine"))
+    assert state.settings[1] == before
+
+
+def test_new_data_turns_the_schedule_off(joint1):
+    state = SessionState({1: joint1})
+    state.update_settings(dataclasses.replace(state.settings[1], closed=False, schedule="affine"))
+    state.replace_data(1, _without_theta(joint1))
+    assert state.settings[1].schedule == "off"
+
+
+def test_a_scheduled_design_is_the_solvers_with_each_configuration_s_frozen_controller(joint1):
+    from fjrtune.app.gui_render import render_design
+    from fjrtune.solver.scheduled_design import design_scheduled
+
+    state = SessionState({1: joint1})
+    settings = dataclasses.replace(state.settings[1], closed=False, schedule="affine")
+    outcome = run_design(state.update_settings(settings), cache=DesignCache())
+    # the reference: the solver's scheduled design run directly on the same options
+    direct = design_scheduled(joint1, settings.options("fjrtune", outcome.design.options.min_zero_hz), 1)
+    assert outcome.schedule is not None and direct.result.controller is not None
+    np.testing.assert_allclose(outcome.scheduled.result.zetas, direct.result.zetas, rtol=1e-9)
+    assert outcome.design is outcome.scheduled.fixed
+    # the active curves are each configuration's with its own frozen controller, not the fixed design's
+    (active,) = outcome.curves.values()
+    assert active == list(outcome.scheduled.result.analysis)
+    for a, cfg in zip(active, joint1.configs):
+        assert a.name == cfg.name
+    for a, cfg in zip(active, joint1.configs):  # L = G C(theta_i) with configuration i's own C
+        np.testing.assert_allclose(a.C, outcome.schedule.at(cfg.theta).evaluate(2 * np.pi * a.freq_hz), rtol=1e-9)
+        np.testing.assert_allclose(a.L, a.G * a.C, rtol=1e-9)
+    assert outcome.zetas["fjrtune"] == pytest.approx(min(direct.result.zetas), rel=1e-9)
+    # the gains file has the scheduled block and every configuration's zeta
+    gains = outcome.gains()
+    assert gains.scheduled["degree"] == 1 and gains.scheduled["theta_range"] == list(outcome.schedule.theta_range)
+    assert [c["zeta_rad_s"] for c in gains.achieved["configs"]] == pytest.approx(direct.result.zetas, rel=1e-9)
+    view = render_design(outcome)
+    shown = [float(v) for v in re.findall(r"class='fjrtune-zeta-scheduled' data-zeta='([^']+)'", view.schedule_table)]
+    assert shown == pytest.approx(direct.result.zetas, rel=1e-12)
+    assert "affine schedule" in view.status

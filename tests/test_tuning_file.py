@@ -114,3 +114,23 @@ def test_no_json_and_foreign_json_are_told_apart_from_csv():
     with pytest.raises(ValueError, match=r"'x.json' is JSON but neither a saved tuning file .* its 'format' is null"):
         tuning_file.json_kind(b'{"a": 1}', "x.json")
     assert tuning_file.json_kind(b'{"format": "fjrtune.gains-set/1"}', "s.json") == "gains"
+
+
+def test_the_schedule_is_saved_and_loaded_and_an_older_file_without_it_loads_as_off(outcome):
+    req = outcome.request
+    scheduled = dataclasses.replace(req.settings, method="fjrtune", schedule="quadratic")
+    content = tuning_file.tuning_json(req.joint, req.frf.names[0], scheduled, req.frf, export.outcome_gains(outcome))
+    assert json.loads(content)["settings"]["schedule"] == "quadratic"
+    assert tuning_file.read_tuning(content, "t.json").settings == scheduled
+    # a file saved before the schedule control existed has no "schedule": off
+    older = edited(outcome, lambda d: d["settings"].pop("schedule"))
+    assert tuning_file.read_tuning(older, "t.json").settings.schedule == "off"
+
+
+@pytest.mark.parametrize("value, message", [
+    (1, r"settings.schedule is 1, of the wrong type"),
+    ("cubic", r"settings: schedule 'cubic' must be one of off, affine, quadratic"),
+])
+def test_a_bad_schedule_in_a_tuning_file_is_refused(outcome, value, message):
+    with pytest.raises(ValueError, match=message):
+        tuning_file.read_tuning(edited(outcome, lambda d: d["settings"].update(schedule=value)), "t.json")
