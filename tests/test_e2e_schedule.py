@@ -101,6 +101,20 @@ def test_an_affine_schedule_shows_each_configuration_s_zeta_the_schedule_plot_an
     assert f"Joint {joint}, gain-scheduled on theta" in text
     assert text.count("gain-scheduled on theta") == 1  # the other joints are fixed designs
 
+    # Save tuning keeps the schedule; loading the file designs the schedule again from its settings
+    with page.expect_download(timeout=120_000) as info:
+        page.get_by_role("button", name="Save tuning").click()
+    saved = tmp_path / "tuning.json"
+    info.value.save_as(saved)
+    assert json.loads(saved.read_text(encoding="utf-8"))["settings"]["schedule"] == "affine"
+    upload(page, "tuning.json", saved.read_bytes(), "application/json")
+    wait_until(lambda: session.state.outcome.choice.startswith("loaded from tuning.json, its schedule designed again"), 300,
+               "the loaded scheduled tuning")
+    loaded = session.state.outcome
+    assert loaded.request.settings == settings and loaded.schedule is not None
+    np.testing.assert_allclose(loaded.scheduled.result.zetas, direct.result.zetas, rtol=1e-9)
+    expect(page.locator(f"[id='{session.schedule_dd._impl.uuid}']")).to_have_value("affine", timeout=30_000)
+
 
 def test_a_schedule_on_data_without_theta_is_refused_and_the_tab_stays(page):
     session = page.session
