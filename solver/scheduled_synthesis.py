@@ -42,6 +42,7 @@ from .result import Status, SynthesisResult
 from .scheduled import SCHEDULE_DEGREES, ScheduledController
 from .specs import Spec
 from . import synthesis as fixed_synthesis
+from ._threads import single_blas_thread
 
 # Interpolated theta values per interval between neighbouring configurations held in the design,
 # and checked afterwards (geometric in theta: the modes move with sqrt(theta)).
@@ -310,6 +311,10 @@ def _check(loop: _ScheduledLoop, spec: Spec, c: np.ndarray, integrators: list[in
     return bad
 
 
+# one BLAS thread, as the fixed synthesis (fjrtune.solver._threads): the lifted rows are large
+# enough for BLAS to split them across threads, which on a busy machine wait on each other
+# (a 6-configuration design: 4.4-4.8 s of CPU with the default threads, 2.5 s with one)
+@single_blas_thread
 def synthesize_scheduled(
     frf: FRFData,
     spec: Spec,
