@@ -127,6 +127,34 @@ class LoopData:
     spec_relax: np.ndarray | None = None
     # the last few free denominators' roots (:meth:`_free_roots`)
     _roots_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    # rows and weights that depend only on the data and a spec's few numbers, made once per loop:
+    # every iteration of every descent asks for them (:meth:`abs_w_t`, :meth:`margin_row`)
+    _spec_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @cached_property
+    def p_row(self) -> np.ndarray:
+        """Rows of P = D + G N (the return difference's numerator) at every point."""
+        return self.d_row + self.gn_row
+
+    def margin_row(self, sigma: float) -> np.ndarray:
+        """Rows of G N + sigma D (the margin circle's centre distance) at every point."""
+        key = ("margin", sigma)
+        if key not in self._spec_cache:
+            self._spec_cache[key] = self.gn_row + sigma * self.d_row
+        return self._spec_cache[key]
+
+    def abs_w_t(self, spec: Spec) -> np.ndarray:
+        """|W_T| of ``spec`` at every point."""
+        key = ("w_t", spec.tau_s, spec.n, spec.mt)
+        if key not in self._spec_cache:
+            self._spec_cache[key] = np.abs(spec.w_t(self.omega_rad_s))
+        return self._spec_cache[key]
+
+    @cached_property
+    def extension_p_rows(self) -> np.ndarray:
+        """Rows of P = D + G N on the low-frequency extension, then at w -> 0 per configuration
+        (the stability rows' second part, :meth:`with_extension_rows`)."""
+        return np.vstack([self.low_d_row + self.low_g[:, None] * self.low_n_row, self.dc_d_row + self.dc_g[:, None] * self.dc_n_row])
 
     @cached_property
     def same_as_next(self) -> np.ndarray:
@@ -498,7 +526,14 @@ class LoopData:
         """Rows Re(conj(A) D) / |A|^2 at the boundary ``points`` (k,) -> (k, n), A the
         :meth:`reference_denominator` at x_c (the free denominator's rows of
         :meth:`stability_rows`)."""
-        powers = np.asarray(points)[:, None] ** np.arange(self.structure.qd + 1)[None, :]
+        return self._denominator_rows_at(x_c, self._powers(points), disc, angle)
+
+    def _powers(self, points: np.ndarray) -> np.ndarray:
+        """Powers b^k (points, qd + 1) of the free denominator's basis at boundary ``points``."""
+        return np.asarray(points)[:, None] ** np.arange(self.structure.qd + 1)[None, :]
+
+    def _denominator_rows_at(self, x_c: np.ndarray, powers: np.ndarray, disc: tuple[float, float], angle: float) -> np.ndarray:
+        """:meth:`denominator_rows` at the points whose :meth:`_powers` are ``powers``."""
         a = powers @ self.reference_denominator(x_c, disc, angle)
         rows = np.zeros((powers.shape[0], self.n_params))
         rows[:, self.structure.qn + 1:] = (np.conj(a)[:, None] * powers).real / (np.abs(a) ** 2)[:, None]
@@ -565,7 +600,11 @@ class LoopData:
     def free_denominator_rows(self, x_c: np.ndarray, disc: tuple[float, float] = (0.0, 1.0), angle: float = 0.5 * np.pi) -> np.ndarray:
         """The free denominator's rows of :meth:`stability_rows` (the boundary grid, the points
         nearest D_c's roots and, continuous, the leading term)."""
-        rows_d = self.denominator_rows(x_c, np.r_[self.boundary_grid(disc, angle), self.boundary_points_at_roots(x_c, disc, angle)], disc, angle)
+        key = ("boundary", disc, angle)
+        if key not in self._spec_cache:  # the grid's powers: the same for every iterate with this region
+            self._spec_cache[key] = self._powers(self.boundary_grid(disc, angle))
+        powers = np.vstack([self._spec_cache[key], self._powers(self.boundary_points_at_roots(x_c, disc, angle))])
+        rows_d = self._denominator_rows_at(x_c, powers, disc, angle)
         if self.structure.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
             lead = np.zeros((1, self.n_params))
             lead[0, -1] = 1.0 / x_c[-1] if x_c[-1] != 0.0 else 0.0
@@ -575,9 +614,7 @@ class LoopData:
     def with_extension_rows(self, rows_d: np.ndarray, x_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``rows_d`` with the Re(conj(P_c) P) rows of the extension below the data and w -> 0
         after them, and the mask of :meth:`stability_rows`."""
-        p_row = self.low_d_row + self.low_g[:, None] * self.low_n_row
-        p_dc = self.dc_d_row + self.dc_g[:, None] * self.dc_n_row
-        p_row = np.vstack([p_row, p_dc])
+        p_row = self.extension_p_rows
         p_c = p_row @ x_c
         rows_p = (np.conj(p_c)[:, None] * p_row).real / (np.abs(p_c) ** 2)[:, None]
         n_ext = self.low_d_row.shape[0]
@@ -654,7 +691,7 @@ class LoopData:
         top frequency (a line).
         """
         n, d, gn = self.values(x)
-        terms = spec_check.activities(spec, self.omega_rad_s, d, gn, n, self.g, self.gain_scale)
+        terms = spec_check.activities(spec, self.omega_rad_s, d, gn, n, self.g, self.gain_scale, abs_w_t=self.abs_w_t(spec))
         abs_d = np.abs(d)
         # S in the order the synthesis has always walked the terms in
         act = {"margin": terms.pop("margin"), "T": terms.pop("T"),

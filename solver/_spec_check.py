@@ -26,7 +26,8 @@ TERM_NAMES = {
 }
 
 
-def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale: float = 1.0) -> dict[str, np.ndarray]:
+def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale: float = 1.0,
+               abs_w_t: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Each spec term's left side over its right side (<= 1 where it holds), at every point.
 
     Parameters
@@ -42,6 +43,9 @@ def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale
         The plant's response (unscaled), needed only for a spec with a stiffness K.
     gain_scale : float
         The factor between ``n / d`` and the controller's response (1 for a loop on data).
+    abs_w_t : ndarray, optional
+        |W_T| at ``omega_rad_s``, when the caller has it (the synthesis asks on the same points
+        every iteration); computed here otherwise.
 
     Returns
     -------
@@ -53,7 +57,7 @@ def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale
     abs_p = np.abs(d + gn)
     act = {
         "margin": spec.r_m * abs_d / np.abs(gn + spec.sigma * d),
-        "T": np.abs(spec.w_t(omega_rad_s)) * np.abs(gn) / abs_p,
+        "T": (np.abs(spec.w_t(omega_rad_s)) if abs_w_t is None else abs_w_t) * np.abs(gn) / abs_p,
     }
     if spec.alpha > 0:
         act["U"] = spec.alpha * gain_scale * np.abs(n) / abs_p

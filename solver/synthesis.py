@@ -151,8 +151,8 @@ def _row_bounds(values_c: np.ndarray) -> np.ndarray:
 
 def _linear_rows(loop: LoopData, spec: Spec, x_c: np.ndarray, disc: tuple[float, float], angle: float) -> dict[str, np.ndarray]:
     """Linearization rows at x_c, every point, each row scaled to be O(1) at x_c."""
-    p_row = loop.d_row + loop.gn_row
-    x_row = loop.gn_row + spec.sigma * loop.d_row
+    p_row = loop.p_row
+    x_row = loop.margin_row(spec.sigma)
     p_c = p_row @ x_c
     xm_c = x_row @ x_c
     abs_p = np.abs(p_c)
@@ -183,7 +183,7 @@ def _cone_rows(loop: LoopData, spec: Spec, lin: dict, zeta_c: float, relax: floa
         margin = (spec.r_m / relax)[:, None]
     rows = {
         "margin": margin * loop.d_row / lin["abs_x"][:, None],
-        "T": (np.abs(spec.w_t(w)) / (relax * lin["abs_p"]))[:, None] * loop.gn_row,
+        "T": (loop.abs_w_t(spec) / (relax * lin["abs_p"]))[:, None] * loop.gn_row,
         # between the lines only Re(conj(P_c) P) >= 0 (zero left side): zeta is the data lines' figure
         "S": (np.where(loop.s_point, _s_target(loop, zeta_c), 0.0) / (w * lin["abs_p"]))[:, None] * loop.d_row,
     }
@@ -270,12 +270,19 @@ def _global_ok(loop: LoopData, lin: dict, linear: np.ndarray, x: np.ndarray) -> 
     return bool(np.all(linear @ x >= -_ROW_TOL * np.linalg.norm(linear, axis=1)) and np.all(stab_ok) and loop.denominator_stays_stable(lin["x_c"], x, lin["disc"], lin["angle"]))
 
 
-def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray) -> tuple[conic.Solve, np.ndarray | None]:
-    """Build one iteration's subproblem (each cone kind on its working set ``ws``, ``weights``
-    on every point, the stability rows ``stab``) and solve it."""
+def _finite(lin: dict, rows: dict, weights: dict[str, np.ndarray], top_weights: np.ndarray) -> bool:
+    """Whether a linearization's rows and weights are all finite (a degenerate one, e.g. |D_c| = 0
+    on the boundary, has no subproblem to solve)."""
     data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab"], top_weights] + list(rows.values()) + list(weights.values())
-    if not all(np.all(np.isfinite(a)) for a in data):
-        # a degenerate linearization (e.g. |D_c| = 0 on the boundary): no subproblem to solve
+    return all(np.all(np.isfinite(a)) for a in data)
+
+
+def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray,
+                finite: bool) -> tuple[conic.Solve, np.ndarray | None]:
+    """Build one iteration's subproblem (each cone kind on its working set ``ws``, ``weights``
+    on every point, the stability rows ``stab``) and solve it; ``finite``: :func:`_finite` of the
+    linearization (the same for each of its rounds of constraint generation, so asked once)."""
+    if not finite:
         return conic.Solve(conic.SolverStatus.NON_FINITE_LINEARIZATION, None), None
     keys = [ws[name] for name in work.names]
     cone = [rows[name][k] for name, k in zip(work.names, keys)] + [rows["rolloff"]]
@@ -341,9 +348,10 @@ def _generate(work: _Working, lin: dict, rows: dict, act: dict, weights: dict, t
     loop = work.loop
     status, x_new = conic.Solve(conic.SolverStatus.NOT_SOLVED, None), None
     _escape_rows(loop, lin, work.escape)
+    finite = _finite(lin, rows, weights, top_weights)
     for rounds in range(1, _ROUNDS + 1):
         ws = _working_set({name: act.get(name, np.zeros_like(act["T"])) for name in work.names}, work, forced)
-        status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set())
+        status, x_new = _solve_step(work, lin, rows, ws, weights, top_weights, work.stab_set(), finite)
         work.solves += 1
         work.last_resort += status.by_scs
         work.scs_solved += status.by_scs and x_new is not None
