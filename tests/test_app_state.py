@@ -309,15 +309,27 @@ def test_new_data_turns_the_schedule_off(joint1):
     assert state.settings[1].schedule == "off"
 
 
-def test_a_scheduled_design_is_the_solvers_with_each_configuration_s_frozen_controller(joint1):
+def test_a_scheduled_design_is_the_solvers_with_each_configuration_s_frozen_controller(joint1, monkeypatch):
     from fjrtune.app.gui_render import render_design
+    from fjrtune.solver import scheduled_design
     from fjrtune.solver.scheduled_design import design_scheduled
 
     state = SessionState({1: joint1})
     settings = dataclasses.replace(state.settings[1], closed=False, schedule="affine")
     outcome = run_design(state.update_settings(settings), cache=DesignCache())
-    # the reference: the solver's scheduled design run directly on the same options
-    direct = design_scheduled(joint1, settings.options("fjrtune", outcome.design.options.min_zero_hz), 1)
+    # the reference: the solver's scheduled design run directly on the same options, from the same
+    # fixed design (a second multi-start may end elsewhere: which start wins depends on the
+    # machine's load, and a fresh clone's run at load 10 gave zetas 1e-5 apart); the schedule's
+    # descent from a given fixed design is deterministic
+    options = settings.options("fjrtune", outcome.design.options.min_zero_hz)
+    assert outcome.design.options == options  # the dashboard asked the solver for these options
+
+    def same_fixed(frf, opts, cancel=None):
+        assert frf is joint1 and opts == options
+        return outcome.design
+
+    monkeypatch.setattr(scheduled_design, "design", same_fixed)
+    direct = design_scheduled(joint1, options, 1)
     assert outcome.schedule is not None and direct.result.controller is not None
     np.testing.assert_allclose(outcome.scheduled.result.zetas, direct.result.zetas, rtol=1e-9)
     assert outcome.design is outcome.scheduled.fixed
