@@ -210,19 +210,19 @@ def _scheduled_arm(degree: int, progress: Progress):
     its whole-arm check and the linearization along the task told on ``progress``. Returns the
     ScheduledArm and the task's largest pole radius."""
     from fjrtune.robot.controllers import design_arm_scheduled
-    from fjrtune.robot.coupled_design import task_pole_radii
 
     arm = design_arm_scheduled(degree, progress=progress)
-    _, radius = task_pole_radii(arm.controllers)
+    radius = arm.task_pole_radius()
     progress(f"linearized arm along the task, scheduled joints frozen at each pose: largest pole radius "
-             f"{radius.max():.5f}")
-    return arm, float(radius.max())
+             f"{radius:.5f}")
+    return arm, radius
 
 
 def _scheduled_doc(arm, radius: float) -> dict:
     """The JSON ``design`` part of a scheduled run."""
     return {"source": arm.source, "degree": arm.degree, "scheduled_joints": list(arm.scheduled_joints),
             "coupled_stable": arm.check.stable, "max_task_pole_radius": radius, "notes": arm.notes,
+            "status": {str(j): line for j, line in sorted(arm.status.items())},
             "zetas_rad_s": {str(j): d.result.zetas for j, d in arm.designs.items()},
             "fixed_zetas_rad_s": {str(j): d.result.fixed_zetas for j, d in arm.designs.items()},
             "theta_range": {str(j): list(d.discrete.theta_range) for j, d in arm.designs.items()},
@@ -318,21 +318,31 @@ def acoustic_table(rows: Sequence[tuple[str, list]]) -> str:
     return "\n".join(lines)
 
 
+def schedule_lines(arm) -> str:
+    """Per joint of a ScheduledArm one short line: scheduled over which theta, or why it runs its fixed design."""
+    lines = [f"{SCHEDULED_LABEL} (degree {arm.degree} on theta = M(q)[j,j]; "
+             f"{'stable' if arm.check.stable else 'UNSTABLE'} together on the matrix data, frozen at each pose):"]
+    lines += [f"  joint {j}: {arm.status[j]}" for j in sorted(arm.status)]
+    return "\n".join(lines)
+
+
 @_guard
 def cmd_compare(args: argparse.Namespace) -> int:
-    """Run the drumming task for every method (and, with --schedule, fjrtune's scheduled design) and
-    tabulate the RMS errors and the acoustic consistency."""
+    """Run the drumming task for every method and fjrtune's scheduled design (``--schedule D``, degree
+    D; 0 leaves it out) and tabulate the RMS errors, the acoustic consistency and each joint's
+    schedule."""
     from fjrtune.robot.drumming import run_drumming
 
     if args.json:
         check_output(args.json, "--json", "compare.json")
     plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
-    for method in METHODS + ((SCHEDULED_LABEL,) if args.schedule is not None else ()):
+    scheduled = None
+    for method in METHODS + ((SCHEDULED_LABEL,) if args.schedule else ()):
         with Progress(f"compare: {method}") as progress:
             if method == SCHEDULED_LABEL:
                 arm, radius = _scheduled_arm(args.schedule, progress)
-                controllers, design_doc = arm.controllers, _scheduled_doc(arm, radius)
+                controllers, design_doc, scheduled = arm.controllers, _scheduled_doc(arm, radius), arm
             else:
                 controllers, arm = _design_missing({}, None, method, progress)
                 design_doc = {"source": arm.source, "sweeps": len(arm.sweep_changes), "converged": arm.converged,
@@ -352,6 +362,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(compare_table(rows))
     print()
     print(acoustic_table(sounds))
+    if scheduled is not None:
+        print()
+        print(schedule_lines(scheduled))
     if args.json:
         _write_json(args.json, {"format": "fjrtune.drumming-compare/1", "transition_s": args.transition, "methods": docs})
         print(f"-> {args.json}")
@@ -409,8 +422,8 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("compare", help="the drumming task for every method, RMS errors side by side",
                               description="Design the arm's seven joints with every method (fjrtune, model, heuristic; "
-                                          "the coupled procedure on the bundled FRFs; with --schedule also fjrtune's "
-                                          "design scheduled on M(q)[j,j]), run the drumming task on the "
+                                          "the coupled procedure on the bundled FRFs) and fjrtune's design scheduled "
+                                          "on M(q)[j,j] (unless --schedule 0), run the drumming task on the "
                                           "simulated Panda with each set and print the RMS tracking errors per joint "
                                           "(free motion and impacts) and the strikes' acoustic consistency side by side.")
     p.add_argument("--transition", type=_positive_float, default=0.4, metavar="S",
@@ -418,9 +431,10 @@ def register(subparsers) -> None:
     p.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                    help="feedback only: no inverse-dynamics feedforward of the reference")
     p.add_argument("--json", default=None, metavar="OUT.json")
-    p.add_argument("--schedule", type=int, choices=(1, 2), default=None, metavar="D",
-                   help="add a 'fjrtune scheduled' column: fjrtune's coupled design with each joint whose theta "
-                        "M(q)[j,j] varies scheduled on it (1 affine, 2 quadratic), as simulate --schedule D")
+    p.add_argument("--schedule", type=int, choices=(0, 1, 2), default=1, metavar="D",
+                   help="the 'fjrtune scheduled' column: fjrtune's coupled design with each joint whose theta "
+                        "M(q)[j,j] varies scheduled on it, as simulate --schedule D (1 affine, the default; "
+                        "2 quadratic; 0 leaves the column out)")
     p.set_defaults(func=cmd_compare, command="compare")
 
 

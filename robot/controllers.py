@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import errno
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping
 
@@ -340,7 +340,9 @@ class ScheduledArm:
     designs : dict joint -> ScheduledDesign
         The scheduled designs kept, on the joints' effective plants.
     notes : list of str
-        Per joint that runs its fixed design, why.
+        Per joint that runs its fixed design, why (the synthesis' own words).
+    status : dict joint -> str
+        Per joint one short line: scheduled over which theta, or why it runs its fixed design.
     check : CoupledCheck
         The whole-arm check on the matrix data, scheduled joints frozen at each pose's theta
         (:func:`.coupled_design.check_frozen`).
@@ -354,13 +356,26 @@ class ScheduledArm:
     controllers: dict
     designs: dict
     notes: list[str]
+    status: dict[int, str]
     check: object
     source: str
     seconds: float
 
+    _task_radius: float | None = field(default=None, init=False, repr=False)
+
     @property
     def scheduled_joints(self) -> tuple[int, ...]:
         return tuple(sorted(self.designs))
+
+    def task_pole_radius(self) -> float:
+        """The largest closed-loop pole radius of the linearized arm along the drumming task (0.4 s
+        moves; :func:`.coupled_design.task_pole_radii`, scheduled joints frozen at each pose),
+        computed once per arm: the designs themselves are cached per process."""
+        if self._task_radius is None:
+            from .coupled_design import task_pole_radii
+
+            self._task_radius = float(task_pole_radii(self.controllers)[1].max())
+        return self._task_radius
 
     def gains(self) -> dict:
         """Per joint its gains file: the scheduled design's (its ``scheduled`` block) or the fixed one's."""
@@ -378,7 +393,7 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     pose's M(q)[j, j] (:func:`.coupled_design.scheduled_effective_frf`). The schedule is kept
     when all loops stay stable together on every configuration; otherwise, or where no schedule
     is found (a theta that does not vary, none verified between the configurations), the joint
-    runs its fixed design, and a note says why. Why the effective plants and not the bundled
+    runs its fixed design, and a note says why (``status``: one short line per joint). Why the effective plants and not the bundled
     SISO FRFs: schedules designed on those (measured with the other joints held) are, like the
     fixed SISO designs, not stable together on the matrix data at their full gain (docs/arm.md).
     Results are cached for the process.
@@ -418,35 +433,43 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     matrix = default_matrix()
     options = robot_options("fjrtune", ts_s)
     controllers: dict = dict(fixed.controllers)
-    designs, notes = {}, []
+    designs, notes, status = {}, [], {}
     joints = tuple(range(1, N_JOINTS + 1))
 
-    def keeps_fixed(j: int, why: str) -> None:
+    def keeps_fixed(j: int, why: str, short: str) -> None:
         notes.append(f"joint {j}: {why}: its fixed design runs")
+        status[j] = f"fixed design: {short}"
         if progress is not None:
             progress(notes[-1])
 
     for k, j in enumerate(joints, 1):
         frf = scheduled_effective_frf(matrix, j, controllers, DESIGN_BAND_MIN_HZ, ts_s)
+        spread = _theta_spread(frf)
         try:
             d = design_scheduled(frf, options[j], degree)
         except ValueError as exc:  # a theta that does not vary, or a spec the fixed design misses there
-            keeps_fixed(j, f"no schedule ({exc})")
+            th = {c.theta for c in frf.configs}
+            keeps_fixed(j, f"no schedule ({exc})", f"theta is {th.pop():.4g} kg m^2 at every pose, nothing to schedule on"
+                        if len(th) == 1 else f"no schedule: {_first_clause(str(exc))}")
         else:
             if d.discrete is None:
-                keeps_fixed(j, f"no schedule found ({d.result.diagnosis})")
+                keeps_fixed(j, f"no schedule found ({d.result.diagnosis})",
+                            f"no schedule verified between the poses ({spread}; {_theta_mismatch(frf)})")
             else:
                 trial = controllers | {j: d.discrete}
                 together = stable_together(matrix, trial)
                 if all(together):
                     controllers, designs[j] = trial, d
+                    lo, hi = d.discrete.theta_range
+                    status[j] = f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2"
                 else:
                     bad = ", ".join(cfg.name for cfg, ok in zip(matrix.configs, together) if not ok)
-                    keeps_fixed(j, f"its schedule is not stable with the other loops on configuration(s) {bad}")
+                    keeps_fixed(j, f"its schedule is not stable with the other loops on configuration(s) {bad}",
+                                f"its schedule is not stable with the other loops at {bad}")
         if progress is not None:
             progress("joints scheduled on their effective plants", k, len(joints))
     check = check_frozen(matrix, controllers, [options[j].spec for j in joints])
-    arm = ScheduledArm(int(degree), fixed, controllers, designs, notes, check, matrix.source or "matrix data",
+    arm = ScheduledArm(int(degree), fixed, controllers, designs, notes, status, check, matrix.source or "matrix data",
                        time.perf_counter() - t0)
     if progress is not None:
         progress(f"joints {', '.join(map(str, arm.scheduled_joints)) or 'none'} scheduled on M(q)[j,j] (degree {degree}), "
@@ -454,6 +477,39 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
                  f"{arm.seconds:.1f} s")
     _SCHEDULED_CACHE[key] = arm
     return arm
+
+
+def _theta_spread(frf) -> str:
+    """The poses' theta as a user reads it: its range and how far it spreads."""
+    th = [c.theta for c in frf.configs]
+    lo, hi = min(th), max(th)
+    return f"theta {lo:.4g}-{hi:.4g} kg m^2, x{hi / lo:.3g}" if lo > 0 else f"theta {lo:.4g}-{hi:.4g} kg m^2"
+
+
+def _theta_mismatch(frf) -> str:
+    """The two poses, neighbours in theta, whose FRFs differ most for their step in theta (median
+    over the lines of |G_b - G_a| / |G_a|, per relative step of theta): where theta describes the
+    plant least, the interpolation between poses the schedule is checked on is least reliable."""
+    import numpy as np
+
+    configs = sorted(frf.configs, key=lambda c: c.theta)
+    worst = None
+    for a, b in zip(configs[:-1], configs[1:]):
+        if a.freq_hz.shape != b.freq_hz.shape or not np.allclose(a.freq_hz, b.freq_hz, rtol=1e-9, atol=0.0):
+            continue
+        step = abs(b.theta / a.theta - 1.0) if a.theta else abs(b.theta - a.theta)
+        diff = float(np.median(np.abs(b.response - a.response) / np.abs(a.response)))
+        if step > 0 and (worst is None or diff / step > worst[0]):
+            worst = (diff / step, a.name, b.name, step, diff)
+    if worst is None:
+        return "the poses' FRFs are on different lines"
+    _, a, b, step, diff = worst
+    return f"{a} and {b}, {step:.2%} apart in theta, differ by {diff:.0%}"
+
+
+def _first_clause(message: str) -> str:
+    """A solver message's first clause (up to its first colon or semicolon), for one short line."""
+    return re.split(r"[:;]", message, maxsplit=1)[0].strip()
 
 
 # design_arm_scheduled's results per (degree, ts_s), for the process

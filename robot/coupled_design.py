@@ -188,33 +188,24 @@ def pose_thetas(matrix: FRFMatrixData, params: RobotParams | None = None) -> np.
 
 def frozen_at(controllers: Mapping[int, Controller | ScheduledController], theta: np.ndarray) -> dict[int, Controller]:
     """Each joint's controller at one pose: a scheduled one frozen at ``theta[j - 1]`` clamped to its
-    verified range (what the drive runs there, :class:`.drives.ScheduledDrives`), a fixed one as it is."""
-    out = {}
-    for j, c in controllers.items():
-        if isinstance(c, ScheduledController):
-            lo, hi = c.theta_range
-            c = c.at(min(max(float(theta[j - 1]), lo), hi))
-        out[j] = c
-    return out
+    verified range (what the drive runs there, :class:`.drives.ScheduledDrives`), a fixed one as it is
+    (:func:`fjrtune.solver.multiloop.frozen_controllers`)."""
+    from fjrtune.solver.multiloop import frozen_controllers
+
+    return frozen_controllers(controllers, theta)
 
 
 def check_frozen(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController],
                  specs: Sequence[Spec | None] | None = None, cancel: CancelToken | None = None) -> coupled.CoupledCheck:
     """:func:`fjrtune.solver.multiloop.check_controllers` with every scheduled joint frozen at each
-    configuration's theta (:func:`pose_thetas`): each configuration is checked with the
-    controllers the drives run at its pose."""
+    configuration's theta of the arm (:func:`pose_thetas`: the data's theta columns, or M(q)[j, j]
+    of the configuration's pose): each configuration is checked with the controllers the drives
+    run at its pose."""
     from fjrtune.solver.multiloop import check_controllers
 
     if not any(isinstance(c, ScheduledController) for c in controllers.values()):
         return check_controllers(matrix, controllers, specs, cancel)
-    thetas = pose_thetas(matrix)
-    configs, ts = [], None
-    for cfg, theta in zip(matrix.configs, thetas):
-        one = FRFMatrixData((cfg,), matrix.labels, matrix.metadata, matrix.source)
-        part = check_controllers(one, frozen_at(controllers, theta), specs, cancel)
-        configs += part.configs
-        ts = part.ts_s
-    return coupled.CoupledCheck(list(matrix.labels), configs, ts, matrix.source or "matrix data")
+    return check_controllers(matrix, controllers, specs, cancel, thetas=pose_thetas(matrix))
 
 
 def stable_together(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController]) -> list[bool]:

@@ -21,7 +21,9 @@ that plant, for any n x n FRF matrix (:class:`~fjrtune.solver.frf_matrix.FRFMatr
      the design band), at most ``MAX_SWEEPS`` sweeps.
 
 - :func:`carried_over` and :func:`better_on`: a design moved to other data, and step 3 for one joint.
-- :func:`check_controllers` a set of joint controllers closed together on the matrix data.
+- :func:`check_controllers` a set of joint controllers closed together on the matrix data;
+  gain-scheduled ones (:class:`~fjrtune.solver.scheduled.ScheduledController`) frozen at each
+  configuration's theta (:func:`frozen_controllers`).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from .design import Design, DesignOptions, band_limited, design, violations
 from .frf import FRFConfig, FRFData
 from .frf_matrix import FRFMatrixData
 from .initial import back_off
+from .scheduled import ScheduledController
 from ._model_fit import rigid_body_estimate
 from ._spec_check import zeta_rad_s
 from .specs import Spec
@@ -120,14 +123,78 @@ def effective_frf(matrix: FRFMatrixData, joint: int, c: Sequence[np.ndarray], f_
                                source=f"joint {label} effective plant ({matrix.source or 'matrix data'})")
 
 
-def check_controllers(matrix: FRFMatrixData, controllers: Mapping[int, Controller],
-                      specs: Sequence[Spec | None] | None = None, cancel: CancelToken | None = None) -> coupled.CoupledCheck:
-    """A set of joint controllers (joint -> discrete Controller, joints 1..n) closed together on
-    ``matrix``: :func:`fjrtune.solver.coupled.check_decentralized` in joint order, with each
-    loop's spec when given (for its margin-circle distance); ``cancel`` stops it between
-    configurations."""
-    return coupled.check_decentralized(matrix.configs, [controllers[j] for j in range(1, matrix.size + 1)], specs,
-                                       labels=matrix.labels, source=matrix.source or "matrix data", cancel=cancel)
+def frozen_controllers(controllers: Mapping[int, Controller | ScheduledController], theta: np.ndarray) -> dict[int, Controller]:
+    """Each joint's controller at one configuration: a scheduled one frozen at ``theta[j - 1]``
+    clamped to its verified range (what a drive running the schedule does there), a fixed one as
+    it is.
+
+    Parameters
+    ----------
+    controllers : mapping joint -> Controller or ScheduledController
+    theta : ndarray (n,)
+        The configuration's scheduling value of every joint (joint j at ``theta[j - 1]``).
+    """
+    out = {}
+    for j, c in controllers.items():
+        if isinstance(c, ScheduledController):
+            lo, hi = c.theta_range
+            c = c.at(min(max(float(theta[j - 1]), lo), hi))
+        out[j] = c
+    return out
+
+
+def matrix_thetas(matrix: FRFMatrixData) -> np.ndarray:
+    """Each configuration's theta column, (P, n) (a scheduled joint is frozen at its own).
+
+    Raises
+    ------
+    ValueError
+        For a configuration without one: give the thetas to :func:`check_controllers`.
+    """
+    missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
+    if missing:
+        raise ValueError(f"FRF matrix configuration(s) {', '.join(repr(m) for m in missing[:5])} have no theta: a scheduled "
+                         "joint cannot be frozen there; give each configuration's theta")
+    return np.array([cfg.theta for cfg in matrix.configs], dtype=float)
+
+
+def check_controllers(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController],
+                      specs: Sequence[Spec | None] | None = None, cancel: CancelToken | None = None,
+                      thetas: np.ndarray | None = None) -> coupled.CoupledCheck:
+    """A set of joint controllers (joint -> discrete controller, joints 1..n) closed together on
+    ``matrix``: :func:`fjrtune.solver.coupled.check_decentralized` in joint order.
+
+    Parameters
+    ----------
+    matrix : FRFMatrixData
+    controllers : mapping joint -> Controller or ScheduledController
+        A scheduled joint is frozen at each configuration's theta (:func:`frozen_controllers`):
+        each configuration is checked with the controllers the drives run there.
+    specs : sequence of Spec or None, optional
+        Each loop's spec (for its margin-circle distance).
+    cancel : CancelToken, optional
+        Stops the check between configurations.
+    thetas : ndarray (P, n), optional
+        Each configuration's scheduling values, for scheduled joints; default the data's theta
+        columns (:func:`matrix_thetas`). Not used without scheduled joints.
+    """
+    n = matrix.size
+    source = matrix.source or "matrix data"
+    if not any(isinstance(c, ScheduledController) for c in controllers.values()):
+        return coupled.check_decentralized(matrix.configs, [controllers[j] for j in range(1, n + 1)], specs,
+                                           labels=matrix.labels, source=source, cancel=cancel)
+    thetas = matrix_thetas(matrix) if thetas is None else np.asarray(thetas, dtype=float)
+    if thetas.shape != (len(matrix.configs), n):
+        raise ValueError(f"thetas of shape {thetas.shape} for {len(matrix.configs)} configurations of {n} joints; "
+                         f"expected ({len(matrix.configs)}, {n})")
+    configs, ts = [], None
+    for cfg, theta in zip(matrix.configs, thetas):
+        frozen = frozen_controllers(controllers, theta)
+        part = coupled.check_decentralized((cfg,), [frozen[j] for j in range(1, n + 1)], specs, labels=matrix.labels,
+                                           source=source, cancel=cancel)
+        configs += part.configs
+        ts = part.ts_s
+    return coupled.CoupledCheck(list(matrix.labels), configs, ts, source)
 
 
 @dataclass

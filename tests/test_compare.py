@@ -8,10 +8,11 @@ without impact). The paper's claim (Fig. 11: fjrtune lowest on joints 1-6, free 
 not hold on joint 2 and, with impact, on joints 4 and 5 (docs/results.md, "The drumming task"); it is
 a strict xfail, so that it is noticed when it starts to hold. Designs come from the process cache of robot.controllers (made once).
 
-The "fjrtune scheduled" column (issue 21, ``--schedule 1``): fjrtune's coupled design with joints
-scheduled on M(q)[j, j]; it is stable together frozen at every pose, and ahead of the fixed fjrtune design by
-at least 5 % on joints 1-3 without impact and on joints 1 and 3 with impact (the joints of the
-largest inertia spreads; docs/arm.md, "Gain-scheduled joints").
+The "fjrtune scheduled" column (issue 21; compare's default, degree 1; ``--schedule 0`` leaves it
+out): fjrtune's coupled design with joints scheduled on M(q)[j, j]; it is stable together frozen at
+every pose, and ahead of the fixed fjrtune design by at least 5 % on joints 1-3 without impact and on
+joints 1 and 3 with impact (the joints of the largest inertia spreads; docs/arm.md, "Gain-scheduled
+joints"). Below the tables one line per joint says whether it is scheduled and, if not, why.
 """
 
 from __future__ import annotations
@@ -24,10 +25,21 @@ from fjrtune.app import robot_commands
 
 
 @pytest.fixture(scope="module")
-def fast(tmp_path_factory):
+def fast_run(tmp_path_factory):
+    """compare with its defaults (the scheduled column included): the JSON and stdout."""
+    import contextlib
+    import io
+
     out = tmp_path_factory.mktemp("compare") / "fast.json"
-    assert robot_commands.run(["compare", "--transition", "0.4", "--schedule", "1", "--json", str(out)]) == 0
-    return json.loads(out.read_text())
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert robot_commands.run(["compare", "--transition", "0.4", "--json", str(out)]) == 0
+    return json.loads(out.read_text()), text.getvalue()
+
+
+@pytest.fixture(scope="module")
+def fast(fast_run):
+    return fast_run[0]
 
 
 def rms(doc, method: str, joint: int, key: str) -> float:
@@ -84,6 +96,26 @@ def test_the_schedule_tracks_better_than_the_fixed_design(fast, joint, key):
     assert rms(fast, "fjrtune scheduled", joint, key) < 0.95 * rms(fast, "fjrtune", joint, key)
 
 
+def test_each_joint_says_whether_it_is_scheduled(fast_run):
+    """One line per joint below the tables, the same lines as the JSON's design status: scheduled
+    over the verified theta range, or the fixed design and why (joint 7: M77 is the hand's inertia
+    about its own axis, one value at every pose)."""
+    doc, out = fast_run
+    design = next(m for m in doc["methods"] if m["method"] == "fjrtune scheduled")["design"]
+    status = design["status"]
+    assert sorted(status, key=int) == [str(j) for j in range(1, 8)]
+    block = out[out.index("fjrtune scheduled (degree 1 on theta = M(q)[j,j]; stable together"):].splitlines()
+    assert block[1:8] == [f"  joint {j}: {status[str(j)]}" for j in range(1, 8)]
+    for j in range(1, 8):
+        if j in design["scheduled_joints"]:
+            lo, hi = design["theta_range"][str(j)]
+            assert status[str(j)] == f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2"
+        else:
+            assert status[str(j)].startswith("fixed design: ") and len(status[str(j)]) < 160
+    assert {1, 3} <= set(design["scheduled_joints"])
+    assert status["7"].startswith("fixed design: theta is 0.006687 kg m^2 at every pose")
+
+
 def test_the_table_has_the_scheduled_column():
     from fjrtune.app.robot_commands import compare_table
     from fjrtune.robot.drumming import JointReport
@@ -96,10 +128,12 @@ def test_the_table_has_the_scheduled_column():
     assert len(head) == len(line)
 
 
-def test_compare_slow_transition_table(tmp_path, capsys):
+def test_compare_slow_transition_table_without_the_schedule(tmp_path, capsys):
     out = tmp_path / "slow.json"
-    assert robot_commands.run(["compare", "--transition", "1.0", "--json", str(out)]) == 0
+    assert robot_commands.run(["compare", "--transition", "1.0", "--schedule", "0", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "acoustic consistency" in text and "RMS tracking error" in text
+    assert "scheduled" not in text  # --schedule 0: the methods' columns only, no schedule lines
     doc = json.loads(out.read_text())
     assert doc["transition_s"] == 1.0 and all(len(m["acoustic"]) == 4 for m in doc["methods"])
+    assert [m["method"] for m in doc["methods"]] == ["fjrtune", "model", "heuristic"]

@@ -93,3 +93,40 @@ def test_design_coupled_keeps_a_fixed_joint_and_names_what_is_missing():
         design_coupled(matrix, options(), joints=[2])
     with pytest.raises(ValueError, match="one method for all joints"):
         design_coupled(matrix, {1: options(), 2: DesignOptions(method="model")})
+
+
+def test_check_controllers_freezes_a_scheduled_joint_at_each_configurations_theta():
+    """A scheduled shoulder is checked at each configuration with the controller frozen at that
+    configuration's theta (the data's theta column, or the thetas given), clamped to its verified
+    range; the reference is the check of the fixed controllers frozen by hand, one configuration
+    at a time."""
+    from dataclasses import replace
+
+    from fjrtune.solver.scheduled import ScheduledController
+
+    matrix = two_joint_matrix()
+    arm = design_coupled(matrix, options(), f_min_hz=0.5)
+    c1 = arm.controllers[1]
+    # the gain x (1 + 0.3 x), x = (theta - 1.75) / 0.75 over theta in [1.0, 2.5] (the two M11)
+    sched = ScheduledController((c1.num, 0.3 * c1.num), (c1.den, 0 * c1.den), 1.75, 0.75, (1.0, 2.5), c1.ts_s)
+    with_theta = FRFMatrixData(tuple(replace(cfg, theta=np.array([m11, 0.5])) for cfg, m11 in zip(matrix.configs, (1.0, 2.5))),
+                               matrix.labels, matrix.metadata, matrix.source)
+    controllers = {1: sched, 2: arm.controllers[2]}
+    spec = [options().spec] * 2
+    for data, thetas, frozen_at in ((with_theta, None, (1.0, 2.5)),                                     # the theta columns
+                                    (matrix, np.array([[1.2, 0.5], [9.0, 0.5]]), (1.2, 2.5))):         # given; 9 clamped to 2.5
+        check = check_controllers(data, controllers, spec, thetas=thetas)
+        assert check.labels == list(LABELS) and check.source == "two.csv"
+        for cfg, got, th in zip(matrix.configs, check.configs, frozen_at):
+            one = FRFMatrixData((cfg,), matrix.labels, matrix.metadata, matrix.source)
+            ref = check_controllers(one, {1: sched.at(th), 2: arm.controllers[2]}, spec).configs[0]
+            assert got.summary(check.labels) == ref.summary(check.labels)
+    # the frozen controller is the gain scaled by (1 + 0.3 x)
+    np.testing.assert_allclose(sched.at(1.2).num, c1.num * (1 + 0.3 * (1.2 - 1.75) / 0.75) / c1.den[0], rtol=1e-12)
+    # different thetas give different checks (the schedule is frozen, not taken at its center)
+    light = check_controllers(matrix, controllers, spec, thetas=np.array([[1.0, 0.5], [1.0, 0.5]])).configs[1]
+    assert light.summary(check.labels) != check.configs[1].summary(check.labels)
+    with pytest.raises(ValueError, match="have no theta: a scheduled joint cannot be frozen there"):
+        check_controllers(matrix, controllers)
+    with pytest.raises(ValueError, match=r"thetas of shape \(2, 3\)"):
+        check_controllers(matrix, controllers, thetas=np.ones((2, 3)))

@@ -146,10 +146,18 @@ def test_simulate_tells_the_designs_and_the_drums(heuristic_gains, capsys, monke
 
 def test_compare_tells_each_method_its_designs_and_drums(capsys, monkeypatch):
     # Designs already made in this process (test_compare's, or simulate's) are reused and say so;
-    # the others are made here and counted.
+    # the others are made here and counted. The scheduled column is compare's default (degree 1).
     made = {m for m in METHODS if (m, controllers.DRIVE_TS_S) in controllers._ARM_CACHE}
+    scheduled_made = (1, controllers.DRIVE_TS_S) in controllers._SCHEDULED_CACHE
     assert robot_commands.run(["compare"]) == 0
     out, err = capsys.readouterr()
+    label = f"compare: {robot_commands.SCHEDULED_LABEL}"
+    if scheduled_made:
+        assert f"{label}: the arm's scheduled designs made earlier in this process reused" in err
+        assert not counts(err, label, "joints scheduled on their effective plants")
+    else:
+        assert counts(err, label, "joints scheduled on their effective plants") == [(k, 7) for k in range(1, 8)]
+    assert counts(err, label, "drums played") == [(k, DRUMS) for k in range(1, DRUMS + 1)]
     for method in METHODS:
         label = f"compare: {method}"
         if method in made:
@@ -165,9 +173,11 @@ def test_compare_tells_each_method_its_designs_and_drums(capsys, monkeypatch):
         assert counts(err, label, "drums played") == [(k, DRUMS) for k in range(1, DRUMS + 1)]
     # the order on stderr: each method's designs, its drums, then its summary line
     order = [line.split(":")[1].strip() for line in err.splitlines() if line.startswith("compare: ")]
-    assert [m for k, m in enumerate(order) if k == 0 or order[k - 1] != m] == list(METHODS)
-    # stdout: the two tables, the same without progress (the designs are cached now)
+    assert [m for k, m in enumerate(order) if k == 0 or order[k - 1] != m] == list(METHODS) + [robot_commands.SCHEDULED_LABEL]
+    # stdout: the two tables and each joint's schedule, the same without progress (the designs are cached now)
     assert out.startswith("RMS tracking error") and "acoustic consistency" in out and "drums played" not in out
+    assert [line.split(":")[0].strip() for line in out.splitlines() if line.startswith("  joint ")] == \
+        [f"joint {j}" for j in range(1, 8)]
     monkeypatch.setattr(robot_commands, "Progress", silent)
     assert robot_commands.run(["compare"]) == 0
     assert capsys.readouterr().out == out

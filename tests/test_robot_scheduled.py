@@ -269,3 +269,17 @@ def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
             np.testing.assert_allclose(np.concatenate(pair[1].num), np.concatenate(arm.controllers[j].num), rtol=1e-12)
     fixed_of_file = load_controllers(gains)  # the fixed parts, as a gains file without schedules runs
     assert set(fixed_of_file) == set(range(1, N_JOINTS + 1))
+
+
+def test_a_joint_without_schedule_names_the_poses_theta_describes_least():
+    """The short line of a joint whose schedule fails between the poses: the theta neighbours whose
+    FRFs differ most per step of theta. Known answer: b is 1 % above a in theta and its FRF 10 %
+    off a's (10 per unit step); c is twice b's theta and 20 % off b (0.2 per unit step)."""
+    from fjrtune.robot.controllers import _theta_mismatch, _theta_spread
+    from fjrtune.solver.frf import FRFData
+
+    f = np.logspace(0, 2, 50)
+    g = 1.0 / (2j * np.pi * f) ** 2
+    frf = FRFData.from_arrays([f] * 3, [1.2 * 1.1 * g, g, 1.1 * g], names=["c", "a", "b"], thetas=[2.02, 1.0, 1.01])
+    assert _theta_mismatch(frf) == "a and b, 1.00% apart in theta, differ by 10%"
+    assert _theta_spread(frf) == "theta 1-2.02 kg m^2, x2.02"
