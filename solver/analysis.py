@@ -285,6 +285,13 @@ def _bandwidth_hz(T: np.ndarray, freq_hz: np.ndarray) -> float | None:
     return float(np.exp(logf[k] + frac * (logf[k + 1] - logf[k])))
 
 
+def _cached(config: FRFConfig, key: tuple, make, *args):
+    """``make(config, *args)``, made once per configuration (it depends on the data alone)."""
+    if key not in config.derived:
+        config.derived[key] = make(config, *args)
+    return config.derived[key]
+
+
 def analyze_config(
     controller: Controller,
     config: FRFConfig,
@@ -308,8 +315,8 @@ def analyze_config(
         T = L * S
         U = C * S
         gm, pm, crossover = _margins(L, freq)
-        m_plant = estimate_integrators(config) if plant_integrators is None else plant_integrators
-        omega_ext, g_ext = low_frequency_extension(config, m_plant)
+        m_plant = _cached(config, ("integrators",), estimate_integrators) if plant_integrators is None else plant_integrators
+        omega_ext, g_ext = _cached(config, ("extension", m_plant), low_frequency_extension, m_plant)
         C_ext = controller.evaluate(omega_ext)
         L_ext = g_ext * C_ext
         boundary = controller.boundary_poles()
@@ -322,12 +329,12 @@ def analyze_config(
         stiffness = np.abs(np.concatenate([1.0 / g_ext + C_ext, 1.0 / config.response + C]))
         at_hz = np.concatenate([omega_ext / (2 * np.pi), freq])
         if m_plant > 0 and boundary == 0:
-            stiffness = np.r_[abs(controller.evaluate(np.zeros(1))[0]), stiffness]
-            at_hz = np.r_[0.0, at_hz]
+            stiffness = np.concatenate([np.abs(controller.evaluate(np.zeros(1))), stiffness])
+            at_hz = np.concatenate([np.zeros(1), at_hz])
         k_stiff = int(np.nanargmin(stiffness)) if np.any(np.isfinite(stiffness)) else 0
         zeta = spec_check.zeta_rad_s(config.omega_rad_s, 1.0, L)
         if m_plant + boundary > 0:
-            w_s, g_s = spec_extension(config, m_plant)
+            w_s, g_s = _cached(config, ("spec extension", m_plant), spec_extension, m_plant)
             zeta = min(zeta, spec_check.zeta_rad_s(w_s, 1.0, g_s * controller.evaluate(w_s)))
     return ConfigAnalysis(
         name=config.name,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping, Sequence
@@ -73,6 +74,9 @@ class FRFConfig:
     freq_hz: np.ndarray
     response: np.ndarray
     theta: float | None = None
+    # what other modules derive from this configuration's data alone, made once (the analysis'
+    # low-frequency extensions: every design analyses many controllers on the same data)
+    derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         freq = np.array(self.freq_hz, dtype=float).reshape(-1)
@@ -96,10 +100,12 @@ class FRFConfig:
         if self.theta is not None:
             object.__setattr__(self, "theta", float(self.theta))
 
-    @property
+    @cached_property
     def omega_rad_s(self) -> np.ndarray:
-        """Angular frequencies in rad/s."""
-        return 2.0 * np.pi * self.freq_hz
+        """Angular frequencies in rad/s (read-only, as ``freq_hz``)."""
+        omega = 2.0 * np.pi * self.freq_hz
+        omega.setflags(write=False)
+        return omega
 
 
 class ConfigSet:
