@@ -26,6 +26,7 @@ from .methods import DRIVE_TS_S, METHODS, Method
 from .multistart import DEFAULT_BUDGET_S, search
 from .result import SynthesisResult
 from .synthesis import synthesize
+from ._threads import single_blas_thread
 
 
 class DesignError(ValueError):
@@ -262,6 +263,10 @@ def _meet_spec_by_gain(c: Controller, frf: FRFData, options: DesignOptions) -> t
     return back_off_gain(loop, options.spec, c)
 
 
+# one BLAS thread for the whole design, its drive's check too (the search has one already): on a
+# busy machine the drive's check of a bundled joint (8 x 196 lines) took 70-80 ms with the default
+# threads waiting on each other, 29 ms with one
+@single_blas_thread
 def design(
     frf: FRFData,
     options: DesignOptions,

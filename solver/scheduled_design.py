@@ -15,6 +15,7 @@ from .initial import back_off
 from .gains import Gains
 from .scheduled import ScheduledController
 from .scheduled_synthesis import ScheduledResult, synthesize_scheduled
+from ._threads import single_blas_thread
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,7 @@ class ScheduledDesign:
         return dataclasses.replace(gains, scheduled=block, achieved=achieved)
 
 
+@single_blas_thread  # as design(): the drive's schedule is checked on every configuration here too
 def design_scheduled(frf: FRFData, options: DesignOptions, degree: int, cancel: CancelToken | None = None) -> ScheduledDesign:
     """The fixed design of ``options`` (:func:`fjrtune.solver.design.design`), then a schedule of
     ``degree`` on theta from it (:func:`~fjrtune.solver.scheduled_synthesis.synthesize_scheduled`).
