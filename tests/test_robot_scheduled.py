@@ -224,7 +224,8 @@ def test_simulate_schedule_refuses_gains_and_other_methods(tmp_path, capsys):
     assert robot_commands.run(["simulate", "--schedule", "1", "--method", "model"]) == 2
     assert "leave out --gains and --method" in capsys.readouterr().err
     assert robot_commands.run(["simulate", "--schedule", "3"]) == 2  # argparse: 1 or 2
-    capsys.readouterr()
+    assert robot_commands.run(["compare", "--schedule", "3"]) == 2   # argparse: 0 (no column), 1 or 2
+    assert "invalid choice: 3 (choose from 0, 1, 2)" in capsys.readouterr().err
 
 
 def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
