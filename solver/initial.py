@@ -160,18 +160,24 @@ def back_off(accepts: Callable[[np.ndarray], np.ndarray], batch: int = 1) -> flo
         Given up to ``batch`` consecutive factors (an array), a boolean array of the same length:
         True where the gain scaled by that factor is acceptable.
     batch : int
-        How many factors ``accepts`` weighs at a time (a vectorized test weighs several).
+        How many factors ``accepts`` weighs first (a vectorized test weighs several at a time);
+        each later call weighs twice as many as the one before. After a slider step the first
+        one or two factors usually do; when none does (a start just outside a tightened M_t),
+        the 76 factors are weighed in 5 calls instead of 19 of 4.
 
     Returns
     -------
     float or None
         The first acceptable factor; None when none is.
     """
-    for first in range(0, BACKOFF_FACTORS.size, batch):
+    first = 0
+    while first < BACKOFF_FACTORS.size:
         factors = BACKOFF_FACTORS[first:first + batch]
         ok = np.flatnonzero(np.asarray(accepts(factors), dtype=bool))
         if ok.size:
             return float(factors[ok[0]])
+        first += batch
+        batch = 2 * batch if batch > 1 else 1
     return None
 
 
@@ -185,8 +191,10 @@ def back_off_gain(loop: LoopData, spec: Spec, controller: Controller, plant_unst
         xs = np.tile(x, (factors.size, 1))
         xs[:, : loop.structure.qn + 1] *= factors[:, None]
         ok = _screen(loop, spec, xs)[1] <= 1.0
-        # the Nyquist test costs most: only on those that meet the spec
-        ok[ok] = unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0
+        # the Nyquist test costs most: only on those that meet the spec (none, often: a start just
+        # outside a tightened M_t, which no lower gain brings inside)
+        if ok.any():
+            ok[ok] = unstable_config(loop, xs[ok], integ, controller.unstable_poles(), plant_unstable_poles) < 0
         return ok
 
     # a few factors at a time: after a slider step the first one or two meet the spec, and
