@@ -6,6 +6,7 @@ Coefficients are stored highest power first, s in rad/s (as scipy and python-con
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -72,8 +73,10 @@ class Controller:
         """Roots of the denominator."""
         return np.roots(self.den) if self.den.size > 1 else np.zeros(0, dtype=complex)
 
+    @cached_property
     def _deflate_boundary(self) -> tuple[int, np.ndarray]:
-        """Integrators (exact factors s, or z - 1) and the denominator left after removing them."""
+        """Integrators (exact factors s, or z - 1) and the denominator left after removing them
+        (made once: an analysis asks for every configuration, a descent for every step)."""
         den = self.den
         count = 0
         while den.size > 1:
@@ -86,7 +89,7 @@ class Controller:
 
     def boundary_poles(self) -> int:
         """Number of integrator poles (exact factors s, or z - 1, of the denominator)."""
-        return self._deflate_boundary()[0]
+        return self._deflate_boundary[0]
 
     def unstable_poles(self) -> int:
         """Number of poles not strictly stable, the integrators (exact factors s, z - 1) excepted.
@@ -94,7 +97,11 @@ class Controller:
         A pole on the stability boundary elsewhere (z = -1, s = +-j w) counts: the Nyquist contour
         would pass through it, and the loop cannot be vouched for.
         """
-        den = self._deflate_boundary()[1]
+        return self._unstable_poles
+
+    @cached_property
+    def _unstable_poles(self) -> int:
+        den = self._deflate_boundary[1]
         p = np.roots(den) if den.size > 1 else np.zeros(0, dtype=complex)
         if self.ts_s is None:
             return int(np.sum(p.real >= 0))
