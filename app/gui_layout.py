@@ -41,6 +41,9 @@ class LayoutMixin:
         gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(30, 90, 160))
         gui.set_panel_label("fjrtune")
         if not self.app.show_robot:
+            # the 3D view's width before this tab's panels (the page's first camera message, which
+            # made viser start this session): a view as wide is a page that has not laid them out yet
+            self._bare_width_px = float(self.client.camera.image_width) or None
             # nothing to see in the 3D view: the controls docked on the right (placed before they
             # are built, so that the page does not build them elsewhere first)
             gui.main_panel.dock_right()
@@ -133,9 +136,15 @@ class LayoutMixin:
         if self.app.show_robot:
             self.layout_settled.set()
         else:  # the plots up to the controls, docked on the right
-            self._width_px, self._width_seen, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0.0, 0, None
+            self._width_px, self._width_steps, self._width_timer = float(PLOT_PANEL_WIDTH_PX), 0, None
+            self._width_seen: float | None = None  # no camera message yet
             self._width_confirmed: float | None = None
+            self._width_answered = False  # a camera message came after the last question
             self.client.camera.on_update(self._fill_width)
+            # the page lays the panels out (and sends its camera messages) while the tabs after them
+            # are still being built here, seconds under load: its last message can come before this
+            # callback, and it sends no other unasked. So it is asked now, however long the build took
+            self._loop.call_soon_threadsafe(self._start_width)
 
     async def _fill_width(self, camera: Any) -> None:
         """Without the 3D arm, widen the plots over the empty 3D view (``--no-robot``), up to the
@@ -144,9 +153,12 @@ class LayoutMixin:
         The camera messages give the 3D view's width (``image_width``, device pixels, taken as CSS
         pixels). They come while the page lays itself out (the first may be of the page without its
         panels), during the panel's width animation (each frame a width), late, and with the width
-        the canvas had before a change (the page reads it before it resizes the canvas). So a width
-        is used only once the view has kept it for :data:`WIDTH_SETTLE_S` and a fresh message,
-        asked for then (:meth:`_ask_width`), gives it again. The plots are then set to leave
+        the canvas had before a change (the page reads it before it resizes the canvas). The page is
+        asked for its width once this callback is there (:meth:`_start_width`: the messages of its
+        layout may all have come before it). A width is used only once the view has kept it for
+        :data:`WIDTH_SETTLE_S` and a fresh message, asked for then (:meth:`_ask_width`), gives it
+        again; without an answer the page is asked again, and the width of the page before its
+        panels is never used. The plots are then set to leave
         :data:`CANVAS_LEFT_PX` of the view, and checked again the same way after each change, at
         most :data:`WIDTH_STEPS` times. A view at viser's minimum (:data:`CANVAS_SQUEEZED_PX`) means
         that a step overshot (a measurement of the page before its layout, or at a browser zoom
@@ -154,11 +166,20 @@ class LayoutMixin:
         are measured again. The figures' aspect (height / width) follows, so that their height
         stays. A resize by the user afterwards stays theirs."""
         self._width_seen = float(camera.image_width)
+        self._width_answered = True
         if self._width_timer is not None:
             self._width_timer.cancel()
             self._width_timer = None
         if not self.layout_settled.is_set():
             self._width_timer = asyncio.get_running_loop().call_later(WIDTH_SETTLE_S, self._settle_width)
+
+    def _start_width(self) -> None:
+        """Once the camera callback is there (event loop): ask the page for its view's width,
+        unless a message has already started the measurement."""
+        if self._closed or self.layout_settled.is_set() or self._width_timer is not None:
+            return
+        self._ask_width()
+        self._width_timer = asyncio.get_running_loop().call_later(WIDTH_QUIET_S, self._settle_width)
 
     def _ask_width(self) -> None:
         """Make the page send a camera message now, with the 3D view's width as it is now: the
@@ -173,10 +194,15 @@ class LayoutMixin:
             return
         seen = self._width_seen
         loop = asyncio.get_running_loop()
-        if seen != self._width_confirmed:  # not yet given again by a message asked for after it
-            self._width_confirmed = seen
+        if seen is None or seen == self._bare_width_px or seen != self._width_confirmed or not self._width_answered:
+            # no width yet, the page before its panels (under load it still answered so 3 s after
+            # the panels were sent), or a width not yet given again by a message that came after a
+            # question: ask (again). Silence is no answer: a loaded page took more than
+            # WIDTH_QUIET_S to answer, and its old width then widened the plots past the window
+            if seen is not None and seen != self._bare_width_px:
+                self._width_confirmed = seen
+            self._width_answered = False
             self._ask_width()
-            # no answer at all (a page that sends none): the width seen stands then
             self._width_timer = loop.call_later(WIDTH_QUIET_S, self._settle_width)
             return
         if seen < CANVAS_SQUEEZED_PX:  # a view of width 0 too: squeezed out
