@@ -210,16 +210,27 @@ def test_an_overshot_plot_width_is_taken_back_and_the_controls_keep_their_width(
 
 
 def test_moving_a_slider_updates_plots_and_table(page):
+    from fjrtune.app.gui_render import render_design
+
     session = page.session
     before_table = table_text(page)
     before_bode = shown_traces(page, "Bode L")
+    before_controller = session.state.outcome.design.controller
     before_draws = session.draws
     click_slider(page, "g_m", 2.2)
     wait_until(lambda: session.state.settings[session.state.joint].gm == pytest.approx(2.2), 10, "the slider value on the server")
     wait_until(lambda: session.draws > before_draws and not session.worker.busy, 180, "the redesign")
     wait_until(lambda: table_text(page) != before_table, 20, "the table to change")
-    assert session.state.outcome.request.settings.gm == pytest.approx(2.2)
-    wait_first_trace(page, "Bode L", before_bode[0]["y"], same=False)
+    outcome = session.state.outcome
+    assert outcome.request.settings.gm == pytest.approx(2.2)
+    # the page's Bode L is the new design's. That may be the controller shown before: the joint's
+    # coupled-aware default, carried over when it meets g_m 2.2 and beats the redesign on this plant,
+    # which the multi-start's redesign may not (where its search ends depends on the machine's load)
+    new_bode = [float(v) for v in render_design(outcome).loop.data[0]["y"]]
+    controller = outcome.design.controller
+    same_controller = (np.array_equal(controller.num, before_controller.num) and np.array_equal(controller.den, before_controller.den))
+    assert np.allclose(new_bode, before_bode[0]["y"], rtol=1e-9, atol=0.0) == same_controller
+    wait_first_trace(page, "Bode L", new_bode, same=True)
     # Reset spec puts the sliders back to the defaults and shows that design again (from the cache).
     before_draws = session.draws
     page.get_by_role("button", name="Reset spec").click()

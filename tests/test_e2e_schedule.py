@@ -34,8 +34,9 @@ def idle(session) -> bool:
     return not session.worker.busy and session.state.outcome is not None
 
 
-def test_an_affine_schedule_shows_each_configuration_s_zeta_the_schedule_plot_and_exports_it(page, tmp_path):
+def test_an_affine_schedule_shows_each_configuration_s_zeta_the_schedule_plot_and_exports_it(page, tmp_path, monkeypatch):
     from fjrtune.app import design_service
+    from fjrtune.solver import scheduled_design
     from fjrtune.solver.scheduled_design import design_scheduled
 
     session = page.session
@@ -53,9 +54,20 @@ def test_an_affine_schedule_shows_each_configuration_s_zeta_the_schedule_plot_an
     assert not settings.closed and not session.closed_cb.value
     assert outcome.schedule is not None, outcome.scheduled.result.diagnosis
 
-    # the reference: the solver's scheduled design run directly on the tab's data and settings
+    # the reference: the solver's scheduled design run directly on the tab's data and settings, from
+    # the tab's own fixed design (a second multi-start may end elsewhere: which start wins depends
+    # on the machine's load); the schedule's descent from a given fixed design is deterministic
     frf = session.state.datasets[joint]
-    direct = design_scheduled(frf, settings.options("fjrtune", design_service.zero_floor_hz(frf, settings)), 1)
+    options = settings.options("fjrtune", design_service.zero_floor_hz(frf, settings))
+    assert outcome.design.options == options  # the tab asked the solver for these options
+
+    def same_fixed(data, opts, cancel=None):
+        assert data is frf and opts == options
+        return outcome.design
+
+    with monkeypatch.context() as patch:  # only for this call: the tab designs in this process too
+        patch.setattr(scheduled_design, "design", same_fixed)
+        direct = design_scheduled(frf, options, 1)
     page.get_by_role("tab", name="Schedule").click()
     cells = page.locator("#fjrtune-schedule .fjrtune-zeta-scheduled")
     expect(cells).to_have_count(len(frf.configs), timeout=60_000)
@@ -112,7 +124,8 @@ def test_an_affine_schedule_shows_each_configuration_s_zeta_the_schedule_plot_an
                "the loaded scheduled tuning")
     loaded = session.state.outcome
     assert loaded.request.settings == settings and loaded.schedule is not None
-    np.testing.assert_allclose(loaded.scheduled.result.zetas, direct.result.zetas, rtol=1e-9)
+    # the same data object and settings: the tab's design again (the design cache's), not a new search
+    np.testing.assert_allclose(loaded.scheduled.result.zetas, outcome.scheduled.result.zetas, rtol=1e-9)
     expect(page.locator(f"[id='{session.schedule_dd._impl.uuid}']")).to_have_value("affine", timeout=30_000)
 
 
