@@ -263,10 +263,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"largest pole radius along the task {radius:.5f}")
         for note in arm.notes:
             print(note)
+        for line in rate_lines(arm, result):
+            print(line)
     if args.json:
         doc = result.to_dict()
         if args.schedule is not None:
-            doc["design"] = _scheduled_doc(arm, radius)
+            doc["design"] = {**_scheduled_doc(arm, radius), "theta_rates": {str(j): r for j, r in theta_rates(arm, result).items()}}
         _write_json(args.json, doc)
         print(f"-> {args.json}")
     if args.save_gains:
@@ -318,12 +320,40 @@ def acoustic_table(rows: Sequence[tuple[str, list]]) -> str:
     return "\n".join(lines)
 
 
-def schedule_lines(arm) -> str:
-    """Per joint of a ScheduledArm one short line: scheduled over which theta, or why it runs its fixed design."""
+def schedule_lines(arm, result=None) -> str:
+    """Per joint of a ScheduledArm one short line: scheduled over which theta, or why it runs its
+    fixed design; with the task's ``result`` (a DrummingResult) also how fast theta moved along it."""
     lines = [f"{SCHEDULED_LABEL} (degree {arm.degree} on theta = M(q)[j,j]; "
              f"{'stable' if arm.check.stable else 'UNSTABLE'} together on the matrix data, frozen at each pose):"]
     lines += [f"  joint {j}: {arm.status[j]}" for j in sorted(arm.status)]
+    if result is not None:
+        lines += rate_lines(arm, result)
     return "\n".join(lines)
+
+
+def theta_rates(arm, result) -> dict[int, dict]:
+    """Per scheduled joint theta along the task (:meth:`DrummingResult.theta_rates`) against its
+    slowest frozen loop's crossover: the frozen checks stand for the moving loop when the relative
+    rate is well below it."""
+    rates = result.theta_rates()
+    out = {}
+    for j in arm.scheduled_joints:
+        lo, hi, rate = rates[j - 1]
+        zeta = float(min(arm.designs[j].result.zetas))
+        out[j] = {"theta_min": lo, "theta_max": hi, "max_rate_per_s": rate, "min_zeta_rad_s": zeta, "rate_over_zeta": rate / zeta}
+    return out
+
+
+def rate_lines(arm, result) -> list[str]:
+    """The lines of :func:`theta_rates`."""
+    rates = theta_rates(arm, result)
+    if not rates:
+        return []
+    lines = ["theta along the task (the simulated link angles): its range, its largest |d theta/dt| / theta, and that "
+             "against the joint's slowest loop crossover (zeta) among its configurations:"]
+    lines += [f"  joint {j}: {r['theta_min']:.4g}-{r['theta_max']:.4g} kg m^2, at most {r['max_rate_per_s']:.3g} 1/s, "
+              f"{r['rate_over_zeta']:.2f} of zeta {r['min_zeta_rad_s']:.3g} rad/s" for j, r in rates.items()]
+    return lines
 
 
 @_guard
@@ -337,7 +367,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         check_output(args.json, "--json", "compare.json")
     plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
-    scheduled = None
+    scheduled = scheduled_result = None
     for method in METHODS + ((SCHEDULED_LABEL,) if args.schedule else ()):
         with Progress(f"compare: {method}") as progress:
             if method == SCHEDULED_LABEL:
@@ -349,6 +379,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
                               "coupled_stable": arm.check.stable, "notes": arm.notes}
             result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward,
                                   method=method, plan=plan, progress=progress)
+        if method == SCHEDULED_LABEL:
+            scheduled_result = result
+            design_doc["theta_rates"] = {str(j): r for j, r in theta_rates(arm, result).items()}
         rows.append((method, result.joints))
         sounds.append((method, result.consistency))
         docs.append({"method": method, "realtime_factor": result.realtime_factor,
@@ -364,7 +397,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(acoustic_table(sounds))
     if scheduled is not None:
         print()
-        print(schedule_lines(scheduled))
+        print(schedule_lines(scheduled, scheduled_result))
     if args.json:
         _write_json(args.json, {"format": "fjrtune.drumming-compare/1", "transition_s": args.transition, "methods": docs})
         print(f"-> {args.json}")

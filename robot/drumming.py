@@ -28,7 +28,7 @@ from fjrtune.solver.scheduled import ScheduledController
 
 from .drives import DriveBank, JointDrive
 from .drums import Drum, load_drums
-from .model import Arm, build_arm
+from .model import Arm, build_arm, reflected_inertias
 from .params import N_JOINTS, RobotParams, load_params
 from ._simulator import SimResult, Simulator, equilibrium_state
 from ._trajectory import NOMINAL_POSE_RAD, Segment, ik, sample, tip_velocity_to_joint
@@ -219,6 +219,18 @@ class DrummingResult:
     @property
     def q_ref(self) -> np.ndarray:
         return self.plan.q
+
+    def theta_rates(self) -> list[tuple[float, float, float]]:
+        """Per joint, theta = M(q)[j, j] along the run (the simulated link angles): its smallest
+        and largest value (kg m^2) and the largest relative rate |d theta / dt| / theta (1/s).
+
+        A scheduled drive's frozen-loop checks stand for the moving loop while theta changes slowly
+        against the loop's crossover; this says how slowly it changes on the task.
+        """
+        arm = self.sim_arm if self.sim_arm is not None else build_arm(load_params())
+        theta = reflected_inertias(arm, self.sim.q)
+        rate = np.abs(np.gradient(theta, self.sim.t_s, axis=0)) / theta
+        return [(float(theta[:, j].min()), float(theta[:, j].max()), float(rate[:, j].max())) for j in range(theta.shape[1])]
 
     @property
     def consistency(self) -> list[DrumConsistency]:

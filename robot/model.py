@@ -137,6 +137,16 @@ def reflected_inertia(arm: Arm, data: pin.Data, q: np.ndarray, joint: int) -> fl
     return float(mass_matrix(arm, data, q)[joint - 1, joint - 1])
 
 
+def reflected_inertias(arm: Arm, q: np.ndarray) -> np.ndarray:
+    """Every joint's M(q)[j, j] at each pose of a trajectory: (n, 7) link angles -> (n, 7).
+
+    The scheduling values theta along the trajectory (:func:`reflected_inertia` per pose).
+    """
+    data = arm.model.createData()
+    # the diagonal of CRBA's upper triangle, one pose after the other (Pinocchio takes one pose)
+    return np.array([np.diag(pin.crba(arm.model, data, np.asarray(qk, dtype=float))) for qk in np.atleast_2d(q)])
+
+
 def gravity_torque(arm: Arm, data: pin.Data, q: np.ndarray) -> np.ndarray:
     """g(q), the link-side gravity torque (Nm)."""
     return pin.computeGeneralizedGravity(arm.model, data, np.asarray(q, dtype=float)).copy()

@@ -50,6 +50,9 @@ BETWEEN_CONFIGS = 2
 VERIFY_CONFIGS = 8
 # Rounds of "verify, add the values that fail, descend again".
 VERIFY_ROUNDS = 3
+# Neighbouring configurations whose theta values are closer than this ratio: "almost the same theta"
+# in the diagnosis of an interpolation that fails between them.
+NEAR_THETA = 1.1
 # The verification's spec tolerance (its stability test has none): the FRFs it checks are
 # interpolated from noisy data, and a bound held at the design's theta values binds there and
 # rises a little between them, as between two data lines (3 % on a family with 1 % noise).
@@ -282,11 +285,17 @@ def _unreliable(names: list[str], thetas: np.ndarray, i: int, n_real: int) -> st
     hi = np.flatnonzero(measured > t)
     a = lo[np.argmax(measured[lo])] if lo.size else None
     b = hi[np.argmin(measured[hi])] if hi.size else None
-    between = (f" between '{names[a]}' and '{names[b]}' ({measured[b] / measured[a]:.3g}x apart)"
-               if a is not None and b is not None and measured[a] > 0 else "")
-    return (f"the fixed design fails the Nyquist test on the FRF interpolated at theta = {t:.4g}{between}, although it "
-            "stabilizes the measured configurations: across a wide step in theta the interpolated FRF is unreliable near the "
-            "modes that move (the data's noise moves them); measure a configuration between them")
+    ratio = measured[b] / measured[a] if a is not None and b is not None and measured[a] > 0 else None
+    between = f" between '{names[a]}' and '{names[b]}' ({ratio:.4g}x apart)" if ratio is not None else ""
+    head = (f"the fixed design fails the Nyquist test on the FRF interpolated at theta = {t:.4g}{between}, although it "
+            "stabilizes the measured configurations: ")
+    if ratio is not None and ratio < NEAR_THETA:
+        # two poses of almost the same theta whose FRFs differ: no interpolation in theta fits them
+        return head + ("their theta values are almost equal, so what differs between their FRFs is something theta does not "
+                       "describe (on an arm, the other joints' angles), which a schedule on theta cannot follow; keep this "
+                       "joint's fixed design, or schedule on data whose configurations differ in theta alone")
+    return head + ("across a wide step in theta the interpolated FRF is unreliable near the modes that move (the data's noise "
+                   "moves them); measure a configuration between them")
 
 
 def _worst_activity(loop: LoopData, spec: Spec, c: np.ndarray) -> np.ndarray:

@@ -176,8 +176,12 @@ def test_compare_tells_each_method_its_designs_and_drums(capsys, monkeypatch):
     assert [m for k, m in enumerate(order) if k == 0 or order[k - 1] != m] == list(METHODS) + [robot_commands.SCHEDULED_LABEL]
     # stdout: the two tables and each joint's schedule, the same without progress (the designs are cached now)
     assert out.startswith("RMS tracking error") and "acoustic consistency" in out and "drums played" not in out
-    assert [line.split(":")[0].strip() for line in out.splitlines() if line.startswith("  joint ")] == \
+    # each joint's schedule line, then how fast theta moved along the task for each scheduled joint
+    schedules, rates = out.split("theta along the task")
+    assert [line.split(":")[0].strip() for line in schedules.splitlines() if line.startswith("  joint ")] == \
         [f"joint {j}" for j in range(1, 8)]
+    scheduled = [line.split(":")[0].strip() for line in schedules.splitlines() if line.startswith("  joint ") and ": scheduled" in line]
+    assert scheduled and [line.split(":")[0].strip() for line in rates.splitlines() if line.startswith("  joint ")] == scheduled
     monkeypatch.setattr(robot_commands, "Progress", silent)
     assert robot_commands.run(["compare"]) == 0
     assert capsys.readouterr().out == out

@@ -6,7 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fjrtune.robot.model import build_arm, gravity_torque, mass_matrix, reflected_inertia, tip_position
+from fjrtune.robot._simulator import SimResult
+from fjrtune.robot.drumming import DrummingResult
+from fjrtune.robot.model import build_arm, gravity_torque, mass_matrix, reflected_inertia, reflected_inertias, tip_position
 from fjrtune.robot.params import load_params
 from fjrtune.robot.measurement import choose_configurations
 
@@ -143,3 +145,52 @@ def test_build_arm_copies_the_geometry(arm_params):
     gid = _stick(short.collision_model)
     assert 2 * short.collision_model.geometryObjects[gid].geometry.halfLength == pytest.approx(0.2)
     assert 2 * arm.collision_model.geometryObjects[gid].geometry.halfLength == pytest.approx(p.stick_length_m)
+
+
+def test_reflected_inertias_along_a_trajectory_are_each_poses(arm_params):
+    # identity: the vectorized trajectory form is M(q)[j, j] of each pose, every joint
+    arm, _ = arm_params
+    data = arm.model.createData()
+    q = np.random.default_rng(3).uniform(-1.5, 1.5, (6, 7))
+    theta = reflected_inertias(arm, q)
+    assert theta.shape == (6, 7)
+    want = [[reflected_inertia(arm, data, qk, j) for j in range(1, 8)] for qk in q]
+    np.testing.assert_allclose(theta, want, rtol=1e-14)
+
+
+def _run_with(arm, t_s, q):
+    """A DrummingResult of a fabricated simulation whose link angles are ``q``."""
+    z = np.zeros_like(q)
+    sim = SimResult(t_s=t_s, q=q, v=z, theta=z, theta_dot=z, q_meas=q, theta_meas=z, tau_cmd=z, tau_applied=z,
+                    tip_m=np.zeros((t_s.size, 3)), force_n=np.zeros(t_s.size))
+    return DrummingResult(plan=None, sim=sim, drums=(), joints=[], strikes=[], sim_arm=arm)
+
+
+def test_theta_rates_along_a_run(arm_params):
+    arm, _ = arm_params
+    data = arm.model.createData()
+    t = np.arange(0.0, 0.5, 0.001)
+    q0 = np.array([0.3, -0.6, 0.2, -2.0, 0.4, 1.8, -0.5])
+    # M(q) does not depend on the first joint's angle (the whole arm turns about the base axis):
+    # moving joint 1 alone leaves every theta where it is
+    q = np.tile(q0, (t.size, 1))
+    q[:, 0] += 2.0 * t
+    for lo, hi, rate in _run_with(arm, t, q).theta_rates():
+        assert hi - lo <= 1e-12 * hi and rate <= 1e-9
+    # joint 4 at 1.5 rad/s: theta_j moves at dM_jj/dq4 * 1.5 (central difference of M(q) here)
+    q = np.tile(q0, (t.size, 1))
+    q[:, 3] += 1.5 * t
+    rates = _run_with(arm, t, q).theta_rates()
+    h = 1e-6
+    for j in (1, 2, 3):
+        k = 200  # a sample inside the run, where np.gradient takes the central difference too
+        up, down = q[k].copy(), q[k].copy()
+        up[3] += h
+        down[3] -= h
+        slope = (reflected_inertia(arm, data, up, j) - reflected_inertia(arm, data, down, j)) / (2 * h)
+        here = reflected_inertia(arm, data, q[k], j)
+        lo, hi, rate = rates[j - 1]
+        assert lo <= here <= hi
+        # the largest relative rate over the run bounds the one at sample k, and is near it (the
+        # pose moves 0.75 rad in all)
+        assert rate >= abs(1.5 * slope) / here * (1 - 1e-4)

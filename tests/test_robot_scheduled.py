@@ -270,6 +270,14 @@ def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
             np.testing.assert_allclose(np.concatenate(pair[1].num), np.concatenate(arm.controllers[j].num), rtol=1e-12)
     fixed_of_file = load_controllers(gains)  # the fixed parts, as a gains file without schedules runs
     assert set(fixed_of_file) == set(range(1, N_JOINTS + 1))
+    # how fast theta moved along the task, per scheduled joint, printed and in the JSON: bounded, and
+    # below each joint's slowest loop crossover (measured at 1.2-4.5 1/s against 14-21 rad/s)
+    rates = design["theta_rates"]
+    assert set(rates) == {str(j) for j in design["scheduled_joints"]}
+    for j, r in rates.items():
+        assert r["theta_min"] < r["theta_max"] and 0 < r["max_rate_per_s"] < r["min_zeta_rad_s"]
+        assert r["min_zeta_rad_s"] == pytest.approx(min(design["zetas_rad_s"][j]), rel=1e-12)
+        assert f"joint {j}: {r['theta_min']:.4g}-{r['theta_max']:.4g} kg m^2, at most {r['max_rate_per_s']:.3g} 1/s" in captured.out
 
 
 def test_a_joint_without_schedule_names_the_poses_theta_describes_least():

@@ -12,6 +12,7 @@ from fjrtune.solver._true_plant_check import true_check
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.frf import FRFConfig, FRFData
 from fjrtune.solver.scheduled import ScheduledController
+from fjrtune.solver import scheduled_synthesis
 from fjrtune.solver.scheduled_synthesis import between_thetas, scheduling_values, synthesize_scheduled
 from fjrtune.solver.specs import Spec
 
@@ -184,6 +185,16 @@ def test_a_step_in_theta_too_wide_to_interpolate_is_said_with_what_to_measure():
     assert not result.feasible and result.controller is None
     assert "measure a configuration between" in result.diagnosis and "10x apart" in result.diagnosis, result.diagnosis
     assert result.fixed.feasible  # the fixed design stays the answer
+
+
+def test_a_failure_between_configurations_of_almost_the_same_theta_says_theta_does_not_describe_them():
+    # the arm's joint 6: poses whose M66 differs by 0.4 % but whose FRFs differ by up to 23 % (the
+    # other joints' angles): measuring between them cannot help, and the message must not ask for it
+    names, thetas = ["p1", "p2", "p3"], np.array([1.0, 1.004, 2.0, 1.002])  # the last: interpolated
+    near = scheduled_synthesis._unreliable(names, thetas, 3, 3)
+    assert "1.004x apart" in near and "theta does not describe" in near and "measure a configuration between" not in near
+    wide = scheduled_synthesis._unreliable(names, np.array([1.0, 3.0, 9.0, 2.0]), 3, 3)
+    assert "3x apart" in wide and "measure a configuration between" in wide
 
 
 # --- the gains file and the command line ------------------------------------------------------
