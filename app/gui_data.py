@@ -81,9 +81,16 @@ class DataMixin:
         if self._loading:
             return
         self.request_design()
+        self._show_as_held()
+
+    def _show_as_held(self) -> None:
+        """After a request that changes the data designed on (other joints closed, the schedule):
+        the controls that choose it as the server holds them now (the old ones when the request was
+        refused), the tab's configurations, the data plots and the pose."""
         self._loading = True
         try:
-            self.closed_cb.value = self.state.settings[self.state.joint].closed  # refused: back to what it was
+            s = self.state.settings[self.state.joint]
+            self.schedule_dd.value, self.closed_cb.value, self.method.value = s.schedule, s.closed, s.method
             self.config_dd.options = self.state.names
             self.config_dd.value = self.state.config
         finally:

@@ -326,16 +326,7 @@ class LayoutMixin:
             if changed:
                 self.notify("Schedule", "; ".join(changed))
         self.request_design()
-        self._loading = True
-        try:  # the settings the server holds now (the old ones when the request was refused)
-            s = self.state.settings[self.state.joint]
-            self.schedule_dd.value, self.closed_cb.value, self.method.value = s.schedule, s.closed, s.method
-            self.config_dd.options = self.state.names
-            self.config_dd.value = self.state.config
-        finally:
-            self._loading = False
-        self._draw_data()
-        self._show_pose()
+        self._show_as_held()
 
     def load_settings(self, settings: TuneSettings) -> None:
         """Set every control to ``settings`` and design with them (one request, not one per control)."""
