@@ -263,12 +263,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"largest pole radius along the task {radius:.5f}")
         for note in arm.notes:
             print(note)
-        for line in rate_lines(arm, result):
+        rates = theta_rates(arm, result)
+        for line in rate_lines(rates):
             print(line)
     if args.json:
         doc = result.to_dict()
         if args.schedule is not None:
-            doc["design"] = {**_scheduled_doc(arm, radius), "theta_rates": {str(j): r for j, r in theta_rates(arm, result).items()}}
+            doc["design"] = {**_scheduled_doc(arm, radius), "theta_rates": {str(j): r for j, r in rates.items()}}
         _write_json(args.json, doc)
         print(f"-> {args.json}")
     if args.save_gains:
@@ -320,14 +321,14 @@ def acoustic_table(rows: Sequence[tuple[str, list]]) -> str:
     return "\n".join(lines)
 
 
-def schedule_lines(arm, result=None) -> str:
+def schedule_lines(arm, rates: dict[int, dict] | None = None) -> str:
     """Per joint of a ScheduledArm one short line: scheduled over which theta, or why it runs its
-    fixed design; with the task's ``result`` (a DrummingResult) also how fast theta moved along it."""
+    fixed design; with the task's :func:`theta_rates` also how fast theta moved along it."""
     lines = [f"{SCHEDULED_LABEL} (degree {arm.degree} on theta = M(q)[j,j]; "
              f"{'stable' if arm.check.stable else 'UNSTABLE'} together on the matrix data, frozen at each pose):"]
     lines += [f"  joint {j}: {arm.status[j]}" for j in sorted(arm.status)]
-    if result is not None:
-        lines += rate_lines(arm, result)
+    if rates is not None:
+        lines += rate_lines(rates)
     return "\n".join(lines)
 
 
@@ -344,9 +345,8 @@ def theta_rates(arm, result) -> dict[int, dict]:
     return out
 
 
-def rate_lines(arm, result) -> list[str]:
-    """The lines of :func:`theta_rates`."""
-    rates = theta_rates(arm, result)
+def rate_lines(rates: dict[int, dict]) -> list[str]:
+    """The lines of :func:`theta_rates`' figures."""
     if not rates:
         return []
     lines = ["theta along the task (the simulated link angles): its range, its largest |d theta/dt| / theta, and that "
@@ -367,7 +367,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         check_output(args.json, "--json", "compare.json")
     plan = _plan(args.transition)  # checks the transition before the designs
     rows, sounds, docs = [], [], []
-    scheduled = scheduled_result = None
+    scheduled = scheduled_rates = None
     for method in METHODS + ((SCHEDULED_LABEL,) if args.schedule else ()):
         with Progress(f"compare: {method}") as progress:
             if method == SCHEDULED_LABEL:
@@ -380,8 +380,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             result = run_drumming(controllers, transition_s=args.transition, feedforward=args.feedforward,
                                   method=method, plan=plan, progress=progress)
         if method == SCHEDULED_LABEL:
-            scheduled_result = result
-            design_doc["theta_rates"] = {str(j): r for j, r in theta_rates(arm, result).items()}
+            scheduled_rates = theta_rates(arm, result)  # one pass of Pinocchio over the run, for the JSON and the lines
+            design_doc["theta_rates"] = {str(j): r for j, r in scheduled_rates.items()}
         rows.append((method, result.joints))
         sounds.append((method, result.consistency))
         docs.append({"method": method, "realtime_factor": result.realtime_factor,
@@ -397,7 +397,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     print(acoustic_table(sounds))
     if scheduled is not None:
         print()
-        print(schedule_lines(scheduled, scheduled_result))
+        print(schedule_lines(scheduled, scheduled_rates))
     if args.json:
         _write_json(args.json, {"format": "fjrtune.drumming-compare/1", "transition_s": args.transition, "methods": docs})
         print(f"-> {args.json}")
