@@ -13,6 +13,12 @@ with :func:`fjrtune.solver.multiloop.check_controllers` on the tab's matrix data
 around the tab's joints here: that takes 10-40 s per change, while the check takes a fraction of
 a second, and the set checked is the set the drumming preview runs (:mod:`.preview`), so the
 verdict describes what the preview shows.
+
+A joint the tab runs a schedule on is closed with its drive's schedule frozen at each
+configuration's theta for that joint (the controller the drive runs at that pose,
+:func:`fjrtune.solver.multiloop.frozen_controllers`); matrix data without theta cannot freeze it,
+and the check closes that joint with its fixed design and says so (:class:`ScheduleUse`). The
+drumming preview runs a scheduled joint's fixed design.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
+import numpy as np
+
 from fjrtune.robot.coupled_design import MIN_DECAY_1_S, NoMatrixData, arm_matrix
 from fjrtune.robot.params import N_JOINTS
 from fjrtune.solver.cancel import raise_if_cancelled
@@ -31,7 +39,8 @@ from fjrtune.solver.coupled import CoupledCheck
 from fjrtune.solver.frf import MAX_FRF_BYTES
 from fjrtune.solver.frf_matrix import FRFMatrixData
 from fjrtune.solver.limits import check_design_size
-from fjrtune.solver.multiloop import check_controllers
+from fjrtune.solver.multiloop import check_controllers, matrix_thetas
+from fjrtune.solver.scheduled import ScheduledController
 
 from .datasets import is_bundled
 from .markup import literal
@@ -369,6 +378,10 @@ class CoupledRequest:
         (:func:`own_data`): that file. With the bundled matrix data such a set is not checked.
     effective : frozenset of int
         The designed joints whose design was made on their effective plant (other joints closed).
+    schedules : mapping joint -> ScheduledDesign
+        The designed joints that run a schedule (``DesignOutcome.scheduled`` with a schedule
+        found): checked with the drive's schedule (``discrete``) frozen at each configuration's
+        theta instead of ``designs[j]``, their fixed design.
     """
 
     matrix: FRFMatrixData | None
@@ -378,6 +391,43 @@ class CoupledRequest:
     specs: Mapping[int, Any]
     sources: Mapping[int, str] = field(default_factory=dict)
     effective: frozenset = frozenset()
+    schedules: Mapping[int, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ScheduleUse:
+    """How the check closed a scheduled joint.
+
+    Attributes
+    ----------
+    joint : int
+    frozen : bool
+        True: its schedule frozen at each configuration's theta; False: its fixed design (``reason``).
+    thetas : tuple of float
+        With ``frozen``, per configuration the theta it was frozen at (the matrix data's theta of
+        the joint, clamped to the schedule's verified range, as the drive clamps it).
+    clamped : tuple of str
+        The configurations whose theta lies outside the verified range.
+    theta_range : tuple of float
+        The schedule's verified range.
+    reason, fix : str
+        Without ``frozen``: what the data lack and what the check did instead, and what to do.
+    """
+
+    joint: int
+    frozen: bool
+    thetas: tuple = ()
+    clamped: tuple = ()
+    theta_range: tuple = ()
+    reason: str = ""
+    fix: str = ""
+
+    def to_dict(self, names: list[str]) -> dict:
+        """The ``coupled`` block's entry of the joint (:func:`fjrtune.app.export.checked_set`)."""
+        if not self.frozen:
+            return {"checked": "fixed design", "reason": self.reason, "fix": self.fix}
+        return {"checked": "schedule frozen at each configuration's theta", "theta_range": list(self.theta_range),
+                "theta": dict(zip(names, self.thetas)), "clamped": list(self.clamped)}
 
 
 @dataclass(frozen=True)
@@ -389,16 +439,19 @@ class CoupledVerdict:
     request : CoupledRequest
     matrix : FRFMatrixData
     check : CoupledCheck
-    controllers : dict joint -> Controller
-        The set that was checked.
+    controllers : dict joint -> Controller or ScheduledController
+        The set that was checked (a scheduled joint's schedule, frozen per configuration).
     seconds : float
+    schedules : dict joint -> ScheduleUse
+        How each scheduled joint of the request was closed (empty without one).
     """
 
     request: CoupledRequest
     matrix: FRFMatrixData
     check: CoupledCheck
-    controllers: dict[int, Controller]
+    controllers: dict[int, Controller | ScheduledController]
     seconds: float
+    schedules: dict[int, ScheduleUse] = field(default_factory=dict)
 
     @property
     def stable(self) -> bool:
@@ -441,8 +494,57 @@ def run_coupled(request: CoupledRequest, cancel: Any = None) -> CoupledVerdict:
     defaults = default_controllers(request.method, cancel) if missing else {}
     raise_if_cancelled(cancel)
     controllers = {j: request.designs[j].discrete if j in request.designs else defaults[j] for j in joints}
+    uses = _schedule_uses(matrix, request)
+    controllers.update({j: request.schedules[j].discrete for j, use in uses.items() if use.frozen})
+    # without a frozen schedule the set is all fixed controllers: check_controllers' fixed path, as before
     check = check_controllers(matrix, controllers, [request.specs.get(j) or robot_spec(j) for j in joints], cancel)
-    return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0)
+    return CoupledVerdict(request, matrix, check, controllers, time.perf_counter() - t0, uses)
+
+
+def _schedule_uses(matrix: FRFMatrixData, request: CoupledRequest) -> dict[int, ScheduleUse]:
+    """How each scheduled joint of ``request`` is closed on ``matrix``: frozen at each
+    configuration's theta, or (the data carry no theta) its fixed design, with the reason."""
+    scheduled = sorted(j for j in request.schedules if j in request.designs)
+    if not scheduled:
+        return {}
+    try:
+        thetas = matrix_thetas(matrix)
+    except ValueError:
+        missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
+        where = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+        return {j: ScheduleUse(j, False, reason=f"the matrix data carry no theta for joint {j}: the whole-arm check uses the "
+                                                f"fixed design",
+                               fix=f"to check joint {j}'s schedule, give each configuration of the matrix data its theta "
+                                   f"(none on {where}): a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)")
+                for j in scheduled}
+    out = {}
+    for j in scheduled:
+        lo, hi = request.schedules[j].discrete.theta_range
+        theta = thetas[:, j - 1]
+        outside = (theta < lo) | (theta > hi)
+        # clamped as multiloop.frozen_controllers (and the drive) clamp it: the values the check froze at
+        out[j] = ScheduleUse(j, True, tuple(float(t) for t in np.clip(theta, lo, hi)),
+                             tuple(cfg.name for cfg, o in zip(matrix.configs, outside) if o), (lo, hi))
+    return out
+
+
+def schedule_text(verdict: CoupledVerdict) -> str:
+    """What the check did with the set's scheduled joints, in plain words ("" without one); the
+    fix for data without theta is :func:`schedule_fixes`'."""
+    parts = []
+    for j, use in sorted(verdict.schedules.items()):
+        if not use.frozen:
+            parts.append(use.reason)
+            continue
+        clamped = (f", clamped to its verified range {use.theta_range[0]:.4g}-{use.theta_range[1]:.4g} at "
+                   f"{', '.join(use.clamped)}" if use.clamped else "")
+        parts.append(f"joint {j}: schedule frozen at each configuration's theta{clamped}")
+    return "; ".join(parts)
+
+
+def schedule_fixes(verdict: CoupledVerdict) -> list[str]:
+    """For each scheduled joint the check could not freeze, what to do (empty when none)."""
+    return [use.fix for _, use in sorted(verdict.schedules.items()) if not use.frozen]
 
 
 # --- text ------------------------------------------------------------------------------------
@@ -461,8 +563,10 @@ def verdict_html(verdict: CoupledVerdict) -> str:
     """
     check, req = verdict.check, verdict.request
     n = len(check.configs)
+    # the scheduled joints' part stays in the head: the one part the status shows unfolded
+    scheduled = f"; {literal(schedule_text(verdict))}" if verdict.schedules else ""
     if check.stable:
-        head = f"<b>Whole arm: stable</b> on {literal(verdict.matrix.source)} ({n} configurations)"
+        head = f"<b>Whole arm: stable</b> on {literal(verdict.matrix.source)} ({n} configurations{scheduled})"
     else:
         bad = [c.name for c in check.configs if not c.stability.stable]
         loops = [j for j in range(1, N_JOINTS + 1) if not all(a.stable for a in verdict.loops(j))]
@@ -471,7 +575,8 @@ def verdict_html(verdict: CoupledVerdict) -> str:
             parts.append("all loops together unstable or unresolved on " + ", ".join(f"<code>{literal(b)}</code>" for b in bad))
         if loops:
             parts.append(f"joint(s) {_joint_list(loops)} unstable on their effective plants")
-        head = f"<b>Whole arm: UNSTABLE</b> on {literal(verdict.matrix.source)} ({n} configurations): " + "; ".join(parts)
+        head = (f"<b>Whole arm: UNSTABLE</b> on {literal(verdict.matrix.source)} ({n} configurations{scheduled}): "
+                + "; ".join(parts))
     worst = check.least_damped
     if worst is None:
         mode = "least damped mode: none resolved by the data"
@@ -490,7 +595,8 @@ def verdict_html(verdict: CoupledVerdict) -> str:
         who.append(f"{_joint_list(others)}: {literal(req.method)} coupled-aware defaults")
     uploaded = "".join(f" · joint {j} designed on your {literal(src)}, checked with {literal(verdict.matrix.source)}"
                        for j, src in sorted(req.sources.items()))
-    return f"{head} · {mode} · {'; '.join(who)}{uploaded}"
+    fixes = "".join(f" · {literal(fix)}" for fix in schedule_fixes(verdict))
+    return f"{head} · {mode} · {'; '.join(who)}{uploaded}{fixes}"
 
 
 def no_matrix_html(reason: str) -> str:

@@ -7,7 +7,10 @@ the numbers: the units of e and u and the signs (u = C e, e = r - y), where each
 came from, the spec it was designed for and what its drive controller reaches.
 
 The all-joints files are the set on the tab's screen, the set its whole-arm line checked
-(:func:`checked_set`): nothing is redesigned on export.
+(:func:`checked_set`): nothing is redesigned on export. A joint running a schedule is written with
+its ``scheduled`` block (the gains) and its drive schedule (the header), and the ``coupled`` block
+says how the check closed it (its schedule frozen at each configuration's theta, or its fixed
+design when the matrix data carry no theta).
 """
 
 from __future__ import annotations
@@ -177,8 +180,9 @@ class CheckedSet:
     gains : dict joint -> Gains
     drive : dict joint -> DriveJoint
     coupled : dict or None
-        The check's ``coupled`` block (:meth:`fjrtune.solver.coupled.CoupledCheck.to_dict`);
-        None without matrix data.
+        The check's ``coupled`` block (:meth:`fjrtune.solver.coupled.CoupledCheck.to_dict`), with
+        a ``scheduled`` entry per scheduled joint saying how it was checked
+        (:meth:`fjrtune.app.coupled.ScheduleUse.to_dict`); None without matrix data.
     coupled_line : str
         The verdict in one plain line ("" without one).
     """
@@ -209,7 +213,8 @@ def checked_set(outcomes: Mapping[int, Any], verdict: Any, default_designs: Mapp
     Raises
     ------
     ValueError
-        When the verdict is of another set (a design or a check still running), or nothing is
+        When the verdict is of another set (a design or a check still running, or a check of a
+        joint's fixed design while it runs a schedule, or the other way round), or nothing is
         designed.
     """
     if verdict is None:
@@ -218,7 +223,9 @@ def checked_set(outcomes: Mapping[int, Any], verdict: Any, default_designs: Mapp
         return CheckedSet({j: outcome_gains(o) for j, o in sorted(outcomes.items())},
                           {j: _drive_of(o) for j, o in sorted(outcomes.items())}, None, "")
     checked = verdict.request.designs
-    if set(checked) != set(outcomes) or any(checked[j] is not o.design for j, o in outcomes.items()):
+    schedules = verdict.request.schedules
+    if set(checked) != set(outcomes) or any(checked[j] is not o.design for j, o in outcomes.items()) \
+            or any(schedules.get(j) is not (o.scheduled if o.schedule is not None else None) for j, o in outcomes.items()):
         raise ValueError("the whole-arm check of the designs on screen has not finished")
     gains, drive = {}, {}
     method = verdict.request.method
@@ -237,21 +244,35 @@ def checked_set(outcomes: Mapping[int, Any], verdict: Any, default_designs: Mapp
             text = f"{method} coupled-aware default (not designed in this tab)"
             gains[j] = Gains(controller, controller, "direct", method, frf={"joint": j, "provenance": text})
             drive[j] = DriveJoint(controller, text, {}, signals=signals_block())
-    return CheckedSet(gains, drive, verdict.check.to_dict(), coupled_line(verdict))
+    block = verdict.check.to_dict()
+    uses = verdict.schedules
+    if uses:
+        names = [c.name for c in verdict.matrix.configs]
+        block["scheduled"] = {str(j): use.to_dict(names) for j, use in sorted(uses.items())}
+    return CheckedSet(gains, drive, block, coupled_line(verdict))
 
 
 def _drive_of(outcome: Any) -> DriveJoint:
-    return DriveJoint.of(outcome.design, provenance(outcome), outcome_gains(outcome).signals)
+    """A tab's design for the header: its drive's controller and, running a schedule, the drive's
+    schedule beside it."""
+    drive = DriveJoint.of(outcome.design, provenance(outcome), outcome_gains(outcome).signals)
+    if outcome.schedule is not None:
+        drive = replace(drive, scheduled=outcome.scheduled.discrete)
+    return drive
 
 
 def coupled_line(verdict: Any) -> str:
-    """The whole-arm verdict in one plain line for a file (no markup)."""
+    """The whole-arm verdict in one plain line for a file (no markup), with how each scheduled
+    joint was checked."""
+    from .coupled import schedule_text
+
     check = verdict.check
     state = "stable" if check.stable else "UNSTABLE"
     worst = check.least_damped
     mode = "" if worst is None else f"; least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s"
+    scheduled = f"; {schedule_text(verdict)}" if verdict.schedules else ""
     return (f"whole arm {state} on {verdict.matrix.source} ({len(check.configs)} configurations, all loops closed "
-            f"together){mode}")
+            f"together{scheduled}){mode}")
 
 
 def biquads(controller: Controller) -> np.ndarray:

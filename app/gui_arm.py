@@ -5,6 +5,8 @@ checks the tab's current set (:mod:`.coupled`); the verdict, rendered in that wo
 (:func:`render_coupled`), goes under the status line and into the "Coupled" tab through the UI
 layer. A set with the user's own joint data (:func:`.coupled.own_data`) is checked on the user's
 matrix data only: the bundled matrix is the Panda's, and the line says so instead of a verdict.
+A joint running a schedule is checked with its drive's schedule frozen at each configuration's
+theta (:class:`.coupled.ScheduleUse`), and the line says so.
 """
 
 from __future__ import annotations
@@ -32,13 +34,17 @@ class CoupledView:
 
 def render_coupled(verdict: CoupledVerdict) -> CoupledView:
     """The verdict line, the configurations' table, and the request's joint's effective loop
-    over its SISO loop (the same discrete controller) with that loop's margins."""
+    over its SISO loop (the same discrete controller: a schedule's frozen at the configurations
+    of the joint's own FRF) with that loop's margins."""
     req = verdict.request
     joint = req.joint
     line = verdict_html(verdict)
     loops = verdict.loops(joint)
     design = req.designs.get(joint)
-    siso = list(design.discrete_analysis) if design is not None else []
+    use = verdict.schedules.get(joint)
+    frozen = use is not None and use.frozen
+    siso = (list(req.schedules[joint].discrete_analysis) if frozen else
+            list(design.discrete_analysis) if design is not None else [])
     spec = req.specs.get(joint)
     if spec is None:
         from fjrtune.robot.controllers import robot_spec
@@ -50,6 +56,11 @@ def render_coupled(verdict: CoupledVerdict) -> CoupledView:
         whose = f"{literal(req.method)} default (not designed in this tab)"
     elif on_effective:
         whose = "designed here on its effective plant, other joints closed"
+    elif frozen:
+        whose = (f"its schedule frozen at each configuration's theta, SISO on "
+                 f"{literal(design.frf.source or 'its FRF')} at its own theta")
+    elif use is not None:  # the matrix data have no theta: its fixed design was checked
+        whose = f"its fixed design (no theta in the matrix data), SISO on {literal(design.frf.source or 'its FRF')}"
     else:
         whose = f"as designed here, SISO on {literal(design.frf.source or 'its FRF')}"
     title = f"joint {joint} ({whose}): effective loop on {literal(verdict.matrix.source)}, other loops closed"
@@ -69,6 +80,29 @@ def render_coupled(verdict: CoupledVerdict) -> CoupledView:
     )
 
 
+def current_set(state: Any, matrix: Any) -> CoupledRequest:
+    """The check of a tab's current set: its last good design of each joint's current data
+    (a schedule, when the solver found one, as its drive runs it), on the tab's ``matrix``
+    (None: the bundled one).
+
+    Parameters
+    ----------
+    state : SessionState
+    matrix : FRFMatrixData or None
+    """
+    outcomes = dict(state.outcomes)  # the design worker may add one meanwhile
+    datasets = dict(state.datasets)
+    # a design for data the joint no longer has is not the tab's design any more
+    current = {j: o for j, o in outcomes.items() if datasets.get(j) is o.request.frf}
+    return CoupledRequest(
+        matrix, state.joint, state.settings[state.joint].method,
+        {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
+        own_data(datasets, dict(state.settings)), frozenset(j for j, o in current.items() if o.design_frf is not None),
+        # a tab's schedule is what its drive runs: checked frozen at each configuration, not its fixed design
+        {j: o.scheduled for j, o in current.items() if o.schedule is not None},
+    )
+
+
 class ArmCheckMixin:
     """The whole-arm check of a :class:`~fjrtune.app.dashboard.ClientSession`."""
 
@@ -79,16 +113,7 @@ class ArmCheckMixin:
         """Hand the tab's current set of designs to the coupled worker (newest wins)."""
         if self._closed:
             return
-        state = self.state
-        outcomes = dict(state.outcomes)  # the design worker may add one meanwhile
-        datasets = dict(state.datasets)
-        # a design for data the joint no longer has is not the tab's design any more
-        current = {j: o for j, o in outcomes.items() if datasets.get(j) is o.request.frf}
-        self.coupled_worker.submit(CoupledRequest(
-            self.matrix, state.joint, state.settings[state.joint].method,
-            {j: o.design for j, o in current.items()}, {j: o.request.settings.spec() for j, o in current.items()},
-            own_data(datasets, dict(state.settings)), frozenset(j for j, o in current.items() if o.design_frf is not None),
-        ))
+        self.coupled_worker.submit(current_set(self.state, self.matrix))
 
     def _deliver_coupled(self, _request: CoupledRequest, verdict: CoupledVerdict) -> None:
         """The coupled worker's verdict, rendered here and shown by the UI layer."""

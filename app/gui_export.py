@@ -129,18 +129,8 @@ class ExportMixin:
 
     @guarded("Download C header")
     def _on_download_header(self, _event: Any) -> None:
-        self._export_all("fjrtune_gains.h", lambda cs: export.c_header(self._with_schedules(cs), cs.coupled_line).encode("utf-8"))
-
-    def _with_schedules(self, checked: export.CheckedSet) -> dict[int, export.DriveJoint]:
-        """The header's joints, each scheduled design's drive schedule beside its fixed controller.
-
-        The schedule is the design's own (``ScheduledDesign.discrete``) of the outcome whose fixed
-        design the set holds: the set's verdict checked that fixed design, not the schedule."""
-        drive = dict(checked.drive)
-        for j, outcome in dict(self.state.outcomes).items():
-            if j in drive and outcome.schedule is not None and drive[j].controller is outcome.design.discrete:
-                drive[j] = dataclasses.replace(drive[j], scheduled=outcome.scheduled.discrete)
-        return drive
+        # a scheduled joint's drive schedule is in the set beside its fixed biquads (export._drive_of)
+        self._export_all("fjrtune_gains.h", lambda cs: export.c_header(cs.drive, cs.coupled_line).encode("utf-8"))
 
     def _export_all(self, filename: str, render: Callable[[export.CheckedSet], bytes]) -> None:
         """Wait for the set on screen off the callback thread, then send the file."""

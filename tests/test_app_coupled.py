@@ -317,3 +317,155 @@ def test_own_joint_data_is_not_checked_on_the_bundled_matrix_and_says_why(tab_de
     assert verdict.matrix.source == "small.csv"
     assert "joint 3 designed on your mine.csv, checked with small.csv" in plain(verdict_html(verdict))
     assert plain(coupled.unchecked_html(NoMatrixData("joint(s) 8"))).startswith("Whole arm: no matrix data (joint(s) 8)")
+
+
+# --- issue 21, item 4: a scheduled tab's whole-arm check, frozen at each configuration --------------
+
+
+SCHEDULED = 1  # the bundled joint 1: the quickest to schedule (3-4 s), its theta M11 spans 35x
+
+
+@pytest.fixture(scope="module")
+def scheduled_tab():
+    """A tab as the dashboard holds it: joint 1 with an affine schedule (fjrtune, on its own FRF),
+    joint 3 with the heuristic design and the current joint (so that the heuristic's defaults, ~2 s,
+    close the others rather than fjrtune's, 10-40 s)."""
+    from fjrtune.app.design_service import DesignCache, run_design
+    from fjrtune.app.state import SessionState
+
+    data = load_datasets()
+    state = SessionState({SCHEDULED: data[SCHEDULED], JOINT: data[JOINT]}, joint=SCHEDULED)
+    cache = DesignCache()
+    scheduled = dataclasses.replace(state.settings[SCHEDULED], closed=False, schedule="affine")
+    assert state.accept(run_design(state.update_settings(scheduled), cache=cache))
+    state.select_joint(JOINT)
+    assert state.accept(run_design(state.update_settings(TuneSettings(method=METHOD)), cache=cache))
+    assert state.outcomes[SCHEDULED].schedule is not None, state.outcomes[SCHEDULED].scheduled.result.diagnosis
+    return state
+
+
+def frozen_reference(matrix, controllers, schedule, joint, specs):
+    """The check of ``controllers`` with ``joint``'s ``schedule`` frozen by hand at each
+    configuration's theta of that joint, clamped to its verified range (what the drive runs there),
+    one configuration at a time with check_decentralized; and the thetas it froze at."""
+    lo, hi = schedule.theta_range
+    configs, thetas = [], []
+    for cfg in matrix.configs:
+        theta = min(max(float(cfg.theta[joint - 1]), lo), hi)
+        thetas.append(theta)
+        frozen = {**controllers, joint: schedule.at(theta)}
+        configs += check_decentralized((cfg,), [frozen[j] for j in range(1, N_JOINTS + 1)], specs).configs
+    return configs, thetas
+
+
+def test_a_scheduled_tab_is_checked_with_its_schedule_frozen_at_each_configuration_s_theta(scheduled_tab, monkeypatch):
+    from fjrtune.app import gui_arm
+    from fjrtune.app.gui_arm import current_set, render_coupled
+    from fjrtune.solver.multiloop import check_controllers
+
+    state = scheduled_tab
+    outcome = state.outcomes[SCHEDULED]
+    request = current_set(state, None)
+    # the tab's set: the schedule as the drive runs it (in z at 1 kHz), beside the fixed design
+    assert request.schedules == {SCHEDULED: outcome.scheduled} and request.designs[SCHEDULED] is outcome.design
+    assert request.method == METHOD
+    verdict = run_coupled(request)
+    drive = outcome.scheduled.discrete
+    assert drive.ts_s == 0.001 and verdict.controllers[SCHEDULED] is drive
+    # the reference: each configuration checked with the schedule frozen by hand at the matrix's theta of joint 1
+    matrix = coupled.bundled_matrix()
+    fixed = {**design_arm(METHOD).controllers, JOINT: state.outcomes[JOINT].design.discrete}
+    specs = [request.specs.get(j) or robot_spec(j) for j in range(1, N_JOINTS + 1)]
+    ref, thetas = frozen_reference(matrix, fixed, drive, SCHEDULED, specs)
+    assert [c.name for c in verdict.check.configs] == matrix.names
+    for mine, theirs in zip(verdict.check.configs, ref):
+        assert (mine.stability.stable, mine.stability.unstable_poles) == (theirs.stability.stable, theirs.stability.unstable_poles)
+        for a, b in zip(mine.loops, theirs.loops):
+            np.testing.assert_array_equal(a.L, b.L)
+    use = verdict.schedules[SCHEDULED]
+    assert use.frozen and use.thetas == pytest.approx(thetas, rel=0, abs=0)
+    # the bundled matrix's M11 (0.145-2.80 kg m^2) lies inside the range verified on joint 1's FRF (0.109-3.77)
+    assert use.clamped == () and use.theta_range == drive.theta_range
+    # frozen, not the fixed design: joint 1's loop differs from the fixed set's check, which is
+    # check_controllers' fixed path exactly as before (bit for bit)
+    as_fixed = run_coupled(dataclasses.replace(request, schedules={}))
+    before = check_controllers(matrix, {**fixed, SCHEDULED: outcome.design.discrete}, specs)
+    assert as_fixed.schedules == {} and as_fixed.controllers[SCHEDULED] is outcome.design.discrete
+    for mine, theirs in zip(as_fixed.check.configs, before.configs):
+        for a, b in zip(mine.loops, theirs.loops):
+            np.testing.assert_array_equal(a.L, b.L)
+    assert max(np.max(np.abs(a.loops[0].L / b.loops[0].L - 1)) for a, b in zip(verdict.check.configs, before.configs)) > 0.01
+    # the line says so, in the part the status shows unfolded
+    text = plain(verdict_html(verdict))
+    head = text.split(" · ")[0]
+    assert head.startswith(f"Whole arm: {'stable' if verdict.stable else 'UNSTABLE'} on matrix.csv (8 configurations; "
+                           "joint 1: schedule frozen at each configuration's theta)"), head
+    assert "schedule" not in plain(verdict_html(as_fixed))  # a fixed tab's line as before
+    # the Coupled tab's SISO curves are the drive's schedule frozen at joint 1's own configurations
+    drawn = {}
+
+    def draw(effective, siso, spec, title="", label=""):
+        drawn.update(effective=effective, siso=siso, title=title)
+        return None
+
+    monkeypatch.setattr(gui_arm.plots, "draw_coupled_nyquist", draw)
+    render_coupled(dataclasses.replace(verdict, request=dataclasses.replace(request, joint=SCHEDULED)))
+    assert drawn["siso"] == list(outcome.scheduled.discrete_analysis)
+    assert drawn["effective"] == verdict.loops(SCHEDULED)
+    assert "its schedule frozen at each configuration" in plain(drawn["title"])
+
+
+def test_a_schedule_on_matrix_data_without_theta_is_checked_fixed_and_the_line_says_what_to_do(scheduled_tab):
+    from fjrtune.app.gui_arm import current_set
+    from fjrtune.app.gui_render import whole_arm_markdown
+
+    state = scheduled_tab
+    outcome = state.outcomes[SCHEDULED]
+    matrix = arm_matrix(small_matrix())  # from arrays: no theta on its configurations
+    assert all(cfg.theta is None for cfg in matrix.configs)
+    request = current_set(state, matrix)
+    verdict = run_coupled(request)  # no traceback: a verdict of the fixed design
+    assert verdict.controllers[SCHEDULED] is outcome.design.discrete
+    use = verdict.schedules[SCHEDULED]
+    assert not use.frozen and use.thetas == ()
+    reference = run_coupled(dataclasses.replace(request, schedules={}))  # the same set as fixed designs
+    for mine, theirs in zip(verdict.check.configs, reference.check.configs):
+        for a, b in zip(mine.loops, theirs.loops):
+            np.testing.assert_array_equal(a.L, b.L)
+    text = plain(verdict_html(verdict))
+    head, *details = text.split(" · ")
+    assert ("(2 configurations; the matrix data carry no theta for joint 1: the whole-arm check uses the fixed design)"
+            in head), head
+    assert details[-1] == ("to check joint 1's schedule, give each configuration of the matrix data its theta (none on p1, "
+                           "p2): a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)")
+    assert "&#60;config&#62;" in verdict_html(verdict)  # escaped, not a tag
+    assert "<details>" in whole_arm_markdown(verdict_html(verdict))
+    # the tab keeps its schedule: nothing is changed by the check
+    assert state.outcomes[SCHEDULED] is outcome and state.settings[SCHEDULED].schedule == "affine"
+
+
+def test_a_schedule_is_clamped_to_its_verified_range_where_the_matrix_theta_lies_outside(tab_design):
+    # a hand-made schedule of joint 3: its heuristic design's gain times (1 + 0.3 x), verified over
+    # only the middle of the matrix's theta of joint 3 (0.38-1.38 kg m^2)
+    from types import SimpleNamespace
+
+    from fjrtune.solver.scheduled import ScheduledController
+
+    design, spec = tab_design
+    c = design.discrete
+    lo, hi = 0.6, 1.0
+    schedule = ScheduledController((c.num, 0.3 * c.num), (c.den, np.zeros_like(c.den)), 0.8, 0.2, (lo, hi), c.ts_s)
+    request = CoupledRequest(None, JOINT, METHOD, {JOINT: design}, {JOINT: spec},
+                             schedules={JOINT: SimpleNamespace(discrete=schedule)})
+    verdict = run_coupled(request)
+    matrix = coupled.bundled_matrix()
+    theta = np.array([cfg.theta[JOINT - 1] for cfg in matrix.configs])
+    use = verdict.schedules[JOINT]
+    np.testing.assert_array_equal(use.thetas, np.clip(theta, lo, hi))
+    assert use.clamped == tuple(n for n, t in zip(matrix.names, theta) if not lo <= t <= hi) and use.clamped
+    specs = [spec if j == JOINT else robot_spec(j) for j in range(1, N_JOINTS + 1)]
+    ref, _ = frozen_reference(matrix, dict(design_arm(METHOD).controllers), schedule, JOINT, specs)
+    for mine, theirs in zip(verdict.check.configs, ref):
+        for a, b in zip(mine.loops, theirs.loops):
+            np.testing.assert_array_equal(a.L, b.L)
+    assert f"clamped to its verified range 0.6-1 at {', '.join(use.clamped)}" in plain(verdict_html(verdict))

@@ -207,10 +207,10 @@ def fake_verdict(outcomes, default_controller):
     from fjrtune.solver.coupled import CoupledCheck
 
     controllers = {1: outcomes[1].design.discrete, 2: outcomes[2].design.discrete, 3: default_controller}
-    request = SimpleNamespace(designs={j: o.design for j, o in outcomes.items()}, method="heuristic")
+    request = SimpleNamespace(designs={j: o.design for j, o in outcomes.items()}, method="heuristic", schedules={})
     check = CoupledCheck(["1", "2", "3"], [], 0.001, "matrix.csv")
     return SimpleNamespace(request=request, controllers=controllers, check=check,
-                           matrix=SimpleNamespace(source="matrix.csv"))
+                           matrix=SimpleNamespace(source="matrix.csv"), schedules={})
 
 
 def test_all_joints_are_the_designs_on_screen_and_the_verdict_shown_not_redesigned(outcomes):
@@ -244,3 +244,102 @@ def test_a_verdict_of_another_set_is_not_exported(outcomes):
     assert sorted(alone.gains) == [1, 2] and alone.coupled is None
     with pytest.raises(ValueError, match="no joint has a design yet"):
         checked_set({}, None, {})
+
+
+# --- issue 21, item 4: the arm's export with a scheduled tab --------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scheduled_tab():
+    """A tab with the bundled joint 1 on an affine schedule (fjrtune, its own FRF) and joint 3 on
+    the heuristic design, the current joint (the heuristic's defaults close the others: ~2 s)."""
+    import dataclasses
+
+    from fjrtune.app.datasets import load_datasets
+    from fjrtune.app.design_service import DesignCache, run_design
+    from fjrtune.app.settings import TuneSettings
+    from fjrtune.app.state import SessionState
+
+    data = load_datasets()
+    state = SessionState({1: data[1], 3: data[3]}, joint=1)
+    cache = DesignCache()
+    assert state.accept(run_design(state.update_settings(dataclasses.replace(state.settings[1], closed=False, schedule="affine")),
+                                   cache=cache))
+    state.select_joint(3)
+    assert state.accept(run_design(state.update_settings(TuneSettings(method="heuristic")), cache=cache))
+    assert state.outcomes[1].schedule is not None, state.outcomes[1].scheduled.result.diagnosis
+    return state
+
+
+def test_all_joints_with_a_scheduled_tab_write_its_schedule_and_the_check_of_it(scheduled_tab):
+    import dataclasses
+
+    from fjrtune.app.coupled import bundled_matrix, run_coupled
+    from fjrtune.app.export import checked_set, outcome_gains
+    from fjrtune.app.gui_arm import current_set
+    from fjrtune.robot.controllers import design_arm
+    from fjrtune.solver.gains import read_gains_bytes
+
+    state = scheduled_tab
+    outcomes = dict(state.outcomes)
+    scheduled = outcomes[1]
+    request = current_set(state, None)
+    verdict = run_coupled(request)
+    checked = checked_set(outcomes, verdict, design_arm("heuristic").designs)
+    content = gains_set_json(checked.gains, checked.coupled)
+    doc = json.loads(content)
+    assert sorted(doc["joints"], key=int) == [str(j) for j in range(1, 8)]
+    # joint 1: its scheduled block, as the single-joint export writes it
+    single = json.loads(gains_json(outcome_gains(scheduled)))
+    assert doc["joints"]["1"]["scheduled"] == single["scheduled"] and single["scheduled"]["degree"] == 1
+    assert doc["joints"]["1"]["scheduled"]["discrete"]["num"] == [list(map(float, t)) for t in scheduled.scheduled.discrete.num]
+    assert "scheduled" not in doc["joints"]["3"]
+    back = read_gains_bytes(content, "all.json")
+    assert back[1].scheduled is not None and back[3].scheduled is None
+    # the coupled block: the verdict of what was checked, joint 1 frozen at each configuration's M11
+    matrix = bundled_matrix()
+    block = doc["coupled"]
+    assert block["stable"] == verdict.stable and block["configs"] == json.loads(json.dumps(verdict.check.to_dict()["configs"]))
+    assert block["scheduled"] == {"1": {
+        "checked": "schedule frozen at each configuration's theta",
+        "theta_range": list(scheduled.scheduled.discrete.theta_range),
+        "theta": {cfg.name: float(cfg.theta[0]) for cfg in matrix.configs},  # inside the verified range: not clamped
+        "clamped": []}}
+    # the header: joint 1's drive schedule beside its fixed biquads, and the check of the schedule
+    assert checked.drive[1].scheduled is scheduled.scheduled.discrete and checked.drive[3].scheduled is None
+    header = c_header(checked.drive, checked.coupled_line)
+    assert header.count("gain-scheduled on theta") == 1 and "Joint 1, gain-scheduled on theta" in header
+    assert (f" * Checked: whole arm {'stable' if verdict.stable else 'UNSTABLE'} on matrix.csv (8 configurations, all "
+            "loops closed together; joint 1: schedule frozen at each configuration's theta)") in header
+    # a verdict of another set is refused: joint 1's fixed design checked while it runs a schedule ...
+    as_fixed = run_coupled(dataclasses.replace(request, schedules={}))
+    with pytest.raises(ValueError, match="the whole-arm check of the designs on screen has not finished"):
+        checked_set(outcomes, as_fixed, {})
+    # ... and the schedule checked while the tab shows its fixed design
+    with pytest.raises(ValueError, match="the whole-arm check of the designs on screen has not finished"):
+        checked_set({**outcomes, 1: dataclasses.replace(scheduled, scheduled=None)}, verdict, {})
+
+
+def test_all_joints_on_matrix_data_without_theta_say_the_fixed_design_was_checked(scheduled_tab):
+    from fjrtune.app.coupled import bundled_matrix, run_coupled
+    from fjrtune.app.export import checked_set
+    from fjrtune.app.gui_arm import current_set
+    from fjrtune.robot.coupled_design import arm_matrix
+    from fjrtune.solver.frf_matrix import FRFMatrixData
+
+    state = scheduled_tab
+    cfgs = bundled_matrix().configs[:2]
+    matrix = arm_matrix(FRFMatrixData.from_arrays([c.freq_hz for c in cfgs], [c.response for c in cfgs],
+                                                  names=["p1", "p2"], source="no_theta.csv"))
+    verdict = run_coupled(current_set(state, matrix))
+    checked = checked_set(dict(state.outcomes), verdict, {})
+    doc = json.loads(gains_set_json(checked.gains, checked.coupled))
+    assert "scheduled" in doc["joints"]["1"]  # what the tab designed, as on screen
+    assert doc["coupled"]["source"] == "no_theta.csv"
+    assert doc["coupled"]["scheduled"] == {"1": {
+        "checked": "fixed design",
+        "reason": "the matrix data carry no theta for joint 1: the whole-arm check uses the fixed design",
+        "fix": ("to check joint 1's schedule, give each configuration of the matrix data its theta (none on p1, p2): "
+                "a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)")}}
+    assert checked.coupled_line.startswith("whole arm ") and (
+        "together; the matrix data carry no theta for joint 1: the whole-arm check uses the fixed design)") in checked.coupled_line
