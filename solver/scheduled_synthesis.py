@@ -13,12 +13,15 @@ zeta_i >= its zeta under the fixed design on every configuration. The S cone of 
 holds max(t_c r_i, f_i) with f_i that floor, and the Dinkelbach step raises t uniformly on the
 configurations above their floors. The fixed design (x^0 terms only) is the start.
 
-Between the measured configurations: the spec and the stability conditions are also held on FRFs
-interpolated in theta between neighbouring configurations (fjrtune.solver._theta_interp: exact
-for a joint whose theta is one body's inertia), at :data:`BETWEEN_CONFIGS` values per interval,
-where zeta is not asked; the result is then verified on :data:`VERIFY_CONFIGS` values per
-interval (the frozen loop's Nyquist test and the spec), and values that fail join the design's
-and it descends again. ``theta_range`` is the verified range.
+Between the measured configurations: the spec and the stability conditions are also held on frozen
+loops between neighbouring configurations, where zeta is not asked (:func:`between_points`). In an
+interval whose ends are at least fjrtune.solver._theta_interp.RESOLUTION (5 %) apart in theta, on
+FRFs interpolated in theta (exact for a joint whose theta is one body's inertia), at
+:data:`BETWEEN_CONFIGS` values; in a closer one, where theta does not tell its ends apart and no
+FRF is interpolated, each end's controller on the other end's data. The result is then verified
+at :data:`VERIFY_CONFIGS` values per interval (in a close one on both ends' data; the frozen
+loop's Nyquist test and the spec), and loops that fail join the design's and it descends again.
+``theta_range`` is the verified range.
 """
 
 from __future__ import annotations
@@ -237,12 +240,70 @@ def between_thetas(thetas: np.ndarray, per_interval: int) -> np.ndarray:
     return out.ravel()
 
 
-def _with_between(frf: FRFData, thetas: np.ndarray) -> tuple[FRFData, int]:
-    """``frf`` with interpolated configurations at ``thetas`` appended (on the common lines), and
+@dataclass(frozen=True)
+class _Points:
+    """Frozen loops between the measured configurations: the controller at ``thetas[k]`` closed on
+    the FRF interpolated there (``sources[k] < 0``) or on measured configuration ``sources[k]``'s
+    own data."""
+
+    thetas: np.ndarray
+    sources: np.ndarray
+
+    def __add__(self, other: "_Points") -> "_Points":
+        pairs = np.unique(np.column_stack([np.r_[self.thetas, other.thetas], np.r_[self.sources, other.sources]]), axis=0)
+        return _Points(pairs[:, 0], pairs[:, 1].astype(int))
+
+    def __len__(self) -> int:
+        return self.thetas.size
+
+    def pick(self, keep: np.ndarray) -> "_Points":
+        return _Points(self.thetas[keep], self.sources[keep])
+
+
+def between_points(thetas: np.ndarray, per_interval: int, ends: bool = False) -> _Points:
+    """The frozen loops that stand for theta between the measured configurations (in ``thetas``'
+    order of the data).
+
+    A wide interval (its ends at least :data:`fjrtune.solver._theta_interp.RESOLUTION` apart in
+    theta) gets ``per_interval`` values inside it, on FRFs interpolated there. In a close one
+    theta does not tell its ends apart, so the plant at a theta inside it may be either end's: the
+    controller there is closed on both ends' own data, at the ``per_interval`` values inside it,
+    or with ``ends`` at the two ends themselves crossed (each end's controller on the other's
+    data), the frozen controllers farthest from each end's own.
+    """
+    th = np.asarray(thetas, dtype=float)
+    order = np.argsort(th)
+    wide = theta_interp.interval_kinds(th)
+    values = between_thetas(th, per_interval).reshape(th.size - 1, per_interval)
+    pts_t, pts_s = [], []
+    for k, (lo, hi) in enumerate(zip(order[:-1], order[1:])):
+        if wide[k]:
+            pts_t.append(values[k])
+            pts_s.append(np.full(per_interval, -1))
+        elif ends:
+            pts_t.append(np.array([th[lo], th[hi]]))
+            pts_s.append(np.array([hi, lo]))
+        else:
+            pts_t.append(np.r_[values[k], values[k]])
+            pts_s.append(np.r_[np.full(per_interval, lo), np.full(per_interval, hi)])
+    if not pts_t:
+        return _Points(np.zeros(0), np.zeros(0, dtype=int))
+    return _Points(np.concatenate(pts_t), np.concatenate(pts_s).astype(int))
+
+
+def _with_between(frf: FRFData, points: _Points) -> tuple[FRFData, int]:
+    """``frf`` with the frozen loops of ``points`` appended as configurations (on the common lines:
+    each with its theta, the controller's, and its data, interpolated or a measured one's), and
     how many it had."""
     freq = theta_interp.common_lines_hz(frf)
-    g = theta_interp.interpolate(frf, thetas, freq)
-    extra = tuple(FRFConfig(f"theta={t:.6g}", freq, g[:, j], float(t)) for j, t in enumerate(thetas))
+    interpolated = points.sources < 0
+    g = np.empty((freq.size, len(points)), dtype=complex)
+    if np.any(interpolated):
+        g[:, interpolated] = theta_interp.interpolate(frf, points.thetas[interpolated], freq)
+    for k in np.flatnonzero(~interpolated):
+        g[:, k] = theta_interp._on_lines(frf.configs[points.sources[k]], freq)
+    extra = tuple(FRFConfig(f"theta={t:.6g}" if src < 0 else f"{frf.configs[src].name}'s data at theta={t:.6g}", freq, g[:, j], float(t))
+                  for j, (t, src) in enumerate(zip(points.thetas, points.sources)))
     return FRFData(tuple(frf.configs) + extra, dict(frf.metadata), frf.source), len(frf.configs)
 
 
@@ -394,7 +455,7 @@ def synthesize_scheduled(
     center, scale = normalization(thetas)
     real = LoopData.build(frf, structure)
     scales = (real.omega_scale, real.gain_scale)  # one c for every loop built below
-    extra = between_thetas(thetas, BETWEEN_CONFIGS)
+    extra = between_points(thetas, BETWEEN_CONFIGS, ends=True)
     warnings: list[str] = []
     result_c, verified = None, np.zeros(0)
     reason = "no scheduled design passed the check between the configurations"
@@ -407,7 +468,7 @@ def synthesize_scheduled(
             reason = warnings[-1] if warnings else "the scheduled descent found no admissible iterate"
             break
         # verify between the configurations on a denser set of theta
-        dense = between_thetas(thetas, VERIFY_CONFIGS)
+        dense = between_points(thetas, VERIFY_CONFIGS) + extra.pick(extra.sources >= 0)  # the crossed ends too
         ver, _ = _with_between(frf, dense)
         vloop = _lift_only(ver, structure, scales, center, scale, degree)
         first = loop.controller(c0)
@@ -416,10 +477,10 @@ def synthesize_scheduled(
         bad = _check(vloop, spec, c, [m + first.boundary_poles() for m in vloop.integrators], first.unstable_poles(), plant_unstable_poles,
                      allowed=allowed)
         if not bad.any():
-            result_c, verified = c, dense
+            result_c, verified = c, dense.thetas
             break
         failing = np.array([cfg.theta for cfg, b in zip(ver.configs, bad) if b])
-        extra = np.unique(np.r_[extra, failing[~np.isin(failing, thetas)]])
+        extra = extra + dense.pick(bad[n_real:])  # the measured configurations are held already
         warnings.append(f"verification between the configurations failed at theta = {', '.join(f'{t:.4g}' for t in failing)}: "
                         "held there too and designed again")
     if result_c is None:

@@ -197,6 +197,73 @@ def test_a_failure_between_configurations_of_almost_the_same_theta_says_theta_do
     assert "3x apart" in wide and "measure a configuration between" in wide
 
 
+# --- configurations close in theta -------------------------------------------------------------
+
+
+def _close_family(seed: int, ratio: float, masses: int = 2, output: str = "motor", noise: float = 0.01):
+    """A random chain family's three configurations over 20x and a fourth ``ratio`` above the
+    middle one (two configurations close in theta), on 150 lines with ``noise``."""
+    rng = np.random.default_rng(seed)
+    family, thetas = plants.random_chain_family(rng, 3, 20.0, 0.001, masses, output)
+    thetas = np.sort(thetas)
+    thetas = np.r_[thetas[0], thetas[1], thetas[1] * ratio, thetas[2]]
+    freq = np.geomspace(0.1, 100.0, 150)
+    responses = plants.noisy([family.plant(t).evaluate(2 * np.pi * freq) for t in thetas], rng, noise)
+    frf = FRFData.from_arrays(freq, np.column_stack(responses), names=[f"J{t:.4g}" for t in thetas], thetas=thetas)
+    return family, thetas, frf
+
+
+def test_no_interpolation_fits_through_two_configurations_close_in_theta():
+    # 1 % noise, a configuration 0.5 % above the middle one. The Moebius fit through that close
+    # pair (the rule before: the nearest neighbour as the third point, resolution 1.0 here) turns
+    # the noise into errors of 12-29 % (median over the lines, measured on seeds 0-3) between the
+    # first two configurations; through configurations at least 5 % apart it stays at the noise
+    # (0.8-0.9 %)
+    for seed in range(4):
+        family, thetas, frf = _close_family(seed, 1.005)
+        freq = frf.configs[0].freq_hz
+        wide = np.r_[between_thetas(thetas[:2], 3), between_thetas(thetas[2:], 3)]
+        true = np.column_stack([family.plant(t).evaluate(2 * np.pi * freq) for t in wide])
+        assert np.median(np.abs(theta_interp.interpolate(frf, wide) / true - 1)) < 0.012
+        assert np.median(np.abs(theta_interp.interpolate(frf, wide, resolution=1.0) / true - 1)) > 0.1
+    # inside the close interval theta does not tell the two apart: nothing is interpolated there
+    with pytest.raises(ValueError, match="less than 5 %"):
+        theta_interp.interpolate(frf, [thetas[1] * 1.002])
+    np.testing.assert_array_equal(theta_interp.interval_kinds(thetas), [True, False, True])
+
+
+def test_the_frozen_loops_between_configurations_close_in_theta_are_closed_on_both_ends_data():
+    thetas = np.array([1.0, 2.0, 2.01, 4.0])
+    design = scheduled_synthesis.between_points(thetas, 2, ends=True)
+    # wide intervals: two interpolated values each; the close one: each end's controller on the other's data
+    assert np.count_nonzero(design.sources < 0) == 4
+    close = design.sources >= 0
+    np.testing.assert_array_equal(design.thetas[close], [2.0, 2.01])
+    np.testing.assert_array_equal(design.sources[close], [2, 1])
+    verify = scheduled_synthesis.between_points(thetas, 3)
+    inside = verify.thetas[verify.sources >= 0]
+    assert inside.size == 6 and np.all((inside > 2.0) & (inside < 2.01))
+    np.testing.assert_array_equal(np.sort(verify.sources[verify.sources >= 0]), [1, 1, 1, 2, 2, 2])
+
+
+@pytest.mark.parametrize("seed, ratio, masses, output", [(0, 1.005, 2, "motor"), (1, 1.005, 2, "link"), (2, 1.02, 3, "motor")])
+def test_a_schedule_over_configurations_close_in_theta_meets_the_spec_on_the_true_plant_between_them(seed, ratio, masses, output):
+    # With the close pair in one Moebius fit these families got no schedule at all (the fixed
+    # design failed the Nyquist test on the FRF interpolated 4.4x away), or one that missed |W_T T|
+    # by 10 % on the true plant (seed 0, link, 1.02); 18 of 18 such families (seeds 0-2, ratios
+    # 1.005 and 1.02, two-mass motor and link, three-mass motor) pass now
+    family, thetas, frf = _close_family(seed, ratio, masses, output)
+    result = synthesize_scheduled(frf, SPEC, Structure(), 1, parallel=False)
+    assert result.feasible, result.diagnosis
+    assert all(z >= f * (1 - 1e-6) for z, f in zip(result.zetas, result.fixed_zetas))
+    freq = frf.configs[0].freq_hz
+    for theta in np.r_[thetas, between_thetas(thetas, 3)]:  # three values inside the close interval too
+        plant = family.plant(theta)
+        config = FRFConfig(f"theta={theta:.4g}", freq, plant.evaluate(2 * np.pi * freq), float(theta))
+        check = true_check(result.controller.at(theta), [plant], SPEC, FRFData((config,), {}, None))
+        assert check.ok, (theta, check.violations)
+
+
 # --- the gains file and the command line ------------------------------------------------------
 
 
