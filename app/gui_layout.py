@@ -96,7 +96,10 @@ class LayoutMixin:
             "schedule", list(SCHEDULE_DEGREES), initial_value=s.schedule,
             hint="gain scheduling on theta (the FRF's theta column): the controller's coefficients affine or quadratic "
                  "in theta, verified between the configurations; designed on the joint's own FRF (fjrtune, 3-20 s)")
-        self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
+        # still, not striped: the moving stripes made the page paint a frame every 30 ms for the
+        # whole search, about 0.17 s of the page's main thread a slider step on the cores the
+        # search and plotly need (docs/speed.md); the status line says the search goes on
+        self.progress = gui.add_progress_bar(100.0, animated=False, visible=False)
         self.status_md = gui.add_markdown("Designing…")
         self.coupled_md = gui.add_markdown("**Whole arm:** checked after the first design")
 
