@@ -370,7 +370,8 @@ class ScheduledArm:
     def task_pole_radius(self) -> float:
         """The largest closed-loop pole radius of the linearized arm along the drumming task (0.4 s
         moves; :func:`.coupled_design.task_pole_radii`, scheduled joints frozen at each pose),
-        computed once per arm: the designs themselves are cached per process."""
+        computed once per arm (:func:`design_arm_scheduled` holds it to the bound): the designs
+        themselves are cached per process."""
         if self._task_radius is None:
             from .coupled_design import task_pole_radii
 
@@ -393,7 +394,10 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     pose's M(q)[j, j] (:func:`.coupled_design.scheduled_effective_frf`). The schedule is kept
     when all loops stay stable together on every configuration; otherwise, or where no schedule
     is found (a theta that does not vary, none verified between the configurations), the joint
-    runs its fixed design, and a note says why (``status``: one short line per joint). Why the effective plants and not the bundled
+    runs its fixed design, and a note says why (``status``: one short line per joint). Last, the
+    schedules kept must leave every mode of the linearized arm along the task decaying as fast as
+    the fixed designs' bound asks (pole radius <= 0.998, :func:`_hold_task_radius`); a schedule
+    that does not is dropped for its fixed design, and its line says so. Why the effective plants and not the bundled
     SISO FRFs: schedules designed on those (measured with the other joints held) are, like the
     fixed SISO designs, not stable together on the matrix data at their full gain (docs/arm.md).
     Results are cached for the process.
@@ -435,6 +439,7 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     controllers: dict = dict(fixed.controllers)
     designs, notes, status = {}, [], {}
     joints = tuple(range(1, N_JOINTS + 1))
+    task_thetas = _task_thetas()
 
     def keeps_fixed(j: int, why: str, short: str) -> None:
         notes.append(f"joint {j}: {why}: its fixed design runs")
@@ -460,23 +465,115 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
                 together = stable_together(matrix, trial)
                 if all(together):
                     controllers, designs[j] = trial, d
-                    lo, hi = d.discrete.theta_range
-                    status[j] = f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2"
+                    status[j] = _scheduled_line(j, d, frf, task_thetas[:, j - 1])
                 else:
                     bad = ", ".join(cfg.name for cfg, ok in zip(matrix.configs, together) if not ok)
                     keeps_fixed(j, f"its schedule is not stable with the other loops on configuration(s) {bad}",
                                 f"its schedule is not stable with the other loops at {bad}")
         if progress is not None:
             progress("joints scheduled on their effective plants", k, len(joints))
+    controllers, radius = _hold_task_radius(matrix, fixed, controllers, designs, status, notes, ts_s, progress)
     check = check_frozen(matrix, controllers, [options[j].spec for j in joints])
     arm = ScheduledArm(int(degree), fixed, controllers, designs, notes, status, check, matrix.source or "matrix data",
                        time.perf_counter() - t0)
+    arm._task_radius = radius
     if progress is not None:
         progress(f"joints {', '.join(map(str, arm.scheduled_joints)) or 'none'} scheduled on M(q)[j,j] (degree {degree}), "
                  f"{'stable' if check.stable else 'UNSTABLE'} together on the matrix data frozen at each pose, "
                  f"{arm.seconds:.1f} s")
     _SCHEDULED_CACHE[key] = arm
     return arm
+
+
+def _task_thetas(transition_s: float = 0.4, step_s: float = 0.05) -> "np.ndarray":
+    """Every joint's theta = M(q)[j, j] at the task's poses (the poses of :func:`.coupled_design.task_pole_radii`)."""
+    from .coupled_design import task_poses
+    from .model import build_arm, reflected_inertias
+    from .params import load_params
+
+    params = load_params()
+    return reflected_inertias(build_arm(params), task_poses(transition_s, step_s, params)[1])
+
+
+# A schedule whose frozen controllers along the task differ from one another by less than this
+# (relative, on the joint's lines) acts there as one frozen controller: said in its line.
+ONE_CONTROLLER_TOL = 0.01
+
+
+def _scheduled_line(j: int, d, frf, task_theta: "np.ndarray") -> str:
+    """A scheduled joint's line: its verified theta, what it gives over the fixed design on the
+    poses, and, when theta hardly moves along the task, that it acts there as one frozen controller."""
+    import numpy as np
+
+    lo, hi = d.discrete.theta_range
+    gain = 100 * np.clip(np.array(d.result.zetas) / np.array(d.result.fixed_zetas) - 1, 0.0, None)
+    pct = ["0" if g < 0.05 else f"{g:.1f}" if g < 1 else f"{g:.0f}" for g in (gain.min(), gain.max())]
+    line = f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2, zeta +{pct[0]}-{pct[1]} % over the fixed design on the poses"
+    t_lo, t_hi = float(task_theta.min()), float(task_theta.max())
+    w = 2 * np.pi * frf.configs[0].freq_hz
+    at = [d.discrete.at(float(np.clip(t, lo, hi))).evaluate(w) for t in (t_lo, 0.5 * (t_lo + t_hi), t_hi)]
+    moves = max(float(np.max(np.abs(c - at[1]) / np.abs(at[1]))) for c in (at[0], at[2]))
+    if moves < ONE_CONTROLLER_TOL:
+        span = f"{t_lo:.4g}" if f"{t_lo:.4g}" == f"{t_hi:.4g}" else f"{t_lo:.4g}-{t_hi:.4g}"
+        line += (f"; on this task M{j}{j} stays at {span} kg m^2 (its controller there changes by "
+                 f"{'less than 0.01' if moves < 1e-4 else f'{100 * moves:.2g}'} %): the schedule runs as one frozen controller")
+    return line
+
+
+def _hold_task_radius(matrix, fixed, controllers: dict, designs: dict, status: dict, notes: list, ts_s: float,
+                      progress: Callable[..., None] | None) -> tuple[dict, float]:
+    """Keep the schedules only while the linearized arm's largest pole radius along the task
+    (:func:`.coupled_design.task_pole_radii`, what ``compare`` prints) holds the fixed designs'
+    bound exp(-MIN_DECAY_1_S ts) ~ 0.998, and the loops stay stable together on the matrix data.
+
+    Over the bound, schedules are dropped one at a time: each scheduled joint in turn is put back
+    to its fixed design and the radius computed at the task's poses over the bound only (a few of
+    its 124 linearizations per joint); of the fallbacks that lower the sum of those poses' excess
+    over the bound, the one that lowers it most and that the matrix check accepts is taken (a
+    later schedule was designed with the earlier ones closed), and the whole task is linearized
+    again. When no single fallback helps, every joint runs its fixed design. Returns the
+    controllers and the task's largest radius.
+    """
+    import numpy as np
+
+    from .coupled_design import MIN_DECAY_1_S, pose_pole_radii, stable_together, task_poses
+
+    bound = float(np.exp(-MIN_DECAY_1_S * ts_s))
+    q = task_poses()[1]
+    radii = pose_pole_radii(controllers, q)
+
+    def tell(j: int, note: str, short: str) -> None:
+        notes.append(f"joint {j}: {note}: its fixed design runs")
+        status[j] = f"fixed design: {short}"
+        if progress is not None:
+            progress(notes[-1])
+
+    while radii.max() > bound and designs:
+        over = radii > bound
+        excess = float(np.sum(radii[over] - bound))
+        trials = {j: controllers | {j: fixed.controllers[j]} for j in designs}
+        left = {j: float(np.sum(np.maximum(pose_pole_radii(c, q[over]) - bound, 0.0))) for j, c in trials.items()}
+        drop = next((j for j in sorted(left, key=left.get) if left[j] < excess and all(stable_together(matrix, trials[j]))), None)
+        before = float(radii.max())
+        if drop is None:  # the slow mode needs more than one schedule, or no fallback passes the matrix check
+            for j in list(designs):
+                designs.pop(j)
+                controllers = controllers | {j: fixed.controllers[j]}
+            radii = pose_pole_radii(controllers, q)
+            for j in sorted(trials):
+                tell(j, f"the schedules leave the linearized arm a mode along the task decaying slower than {MIN_DECAY_1_S:g} 1/s "
+                        f"(largest pole radius {before:.5f} > {bound:.3f}), which no one joint's fixed design removes",
+                     f"the schedules together left the arm a slow mode along the task (pole radius {before:.5f} > {bound:.3f})")
+            break
+        controllers = trials[drop]
+        lo, hi = designs.pop(drop).discrete.theta_range
+        radii = pose_pole_radii(controllers, q)
+        tell(drop, f"its schedule (verified for theta {lo:.4g}-{hi:.4g} kg m^2) leaves the linearized arm a mode along the task "
+                   f"decaying slower than {MIN_DECAY_1_S:g} 1/s (largest pole radius {before:.5f} > {bound:.3f}; "
+                   f"{float(radii.max()):.5f} with its fixed design)",
+             f"its schedule left the arm a slow mode along the task (pole radius {before:.5f} > {bound:.3f}; "
+             f"{float(radii.max()):.5f} without it)")
+    return controllers, float(radii.max())
 
 
 def _theta_spread(frf) -> str:

@@ -257,12 +257,20 @@ def task_pole_radii(controllers: Mapping[int, Controller | ScheduledController],
         max |z| of the closed-loop poles; <= exp(-MIN_DECAY_1_S ts) ~ 0.998 means every mode decays
         at MIN_DECAY_1_S or faster. A scheduled joint is frozen at each pose's M(q)[j, j].
     """
+    params = params or load_params()
+    t, q = task_poses(transition_s, step_s, params)
+    return t, pose_pole_radii(controllers, q, params)
+
+
+def pose_pole_radii(controllers: Mapping[int, Controller | ScheduledController], q: np.ndarray,
+                    params: RobotParams | None = None) -> np.ndarray:
+    """:func:`task_pole_radii` at the given poses ``q`` (P, 7): the largest closed-loop pole radius
+    of the linearized arm at each."""
     from .drumming import link_drives
     from ._linearize import closed_loop_poles
     from .model import build_arm
 
     params = params or load_params()
     arm = build_arm(params)
-    t, q = task_poses(transition_s, step_s, params)
     bank = link_drives(controllers)
-    return t, np.array([np.max(np.abs(closed_loop_poles(arm, params, qk, bank))) for qk in q])
+    return np.array([np.max(np.abs(closed_loop_poles(arm, params, qk, bank))) for qk in np.atleast_2d(q)])

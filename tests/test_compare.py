@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from fjrtune.app import robot_commands
@@ -98,8 +99,10 @@ def test_the_schedule_tracks_better_than_the_fixed_design(fast, joint, key):
 
 def test_each_joint_says_whether_it_is_scheduled(fast_run):
     """One line per joint below the tables, the same lines as the JSON's design status: scheduled
-    over the verified theta range, or the fixed design and why (joint 7: M77 is the hand's inertia
-    about its own axis, one value at every pose)."""
+    over the verified theta range with its zeta over the fixed design's on the poses, or the fixed
+    design and why (joint 7: M77 is the hand's inertia about its own axis, one value at every
+    pose). Joints 1-6 are scheduled; joint 6's M66 does not move along the task, and its line says
+    that the schedule runs there as one frozen controller."""
     doc, out = fast_run
     design = next(m for m in doc["methods"] if m["method"] == "fjrtune scheduled")["design"]
     status = design["status"]
@@ -109,10 +112,16 @@ def test_each_joint_says_whether_it_is_scheduled(fast_run):
     for j in range(1, 8):
         if j in design["scheduled_joints"]:
             lo, hi = design["theta_range"][str(j)]
-            assert status[str(j)] == f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2"
+            assert status[str(j)].startswith(f"scheduled, verified for theta {lo:.4g}-{hi:.4g} kg m^2, zeta +")
+            gain = 100 * (np.array(design["zetas_rad_s"][str(j)]) / np.array(design["fixed_zetas_rad_s"][str(j)]) - 1)
+            top = gain.max()
+            assert f"-{top:.0f} % over the fixed design" in status[str(j)] or f"-{top:.1f} % over" in status[str(j)]
         else:
             assert status[str(j)].startswith("fixed design: ") and len(status[str(j)]) < 160
-    assert {1, 3} <= set(design["scheduled_joints"])
+    assert set(design["scheduled_joints"]) == {1, 2, 3, 4, 5, 6}
+    assert "on this task M66 stays at 0.06758 kg m^2" in status["6"] and "the schedule runs as one frozen controller" in status["6"]
+    assert not any("frozen controller" in status[str(j)] for j in (1, 2, 3, 4, 5))
+    assert design["max_task_pole_radius"] <= 0.998
     assert status["7"].startswith("fixed design: theta is 0.006687 kg m^2 at every pose")
 
 

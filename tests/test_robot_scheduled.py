@@ -275,7 +275,10 @@ def test_simulate_schedule_runs_the_scheduled_arm(tmp_path, capsys):
     rates = design["theta_rates"]
     assert set(rates) == {str(j) for j in design["scheduled_joints"]}
     for j, r in rates.items():
-        assert r["theta_min"] < r["theta_max"] and 0 < r["max_rate_per_s"] < r["min_zeta_rad_s"]
+        # M66 hardly moves along the task (its line says the schedule runs as one frozen controller)
+        assert r["theta_min"] <= r["theta_max"] and 0 <= r["max_rate_per_s"] < r["min_zeta_rad_s"]
+        if j in ("1", "3"):
+            assert r["theta_min"] < r["theta_max"] and r["max_rate_per_s"] > 0
         assert r["min_zeta_rad_s"] == pytest.approx(min(design["zetas_rad_s"][j]), rel=1e-12)
         assert f"joint {j}: {r['theta_min']:.4g}-{r['theta_max']:.4g} kg m^2, at most {r['max_rate_per_s']:.3g} 1/s" in captured.out
 
@@ -292,3 +295,53 @@ def test_a_joint_without_schedule_names_the_poses_theta_describes_least():
     frf = FRFData.from_arrays([f] * 3, [1.2 * 1.1 * g, g, 1.1 * g], names=["c", "a", "b"], thetas=[2.02, 1.0, 1.01])
     assert _theta_mismatch(frf) == "a and b, 1.00% apart in theta, differ by 10%"
     assert _theta_spread(frf) == "theta 1-2.02 kg m^2, x2.02"
+
+
+def test_a_schedule_that_leaves_the_task_a_slow_mode_is_dropped_for_its_fixed_design(monkeypatch):
+    """design_arm_scheduled's last step (controllers._hold_task_radius) with the linearization and
+    the matrix check replaced by known answers: the radius at a pose is 0.9990 while joint 2 runs
+    its schedule, 0.9985 while joint 4 does (0.9970 with neither), at the task's poses 3 and 7
+    only. Joint 2's fixed design lowers those poses' excess over the bound most and is dropped
+    first, then joint 4's, each said in its line; joint 1's schedule stays. In the second case the
+    matrix check refuses joint 2's fallback, the only one that lowers the excess: every joint then
+    runs its fixed design, and each line says why."""
+    from fjrtune.robot import controllers as rc
+    from fjrtune.robot import coupled_design
+
+    fixed_c = {j: Controller(np.array([float(j)]), np.array([1.0, 0.5]), TS_S) for j in range(1, N_JOINTS + 1)}
+    sched = {j: schedule_of(fixed_c[j], (1.0, 2.0)) for j in (1, 2, 4)}
+    q = np.zeros((10, N_JOINTS))
+    q[:, 0] = np.arange(10)
+
+    def radii(controllers, poses):
+        slow = np.isin(np.atleast_2d(poses)[:, 0], [3, 7])
+        r = 0.9970 + 0.0015 * (controllers[4] is sched[4]) * slow
+        return np.maximum(r, np.where(slow & (controllers[2] is sched[2]), 0.9990, 0.0))
+
+    class Design:  # what _hold_task_radius reads of a ScheduledDesign
+        def __init__(self, c):
+            self.discrete = c
+
+    def run(refuse=()):
+        monkeypatch.setattr(coupled_design, "pose_pole_radii", radii)
+        monkeypatch.setattr(coupled_design, "task_poses", lambda *a, **k: (np.arange(10) * 0.05, q))
+        monkeypatch.setattr(coupled_design, "stable_together",
+                            lambda matrix, c: [not any(c[j] is fixed_c[j] for j in refuse)])
+        designs = {j: Design(sched[j]) for j in (1, 2, 4)}
+        status, notes = {j: "scheduled" for j in designs}, []
+        fixed = type("Fixed", (), {"controllers": fixed_c})()
+        controllers, radius = rc._hold_task_radius(None, fixed, fixed_c | sched, designs, status, notes, TS_S, None)
+        return controllers, radius, designs, status, notes
+
+    controllers, radius, designs, status, notes = run()
+    assert radius == pytest.approx(0.9970) and set(designs) == {1}
+    assert controllers[1] is sched[1] and controllers[2] is fixed_c[2] and controllers[4] is fixed_c[4]
+    assert [n.split(":")[0] for n in notes] == ["joint 2", "joint 4"]
+    assert "largest pole radius 0.99900 > 0.998; 0.99850 with its fixed design" in notes[0]
+    assert status[2] == "fixed design: its schedule left the arm a slow mode along the task (pole radius 0.99900 > 0.998; 0.99850 without it)"
+    assert status[1] == "scheduled"
+    controllers, radius, designs, status, notes = run(refuse=(2,))
+    assert not designs and radius == pytest.approx(0.9970) and all(controllers[j] is fixed_c[j] for j in (1, 2, 4))
+    assert [n.split(":")[0] for n in notes] == ["joint 1", "joint 2", "joint 4"]
+    assert all("which no one joint's fixed design removes" in n for n in notes)
+    assert status[4] == "fixed design: the schedules together left the arm a slow mode along the task (pole radius 0.99900 > 0.998)"
