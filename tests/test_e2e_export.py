@@ -18,7 +18,8 @@ pytest.importorskip("playwright.sync_api")
 
 from playwright.sync_api import expect  # noqa: E402
 
-from e2e import click_slider, js_number, needs_chromium, slider, upload, wait_until  # noqa: E402 - the browser tests' helpers
+from e2e import (clear_notifications, click_slider, js_number, needs_chromium, slider, upload,  # noqa: E402 - the browser tests' helpers
+                 wait_until)
 
 pytestmark = needs_chromium
 
@@ -119,3 +120,34 @@ def test_download_all_joints_and_the_header_are_the_designs_and_verdict_on_scree
     if shown.design_frf is not None:  # designed with the other joints closed: it says so
         assert "effective plant" in line and "other joints closed" in line
     assert " * Checked: whole arm " in header
+
+
+# The whole-arm line under the status (the Coupled tab repeats it inside #fjrtune-coupled).
+STATUS_LINE = "xpath=//p[contains(., 'Whole arm:') and not(ancestor::*[@id='fjrtune-coupled'])]"
+
+
+def test_a_scheduled_joint_is_checked_and_exported_with_its_schedule_frozen_at_each_configuration(page, tmp_path):
+    # issue 21, item 4; last in this file: the tab's joint keeps its schedule
+    session = page.session
+    joint = session.state.joint
+    wait_until(lambda: idle(session), 300, "the tab to be idle")
+    clear_notifications(page)  # they may sit over the folders
+    page.locator(f"[id='{session.schedule_dd._impl.uuid}']").click()
+    page.get_by_role("option", name="affine", exact=True).click()
+    wait_until(lambda: idle(session) and session.state.outcome.request.settings.schedule == "affine"
+               and session.state.outcome.final, 300, "the affine scheduled design")
+    outcome = session.state.outcome
+    assert outcome.schedule is not None, outcome.scheduled.result.diagnosis
+    verdict = wait_until(lambda: session.coupled if session.coupled is not None and not session.coupled_worker.busy
+                         and session.coupled.request.schedules.get(joint) is outcome.scheduled else None, 300,
+                         "the whole-arm verdict of the schedule")
+    assert verdict.controllers[joint] is outcome.scheduled.discrete and verdict.schedules[joint].frozen
+    expect(page.locator(STATUS_LINE)).to_contain_text(f"joint {joint}: schedule frozen at each configuration's theta",
+                                                       timeout=30_000)
+    doc = json.loads(download(page, "Download all joints", tmp_path / "all.json").read_text(encoding="utf-8"))
+    mine = doc["joints"][str(joint)]
+    assert mine["scheduled"]["discrete"]["num"] == [[float(v) for v in t] for t in outcome.scheduled.discrete.num]
+    checked = doc["coupled"]["scheduled"][str(joint)]
+    assert checked["checked"] == "schedule frozen at each configuration's theta"
+    assert sorted(checked["theta"]) == sorted(verdict.matrix.names)
+    assert doc["coupled"]["stable"] == verdict.stable
