@@ -20,7 +20,10 @@ spec), and measures
   thread (viser decodes the frame in a web worker); the page until plotly starts drawing (React,
   JSON.parse) and plotly's drawing of the Bode plot (Plotly.react -> 'plotly_afterplot'),
 - search: the whole multi-start (design time), and click -> the last redraw (the best start's
-  design, when it is better than the first answer).
+  design, when it is better than the first answer),
+- the CPU each part used from the click to the search's end (this process with the dashboard's
+  server, the solver's worker processes, the browser's processes; from /proc): the time a step
+  takes on the two cores, which its wall times show only mixed with whatever else runs.
 
 The stages are timed by wrapping, in this process only, the functions named above (the solver's
 ``_finish``, the app's ``render_design``, ``Figure.to_json``, the session's update and the
@@ -212,6 +215,37 @@ def load() -> str:
     return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
 
 
+def cpu_by_group() -> dict[str, float]:
+    """CPU seconds (user + system, all threads) so far of this process (the dashboard's server and
+    this benchmark), of its solver worker processes (python descendants) and of the browser (the
+    Chromium descendants), read from /proc: unlike the stages' wall times, what a step costs on
+    the two cores whatever else the machine runs (other descendants, e.g. Playwright's driver, are
+    'other')."""
+    tick = os.sysconf("SC_CLK_TCK")
+    procs: dict[int, tuple[int, str, float]] = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as f:
+                stat = f.read()
+        except OSError:  # gone meanwhile
+            continue
+        close = stat.rfind(")")
+        fields = stat[close + 2:].split()
+        procs[int(name)] = (int(fields[1]), stat[stat.find("(") + 1:close], (int(fields[11]) + int(fields[12])) / tick)
+    me = os.getpid()
+    out = {"server": procs.get(me, (0, "", 0.0))[2], "workers": 0.0, "browser": 0.0, "other": 0.0}
+    for pid, (ppid, comm, cpu) in procs.items():
+        while ppid not in (0, 1, me) and ppid in procs:
+            ppid = procs[ppid][0]
+        if pid == me or ppid != me:
+            continue
+        group = "browser" if comm.startswith("chrom") else "workers" if comm.startswith("python") else "other"
+        out[group] += cpu
+    return out
+
+
 # The breakdown's rows: (key, label); seconds, kB for a key ending in _kb, a count for _n.
 STAGES = (
     ("to_server", "slider click -> server callback"),
@@ -235,6 +269,9 @@ STAGES = (
     ("reacts", "  their time, in all (a hidden plot's: ~0)"),
     ("first", "= first answer drawn: click -> afterplot"),
     ("best", "best design drawn: click -> last redraw"),
+    ("cpu_server", "CPU, click -> search done: server process"),
+    ("cpu_workers", "  the solver's worker processes"),
+    ("cpu_browser", "  the browser (Chromium's processes)"),
     ("json_kb", "JSON of the update (kB)"),
     ("wire_kb", "websocket frame on the wire (kB)"),
 )
@@ -329,6 +366,7 @@ def main() -> None:
                     start = float(handle.value)
                     target = start + math.ceil(2.5 / px_per_step) * float(handle.step)
                     x = box["x"] + box["width"] * (target - handle.min) / (handle.max - handle.min)
+                    cpu0 = cpu_by_group()
                     t0 = time.perf_counter()
                     t0_epoch = t0 + EPOCH_OFFSET
                     page.mouse.click(x, box["y"] + box["height"] / 2)
@@ -349,11 +387,14 @@ def main() -> None:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)  # untimed: the plot shows new data
                     # then the whole search: the best start drawn when it is better
                     wait(lambda: not session.worker.busy)
+                    cpu1 = cpu_by_group()
                     if not float(handle.value) > start:  # only rightwards: every click a new spec
                         raise SystemExit(f"{label}: the click set {handle.value}, aiming at {target} from {start}")
                     stages = step_stages(probe, page, t0, browser_s if not args.polled else None)
                     stages["search"] = session.state.outcome.seconds
                     stages["best"] = session.last_draw_s - t0
+                    for group in cpu1:
+                        stages[f"cpu_{group}"] = cpu1[group] - cpu0[group]
                     if browser_s is not None:
                         stages["first"] = browser_s
                     for k, v in stages.items():
