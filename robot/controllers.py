@@ -515,8 +515,7 @@ def _scheduled_line(j: int, d, frf, task_theta: "np.ndarray") -> str:
     moves = max(float(np.max(np.abs(c - at[1]) / np.abs(at[1]))) for c in (at[0], at[2]))
     if moves < ONE_CONTROLLER_TOL:
         span = f"{t_lo:.4g}" if f"{t_lo:.4g}" == f"{t_hi:.4g}" else f"{t_lo:.4g}-{t_hi:.4g}"
-        line += (f"; on this task M{j}{j} stays at {span} kg m^2 (its controller there changes by "
-                 f"{'less than 0.01' if moves < 1e-4 else f'{100 * moves:.2g}'} %): the schedule runs as one frozen controller")
+        line += f"; on this task M{j}{j} stays at {span} kg m^2: the schedule runs there as one frozen controller"
     return line
 
 

@@ -119,7 +119,7 @@ def test_each_joint_says_whether_it_is_scheduled(fast_run):
         else:
             assert status[str(j)].startswith("fixed design: ") and len(status[str(j)]) < 160
     assert set(design["scheduled_joints"]) == {1, 2, 3, 4, 5, 6}
-    assert "on this task M66 stays at 0.06758 kg m^2" in status["6"] and "the schedule runs as one frozen controller" in status["6"]
+    assert status["6"].endswith("; on this task M66 stays at 0.06758 kg m^2: the schedule runs there as one frozen controller")
     assert not any("frozen controller" in status[str(j)] for j in (1, 2, 3, 4, 5))
     assert design["max_task_pole_radius"] <= 0.998
     assert status["7"].startswith("fixed design: theta is 0.006687 kg m^2 at every pose")
