@@ -31,7 +31,8 @@ websocket's ``send``) and, in the page, viser's web-worker messages, ``JSON.pars
 ``Plotly.react``; server and page clocks are both the machine's wall clock.
 
 Every step is a new spec, so nothing comes from the design cache; every slider starts from the
-default settings. The tab designs the joint on its effective plant ("other joints closed", on for
+default settings; every click waits for the dashboard to settle (the search and the whole-arm
+check of its result done), as a user reads the result before the next move. The tab designs the joint on its effective plant ("other joints closed", on for
 the bundled data), which needs the fjrtune coupled-aware defaults of the other joints (~10 s once
 per process): the benchmark waits for them before it times anything, and says so. A step that
 leaves the controller unchanged (the spec not binding) cannot change the plot and is timed on the
@@ -333,6 +334,7 @@ def main() -> None:
     app = Dashboard(data, port=free_port(), show_robot=args.robot, joint=joint)
     rows: dict[str, dict[str, list[float]]] = {}
     unchanged: dict[str, int] = {}
+    checks_waited: list[float] = []  # per step that found the whole-arm check running: the wait for it
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
@@ -356,6 +358,14 @@ def main() -> None:
                 row = rows.setdefault(label, {})
                 for _ in range(min(SLIDER_STEPS[label], args.steps)):
                     wait(lambda: page.evaluate(SIGNATURE))
+                    # the step starts from a settled dashboard, as a user's does (who reads the result
+                    # first): the whole-arm check of the last design (about 0.15 s, after its search)
+                    # done, not cancelled by the click and competing with the first answer
+                    t_check = time.perf_counter()
+                    if session.coupled_worker.busy:
+                        checks_waited.append(0.0)
+                        wait(lambda: not session.coupled_worker.busy)
+                        checks_waited[-1] = time.perf_counter() - t_check
                     before_sig = page.evaluate(SIGNATURE)
                     page.evaluate(HOOK)
                     before = session.draws
@@ -407,6 +417,10 @@ def main() -> None:
     finally:
         app.stop()
     print_report(rows, unchanged, joint, args.robot)
+    steps = len([x for r in rows.values() for x in r.get("server", [])])
+    if checks_waited:
+        print(f"the last design's whole-arm check was still running when {len(checks_waited)} of {steps} steps were due; "
+              f"they waited for it (median {statistics.median(checks_waited):.3f} s)")
     print(f"after: {load()}")
 
 
