@@ -23,7 +23,7 @@ from fjrtune.solver.frf import FRFData
 from fjrtune.solver.methods import METHODS, Method
 
 from .coupled import defaults_ready
-from .effective import ClosedLoops, default_design, effective_request_frf
+from .effective import ClosedLoops, closing_notes, default_design, effective_request_frf
 from .datasets import is_bundled
 from .settings import TuneSettings
 
@@ -83,6 +83,10 @@ class DesignOutcome:
         With the schedule on (``settings.schedule``): the scheduled design, whose ``fixed`` is
         ``design``. Its curves are each configuration's with its own frozen controller when a
         schedule was found (``scheduled.result.controller``), else the fixed design's.
+    closed_notes : list of str
+        Designed with the other joints closed: how a scheduled other joint could not be closed
+        with its schedule (matrix data without theta: its fixed design was), one line each; shown
+        among the warnings.
     """
 
     request: DesignRequest
@@ -96,6 +100,7 @@ class DesignOutcome:
     final: bool = True
     redesign_zeta_rad_s: float | None = None
     scheduled: Any = None
+    closed_notes: list[str] = field(default_factory=list)
 
     @property
     def schedule(self) -> Any:
@@ -143,6 +148,7 @@ class DesignOutcome:
         baseline."""
         synthesis = getattr(self.design, "synthesis", None)
         out = list(getattr(synthesis, "warnings", None) or [])
+        out.extend(self.closed_notes)
         if self.scheduled is not None:
             r = self.scheduled.result
             if r.controller is None:
@@ -251,16 +257,23 @@ def with_closed(request: DesignRequest, matrix: Any, outcomes: Mapping[int, Desi
     the tab's ``matrix`` (None: the bundled one), and the active method, whose defaults close the
     rest (the set the whole-arm check uses).
 
+    A joint running a schedule (one was found: ``outcome.schedule``) is closed with its drive's
+    schedule (``outcome.scheduled.discrete``), frozen at each matrix configuration's theta, beside
+    its fixed design (closed instead on matrix data without theta,
+    :func:`fjrtune.app.effective.closing_notes`): the plant the request's joint will run against.
+
     The joints in ``foreign`` (designed on data that is not the matrix's arm: a user's own joint
     data with the bundled matrix) are closed by the method's defaults too: their controllers were
     tuned for another robot, and closed into this arm's matrix they would stand for nothing.
     """
     if not request.settings.closed:
         return request
-    designs = {j: o.design.discrete for j, o in outcomes.items()
+    current = {j: o for j, o in outcomes.items()
                if j != request.joint and j in range(1, N_JOINTS + 1) and datasets.get(j) is o.request.frf
                and j not in foreign}
-    return replace(request, closed=ClosedLoops(matrix, request.settings.method, designs))
+    designs = {j: o.design.discrete for j, o in current.items()}
+    schedules = {j: o.scheduled.discrete for j, o in current.items() if getattr(o, "schedule", None) is not None}
+    return replace(request, closed=ClosedLoops(matrix, request.settings.method, designs, schedules))
 
 
 def design_data(request: DesignRequest, cancel: Any = None, progress: Progress | None = None) -> FRFData | None:
@@ -305,6 +318,9 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
         frf = design_data(request, cancel, progress)
         if frf is not None:
             incumbent = default_design(request.joint, settings, cancel)
+    # a scheduled other joint closed with its fixed design (matrix data without theta): said in the status
+    closed = (closing_notes(request.joint, request.closed)
+              if frf is not None and request.closed is not None and settings.closed else [])
     t0 = time.perf_counter()  # the design's time, not the wait for its data
     data = request.frf if frf is None else frf
     # the arm's own data (and its effective plants) keep the zeros in the arm's design band, as its
@@ -315,7 +331,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     on_progress = None
     if progress is not None:
         def on_progress(d: Any) -> None:
-            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf, final=False))
+            progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf, final=False, closed_notes=closed))
     if settings.schedule != "off":
         return _run_scheduled(request, cache, cancel, floor, t0)
     main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
@@ -323,7 +339,7 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     main, choice = against_default(main, incumbent, frf)
     baselines, notes = _baselines(data, settings, cache, cancel, floor) if settings.compare else ({}, [])
     return DesignOutcome(request, main, baselines, notes, time.perf_counter() - t0, cached, frf, choice,
-                         redesign_zeta_rad_s=redesign_zeta if choice else None)
+                         redesign_zeta_rad_s=redesign_zeta if choice else None, closed_notes=closed)
 
 
 def against_default(main: Any, incumbent: Any, frf: FRFData | None) -> tuple[Any, str]:
@@ -363,14 +379,30 @@ def _run_scheduled(request: DesignRequest, cache: DesignCache, cancel: Any, floo
     The multi-start's early designs are not shown: the schedule starts from its final design, and
     an early fixed design drawn under a "scheduled" control would be another controller.
     """
-    from fjrtune.solver.scheduled_design import design_scheduled
-
     settings = request.settings
-    key = settings.design_key(settings.method) + (floor, "scheduled", settings.schedule_degree)
-    found = cache.get(request.frf, key)
-    cached = found is not None
-    if found is None:
-        found = design_scheduled(request.frf, settings.options(settings.method, floor), settings.schedule_degree, cancel=cancel)
-        cache.put(request.frf, key, found)
+    cached = cache.get(request.frf, _scheduled_key(settings, floor)) is not None
+    found = scheduled_one(request.frf, settings, cache, cancel, floor)
     baselines, notes = _baselines(request.frf, settings, cache, cancel, floor) if settings.compare else ({}, [])
     return DesignOutcome(request, found.fixed, baselines, notes, time.perf_counter() - t0, cached, None, scheduled=found)
+
+
+def _scheduled_key(settings: TuneSettings, floor: float | None) -> tuple:
+    return settings.design_key(settings.method) + (floor, "scheduled", settings.schedule_degree)
+
+
+def scheduled_one(frf: FRFData, settings: TuneSettings, cache: DesignCache = CACHE, cancel: Any = None,
+                  min_zero_hz: float | None = None) -> Any:
+    """The scheduled design of ``frf`` with ``settings`` (``settings.schedule`` on; cached, as
+    :func:`design_one`): :func:`fjrtune.solver.scheduled_design.design_scheduled`. Its
+    ``discrete`` is the drive's schedule, None when no schedule was found.
+
+    Raises the solver's DesignError, or ValueError, with the reason.
+    """
+    from fjrtune.solver.scheduled_design import design_scheduled
+
+    key = _scheduled_key(settings, min_zero_hz)
+    found = cache.get(frf, key)
+    if found is None:
+        found = design_scheduled(frf, settings.options(settings.method, min_zero_hz), settings.schedule_degree, cancel=cancel)
+        cache.put(frf, key, found)
+    return found

@@ -8,9 +8,15 @@ the arm) the dashboard designs each joint on that effective plant instead:
 closed by the set the whole-arm check uses (:mod:`.coupled`): the tab's designs of the other
 joints, else the active method's coupled-aware defaults.
 
-The effective FRFs are cached per (matrix, joint, other controllers): a slider move changes only
-the joint's own design, so it finds its data here, and the same FRF object lets the design cache
-(:class:`~fjrtune.app.design_service.DesignCache`, keyed by data identity) answer repeated settings.
+A joint the tab runs on a gain schedule closes with its drive's schedule frozen at each matrix
+configuration's theta, clamped to its verified range (what the drive runs there, as the whole-arm
+check closes it): the joint being designed sees the plant it will run against. Matrix data without
+theta close its fixed design instead, and :func:`closing_notes` says so.
+
+The effective FRFs are cached per (matrix, joint, other controllers, a schedule's coefficients and
+range included): a slider move changes only the joint's own design, so it finds its data here, and
+the same FRF object lets the design cache (:class:`~fjrtune.app.design_service.DesignCache`, keyed
+by data identity) answer repeated settings.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from fjrtune.solver.frf import FRFData
 from fjrtune.solver.frf_matrix import FRFMatrixData
 from fjrtune.solver.methods import DRIVE_TS_S
 from fjrtune.solver.multiloop import effective_frf, loop_responses
+from fjrtune.solver.scheduled import ScheduledController
 
 from . import coupled
 
@@ -46,27 +53,69 @@ class ClosedLoops:
     method : str
         The active method: its coupled-aware defaults close the joints the tab has not designed.
     designs : mapping joint -> Controller
-        The tab's current discrete controllers of the other joints.
+        The tab's current discrete controllers of the other joints (a scheduled joint's fixed
+        design: what closes it on matrix data without theta).
+    schedules : mapping joint -> ScheduledController
+        The drive's schedule (in z at the drive's sample time) of each of ``designs``' joints
+        that runs one: it closes that joint, frozen at each configuration's theta.
     """
 
     matrix: FRFMatrixData | None
     method: str
     designs: Mapping[int, Controller] = field(default_factory=dict)
+    schedules: Mapping[int, ScheduledController] = field(default_factory=dict)
 
 
-def other_controllers(joint: int, loops: ClosedLoops, cancel: Any = None) -> dict[int, Controller]:
+def other_controllers(joint: int, loops: ClosedLoops, cancel: Any = None,
+                      matrix: FRFMatrixData | None = None) -> dict[int, Controller | ScheduledController]:
     """The controllers closing the joints other than ``joint``: the tab's, else the defaults.
 
-    Waits (cancellable) for the method's defaults when some joint needs them and they are not
-    made yet (:func:`.coupled.wait_defaults`).
+    A scheduled joint of the tab closes with its drive's schedule when ``matrix`` (default the
+    loops' matrix, None: the bundled one) gives each configuration its theta, else with its fixed
+    design (:func:`closing_notes` says so). Waits (cancellable) for the method's defaults when some
+    joint needs them and they are not made yet (:func:`.coupled.wait_defaults`).
     """
     others = [k for k in range(1, N_JOINTS + 1) if k != joint]
     missing = [k for k in others if k not in loops.designs]
     defaults = coupled.wait_defaults(loops.method, cancel) if missing else {}
-    return {k: loops.designs[k] if k in loops.designs else defaults[k] for k in others}
+    out = {k: loops.designs[k] if k in loops.designs else defaults[k] for k in others}
+    scheduled = [k for k in others if k in loops.designs and k in loops.schedules]
+    if scheduled and _has_thetas(_matrix_of(loops, matrix)):
+        out.update({k: loops.schedules[k] for k in scheduled})
+    return out
 
 
-def _controller_key(c: Controller) -> tuple:
+def _matrix_of(loops: ClosedLoops, matrix: FRFMatrixData | None = None) -> FRFMatrixData:
+    if matrix is not None:
+        return matrix
+    return loops.matrix if loops.matrix is not None else coupled.bundled_matrix()
+
+
+def _has_thetas(matrix: FRFMatrixData) -> bool:
+    """Every configuration carries the joints' theta (a schedule can be frozen there)."""
+    return all(cfg.theta is not None for cfg in matrix.configs)
+
+
+def closing_notes(joint: int, loops: ClosedLoops, matrix: FRFMatrixData | None = None) -> list[str]:
+    """One line per scheduled joint closed with its fixed design instead of its schedule, because
+    the matrix data (default the loops', None: the bundled one) carry no theta; empty otherwise."""
+    scheduled = sorted(k for k in loops.schedules if k != joint and k in loops.designs)
+    if not scheduled:
+        return []
+    matrix = _matrix_of(loops, matrix)
+    if _has_thetas(matrix):
+        return []
+    missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
+    where = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+    return [f"joint {k} closed with its fixed design, not its schedule: the matrix data carry no theta (none on {where}); "
+            f"give each configuration a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)" for k in scheduled]
+
+
+def _controller_key(c: Controller | ScheduledController) -> tuple:
+    if isinstance(c, ScheduledController):  # another schedule (or verified range) is another plant
+        return ("scheduled", tuple(np.asarray(t, float).tobytes() for t in c.num),
+                tuple(np.asarray(t, float).tobytes() for t in c.den), float(c.center), float(c.scale),
+                tuple(float(v) for v in c.theta_range), float(c.ts_s or 0.0))
     return (np.asarray(c.num, float).tobytes(), np.asarray(c.den, float).tobytes(), float(c.ts_s or 0.0))
 
 
@@ -74,8 +123,9 @@ _CACHE: OrderedDict[tuple, tuple[FRFMatrixData, FRFData]] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
 
 
-def effective_data(matrix: FRFMatrixData, joint: int, others: Mapping[int, Controller]) -> FRFData:
-    """Joint ``joint``'s effective FRF on ``matrix`` with ``others`` closed (cached).
+def effective_data(matrix: FRFMatrixData, joint: int, others: Mapping[int, Controller | ScheduledController]) -> FRFData:
+    """Joint ``joint``'s effective FRF on ``matrix`` with ``others`` closed (cached); a scheduled
+    one frozen at each configuration's theta (:func:`fjrtune.solver.multiloop.loop_responses`).
 
     The design band starts at :data:`fjrtune.robot.coupled_design.DESIGN_BAND_MIN_HZ` (0.5 Hz),
     as for the arm's defaults: a closed loop has a slow pole next to a low controller zero, and
@@ -87,7 +137,8 @@ def effective_data(matrix: FRFMatrixData, joint: int, others: Mapping[int, Contr
     NoMatrixData
         When ``joint`` is not one of the matrix data's joints.
     ValueError
-        When ``others`` lacks one of the other joints.
+        When ``others`` lacks one of the other joints, or holds a schedule and a configuration of
+        ``matrix`` has no theta.
     """
     joints = range(1, matrix.size + 1)
     if joint not in joints:
@@ -154,6 +205,6 @@ def effective_request_frf(joint: int, loops: ClosedLoops, cancel: Any = None) ->
     fjrtune.solver.cancel.Cancelled
         When ``cancel`` is set while it waits for the defaults.
     """
-    matrix = loops.matrix if loops.matrix is not None else coupled.bundled_matrix()
-    return effective_data(matrix, joint, other_controllers(joint, loops, cancel))
+    matrix = _matrix_of(loops)
+    return effective_data(matrix, joint, other_controllers(joint, loops, cancel, matrix))
 

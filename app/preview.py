@@ -5,7 +5,9 @@ and the same with a baseline method. The set is the one the whole-arm check judg
 (:mod:`.coupled`): the joints the tab has designed at their settings, the other joints at the
 method's coupled-aware defaults (:func:`fjrtune.robot.controllers.design_arm`); the baseline run
 designs the same joints with the baseline at the same settings and takes the baseline's defaults
-for the others. The simulator is always the bundled Panda: for a joint whose data is the user's
+for the others. A joint the tab runs on a gain schedule runs its drive's schedule in the simulator
+(theta from the pose at 1 kHz, :mod:`fjrtune.robot.drives`), and the run's label says
+"scheduled". The simulator is always the bundled Panda: for a joint whose data is the user's
 own (not :func:`~fjrtune.app.datasets.is_bundled`) the tab and the notes say plainly that the
 Panda runs with that controller. The notes also say which joints are which and give the set's
 whole-arm verdict on the bundled matrix data.
@@ -35,7 +37,7 @@ from plotly.subplots import make_subplots
 from fjrtune.solver.cancel import Cancelled, raise_if_cancelled
 
 from .datasets import is_bundled
-from .design_service import DesignRequest, against_default, design_one, zero_floor_hz
+from .design_service import DesignRequest, against_default, design_one, scheduled_one, zero_floor_hz
 from .markup import literal
 from .worker import LatestWorker
 
@@ -147,8 +149,9 @@ def own_data_note(joints: Sequence[int]) -> str:
 
 
 def run_drumming(controllers: dict[int, Any], label: str, cancel: Any = None) -> PreviewRun:
-    """Run the robot package's drumming task with discrete joint controllers (joint -> Controller);
-    ``cancel`` (a ``threading.Event``) stops the simulation when the tab closes."""
+    """Run the robot package's drumming task with discrete joint controllers (joint -> Controller,
+    or ScheduledController: the drive's schedule, theta from the pose each sample); ``cancel`` (a
+    ``threading.Event``) stops the simulation when the tab closes."""
     from fjrtune.robot import drumming
 
     result = drumming.run(controllers, method=label, cancel=cancel)
@@ -161,9 +164,42 @@ def run_drumming(controllers: dict[int, Any], label: str, cancel: Any = None) ->
     return PreviewRun(label, t, q, q_ref, windows, free, impact)
 
 
+def run_label(method: str, controllers: dict[int, Any]) -> str:
+    """A run's name in the legend, the table and the replay: the method, "scheduled" after it when
+    a joint runs a gain schedule."""
+    from fjrtune.solver.scheduled import ScheduledController
+
+    return f"{method} scheduled" if any(isinstance(c, ScheduledController) for c in controllers.values()) else method
+
+
+def _tab_controller(joint: int, req: DesignRequest, m: str, cancel: Any) -> tuple[Any, str]:
+    """Joint ``joint``'s drive controller with method ``m`` at the request's settings, and a note
+    ("" when none): with a schedule on (``m`` its method), the drive's schedule, or the fixed
+    design when none was found; else the design (on an effective FRF, the better of it and the
+    coupled-aware default, as the tab's worker chose)."""
+    from .effective import default_design
+
+    floor = zero_floor_hz(req.frf, req.settings)
+    if req.settings.schedule != "off" and m == req.settings.method:
+        found = scheduled_one(req.frf, req.settings, cancel=cancel, min_zero_hz=floor)
+        if found.discrete is None:
+            return found.fixed.discrete, (f"joint {joint}: no {req.settings.schedule} schedule "
+                                          f"({found.result.diagnosis}), its fixed design runs")
+        return found.discrete, (f"joint {joint} runs its drive's {req.settings.schedule} schedule (theta from the pose "
+                                "each sample, clamped to its verified range)")
+    d = design_one(req.frf, req.settings, m, cancel=cancel, min_zero_hz=floor)
+    if req.settings.closed:
+        # as the tab's worker chose it: the redesign on the effective plant or the
+        # method's coupled-aware default carried over to it, the higher zeta
+        incumbent = default_design(joint, replace(req.settings, method=m), cancel)
+        d = against_default(d, incumbent, req.frf)[0]
+    return d.discrete, ""
+
+
 def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None) -> tuple[dict[int, Any], list[str]]:
     """The arm's discrete controllers with ``method``: the job's joints at their settings (cached
-    designs), the other joints at ``method``'s coupled-aware defaults.
+    designs; a scheduled joint's drive schedule), the other joints at ``method``'s coupled-aware
+    defaults.
 
     A joint whose design fails at its settings gets the first of the other methods that succeeds
     (heuristic, model, fjrtune); the notes say so, which joints run defaults, and the set's
@@ -173,7 +209,6 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
     from fjrtune.robot.params import N_JOINTS
 
     from .coupled import default_controllers
-    from .effective import default_design
 
     controllers, notes = {}, []
     for joint, req in sorted(job.requests.items()):
@@ -182,13 +217,7 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
         errors = []
         for m in [method] + [x for x in ("heuristic", "model", "fjrtune") if x != method]:
             try:
-                d = design_one(req.frf, req.settings, m, cancel=cancel, min_zero_hz=zero_floor_hz(req.frf, req.settings))
-                if req.settings.closed:
-                    # as the tab's worker chose it: the redesign on the effective plant or the
-                    # method's coupled-aware default carried over to it, the higher zeta
-                    incumbent = default_design(joint, replace(req.settings, method=m), cancel)
-                    d = against_default(d, incumbent, req.frf)[0]
-                controllers[joint] = d.discrete
+                controllers[joint], note = _tab_controller(joint, req, m, cancel)
             except Cancelled:
                 raise
             except Exception as exc:  # noqa: BLE001 - a failed joint falls back, and the notes say why
@@ -196,6 +225,8 @@ def preview_controllers(job: PreviewJob, method: str, progress=None, cancel=None
                 continue
             if m != method:
                 notes.append(f"joint {joint}: {method} failed at its settings, {m} used")
+            if note:
+                notes.append(f"{method}: {note}")
             break
         else:
             raise ValueError(f"joint {joint}: no method gives a controller at its settings ({'; '.join(errors)})")
@@ -222,7 +253,11 @@ def _set_verdict(controllers: dict[int, Any], method: str) -> str:
         matrix = bundled_matrix()
     except NoMatrixData as exc:
         return f"{method}: no whole-arm check ({exc})"
-    check = check_controllers(matrix, controllers)
+    try:
+        # a scheduled joint frozen at each configuration's theta, as the simulator runs it there
+        check = check_controllers(matrix, controllers)
+    except ValueError as exc:  # matrix data without theta cannot freeze a schedule
+        return f"{method}: no whole-arm check ({exc})"
     worst = check.least_damped
     mode = ("no lightly damped mode resolved" if worst is None else
             f"least damped mode {worst[0]} {worst[1].freq_hz:.2f} Hz, decay {worst[1].decay_1_s:.2f} 1/s")
@@ -246,7 +281,7 @@ def run_preview(job: PreviewJob, progress=None, cancel=None) -> PreviewResult:
         raise_if_cancelled(cancel)
         if progress is not None:
             progress(f"{m}: simulating the drumming task…")
-        runs.append(run_drumming(controllers, m, cancel))
+        runs.append(run_drumming(controllers, run_label(m, controllers), cancel))
     return PreviewResult(runs, time.perf_counter() - t0, notes, tuple(sorted(job.requests)))
 
 

@@ -52,25 +52,45 @@ MAX_SWEEPS = 6
 CHANGE_TOL = 0.02
 
 
-def loop_responses(matrix: FRFMatrixData, controllers: Mapping[int, Controller]) -> list[np.ndarray]:
+def loop_responses(matrix: FRFMatrixData, controllers: Mapping[int, Controller | ScheduledController],
+                   thetas: np.ndarray | None = None) -> list[np.ndarray]:
     """Every joint's controller response on the lines of each configuration.
 
     Parameters
     ----------
     matrix : FRFMatrixData
-    controllers : mapping joint -> Controller
-        Joints 1..n; a joint without one has its loop open (response 0).
+    controllers : mapping joint -> Controller or ScheduledController
+        Joints 1..n; a joint without one has its loop open (response 0). A scheduled one is
+        frozen at each configuration's theta, clamped to its verified range
+        (:func:`frozen_controllers`): the controller its drive runs there.
+    thetas : ndarray (P, n), optional
+        Each configuration's scheduling values, for scheduled joints; default the data's theta
+        columns (:func:`matrix_thetas`). Not used without scheduled joints.
 
     Returns
     -------
     list of ndarray (K, n), complex
         One per configuration, ``c[k, j - 1]`` joint j's response at line k (Nm/rad).
+
+    Raises
+    ------
+    ValueError
+        With a scheduled joint, when a configuration has no theta (and none is given), or
+        ``thetas`` is not (P, n).
     """
     n = matrix.size
+    if any(isinstance(c, ScheduledController) for c in controllers.values()):
+        thetas = matrix_thetas(matrix) if thetas is None else np.asarray(thetas, dtype=float)
+        if thetas.shape != (len(matrix.configs), n):
+            raise ValueError(f"thetas of shape {thetas.shape} for {len(matrix.configs)} configurations of {n} joints; "
+                             f"expected ({len(matrix.configs)}, {n})")
+        per_config = [frozen_controllers(controllers, theta) for theta in thetas]
+    else:
+        per_config = [controllers] * len(matrix.configs)  # the fixed path, as it always was
     out = []
-    for cfg in matrix.configs:
+    for cfg, frozen in zip(matrix.configs, per_config):
         w = 2 * np.pi * np.asarray(cfg.freq_hz, dtype=float)
-        out.append(np.stack([controllers[j].evaluate(w) if j in controllers else np.zeros(w.size, complex)
+        out.append(np.stack([frozen[j].evaluate(w) if j in frozen else np.zeros(w.size, complex)
                              for j in range(1, n + 1)], axis=1))
     return out
 

@@ -146,3 +146,118 @@ def test_a_user_s_own_joint_design_is_not_closed_into_the_bundled_arm():
     assert dict(with_closed(request, None, outcomes, datasets).closed.designs) == {1: "C1", 2: "C2"}
     # a request designed as measured closes nothing
     assert with_closed(replace(request, settings=TuneSettings(closed=False)), None, outcomes, datasets, foreign).closed is None
+
+
+# --- issue 21: a scheduled joint closed with its drive's schedule, frozen at each configuration ----
+
+
+SCHEDULED = 1  # the other joint that runs a schedule
+DESIGNED = 3   # the joint designed with the others closed
+
+
+def hand_schedule(c, lo: float, hi: float):
+    """A schedule of joint 1 made from its discrete controller ``c``: the gain times (1 + 0.3 x),
+    x = (theta - 1.5) / 1.0, verified over [lo, hi] only."""
+    from fjrtune.solver.scheduled import ScheduledController
+
+    return ScheduledController((c.num, 0.3 * c.num), (c.den, np.zeros_like(c.den)), 1.5, 1.0, (lo, hi), c.ts_s)
+
+
+def effective_by_hand(matrix, joint, others, scheduled, schedule):
+    """``joint``'s effective FRF with ``scheduled``'s ``schedule`` frozen by hand at each
+    configuration's theta of that joint, clamped to its verified range, one configuration at a
+    time (loop_responses' fixed path), then effective_frf as the dashboard calls it."""
+    from fjrtune.solver.methods import DRIVE_TS_S
+    from fjrtune.solver.multiloop import effective_frf, loop_responses
+
+    lo, hi = schedule.theta_range
+    c = []
+    for p, cfg in enumerate(matrix.configs):
+        frozen = {**others, scheduled: schedule.at(min(max(float(cfg.theta[scheduled - 1]), lo), hi))}
+        c.append(loop_responses(matrix, {k: v for k, v in frozen.items() if k != joint})[p])
+    return effective_frf(matrix, joint, c, DESIGN_BAND_MIN_HZ, DRIVE_TS_S, with_poses=True)
+
+
+def test_a_scheduled_other_joint_is_closed_frozen_at_each_configuration_s_theta():
+    # the known answer: joint 3's effective FRF with joint 1 on a schedule is effective_frf with
+    # joint 1's schedule frozen by hand per configuration, to the last bit
+    matrix = coupled.bundled_matrix()
+    others = {k: c for k, c in coupled.wait_defaults("heuristic").items() if k != DESIGNED}
+    theta = np.array([cfg.theta[SCHEDULED - 1] for cfg in matrix.configs])  # M11, 0.145-2.80 kg m^2
+    schedule = hand_schedule(others[SCHEDULED], 0.3, 2.0)
+    assert np.any(theta < 0.3) and np.any(theta > 2.0)  # some configurations are clamped
+    got = effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: schedule})
+    ref = effective_by_hand(matrix, DESIGNED, others, SCHEDULED, schedule)
+    assert got.names == ref.names and got.metadata == ref.metadata and got.source == ref.source
+    for a, b in zip(got.configs, ref.configs):
+        np.testing.assert_array_equal(a.freq_hz, b.freq_hz)
+        np.testing.assert_array_equal(a.response, b.response)
+        assert a.theta == b.theta
+    fixed = effective.effective_data(matrix, DESIGNED, others)
+    assert max(np.max(np.abs(a.response / b.response - 1)) for a, b in zip(got.configs, fixed.configs)) > 1e-3
+    # cached on the schedule: the same schedule finds the same object, another one (terms or
+    # verified range) is another plant
+    assert effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: hand_schedule(others[SCHEDULED], 0.3, 2.0)}) is got
+    wider = effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: hand_schedule(others[SCHEDULED], 0.1, 3.0)})
+    assert wider is not got and not np.array_equal(wider.configs[0].response, got.configs[0].response)
+
+
+def scheduled_outcomes(data, schedule):
+    """The tab's outcomes as with_closed reads them: joint 1 running ``schedule`` beside its fixed
+    design, joint 2 fixed (stand-ins with the attributes it uses)."""
+    from types import SimpleNamespace
+
+    fixed = coupled.wait_defaults("heuristic")
+    return {SCHEDULED: SimpleNamespace(design=SimpleNamespace(discrete=fixed[SCHEDULED]), request=SimpleNamespace(frf=data[SCHEDULED]),
+                                       schedule=object(), scheduled=SimpleNamespace(discrete=schedule)),
+            2: SimpleNamespace(design=SimpleNamespace(discrete=fixed[2]), request=SimpleNamespace(frf=data[2]), schedule=None)}
+
+
+def test_designing_with_the_others_closed_closes_a_scheduled_joint_with_its_schedule():
+    from fjrtune.app.design_service import with_closed
+    from fjrtune.app.gui_render import status_markdown
+
+    data = load_datasets()
+    defaults = coupled.wait_defaults("heuristic")
+    schedule = hand_schedule(defaults[SCHEDULED], 0.3, 2.0)
+    outcomes = scheduled_outcomes(data, schedule)
+    settings = TuneSettings(method="heuristic", closed=True)
+    request = with_closed(DesignRequest(DESIGNED, data[DESIGNED], settings), None, outcomes, data)
+    loops = request.closed
+    assert dict(loops.designs) == {SCHEDULED: defaults[SCHEDULED], 2: defaults[2]}
+    assert dict(loops.schedules) == {SCHEDULED: schedule}
+    outcome = run_design(request)
+    matrix = coupled.bundled_matrix()
+    others = {k: c for k, c in defaults.items() if k != DESIGNED}
+    ref = effective_by_hand(matrix, DESIGNED, others, SCHEDULED, schedule)
+    assert outcome.data is effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: schedule})
+    for a, b in zip(outcome.data.configs, ref.configs):
+        np.testing.assert_array_equal(a.response, b.response)
+    assert outcome.closed_notes == [] and "theta" not in status_markdown(outcome)
+
+
+def test_matrix_data_without_theta_close_the_fixed_design_and_the_status_says_so():
+    from fjrtune.app.design_service import with_closed
+    from fjrtune.app.gui_render import status_markdown
+    from fjrtune.robot.coupled_design import arm_matrix
+    from fjrtune.solver.frf_matrix import FRFMatrixData
+
+    cfgs = coupled.bundled_matrix().configs[:2]
+    matrix = arm_matrix(FRFMatrixData.from_arrays([c.freq_hz for c in cfgs], [c.response for c in cfgs],
+                                                  names=[c.name for c in cfgs], source="small.csv"))
+    assert all(cfg.theta is None for cfg in matrix.configs)
+    data = load_datasets()
+    defaults = coupled.wait_defaults("heuristic")
+    outcomes = scheduled_outcomes(data, hand_schedule(defaults[SCHEDULED], 0.3, 2.0))
+    request = with_closed(DesignRequest(DESIGNED, data[DESIGNED], TuneSettings(method="heuristic", closed=True)), matrix,
+                          outcomes, data)
+    outcome = run_design(request)  # no traceback: designed on the plant with joint 1's fixed design closed
+    fixed = effective.effective_data(matrix, DESIGNED, {k: c for k, c in defaults.items() if k != DESIGNED})
+    assert outcome.data is fixed
+    line = ("joint 1 closed with its fixed design, not its schedule: the matrix data carry no theta (none on p1, p2); "
+            "give each configuration a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)")
+    assert outcome.closed_notes == [line] and line in outcome.warnings
+    status = status_markdown(outcome)
+    assert "**1 warning**" in status and status.count("joint 1 closed with its fixed design") == 1
+    # with theta on the same configurations the schedule closes it again
+    assert effective.closing_notes(DESIGNED, request.closed, coupled.bundled_matrix()) == []

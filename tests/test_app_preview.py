@@ -165,3 +165,88 @@ def test_own_data_is_said_to_run_on_the_simulated_panda():
                                   "simulated Panda with this controller on joint 3 (the Panda's other joints as in "
                                   "the notes), not your robot.")
     assert "joints 2, 5 are your own" in own_data_note([5, 2])
+
+
+# --- issue 21: a scheduled tab's joint runs its drive's schedule in the preview -------------------
+
+from dataclasses import replace  # noqa: E402
+
+from fjrtune.app.design_service import DesignRequest, design_one, run_design, zero_floor_hz  # noqa: E402
+from fjrtune.app.preview import preview_controllers, run_drumming, run_label  # noqa: E402
+
+SCHEDULED = 1  # the bundled joint 1: the quickest to schedule (3-4 s), its theta M11 spans 35x
+
+
+@pytest.fixture(scope="module")
+def tabs():
+    """Two tabs holding joint 1 designed by fjrtune on its own FRF: one fixed, one on an affine schedule."""
+    data = load_datasets()
+    out = []
+    for schedule in ("off", "affine"):
+        state = SessionState({SCHEDULED: data[SCHEDULED]}, joint=SCHEDULED)
+        settings = replace(state.settings[SCHEDULED], method="fjrtune", closed=False, schedule=schedule)
+        assert state.accept(run_design(state.update_settings(settings)))
+        out.append(state)
+    assert out[1].outcomes[SCHEDULED].schedule is not None, out[1].outcomes[SCHEDULED].scheduled.result.diagnosis
+    return out
+
+
+def job_of(state) -> PreviewJob:
+    """The job the Run button makes of the tab (PreviewControls._on_run: as measured, compare off)."""
+    r = state.request(SCHEDULED)
+    return PreviewJob({SCHEDULED: DesignRequest(SCHEDULED, r.frf, replace(r.settings, compare=False))}, "heuristic", "fjrtune")
+
+
+def test_a_scheduled_tab_s_joint_runs_its_drive_schedule_and_the_run_says_scheduled(tabs):
+    from fjrtune.app.coupled import default_controllers
+    from fjrtune.robot import drumming
+    from fjrtune.solver.controller import Controller
+
+    state = tabs[1]
+    outcome = state.outcomes[SCHEDULED]
+    job = job_of(state)
+    controllers, notes = preview_controllers(job, "fjrtune")
+    # the drive's schedule (in z at 1 kHz), the very one the tab shows and exports, not its fixed design
+    assert controllers[SCHEDULED] is outcome.scheduled.discrete and controllers[SCHEDULED].ts_s == 0.001
+    defaults = default_controllers("fjrtune")
+    assert all(controllers[j] is defaults[j] for j in range(2, 8))
+    assert ("fjrtune: joint 1 runs its drive's affine schedule (theta from the pose each sample, clamped to its verified "
+            "range)") in notes
+    assert notes[-1].startswith("fjrtune: whole arm on matrix.csv ")  # checked with the schedule frozen per configuration
+    assert run_label("fjrtune", controllers) == "fjrtune scheduled"
+    # the baseline designs joint 1 fixed with its own method: no schedule there
+    baseline, _ = preview_controllers(job, "heuristic")
+    assert type(baseline[SCHEDULED]) is Controller and run_label("heuristic", baseline) == "heuristic"
+    result = run_preview(job)
+    assert [r.label for r in result.runs] == ["fjrtune scheduled", "heuristic"]
+    # the simulator's scheduled drive (theta from the pose at 1 kHz), bit for bit
+    ref = drumming.run(controllers, method="fjrtune scheduled")
+    np.testing.assert_array_equal(result.runs[0].q, np.asarray(ref.q, dtype=float))
+    legend = [t.name for t in draw_tracking(result.runs).data if t.showlegend]
+    assert legend == ["fjrtune scheduled", "heuristic"]
+    assert "fjrtune scheduled free" in rms_table_html(result.runs)
+    # the schedule moves the run: joint 1 tracks otherwise than with the fixed design
+    fixed = run_drumming({**controllers, SCHEDULED: outcome.design.discrete}, "fjrtune")
+    assert not np.array_equal(fixed.q[:, 0], result.runs[0].q[:, 0])
+
+
+def test_a_fixed_tab_s_preview_and_its_figures_are_as_before(tabs):
+    from fjrtune.app.coupled import default_controllers
+
+    state = tabs[0]
+    job = job_of(state)
+    result = run_preview(job)
+    # what preview_controllers gave before the schedule was run: design_one's drive controller on
+    # joint 1 (the tab's own design, from the cache), each method's defaults on the others
+    req = job.requests[SCHEDULED]
+    refs = []
+    for m in ("fjrtune", "heuristic"):
+        d = design_one(req.frf, req.settings, m, min_zero_hz=zero_floor_hz(req.frf, req.settings))
+        refs.append(run_drumming({**default_controllers(m), SCHEDULED: d.discrete}, m))
+    assert state.outcomes[SCHEDULED].design.discrete is design_one(req.frf, req.settings, "fjrtune",
+                                                                   min_zero_hz=zero_floor_hz(req.frf, req.settings)).discrete
+    assert [r.label for r in result.runs] == ["fjrtune", "heuristic"]
+    for got, ref in zip(result.runs, refs):
+        np.testing.assert_array_equal(got.q, ref.q)
+    assert draw_tracking(result.runs, (SCHEDULED,)).to_json() == draw_tracking(refs, (SCHEDULED,)).to_json()
+    assert rms_table_html(result.runs, (SCHEDULED,)) == rms_table_html(refs, (SCHEDULED,))

@@ -130,3 +130,39 @@ def test_check_controllers_freezes_a_scheduled_joint_at_each_configurations_thet
         check_controllers(matrix, controllers)
     with pytest.raises(ValueError, match=r"thetas of shape \(2, 3\)"):
         check_controllers(matrix, controllers, thetas=np.ones((2, 3)))
+
+
+def test_loop_responses_freeze_a_scheduled_joint_at_each_configurations_theta():
+    """A scheduled shoulder's response at each configuration is the response of its schedule frozen
+    by hand at that configuration's theta (clamped to its verified range), bit for bit; a set of
+    fixed controllers gives what it always did (each controller evaluated on each configuration's
+    lines, the reference written out here)."""
+    from dataclasses import replace
+
+    from fjrtune.solver.controller import Controller
+    from fjrtune.solver.scheduled import ScheduledController
+
+    matrix = two_joint_matrix()
+    c1 = Controller(np.array([2.0, 40.0]), np.array([1.0, 50.0]))      # a lead on the shoulder
+    c2 = Controller(np.array([0.5, 20.0, 10.0]), np.array([1.0, 30.0, 0.0]))  # a PID-like elbow
+    fixed = loop_responses(matrix, {1: c1, 2: c2})
+    for cfg, got in zip(matrix.configs, fixed):
+        w = 2 * np.pi * cfg.freq_hz
+        np.testing.assert_array_equal(got, np.stack([c1.evaluate(w), c2.evaluate(w)], axis=1))
+    # the gain x (1 + 0.3 x), x = (theta - 1.75) / 0.75, verified over theta in [1.0, 2.0] only
+    sched = ScheduledController((c1.num, 0.3 * c1.num), (c1.den, 0 * c1.den), 1.75, 0.75, (1.0, 2.0))
+    with_theta = FRFMatrixData(tuple(replace(cfg, theta=np.array([m11, 0.5])) for cfg, m11 in zip(matrix.configs, (1.0, 2.5))),
+                               matrix.labels, matrix.metadata, matrix.source)
+    for data, thetas, frozen_at in ((with_theta, None, (1.0, 2.0)),                                # 2.5 clamped to 2.0
+                                    (matrix, np.array([[1.2, 0.5], [0.2, 0.5]]), (1.2, 1.0))):     # given; 0.2 clamped
+        got = loop_responses(data, {1: sched, 2: c2}, thetas)
+        for p, th in enumerate(frozen_at):
+            np.testing.assert_array_equal(got[p], loop_responses(matrix, {1: sched.at(th), 2: c2})[p])
+    # frozen, not taken at the center: the two configurations' shoulder gains differ by the schedule
+    got = loop_responses(with_theta, {1: sched, 2: c2})
+    np.testing.assert_allclose(got[1][:, 0] / got[0][:, 0], (1 + 0.3 * 0.25 / 0.75) / (1 - 0.3 * 0.75 / 0.75), rtol=1e-12)
+    np.testing.assert_array_equal(got[0][:, 1], fixed[0][:, 1])  # the elbow's fixed response as before
+    with pytest.raises(ValueError, match="have no theta: a scheduled joint cannot be frozen there"):
+        loop_responses(matrix, {1: sched})
+    with pytest.raises(ValueError, match=r"thetas of shape \(2, 3\)"):
+        loop_responses(matrix, {1: sched}, np.ones((2, 3)))
