@@ -261,3 +261,36 @@ def test_matrix_data_without_theta_close_the_fixed_design_and_the_status_says_so
     assert "**1 warning**" in status and status.count("joint 1 closed with its fixed design") == 1
     # with theta on the same configurations the schedule closes it again
     assert effective.closing_notes(DESIGNED, request.closed, coupled.bundled_matrix()) == []
+
+
+def test_a_tab_s_scheduled_joint_closes_with_its_drive_schedule_when_another_is_designed_closed():
+    # the tab as the dashboard holds it (real outcomes, no stand-ins): joint 1 on an affine
+    # schedule designed on its own FRF, then joint 3 designed with the other joints closed
+    # (heuristic: its defaults, ~2 s, close the joints the tab has not designed)
+    from fjrtune.app.design_service import with_closed
+
+    data = load_datasets()
+    state = SessionState({SCHEDULED: data[SCHEDULED], DESIGNED: data[DESIGNED]}, SCHEDULED, closed_joints=ARM,
+                         matrix_names=coupled.bundled_matrix().names)
+    assert state.accept(run_design(state.update_settings(replace(state.settings[SCHEDULED], method="fjrtune", closed=False,
+                                                                 schedule="affine"))))
+    scheduled = state.outcomes[SCHEDULED]
+    assert scheduled.schedule is not None, scheduled.scheduled.result.diagnosis
+    state.select_joint(DESIGNED)
+    request = state.update_settings(replace(state.settings[DESIGNED], method="heuristic", closed=True))
+    request = with_closed(request, None, dict(state.outcomes), dict(state.datasets))
+    assert dict(request.closed.schedules) == {SCHEDULED: scheduled.scheduled.discrete}
+    assert request.closed.designs[SCHEDULED] is scheduled.design.discrete  # kept for data without theta
+    outcome = run_design(request)
+    matrix = coupled.bundled_matrix()
+    others = {k: c for k, c in coupled.wait_defaults("heuristic").items() if k not in (DESIGNED, SCHEDULED)}
+    drive = scheduled.scheduled.discrete
+    assert outcome.data is effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: drive})
+    ref = effective_by_hand(matrix, DESIGNED, others, SCHEDULED, drive)
+    for a, b in zip(outcome.data.configs, ref.configs):
+        np.testing.assert_array_equal(a.response, b.response)
+    # not the plant with joint 1's fixed design
+    fixed = effective.effective_data(matrix, DESIGNED, {**others, SCHEDULED: scheduled.design.discrete})
+    assert fixed is not outcome.data
+    assert max(np.max(np.abs(a.response / b.response - 1)) for a, b in zip(outcome.data.configs, fixed.configs)) > 1e-3
+    assert outcome.closed_notes == []
