@@ -135,6 +135,7 @@ class ClientSession(LayoutMixin, DesignMixin, DataMixin, ArmCheckMixin, ExportMi
         self.state = SessionState(app.datasets, app.joint, closed, names)
         self.scene: RobotScene | None = None
         self.draws = 0  # number of finished redraws (tests and the benchmark watch it)
+        self.drawn: Any = None  # the outcome on the page (a search's preview too: DesignMixin._preview_done)
         self.last_draw_s = 0.0
         self._loading = False  # True while the code sets control values (their callbacks then do nothing)
         self._closed = False

@@ -103,6 +103,12 @@ class DesignOutcome:
     closed_notes: list[str] = field(default_factory=list)
 
     @property
+    def preview(self) -> bool:
+        """True for a search's design drawn before its drive's controller is made
+        (:class:`fjrtune.solver.design.DesignPreview`): drawn, never kept as the tab's design."""
+        return bool(getattr(self.design, "drive_pending", False))
+
+    @property
     def schedule(self) -> Any:
         """The schedule found (a ``ScheduledController``), or None (off, or none found)."""
         return None if self.scheduled is None else self.scheduled.result.controller
@@ -219,7 +225,7 @@ def zero_floor_hz(frf: FRFData, settings: TuneSettings) -> float | None:
 
 def design_one(
     frf: FRFData, settings: TuneSettings, method: Method, cache: DesignCache = CACHE, initial: Any = None,
-    cancel: Any = None, on_progress: Any = None, min_zero_hz: float | None = None,
+    cancel: Any = None, on_progress: Any = None, min_zero_hz: float | None = None, on_preview: Any = None,
 ) -> Any:
     """One design (cached). Raises the solver's DesignError, or ValueError, with the reason.
 
@@ -228,8 +234,10 @@ def design_one(
     is made from scratch. ``cancel`` (a ``threading.Event``) withdraws the request: the solver
     raises :class:`~fjrtune.solver.cancel.Cancelled` at its next subproblem and nothing is cached.
     ``on_progress(design)`` (fjrtune only) gets the multi-start's first design (the descent from
-    ``initial``, within a single descent's time) and every better one while the search goes on.
-    ``min_zero_hz``: the controller zeros' floor (:meth:`TuneSettings.options`).
+    ``initial``, within a single descent's time) and every better one while the search goes on,
+    each after ``on_preview(preview)`` of it (before its drive's controller is made:
+    :class:`fjrtune.solver.design.DesignPreview`). ``min_zero_hz``: the controller zeros' floor
+    (:meth:`TuneSettings.options`).
     """
     from fjrtune.solver.design import DesignError, design
 
@@ -241,11 +249,13 @@ def design_one(
     result = None
     if initial is not None and method == "fjrtune":
         try:
-            result = design(frf, options, initial=initial, cancel=cancel, on_progress=on_progress)
+            result = design(frf, options, initial=initial, cancel=cancel, on_progress=on_progress, on_preview=on_preview)
         except DesignError:
             result = None
     if result is None:
-        result = design(frf, options, cancel=cancel, on_progress=on_progress if method == "fjrtune" else None)
+        fjrtune = method == "fjrtune"
+        result = design(frf, options, cancel=cancel, on_progress=on_progress if fjrtune else None,
+                        on_preview=on_preview if fjrtune else None)
     cache.put(frf, key, result)
     return result
 
@@ -303,7 +313,8 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
 
     ``progress(value)`` gets an outcome for each intermediate design of the multi-start (the
     first comes as fast as one descent from the last design; later ones are better), before the
-    search and the baselines finish, and :class:`Waiting` while it waits for the defaults.
+    search and the baselines finish, each first as a preview (its ``preview`` True: no drive's
+    controller yet, to be drawn and not kept), and :class:`Waiting` while it waits for the defaults.
 
     Raises
     ------
@@ -328,13 +339,15 @@ def run_design(request: DesignRequest, cache: DesignCache = CACHE, cancel: Any =
     # to the lowest zero
     floor = zero_floor_hz(request.frf, settings)
     cached = cache.get(data, settings.design_key(settings.method) + (floor,)) is not None
-    on_progress = None
+    on_progress = on_preview = None
     if progress is not None:
         def on_progress(d: Any) -> None:
             progress(DesignOutcome(request, d, {}, [], time.perf_counter() - t0, False, frf, final=False, closed_notes=closed))
+
+        on_preview = on_progress  # the same outcome around a DesignPreview (its ``preview`` True)
     if settings.schedule != "off":
         return _run_scheduled(request, cache, cancel, floor, t0)
-    main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor)
+    main = design_one(data, settings, settings.method, cache, request.initial, cancel, on_progress, floor, on_preview)
     redesign_zeta = _zeta(main)
     main, choice = against_default(main, incumbent, frf)
     baselines, notes = _baselines(data, settings, cache, cancel, floor) if settings.compare else ({}, [])

@@ -57,6 +57,8 @@ DEFER_HIDDEN_PLOTS_JS = """(() => {
 
 
 AFTER_TAKEN_POLL_S = 0.001  # how often _after_taken looks whether viser's sender took the update
+# How long a preview's drive's part waits at most for viser's sender to take the preview's frame.
+PREVIEW_SEND_WAIT_S = 0.05
 
 
 class DesignMixin:
@@ -108,6 +110,12 @@ class DesignMixin:
                 return
             if isinstance(value, Waiting):
                 self.ui.call(self._show_waiting, value)
+            elif value.preview:
+                taken = threading.Event()
+                self.ui.call(self._preview_done, value, self._view(value), taken)
+                # the drive's part (next, in this thread) waits until viser's sender has the
+                # preview's frame: it would hold the interpreter lock while the frame is sent
+                taken.wait(PREVIEW_SEND_WAIT_S)
             else:
                 self.ui.call(self._design_done, value, self._view(value), False)
 
@@ -152,11 +160,25 @@ class DesignMixin:
         if busy:
             self.status_md.content = "Designing…"
 
+    def _preview_done(self, outcome: DesignOutcome, view: DesignView | None, taken: threading.Event) -> None:
+        """A search's design drawn before its drive's controller is made (the plots of the loop
+        need nothing more; the finished design follows in 10-20 ms and is the one kept). Not kept:
+        exports, the whole-arm check and the other tabs' closed loops see finished designs only.
+        ``taken`` is set once viser's sender has taken the update (at once when none is made)."""
+        if self._closed or view is None or not self.state.matches(outcome):
+            taken.set()
+            return
+        self._end_waiting_line()
+        self.drawn = outcome
+        self.show(view)
+        self._after_taken(taken.set)
+
     def _design_done(self, outcome: DesignOutcome, view: DesignView | None, final: bool) -> None:
         self._end_waiting_line()
         accepted = self.state.accept(outcome)
         if accepted:
             if view is not None:
+                self.drawn = outcome
                 self.show(view)
             else:
                 self.draw_outcome(outcome)
@@ -183,12 +205,16 @@ class DesignMixin:
         self.confirm_controls()
         if kept is None and request.joint == self.state.joint:
             self.draw_data_only()
+        elif kept is not None and request.joint == self.state.joint and self.drawn is not kept:
+            # a preview of a search that did not finish is on the page, not the design kept
+            self.draw_outcome(kept)
         self.request_coupled()
 
     @guarded("Drawing")
     def draw_data_only(self) -> None:
         """Before any design: the data's own Bode plot, empty margins."""
         frf = self.state.frf
+        self.drawn = None
         self.fig_loop.figure = plots.draw_frf_bode(frf, f"FRF data G · joint {self.state.joint}, {literal(frf.source)} (no design yet)")
         self.fig_controller.figure = plots.draw_controller_bode(None, f"Controller C · joint {self.state.joint} (no design yet)")
         self.table.content = "<div id='fjrtune-margins'><p>No design yet for joint " + str(self.state.joint) + ": relax the spec.</p></div>"
@@ -202,7 +228,9 @@ class DesignMixin:
     @guarded("Drawing")
     def draw_outcome(self, outcome: DesignOutcome) -> None:
         """Render ``outcome`` and put it on the page."""
-        self.show(render_design(outcome))
+        view = render_design(outcome)
+        self.drawn = outcome
+        self.show(view)
 
     @guarded("Drawing")
     def show(self, view: DesignView) -> None:

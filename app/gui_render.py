@@ -52,6 +52,8 @@ def render_design(outcome: DesignOutcome) -> DesignView:
 
 def drive_controller_text(design: Any) -> str:
     """How the drive's controller C(z) is made from the design, in words (plain text)."""
+    if getattr(design, "drive_pending", False):
+        return "the drive's controller C(z) (being made from this design)"
     discrete = getattr(design, "discrete", None)
     ts_s = getattr(discrete, "ts_s", None)
     if not ts_s:

@@ -149,9 +149,10 @@ class SessionState:
             return self.datasets.get(req.joint) is req.frf and self.settings.get(req.joint) == req.settings
 
     def accept(self, outcome: DesignOutcome) -> bool:
-        """Keep an outcome if it still matches the joint's data and settings; True if kept."""
+        """Keep an outcome if it still matches the joint's data and settings; True if kept. A
+        search's preview (no drive's controller yet: ``outcome.preview``) is never kept."""
         with self._lock:
-            if not self.matches(outcome):
+            if getattr(outcome, "preview", False) or not self.matches(outcome):
                 return False
             self.outcomes[outcome.request.joint] = outcome
             return True

@@ -12,7 +12,8 @@ spec), and measures
   method used before, which loads the page and this process: the dashboard's server runs in it),
 - its stages (the breakdown): the slider's message reaching the server's callback; the design
   (the solver's descent from the last design); its analysis (the solver's ``_finish``: the drive's
-  C(z), its analysis on the data, the spec checks); the figures, table and status built (the
+  C(z), its analysis on the data, the spec checks; 0 when the page is updated with the design
+  before it, the solver's ``DesignPreview``, and ``_finish``'s time is given after); the figures, table and status built (the
   worker's ``render_design``); the wait for viser's event loop; the figures' JSON
   (``Figure.to_json``) and the rest of the page update on that loop; the wait until the update
   leaves the server on the websocket (viser sends in windows of 1/60 s) and its bytes (the JSON
@@ -171,11 +172,15 @@ class ServerProbe:
 
     def install(self) -> None:
         self.wrap(solver_design, "_finish", "analysis")
+        if hasattr(solver_design, "DesignPreview"):
+            self.wrap(solver_design.DesignPreview, "__init__", "preview")
         self.wrap(gui_design, "render_design", "figures")
         self.wrap(plots.Figure, "to_json", "json", lambda args, out: len(out))
         self.wrap(ClientSession, "request_design", "request")
         self.wrap(ClientSession, "_control_message", "message")
         self.wrap(ClientSession, "_design_done", "update", lambda args, out: args[3])  # final
+        if hasattr(ClientSession, "_preview_done"):
+            self.wrap(ClientSession, "_preview_done", "update", lambda args, out: False)
         send = websockets.asyncio.server.ServerConnection.send
         probe = self
 
@@ -193,6 +198,12 @@ class ServerProbe:
     def first(self, kind: str, t: float) -> tuple[float, float, object] | None:
         found = self.after(kind, t)
         return found[0] if found else None
+
+
+def drawn(session: ClientSession):
+    """The outcome on the session's page (a search's preview too), or the tab's kept one for a
+    dashboard that draws kept designs only."""
+    return getattr(session, "drawn", None) or session.state.outcome
 
 
 def free_port() -> int:
@@ -255,6 +266,7 @@ STAGES = (
     ("loop_callback", "  event loop -> viser's callback thread"),
     ("design", "design: descent from the last design (solver)"),
     ("analysis", "analysis: drive's C(z), checks (solver _finish)"),
+    ("drive_after", "  (made after the plot's update instead)"),
     ("figures", "figures, table, status built (render_design)"),
     ("loop_wait", "wait for viser's event loop"),
     ("json", "figures' JSON (Figure.to_json)"),
@@ -369,7 +381,7 @@ def main() -> None:
                     before_sig = page.evaluate(SIGNATURE)
                     page.evaluate(HOOK)
                     before = session.draws
-                    before_c = session.state.outcome.design.controller
+                    before_c = drawn(session).design.controller
                     box = track.bounding_box()
                     # aim whole steps spanning at least 2.5 px ahead, so that the click moves the value
                     px_per_step = box["width"] * handle.step / (handle.max - handle.min)
@@ -382,7 +394,7 @@ def main() -> None:
                     page.mouse.click(x, box["y"] + box["height"] / 2)
                     # the first answer: the multi-start's descent from the last design, drawn at once
                     wait(lambda: session.draws > before)
-                    first_c = session.state.outcome.design.controller
+                    first_c = drawn(session).design.controller
                     changed = not (np.allclose(first_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(first_c.den, before_c.den, rtol=1e-9, atol=0))
                     browser_s = None
                     if changed and args.polled:
@@ -433,6 +445,7 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
     if request is None or update is None:
         return out
     finish = [r for r in probe.after("analysis", request[0], update[0])]
+    previews = probe.after("preview", request[0], update[0])  # the update drew the design before its drive's part
     figures = [r for r in probe.after("figures", request[0], update[0])]
     out["to_server"] = request[0] - t0
     message = probe.first("message", t0)
@@ -441,7 +454,13 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
         out["click_page"] = page_sent / 1000.0 - EPOCH_OFFSET - t0
         out["page_server"] = message[0] - (page_sent / 1000.0 - EPOCH_OFFSET)
         out["loop_callback"] = request[0] - message[0]
-    if finish:
+    if previews:
+        out["design"] = previews[-1][0] - request[0]
+        out["analysis"] = 0.0
+        drive = probe.first("analysis", update[0])
+        if drive is not None:
+            out["drive_after"] = drive[1] - drive[0]
+    elif finish:
         out["design"] = finish[-1][0] - request[0]
         out["analysis"] = finish[-1][1] - finish[-1][0]
     if figures:

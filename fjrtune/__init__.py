@@ -18,7 +18,7 @@ from importlib.metadata import PackageNotFoundError, version as _version
 from fjrtune.solver.analysis import ConfigAnalysis, analyze
 from fjrtune.solver.controller import Controller, Structure
 from fjrtune.solver.coupled import CoupledCheck, check_decentralized
-from fjrtune.solver.design import Design, DesignError, DesignOptions, design
+from fjrtune.solver.design import Design, DesignError, DesignOptions, DesignPreview, design
 from fjrtune.solver.frf import FRFConfig, FRFData
 from fjrtune.solver.frf_matrix import FRFMatrixConfig, FRFMatrixData
 from fjrtune.solver.gains import Gains, read_gains, write_gains
@@ -40,7 +40,7 @@ __all__ = [
     # what to design, and how
     "Spec", "Structure", "DesignOptions",
     # designing and judging
-    "design", "Design", "DesignError", "Status", "Controller", "analyze", "ConfigAnalysis",
+    "design", "Design", "DesignPreview", "DesignError", "Status", "Controller", "analyze", "ConfigAnalysis",
     # gain scheduling on theta
     "design_scheduled", "ScheduledDesign", "ScheduledController",
     # the whole arm: all joint loops closed together on matrix data

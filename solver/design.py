@@ -182,6 +182,34 @@ class Design:
         )
 
 
+@dataclass(frozen=True)
+class DesignPreview:
+    """A design of the multi-start before its drive's controller is made: the controller as
+    designed and its analysis on the data, what the plots of the loop need.
+
+    :func:`design` hands one to ``on_preview`` for each design it then finishes for
+    ``on_progress`` (the drive's C(z) by Tustin, its analysis on the data and its gain back-off:
+    10-20 ms on a bundled joint, which a plot of the loop need not wait for). It has no drive's
+    controller (``discrete`` is None) and no gains file.
+
+    Attributes
+    ----------
+    options, frf, controller, analysis, zeta_rad_s, synthesis, seconds
+        As :class:`Design`'s.
+    """
+
+    options: DesignOptions
+    frf: FRFData
+    controller: Controller
+    analysis: list[ConfigAnalysis]
+    zeta_rad_s: float
+    synthesis: SynthesisResult
+    seconds: float
+    # not fields: what a preview lacks, under the names a Design has them
+    discrete = None
+    drive_pending = True
+
+
 def frf_digest(frf: FRFData) -> str:
     """SHA-256 of the data in canonical CSV form (``FRFData.to_text``)."""
     return hashlib.sha256(frf.to_text().encode("utf-8")).hexdigest()
@@ -273,6 +301,7 @@ def design(
     initial: Controller | None = None,
     cancel: CancelToken | None = None,
     on_progress: Callable[["Design"], None] | None = None,
+    on_preview: Callable[[DesignPreview], None] | None = None,
 ) -> Design:
     """Design a controller for every configuration of ``frf`` at once.
 
@@ -289,6 +318,10 @@ def design(
     on_progress : callable, optional
         ``on_progress(design)`` for the first feasible design of a multi-start and every better
         one, while the search goes on (the dashboard shows them as they come).
+    on_preview : callable, optional
+        ``on_preview(preview)`` for each of those designs just before its drive's controller is
+        made (a :class:`DesignPreview`: the loop's plots need nothing more), then ``on_progress``
+        for it unless ``cancel`` was set meanwhile.
 
     Returns
     -------
@@ -316,12 +349,15 @@ def design(
         drives: dict = {}  # the drive's controller of each controller shown, so the winner's is not made twice
 
         def progress(r: SynthesisResult) -> None:
-            if cancel is None or not cancel.is_set():  # a cancelled design's progress is never shown
+            if on_preview is not None and (cancel is None or not cancel.is_set()):
+                on_preview(DesignPreview(options, frf, r.controller, r.analysis, float(min(a.zeta_rad_s for a in r.analysis)),
+                                         r, time.perf_counter() - t0))
+            if on_progress is not None and (cancel is None or not cancel.is_set()):  # a cancelled design's progress is never shown
                 on_progress(_finish(frf, options, r.controller, r, r.analysis, t0, drives=drives))
 
         if options.multistart:
             synthesis = search(frf, spec, structure, initial, budget_s=options.budget_s, cancel=cancel,
-                               on_result=None if on_progress is None else progress, **kwargs)
+                               on_result=None if on_progress is None and on_preview is None else progress, **kwargs)
         else:
             synthesis = synthesize(frf, spec, structure, initial, cancel=cancel, **kwargs)
         if not synthesis.feasible:

@@ -60,6 +60,28 @@ def test_real_design_with_compare_overlay(joint1):
     assert all(again.baselines[m] is outcome.baselines[m] for m in outcome.baselines)
 
 
+def test_a_search_previews_each_design_and_only_finished_ones_are_kept(joint1):
+    # the worker draws each of the search's designs first as a preview (before its drive's
+    # controller is made), then finished; the tab keeps the finished ones only
+    state = SessionState({1: joint1}, joint=1)
+    seen = []
+    outcome = run_design(state.update_settings(TuneSettings(mt=1.45)), DesignCache(), progress=seen.append)
+    assert seen and [o.preview for o in seen] == [True, False] * (len(seen) // 2)
+    for preview, finished in zip(seen[::2], seen[1::2]):
+        assert preview.design.controller is finished.design.controller and not finished.final
+        assert preview.design.discrete is None and finished.design.discrete is not None
+        kept = state.outcome  # None, or the last finished one
+        assert not state.accept(preview) and state.outcome is kept
+        assert state.accept(finished) and state.outcome is finished
+    assert state.accept(outcome) and not outcome.preview
+    # drawn as any design, the drive's controller said to be in the making
+    from fjrtune.app.gui_render import render_design
+
+    view = render_design(seen[0])
+    assert "being made from this design" in view.status and "searching" in view.status
+    assert "C(z), the drive" not in view.controller.to_json() and "C(z), the drive" in render_design(seen[1]).controller.to_json()
+
+
 def test_outcomes_for_stale_settings_or_replaced_data_are_not_kept(joint1):
     state = SessionState({1: joint1}, joint=1)
     old = run_design(state.update_settings(TuneSettings(mt=1.5)))

@@ -172,3 +172,34 @@ def test_design_records_every_start_in_the_gains_file(frf):
     assert [s["name"] for s in starts] == [o.name for o in d.synthesis.starts]
     assert max(s["zeta_rad_s"] for s in starts) == pytest.approx(d.synthesis.zeta_rad_s, rel=1e-7)
     assert all(s["status"] in {"converged", "abandoned", "iteration_limit", "time_budget", "infeasible", "rejected", "solver_failed"} for s in starts)
+
+
+def test_each_design_shown_is_previewed_first_without_its_drive(frf, found):
+    # design(on_preview=...): every design handed to on_progress comes first as a DesignPreview
+    # (the plots need no more) with the same controller and analysis, and no drive's controller
+    last = synthesize(frf, SPEC, Structure()).controller
+    tighter = Spec(gm=2.0, pm_deg=28.955, mt=1.25)
+    events = []
+    final = design(frf, DesignOptions(spec=tighter, budget_s=600.0), initial=last,
+                   on_progress=lambda d: events.append(("design", d)), on_preview=lambda p: events.append(("preview", p)))
+    kinds = [k for k, _ in events]
+    assert kinds and kinds == ["preview", "design"] * (len(kinds) // 2)
+    for (_, p), (_, d) in zip(events[::2], events[1::2]):
+        assert p.drive_pending and p.discrete is None and not getattr(d, "drive_pending", False)
+        assert p.controller is d.controller and p.analysis is d.analysis and p.zeta_rad_s == d.zeta_rad_s
+        assert d.discrete is not None and d.discrete.ts_s == d.options.ts_s
+    assert events[-1][1].zeta_rad_s == pytest.approx(final.zeta_rad_s, rel=1e-12)
+
+
+def test_a_preview_cancelled_is_not_finished(frf):
+    # the tab moves on while its first answer is drawn: the drive's part is not made for it
+    cancel = threading.Event()
+    events = []
+
+    def preview(p):
+        events.append("preview")
+        cancel.set()
+
+    with pytest.raises(Cancelled):
+        design(frf, DesignOptions(spec=SPEC), cancel=cancel, on_progress=lambda d: events.append("design"), on_preview=preview)
+    assert events == ["preview"]
