@@ -4,7 +4,9 @@ The problem (issue 2, section 7): one joint in 4 configurations x 300 frequencie
 inertia spanning 50x, first resonances from 45 down to 10 Hz, a two-sample loop delay at 1 kHz.
 Run: ``python benchmarks/bench_synthesis.py [--repeat 5]``. Prints seconds and zeta of both, the
 single-start synthesis (target: median <= 0.2 s) and the multi-start search in worker processes
-(target: median wall time <= 0.3 s on 2 cores, issue 22; the pool is started by an untimed first search), with the CPU time the search took in this process and the workers (the
+(target: median wall time <= 0.3 s on 2 cores, issue 22; the pool is started by an untimed first search, and
+the timed ones search the same data object again, as the dashboard's slider steps do; the same on a
+new copy of the data each time, as a first search, is printed below it), with the CPU time the search took in this process and the workers (the
 wall time depends on what else runs on the machine, the CPU time much less: compare both, and
 the load average printed with them), and every start's zeta and seconds.
 """
@@ -19,6 +21,7 @@ import time
 
 from fjrtune.solver.analysis import analyze
 from fjrtune.solver.controller import Structure
+from fjrtune.solver.frf import FRFData
 from fjrtune.solver.initial import find_initial
 from fjrtune.solver._loop_data import LoopData
 from fjrtune.solver.multistart import search
@@ -80,6 +83,22 @@ def main() -> None:
           f"CPU {statistics.median(cpu):.2f} s median (this process and {len(mp.active_children())} workers), "
           f"{len(found.starts)} starts summing {sum(o.seconds for o in found.starts):.2f} s, load average {load:.1f} before; "
           f"zeta = {found.zeta_rad_s:.5f} rad/s, {found.status.value}")
+    # the searches above see the same data object again, as the dashboard's slider steps do: what
+    # depends on the data alone (the descents' points, each configuration's extensions, the model
+    # baseline's fit) is made by the first; a new data object (a first search, fjrtune synth) makes it again
+    fresh_wall, fresh_cpu, same = [], [], 0
+    for _ in range(args.repeat):
+        copy = FRFData.from_arrays([c.freq_hz.copy() for c in frf.configs], [c.response.copy() for c in frf.configs],
+                                   names=list(frf.names), thetas=[c.theta for c in frf.configs], metadata=dict(frf.metadata),
+                                   source=frf.source)
+        c0, t0 = _cpu_s(), time.perf_counter()
+        again = search(copy, spec, structure)
+        fresh_wall.append(time.perf_counter() - t0)
+        fresh_cpu.append(_cpu_s() - c0)
+        same += again.zeta_rad_s == found.zeta_rad_s
+    print(f"  the same search on a new copy of the data each time: {statistics.median(fresh_wall):.3f} s median wall "
+          f"(min {min(fresh_wall):.3f} s), CPU {statistics.median(fresh_cpu):.2f} s median; zeta the same to the last "
+          f"digit in {same} of {args.repeat}")
     print("  starts (zeta rad/s, status, s): " + ", ".join(f"{o.name} {o.zeta_rad_s:.4f} ({o.status.value}, {o.seconds:.2f})" for o in found.starts))
     # what the starts contributed: those within 1e-6 of the best zeta (the winner is among them)
     print("  best reached from: " + ", ".join(o.name for o in found.starts if o.zeta_rad_s >= found.zeta_rad_s * (1 - 1e-6)))

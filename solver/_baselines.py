@@ -106,7 +106,11 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
     from .synthesis import synthesize
 
     config = nominal_config(frf) if nominal is None else frf.config(nominal)
-    model = fit_joint_model(config)
+    # the fit depends on the configuration's data alone: made once for it (a dashboard's slider
+    # steps make the model baseline's start again and again on the same data; 17 ms a fit)
+    model = config.derived.get(("joint model",))
+    if model is None:
+        model = config.derived[("joint model",)] = fit_joint_model(config)
     freq = np.geomspace(config.freq_hz[0], config.freq_hz[-1], max(MODEL_GRID_POINTS, config.freq_hz.size))
     model_frf = FRFData.from_arrays(
         freq,

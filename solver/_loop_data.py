@@ -139,16 +139,18 @@ class LoopData:
     def margin_row(self, sigma: float) -> np.ndarray:
         """Rows of G N + sigma D (the margin circle's centre distance) at every point."""
         key = ("margin", sigma)
-        if key not in self._spec_cache:
-            self._spec_cache[key] = self.gn_row + sigma * self.d_row
-        return self._spec_cache[key]
+        rows = self._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (multistart._loops)
+        if rows is None:
+            rows = self._spec_cache[key] = self.gn_row + sigma * self.d_row
+        return rows
 
     def abs_w_t(self, spec: Spec) -> np.ndarray:
         """|W_T| of ``spec`` at every point."""
         key = ("w_t", spec.tau_s, spec.n, spec.mt)
-        if key not in self._spec_cache:
-            self._spec_cache[key] = np.abs(spec.w_t(self.omega_rad_s))
-        return self._spec_cache[key]
+        w_t = self._spec_cache.get(key)
+        if w_t is None:
+            w_t = self._spec_cache[key] = np.abs(spec.w_t(self.omega_rad_s))
+        return w_t
 
     @cached_property
     def extension_p_rows(self) -> np.ndarray:
@@ -601,9 +603,10 @@ class LoopData:
         """The free denominator's rows of :meth:`stability_rows` (the boundary grid, the points
         nearest D_c's roots and, continuous, the leading term)."""
         key = ("boundary", disc, angle)
-        if key not in self._spec_cache:  # the grid's powers: the same for every iterate with this region
-            self._spec_cache[key] = self._powers(self.boundary_grid(disc, angle))
-        powers = np.vstack([self._spec_cache[key], self._powers(self.boundary_points_at_roots(x_c, disc, angle))])
+        grid = self._spec_cache.get(key)  # the grid's powers: the same for every iterate with this region
+        if grid is None:
+            grid = self._spec_cache[key] = self._powers(self.boundary_grid(disc, angle))
+        powers = np.vstack([grid, self._powers(self.boundary_points_at_roots(x_c, disc, angle))])
         rows_d = self._denominator_rows_at(x_c, powers, disc, angle)
         if self.structure.ts_s is None:  # w -> infinity: the leading coefficient keeps its sign
             lead = np.zeros((1, self.n_params))

@@ -31,6 +31,8 @@ import os
 import signal
 import threading
 import time
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Callable
@@ -206,12 +208,30 @@ def _start_controller(recipe: Recipe, frf: FRFData, spec: Spec, structure: Struc
 
 
 _packings = itertools.count()
+# Each data object's packing token (id -> (weak reference, token)): the same object keeps its token
+# from search to search, so that a worker unpacks it and builds its points once, not once per search
+_tokens: dict[int, tuple[weakref.ref, str]] = {}
+
+
+def _token(frf: FRFData) -> str:
+    """The packing token of ``frf``: the same for the same object, new for any other (an id of
+    an object gone is not reused for another)."""
+    with _cache_lock:
+        hit = _tokens.get(id(frf))
+        if hit is not None and hit[0]() is frf:
+            return hit[1]
+        for key in [k for k, (ref, _) in _tokens.items() if ref() is None]:
+            del _tokens[key]
+        token = f"{os.getpid()}:{next(_packings)}"
+        _tokens[id(frf)] = (weakref.ref(frf), token)
+        return token
 
 
 def _pack(frf: FRFData) -> tuple:
     """FRF data as plain picklable parts (its metadata is a read-only mapping proxy), with a token
-    that names this packing: a worker unpacks it, and builds its descents' points, once."""
-    return (f"{os.getpid()}:{next(_packings)}", [c.freq_hz for c in frf.configs], [c.response for c in frf.configs], list(frf.names),
+    that names the data object (:func:`_token`): a worker unpacks it, and builds its descents'
+    points, once."""
+    return (_token(frf), [c.freq_hz for c in frf.configs], [c.response for c in frf.configs], list(frf.names),
             [c.theta for c in frf.configs], dict(frf.metadata), frf.source)
 
 
@@ -220,30 +240,54 @@ def _unpack(packed: tuple) -> FRFData:
     return FRFData.from_arrays(*packed[1:3], names=packed[3], thetas=packed[4], metadata=packed[5], source=packed[6])
 
 
+# The descents' points of the last data searched, by data object, structure and points between the
+# lines: they depend on these alone, and the dashboard's slider steps search the same data again and
+# again (7 ms to build on a bundled joint's effective plant, on the first answer's path).
+_LOOPS_KEPT = 8
+_loops_made: OrderedDict[tuple, tuple[weakref.ref, tuple[LoopData, LoopData]]] = OrderedDict()
+_cache_lock = threading.Lock()
+# A kept LoopData's per-spec rows (LoopData._spec_cache) are dropped past this many: one set per
+# spec a search asked for
+_SPEC_ROWS_KEPT = 48
+
+
 def _loops(frf: FRFData, structure: Structure, kwargs: dict) -> tuple[LoopData, LoopData]:
-    """A descent's points (lines and between them), and the lines alone, where starts are made."""
-    full = LoopData.build(frf, structure, between=kwargs.get("between", BETWEEN_LOG_SPACING))
-    return full, full.lines_only()
+    """A descent's points (lines and between them), and the lines alone, where starts are made;
+    made once for the same data object (kept for the last :data:`_LOOPS_KEPT`)."""
+    between = kwargs.get("between", BETWEEN_LOG_SPACING)
+    key = (id(frf), structure, between)
+    with _cache_lock:
+        hit = _loops_made.get(key)
+        if hit is not None and hit[0]() is frf:
+            _loops_made.move_to_end(key)
+            for loop in hit[1]:
+                if len(loop._spec_cache) > _SPEC_ROWS_KEPT:
+                    loop._spec_cache.clear()
+            return hit[1]
+    full = LoopData.build(frf, structure, between=between)
+    made = (full, full.lines_only())
+    with _cache_lock:
+        _loops_made[key] = (weakref.ref(frf), made)
+        _loops_made.move_to_end(key)
+        while len(_loops_made) > _LOOPS_KEPT:
+            _loops_made.popitem(last=False)
+    return made
 
 
 # In a worker: the last searches' data, unpacked once, and their descents' points per structure
 # (every job of a search sends the same packing; a job then only descends)
-_unpacked: dict[str, tuple[FRFData, dict]] = {}
+_unpacked: dict[str, FRFData] = {}
 _UNPACKED_KEPT = 4
 
 
 def _worker_data(packed: tuple, structure: Structure, kwargs: dict) -> tuple[FRFData, tuple[LoopData, LoopData]]:
     """The FRF data of a packing and its descents' points (:func:`_loops`), made once per worker."""
-    hit = _unpacked.get(packed[0])
-    if hit is None:
+    frf = _unpacked.get(packed[0])
+    if frf is None:
         while len(_unpacked) >= _UNPACKED_KEPT:
             _unpacked.pop(next(iter(_unpacked)))
-        hit = _unpacked[packed[0]] = (_unpack(packed), {})
-    frf, loops = hit
-    key = (structure, kwargs.get("between", BETWEEN_LOG_SPACING))
-    if key not in loops:
-        loops[key] = _loops(frf, structure, kwargs)
-    return frf, loops[key]
+        frf = _unpacked[packed[0]] = _unpack(packed)
+    return frf, _loops(frf, structure, kwargs)
 
 
 def _failed(recipe: Recipe, structure: Structure, message: str, seconds: float) -> SynthesisResult:

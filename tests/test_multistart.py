@@ -203,3 +203,33 @@ def test_a_preview_cancelled_is_not_finished(frf):
     with pytest.raises(Cancelled):
         design(frf, DesignOptions(spec=SPEC), cancel=cancel, on_progress=lambda d: events.append("design"), on_preview=preview)
     assert events == ["preview"]
+
+
+def test_the_points_are_made_once_per_data_object(frf):
+    # a slider step searches the same data again: its descents' points (and a worker's unpacked
+    # copy) are the ones made before; a new object with the same values gets its own, equal ones
+    structure = Structure()
+    first = multistart._loops(frf, structure, {})
+    assert multistart._loops(frf, structure, {}) is first
+    assert multistart._token(frf) == multistart._token(frf)
+    copy = type(frf).from_arrays([c.freq_hz.copy() for c in frf.configs], [c.response.copy() for c in frf.configs],
+                                 names=list(frf.names), thetas=[c.theta for c in frf.configs])
+    other = multistart._loops(copy, structure, {})
+    assert other is not first and multistart._token(copy) != multistart._token(frf)
+    np.testing.assert_array_equal(other[0].omega_rad_s, first[0].omega_rad_s)
+    np.testing.assert_array_equal(other[0].gn_row, first[0].gn_row)
+    # the per-spec rows a kept LoopData gathers are dropped past a bound, not kept for every spec
+    for k in range(multistart._SPEC_ROWS_KEPT + 1):
+        first[0].abs_w_t(Spec(mt=1.2 + 0.01 * k))
+    assert len(first[0]._spec_cache) > multistart._SPEC_ROWS_KEPT
+    multistart._loops(frf, structure, {})
+    assert len(first[0]._spec_cache) == 0
+
+
+def test_a_search_of_the_same_data_again_gives_the_same_design(frf, found):
+    # what the second search takes from the first (its points, the workers' unpacked data and
+    # model fit) changes nothing: the same winner, to the last bit
+    again = search(frf, SPEC, Structure(), budget_s=600.0)
+    assert again.zeta_rad_s == found.zeta_rad_s
+    np.testing.assert_array_equal(again.controller.num, found.controller.num)
+    np.testing.assert_array_equal(again.controller.den, found.controller.den)
