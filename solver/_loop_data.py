@@ -548,13 +548,17 @@ class LoopData:
         free = np.asarray(x[self.structure.qn + 1:], dtype=float)
         key = free.tobytes()
         cache = self._roots_cache
-        if key in cache:
-            return cache[key]
+        hit = cache.get(key)  # read once: a search in another thread may share this loop (multistart._loops)
+        if hit is not None:
+            return hit
         nz = np.flatnonzero(free)
         t = free[:nz[-1] + 1] if nz.size else free[:0]
         out = t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
         if len(cache) >= 8:
-            cache.pop(next(iter(cache)))
+            try:
+                cache.pop(next(iter(cache)), None)
+            except (RuntimeError, StopIteration):  # another thread changed it meanwhile: it keeps its size
+                pass
         cache[key] = out
         return out
 
