@@ -18,7 +18,7 @@ A joint the tab runs a schedule on is closed with its drive's schedule frozen at
 configuration's theta for that joint (the controller the drive runs at that pose,
 :func:`fjrtune.solver.multiloop.frozen_controllers`); matrix data without theta cannot freeze it,
 and the check closes that joint with its fixed design and says so (:class:`ScheduleUse`). The
-drumming preview runs a scheduled joint's fixed design.
+drumming preview runs a scheduled joint's drive schedule (:mod:`.preview`).
 """
 
 from __future__ import annotations
@@ -507,16 +507,14 @@ def _schedule_uses(matrix: FRFMatrixData, request: CoupledRequest) -> dict[int, 
     scheduled = sorted(j for j in request.schedules if j in request.designs)
     if not scheduled:
         return {}
-    try:
-        thetas = matrix_thetas(matrix)
-    except ValueError:
-        missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
-        where = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+    where = configs_without_theta(matrix)
+    if where:
         return {j: ScheduleUse(j, False, reason=f"the matrix data carry no theta for joint {j}: the whole-arm check uses the "
                                                 f"fixed design",
                                fix=f"to check joint {j}'s schedule, give each configuration of the matrix data its theta "
                                    f"(none on {where}): a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)")
                 for j in scheduled}
+    thetas = matrix_thetas(matrix)
     out = {}
     for j in scheduled:
         lo, hi = request.schedules[j].discrete.theta_range
@@ -526,6 +524,13 @@ def _schedule_uses(matrix: FRFMatrixData, request: CoupledRequest) -> dict[int, 
         out[j] = ScheduleUse(j, True, tuple(float(t) for t in np.clip(theta, lo, hi)),
                              tuple(cfg.name for cfg, o in zip(matrix.configs, outside) if o), (lo, hi))
     return out
+
+
+def configs_without_theta(matrix: FRFMatrixData) -> str:
+    """The matrix data's configurations without theta, where no schedule can be frozen, named for a
+    message (the first five, and how many more); "" when every one has its theta."""
+    missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
+    return ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
 
 
 def schedule_text(verdict: CoupledVerdict) -> str:

@@ -80,7 +80,7 @@ def other_controllers(joint: int, loops: ClosedLoops, cancel: Any = None,
     defaults = coupled.wait_defaults(loops.method, cancel) if missing else {}
     out = {k: loops.designs[k] if k in loops.designs else defaults[k] for k in others}
     scheduled = [k for k in others if k in loops.designs and k in loops.schedules]
-    if scheduled and _has_thetas(_matrix_of(loops, matrix)):
+    if scheduled and not coupled.configs_without_theta(_matrix_of(loops, matrix)):
         out.update({k: loops.schedules[k] for k in scheduled})
     return out
 
@@ -91,22 +91,15 @@ def _matrix_of(loops: ClosedLoops, matrix: FRFMatrixData | None = None) -> FRFMa
     return loops.matrix if loops.matrix is not None else coupled.bundled_matrix()
 
 
-def _has_thetas(matrix: FRFMatrixData) -> bool:
-    """Every configuration carries the joints' theta (a schedule can be frozen there)."""
-    return all(cfg.theta is not None for cfg in matrix.configs)
-
-
 def closing_notes(joint: int, loops: ClosedLoops, matrix: FRFMatrixData | None = None) -> list[str]:
     """One line per scheduled joint closed with its fixed design instead of its schedule, because
     the matrix data (default the loops', None: the bundled one) carry no theta; empty otherwise."""
     scheduled = sorted(k for k in loops.schedules if k != joint and k in loops.designs)
     if not scheduled:
         return []
-    matrix = _matrix_of(loops, matrix)
-    if _has_thetas(matrix):
+    where = coupled.configs_without_theta(_matrix_of(loops, matrix))
+    if not where:
         return []
-    missing = [cfg.name for cfg in matrix.configs if cfg.theta is None]
-    where = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
     return [f"joint {k} closed with its fixed design, not its schedule: the matrix data carry no theta (none on {where}); "
             f"give each configuration a '# theta.<config>:' line of the 7 joints' values (docs/formats.md)" for k in scheduled]
 
