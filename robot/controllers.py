@@ -21,6 +21,8 @@ from fjrtune.solver.gains import Gains, read_gains_any
 from .params import N_JOINTS
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from fjrtune.solver.specs import Spec
 
 # The robot's default spec (robot_spec): an error this large at any frequency asks at most the
@@ -421,7 +423,8 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     from fjrtune.solver.scheduled import SCHEDULE_DEGREES
     from fjrtune.solver.scheduled_design import design_scheduled
 
-    from .coupled_design import DESIGN_BAND_MIN_HZ, check_frozen, default_matrix, scheduled_effective_frf, stable_together
+    from .coupled_design import (DESIGN_BAND_MIN_HZ, check_frozen, default_matrix, scheduled_effective_frf, stable_together,
+                                 task_poses)
 
     if degree not in SCHEDULE_DEGREES:
         raise ValueError(f"schedule degree {degree!r} must be one of {', '.join(map(str, SCHEDULE_DEGREES))} (1 affine, 2 quadratic)")
@@ -439,7 +442,8 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     controllers: dict = dict(fixed.controllers)
     designs, notes, status = {}, [], {}
     joints = tuple(range(1, N_JOINTS + 1))
-    task_thetas = _task_thetas()
+    task_q = task_poses()[1]  # the task's poses: each joint's theta there, and the radius check
+    task_thetas = _task_thetas(task_q)
 
     def keeps_fixed(j: int, why: str, short: str) -> None:
         notes.append(f"joint {j}: {why}: its fixed design runs")
@@ -472,7 +476,7 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
                                 f"its schedule is not stable with the other loops at {bad}")
         if progress is not None:
             progress("joints scheduled on their effective plants", k, len(joints))
-    controllers, radius = _hold_task_radius(matrix, fixed, controllers, designs, status, notes, ts_s, progress)
+    controllers, radius = _hold_task_radius(matrix, fixed, controllers, designs, status, notes, ts_s, task_q, progress)
     check = check_frozen(matrix, controllers, [options[j].spec for j in joints])
     arm = ScheduledArm(int(degree), fixed, controllers, designs, notes, status, check, matrix.source or "matrix data",
                        time.perf_counter() - t0)
@@ -485,14 +489,12 @@ def design_arm_scheduled(degree: int = 1, ts_s: float = DRIVE_TS_S,
     return arm
 
 
-def _task_thetas(transition_s: float = 0.4, step_s: float = 0.05) -> "np.ndarray":
-    """Every joint's theta = M(q)[j, j] at the task's poses (the poses of :func:`.coupled_design.task_pole_radii`)."""
-    from .coupled_design import task_poses
+def _task_thetas(q: np.ndarray) -> np.ndarray:
+    """Every joint's theta = M(q)[j, j] at the task's poses ``q`` (those of :func:`.coupled_design.task_pole_radii`)."""
     from .model import build_arm, reflected_inertias
     from .params import load_params
 
-    params = load_params()
-    return reflected_inertias(build_arm(params), task_poses(transition_s, step_s, params)[1])
+    return reflected_inertias(build_arm(load_params()), q)
 
 
 # A schedule whose frozen controllers along the task differ from one another by less than this
@@ -500,7 +502,7 @@ def _task_thetas(transition_s: float = 0.4, step_s: float = 0.05) -> "np.ndarray
 ONE_CONTROLLER_TOL = 0.01
 
 
-def _scheduled_line(j: int, d, frf, task_theta: "np.ndarray") -> str:
+def _scheduled_line(j: int, d, frf, task_theta: np.ndarray) -> str:
     """A scheduled joint's line: its verified theta, what it gives over the fixed design on the
     poses, and, when theta hardly moves along the task, that it acts there as one frozen controller."""
     import numpy as np
@@ -520,7 +522,7 @@ def _scheduled_line(j: int, d, frf, task_theta: "np.ndarray") -> str:
 
 
 def _hold_task_radius(matrix, fixed, controllers: dict, designs: dict, status: dict, notes: list, ts_s: float,
-                      progress: Callable[..., None] | None) -> tuple[dict, float]:
+                      q: np.ndarray, progress: Callable[..., None] | None) -> tuple[dict, float]:
     """Keep the schedules only while the linearized arm's largest pole radius along the task
     (:func:`.coupled_design.task_pole_radii`, what ``compare`` prints) holds the fixed designs'
     bound exp(-MIN_DECAY_1_S ts) ~ 0.998, and the loops stay stable together on the matrix data.
@@ -530,15 +532,14 @@ def _hold_task_radius(matrix, fixed, controllers: dict, designs: dict, status: d
     its 124 linearizations per joint); of the fallbacks that lower the sum of those poses' excess
     over the bound, the one that lowers it most and that the matrix check accepts is taken (a
     later schedule was designed with the earlier ones closed), and the whole task is linearized
-    again. When no single fallback helps, every joint runs its fixed design. Returns the
-    controllers and the task's largest radius.
+    again. When no single fallback helps, every joint runs its fixed design. ``q``: the task's
+    poses (:func:`.coupled_design.task_poses`). Returns the controllers and the task's largest radius.
     """
     import numpy as np
 
-    from .coupled_design import MIN_DECAY_1_S, pose_pole_radii, stable_together, task_poses
+    from .coupled_design import MIN_DECAY_1_S, pose_pole_radii, stable_together
 
     bound = float(np.exp(-MIN_DECAY_1_S * ts_s))
-    q = task_poses()[1]
     radii = pose_pole_radii(controllers, q)
 
     def tell(j: int, note: str, short: str) -> None:

@@ -324,13 +324,12 @@ def test_a_schedule_that_leaves_the_task_a_slow_mode_is_dropped_for_its_fixed_de
 
     def run(refuse=()):
         monkeypatch.setattr(coupled_design, "pose_pole_radii", radii)
-        monkeypatch.setattr(coupled_design, "task_poses", lambda *a, **k: (np.arange(10) * 0.05, q))
         monkeypatch.setattr(coupled_design, "stable_together",
                             lambda matrix, c: [not any(c[j] is fixed_c[j] for j in refuse)])
         designs = {j: Design(sched[j]) for j in (1, 2, 4)}
         status, notes = {j: "scheduled" for j in designs}, []
         fixed = type("Fixed", (), {"controllers": fixed_c})()
-        controllers, radius = rc._hold_task_radius(None, fixed, fixed_c | sched, designs, status, notes, TS_S, None)
+        controllers, radius = rc._hold_task_radius(None, fixed, fixed_c | sched, designs, status, notes, TS_S, q, None)
         return controllers, radius, designs, status, notes
 
     controllers, radius, designs, status, notes = run()
