@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from fjrtune.solver.analysis import analyze
-from fjrtune.solver.design import Design, band_limited, frf_digest, violations
+from fjrtune.solver.design import Design, band_limited, design_zeta_rad_s, frf_digest, violations
 from fjrtune.solver.frf import MAX_FRF_BYTES, FRFData
 from fjrtune.solver.frf_csv import parse_json
 from fjrtune.solver.gains import GAINS_FORMAT, GAINS_SET_FORMAT, Gains
@@ -229,7 +229,7 @@ def loaded_design(gains: Gains, frf: FRFData, settings: TuneSettings, min_zero_h
     factor = gains.achieved.get("discrete_gain_factor", 1.0)
     return Design(
         options=options, frf=frf, controller=controller, discrete=gains.discrete, discrete_method=gains.discrete_method,
-        analysis=analysis, discrete_analysis=discrete_analysis, zeta_rad_s=float(min(a.zeta_rad_s for a in analysis)),
+        analysis=analysis, discrete_analysis=discrete_analysis, zeta_rad_s=design_zeta_rad_s(analysis),
         synthesis=None, violations=violations(analysis, spec), discrete_violations=violations(discrete_analysis, spec),
         seconds=0.0, notes=note,
         discrete_gain_factor=float(factor) if isinstance(factor, (int, float)) and not isinstance(factor, bool) else 1.0,

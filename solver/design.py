@@ -210,6 +210,13 @@ class DesignPreview:
     drive_pending = True
 
 
+def design_zeta_rad_s(analysis: list[ConfigAnalysis]) -> float:
+    """A design's zeta from its analysis on every configuration: |zeta/(j w) S| <= 1 everywhere, so
+    the smallest of the configurations' (each on the data and, for a loop with an integrator, on
+    the asymptote below it, as the synthesis holds it)."""
+    return float(min(a.zeta_rad_s for a in analysis))
+
+
 def frf_digest(frf: FRFData) -> str:
     """SHA-256 of the data in canonical CSV form (``FRFData.to_text``)."""
     return hashlib.sha256(frf.to_text().encode("utf-8")).hexdigest()
@@ -350,8 +357,8 @@ def design(
 
         def progress(r: SynthesisResult) -> None:
             if on_preview is not None and (cancel is None or not cancel.is_set()):
-                on_preview(DesignPreview(options, frf, r.controller, r.analysis, float(min(a.zeta_rad_s for a in r.analysis)),
-                                         r, time.perf_counter() - t0))
+                on_preview(DesignPreview(options, frf, r.controller, r.analysis, design_zeta_rad_s(r.analysis), r,
+                                         time.perf_counter() - t0))
             if on_progress is not None and (cancel is None or not cancel.is_set()):  # a cancelled design's progress is never shown
                 on_progress(_finish(frf, options, r.controller, r, r.analysis, t0, drives=drives))
 
@@ -392,9 +399,7 @@ def _finish(frf: FRFData, options: DesignOptions, controller: Controller, synthe
     discrete, discrete_method, discrete_analysis, design_violations, discrete_violations, discrete_gain_factor, drive_note = drive
     if drive_note:
         notes += f"{'; ' if notes else ''}{drive_note}"
-    # |zeta/(j w) S| <= 1 everywhere: the smallest of the configurations' (analysis: on the data
-    # and, for a loop with an integrator, on the asymptote below it, as the synthesis holds it)
-    zeta = float(min(a.zeta_rad_s for a in analysis))
+    zeta = design_zeta_rad_s(analysis)
     return Design(
         options=options,
         frf=frf,
