@@ -547,3 +547,52 @@ def test_the_reference_keeps_its_poles_in_the_region_between_boundary_samples():
     free = np.roots(ref.controller.den[:-1])  # the integrator's root left out
     ray_damping = np.sin(loop.pole_angle(x0) - 0.5 * np.pi)  # 0.05 here: half the start's 0.1
     assert np.min(-free.real / np.abs(free)) >= ray_damping * (1 - 1e-9)
+
+
+def _working_set_by_sorting(act, work, forced):
+    """The working set as its definition reads: per configuration, the points sorted by priority
+    (generated 3, line peaks 1 + min(a, 1), other lines min(a, 1), between the lines -1), ties in
+    index order, the first per_config of them, returned in index order."""
+    lines = np.flatnonzero(work.loop.line)
+    ci = work.loop.config_index
+    out = {}
+    for name, a in act.items():
+        pri = np.full(a.size, -1.0)
+        al = a[lines]
+        same = ci[lines[1:]] == ci[lines[:-1]]
+        peak = np.ones(al.size, dtype=bool)
+        peak[1:] &= ~same | (al[1:] >= al[:-1])
+        peak[:-1] &= ~same | (al[:-1] >= al[1:])
+        pri[lines] = np.minimum(al, 1.0) + peak
+        pri[forced[name]] = 3.0
+        kept = []
+        for c in range(ci.max() + 1):
+            idx = np.flatnonzero(ci == c)
+            order = sorted(idx, key=lambda k: (-pri[k], k))
+            kept += order[:work.per_config[name]]
+        out[name] = np.array(sorted(kept), dtype=int)
+    return out
+
+
+def test_working_set_keeps_each_configurations_points_nearest_binding(family):
+    """_working_set selects by each configuration's cap-th key (np.partition) instead of sorting
+    every point: the same points as sorting them, on generated activities with many ties
+    (activities rounded to 0.1, many at or above 1) and generated points, for per-configuration
+    caps from 0 to the whole configuration."""
+    from fjrtune.solver.synthesis import _Working, _working_set
+
+    _, frf = family
+    loop = LoopData.build(frf, Structure(), between=0.02)
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        work = _Working(loop, PAPER_SPEC, 16, np.zeros((0, loop.n_params)), 0.5, (0.0, 1.0), 0.5 * np.pi)
+        for name in work.per_config:
+            work.per_config[name] = int(rng.choice([0, 1, 7, 16, 40, int(work.sizes.max())]))
+        act = {name: rng.random(loop.omega_rad_s.size) * 1.6 for name in work.names}
+        if trial % 2:
+            act = {name: np.round(a, 1) for name, a in act.items()}
+        forced = {name: rng.random(loop.omega_rad_s.size) < 0.05 for name in work.names}
+        got = _working_set(act, work, forced)
+        want = _working_set_by_sorting(act, work, forced)
+        for name in work.names:
+            np.testing.assert_array_equal(got[name], want[name])
