@@ -698,11 +698,10 @@ class LoopData:
         top frequency (a line).
         """
         n, d, gn = self.values(x)
-        terms = spec_check.activities(spec, self.omega_rad_s, d, gn, n, self.g, self.gain_scale, abs_w_t=self.abs_w_t(spec))
-        abs_d = np.abs(d)
+        terms, abs_d, abs_p = spec_check.activities_and_moduli(spec, self.omega_rad_s, d, gn, n, self.g, self.gain_scale, abs_w_t=self.abs_w_t(spec))
         # S in the order the synthesis has always walked the terms in
         act = {"margin": terms.pop("margin"), "T": terms.pop("T"),
-               "S": np.where(self.s_point, abs_d / (self.omega_rad_s * np.abs(d + gn)), 0.0), **terms}
+               "S": np.where(self.s_point, abs_d / (self.omega_rad_s * abs_p), 0.0), **terms}
         if self.s_weight is not None:
             act["S"] = act["S"] * self.s_weight
         top = np.zeros_like(abs_d)

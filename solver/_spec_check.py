@@ -53,6 +53,13 @@ def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale
         ``margin``: r_m |D| / |GN + sigma D| (the margin circle |L + sigma| >= r_m); ``T``:
         |W_T| |GN| / |D + GN|; ``U`` (alpha > 0): alpha |C S|; ``GS`` (stiffness > 0): K |G S|.
     """
+    return activities_and_moduli(spec, omega_rad_s, d, gn, n, g, gain_scale, abs_w_t)[0]
+
+
+def activities_and_moduli(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale: float = 1.0,
+                          abs_w_t: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """:func:`activities`, and the |D| and |P| = |D + GN| it computed them from (for a caller that
+    needs them as well: the synthesis' S term)."""
     abs_d = np.abs(d)
     abs_p = np.abs(d + gn)
     act = {
@@ -63,7 +70,7 @@ def activities(spec: Spec, omega_rad_s: np.ndarray, d, gn, n, g=None, gain_scale
         act["U"] = spec.alpha * gain_scale * np.abs(n) / abs_p
     if spec.stiffness > 0:
         act["GS"] = (spec.stiffness / gain_scale) * np.abs(g) * abs_d / abs_p
-    return act
+    return act, abs_d, abs_p
 
 
 def violated(act: dict[str, np.ndarray]) -> dict[str, int]:

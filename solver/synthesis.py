@@ -280,7 +280,7 @@ def _finite(lin: dict, rows: dict, weights: dict[str, np.ndarray], top_weights: 
     """Whether a linearization's rows and weights are all finite (a degenerate one, e.g. |D_c| = 0
     on the boundary, has no subproblem to solve)."""
     data = [lin["a_p"], lin["a_x"], lin["a_d"], lin["stab"], top_weights] + list(rows.values()) + list(weights.values())
-    return all(np.all(np.isfinite(a)) for a in data)
+    return all(np.isfinite(a).all() for a in data)
 
 
 def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray], weights: dict[str, np.ndarray], top_weights: np.ndarray, stab: np.ndarray,
@@ -291,16 +291,17 @@ def _solve_step(work: _Working, lin: dict, rows: dict, ws: dict[str, np.ndarray]
     if not finite:
         return conic.Solve(conic.SolverStatus.NON_FINITE_LINEARIZATION, None), None
     keys = [ws[name] for name in work.names]
-    cone = [rows[name][k] for name, k in zip(work.names, keys)] + [rows["rolloff"]]
-    rhs = [(lin["a_x"] if name == "margin" else lin["a_p"])[k] for name, k in zip(work.names, keys)] + [lin["a_d"]]
-    linear = np.vstack([work.linear, lin["stab"][stab], lin["escape"]])
+    # (take: a gather of rows, several times faster than fancy indexing for these sizes)
+    cone = np.concatenate([rows[name].take(k, axis=0) for name, k in zip(work.names, keys)] + [rows["rolloff"]])
+    rhs = [(lin["a_x"] if name == "margin" else lin["a_p"]).take(k, axis=0) for name, k in zip(work.names, keys)] + [lin["a_d"]]
+    linear = np.vstack([work.linear, lin["stab"].take(stab, axis=0), lin["escape"]])
     program = ConeProgram(
         rhs=np.concatenate(rhs) * (1 - _TIGHTEN),
-        re=np.concatenate([c.real for c in cone]),
-        im=np.concatenate([c.imag for c in cone]),
-        weight=np.concatenate([weights[name][k] for name, k in zip(work.names, keys)] + [top_weights]),
+        re=np.ascontiguousarray(cone.real),
+        im=np.ascontiguousarray(cone.imag),
+        weight=np.concatenate([weights[name].take(k) for name, k in zip(work.names, keys)] + [top_weights]),
         linear=linear,
-        lower=np.r_[np.zeros(work.linear.shape[0]), lin["stab_lower"][stab], lin["escape_lower"]],
+        lower=np.r_[np.zeros(work.linear.shape[0]), lin["stab_lower"].take(stab), lin["escape_lower"]],
         s_cap=work.step_cap,
         basis=work.loop.solver_basis,
     )
