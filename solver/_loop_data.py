@@ -20,8 +20,8 @@ import numpy as np
 
 from .controller import Controller, Structure
 from .frf import FRFData
-from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, SPEC_EXTENSION_DECADES, SPEC_EXTENSION_POINTS, estimate_integrators,
-                       low_frequency_extension, spec_extension)
+from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, estimate_integrators, low_frequency_extension,
+                       spec_extension)
 from . import _spec_check as spec_check
 from ._between import between_lines
 from .specs import Spec
