@@ -26,6 +26,7 @@ from typing import Any, Sequence
 import viser
 
 from fjrtune.robot.params import N_JOINTS
+from fjrtune.solver import multistart
 
 from .coupled import CoupledRequest, CoupledVerdict, NoMatrixData, bundled_matrix, run_coupled, warm_up
 from .datasets import is_bundled, load_datasets
@@ -65,6 +66,9 @@ class Dashboard:
         self, datasets: dict, host: str = "127.0.0.1", port: int = 8080, show_robot: bool = True,
         verbose: bool = False, joint: int | None = None,
     ) -> None:
+        # a tab's first answer after a slider step is its server's descent from the last design:
+        # the search's workers yield the CPU to it (and to the page drawing it)
+        multistart.prefer_caller()
         self.datasets = dict(datasets)
         self.joint = joint
         self.show_robot = show_robot

@@ -86,7 +86,28 @@ _free_slots = list(range(_SLOTS))
 _GROUP_SIGNALS = {signal.SIGINT, signal.SIGHUP}
 
 
-def _init_worker(shared) -> None:
+# The workers' niceness (an os.nice increment), for the pool started next (prefer_caller)
+_worker_nice = 0
+_pool_nice = 0  # the running pool's
+
+
+def prefer_caller(nice: int = 10) -> None:
+    """Run the search's worker processes at a lower priority than the calling process (niceness
+    ``nice``; 0: the same).
+
+    For a caller whose own descent is an answer on screen, which the workers must not slow: the
+    dashboard, whose first answer after a slider step is the descent from the last design in its
+    server. A search whose caller only waits for it (the command line, the Python API) leaves the
+    workers at the caller's priority: niced, they got so little of a busy machine's CPU that the
+    time budget cut their descents (``bench_synthesis`` beside two CPU-bound programs: 5.3 s and
+    a lower zeta, against 1.5 s). A pool running at another niceness is replaced at the next
+    search that starts while no other search runs.
+    """
+    global _worker_nice
+    _worker_nice = int(nice)
+
+
+def _init_worker(shared, nice: int = 0) -> None:
     global _shared
     end_with_parent()  # a worker left behind by a killed server would wait for work forever
     for signum in _GROUP_SIGNALS:
@@ -99,12 +120,11 @@ def _init_worker(shared) -> None:
     from . import _ipm
 
     _ipm.warm()  # inherited when forked from a warm parent; else loaded from numba's cache now, not in a first job
-    try:
-        # the caller's own descent gives the first answer (the dashboard draws it at once): the
-        # workers take the CPU it leaves
-        os.nice(10)
-    except OSError:
-        pass
+    if nice:
+        try:
+            os.nice(nice)  # prefer_caller
+        except OSError:
+            pass
 
 
 def _workers() -> int:
@@ -115,8 +135,14 @@ def _workers() -> int:
 def _get_pool():
     """The worker pool, started on first use (fork when this process runs one thread, forkserver
     otherwise, e.g. in the dashboard's server); None when processes cannot be started here."""
-    global _pool, _shared
+    global _pool, _shared, _pool_nice
     with _pool_lock:
+        if _pool is not None and _pool_nice != _worker_nice and len(_free_slots) == _SLOTS:
+            # another priority asked for (prefer_caller), and no search uses the workers now
+            for slot in range(_SLOTS):
+                _shared[2 * slot + 1] = 1.0
+            _pool.shutdown(wait=True, cancel_futures=True)
+            _pool = None
         if _pool is None:
             try:
                 method = "fork" if threading.active_count() == 1 else "forkserver"
@@ -136,7 +162,8 @@ def _get_pool():
                     finally:
                         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
                 _shared = ctx.RawArray("d", 2 * _SLOTS)
-                _pool = cf.ProcessPoolExecutor(_workers(), mp_context=ctx, initializer=_init_worker, initargs=(_shared,))
+                _pool = cf.ProcessPoolExecutor(_workers(), mp_context=ctx, initializer=_init_worker, initargs=(_shared, _worker_nice))
+                _pool_nice = _worker_nice
                 atexit.register(_shutdown)  # before the interpreter tears the executor's modules down
             except (OSError, ValueError, ImportError):
                 _pool = None

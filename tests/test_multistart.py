@@ -233,3 +233,30 @@ def test_a_search_of_the_same_data_again_gives_the_same_design(frf, found):
     assert again.zeta_rad_s == found.zeta_rad_s
     np.testing.assert_array_equal(again.controller.num, found.controller.num)
     np.testing.assert_array_equal(again.controller.den, found.controller.den)
+
+
+def _worker_niceness() -> list[int]:
+    """The niceness of each of the pool's worker processes, relative to this process."""
+    import os
+
+    pids = list(multistart._pool._processes)
+    return [os.getpriority(os.PRIO_PROCESS, pid) - os.getpriority(os.PRIO_PROCESS, 0) for pid in pids]
+
+
+def test_workers_run_at_the_callers_priority_unless_the_caller_asks_to_be_preferred(frf, monkeypatch):
+    """A command-line or API search's workers compete for the CPU as the caller does (niced, a
+    busy machine starved them until the time budget cut their descents); the dashboard asks for
+    its server's first answer to come first (prefer_caller), and the pool is started again at
+    that niceness by the next search, with the same design."""
+    monkeypatch.setattr(multistart, "_worker_nice", 0)
+    r0 = search(frf, SPEC, Structure(), budget_s=600.0)
+    assert set(_worker_niceness()) == {0}
+    pool = multistart._pool
+    multistart.prefer_caller(7)
+    r1 = search(frf, SPEC, Structure(), budget_s=600.0)
+    assert multistart._pool is not pool and set(_worker_niceness()) == {7}
+    assert r1.zeta_rad_s == r0.zeta_rad_s
+    np.testing.assert_array_equal(r1.controller.num, r0.controller.num)
+    multistart.prefer_caller(0)
+    search(frf, SPEC, Structure(), budget_s=600.0)
+    assert set(_worker_niceness()) == {0}
