@@ -102,6 +102,47 @@ def _screen(loop: LoopData, spec: Spec, xs: np.ndarray) -> tuple[np.ndarray, np.
     return zetas, peak_all, worst
 
 
+# The lead candidates are screened first on every PRESCREEN_STRIDE-th point (and each
+# configuration's top one, where the roll-off is held): most miss the spec there already, and only
+# the others are screened on every point (on the benchmark's joint 15 or so of 384, in a tenth of
+# the time of screening all 384 on every point).
+PRESCREEN_STRIDE = 8
+# A candidate is dropped by the prescreen only when it misses the spec there by more than this:
+# its activities on the thinned points may differ from those on all points in their last bits.
+_PRESCREEN_TOL = 1e-9
+
+
+def _thinned(loop: LoopData, stride: int) -> LoopData:
+    """``loop`` on every ``stride``-th point and each configuration's top point (the fields
+    :meth:`LoopData.activities` reads at every point, as :meth:`LoopData.lines_only` takes them)."""
+    keep = np.zeros(loop.omega_rad_s.size, dtype=bool)
+    keep[::stride] = True
+    keep[loop.top_index] = True
+    return replace(loop, omega_rad_s=loop.omega_rad_s[keep], config_index=loop.config_index[keep], n_row=loop.n_row[keep],
+                   d_row=loop.d_row[keep], gn_row=loop.gn_row[keep], line=loop.line[keep], measured=loop.measured[keep],
+                   g=loop.g[keep], s_point=loop.s_point[keep],
+                   s_weight=None if loop.s_weight is None else loop.s_weight[keep],
+                   s_floor=None if loop.s_floor is None else loop.s_floor[keep],
+                   spec_relax=None if loop.spec_relax is None else loop.spec_relax[keep])
+
+
+def _screen_admissible(loop: LoopData, spec: Spec, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
+    """The candidates of xs that may meet the spec (those the prescreen on the thinned points
+    keeps), and :func:`_screen` of them on every point: (their indices in xs, zetas, peaks, worst).
+    Every candidate that meets the spec on every point is among them, with the very values
+    :func:`_screen` of all of xs gives it."""
+    _, peak, _ = _screen(_thinned(loop, PRESCREEN_STRIDE), spec, xs)
+    kept = np.flatnonzero(peak <= 1.0 + _PRESCREEN_TOL)
+    if kept.size == 0:
+        return kept, np.zeros(0), np.zeros(0), []
+    # two rows at least: numpy multiplies a single row by BLAS's matrix-vector product, whose last
+    # bits differ from those of the matrix product of all candidates; rows of a matrix product are
+    # those of the whole one
+    rows = kept if kept.size > 1 else np.r_[kept, kept]
+    zetas, peak, worst = _screen(loop, spec, xs[rows])
+    return kept, zetas[:kept.size], peak[:kept.size], worst[:kept.size]
+
+
 def unstable_config(loop: LoopData, xs: np.ndarray, integrators: list[int], unstable: int, plant_unstable: int) -> np.ndarray:
     """Per candidate the first configuration whose closed loop the Nyquist test rejects (-1: none)."""
     first = np.full(xs.shape[0], -1)
@@ -222,11 +263,18 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
     candidates, xs = _lead_candidates(loop, omega_cs, max_pole_rad_s)
     integ = [m + candidates[0][0].boundary_poles() for m in loop.integrators]
     unstable = candidates[0][0].unstable_poles()
-    zetas, peak, worst = _screen(loop, spec, xs)
-    admissible = np.flatnonzero(peak <= 1.0)
+    kept, kept_zetas, kept_peak, kept_worst = _screen_admissible(loop, spec, xs)
+    admissible = kept[kept_peak <= 1.0]
     if admissible.size:
         stable = admissible[unstable_config(loop, xs[admissible], integ, unstable, plant_unstable_poles) < 0]
         if stable.size:
+            # the screen's figures of every candidate, known for those the prescreen kept (the
+            # starts are made of these alone)
+            zetas, peak = np.full(xs.shape[0], np.nan), np.full(xs.shape[0], np.inf)
+            zetas[kept], peak[kept] = kept_zetas, kept_peak
+            worst: list[tuple[str, int, float]] = [("", -1, 0.0)] * xs.shape[0]
+            for j, w in zip(kept, kept_worst):
+                worst[j] = w
             best = int(stable[np.argmax(zetas[stable])])
             starts = [_made(loop, candidates, peak, worst, best, "automatic")]
             band_of = np.array([c[2] for c in candidates])[stable] * bands // omega_cs.size
@@ -248,6 +296,8 @@ def find_starts(loop: LoopData, spec: Spec, plant_unstable_poles: int = 0, max_p
         if starts and starts[0].activity <= 1.0:
             note = f"no lead controller meets the stiffness bound K = {spec.stiffness:.4g}; the best without it"
             return [replace(assess(loop, spec, s.controller, s.name, plant_unstable_poles), note=note) for s in starts]
+    # the closest candidate: every candidate's figures on every point
+    _, peak, worst = _screen(loop, spec, xs)
     return [_closest(loop, candidates, xs, peak, worst, integ, unstable, plant_unstable_poles)]
 
 
@@ -270,7 +320,21 @@ def _crossovers(loop: LoopData, spec: Spec) -> np.ndarray:
 
 def _lead_candidates(loop: LoopData, omega_cs: np.ndarray, max_pole_rad_s: float | None) -> tuple[list[tuple[Controller, float, int]], np.ndarray]:
     """The lead candidates around each crossover: (unit controller, gain, crossover index) and
-    their coefficient vectors (one row each). Raises :class:`InitialError` when none can be built."""
+    their coefficient vectors (one row each, read-only). Raises :class:`InitialError` when none can
+    be built. Made once per loop, crossovers and pole bound (they depend on nothing else, and a
+    multi-start's lines, kept from search to search of the same data, are screened again for every
+    spec)."""
+    key = ("lead candidates", omega_cs.tobytes(), max_pole_rad_s)
+    made = loop._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (multistart._loops)
+    if made is None:
+        made = _make_lead_candidates(loop, omega_cs, max_pole_rad_s)
+        made[1].setflags(write=False)
+        loop._spec_cache[key] = made
+    return made
+
+
+def _make_lead_candidates(loop: LoopData, omega_cs: np.ndarray, max_pole_rad_s: float | None) -> tuple[list[tuple[Controller, float, int]], np.ndarray]:
+    """:func:`_lead_candidates`, made."""
     structure = loop.structure
     # the candidates' zeros in the measured band (the synthesis may move them below it, where the
     # spec is held on the asymptote): below it, every spread's lead would be screened again for
