@@ -103,6 +103,7 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
     ValueError
         When the design on the fitted model finds no controller meeting the spec.
     """
+    from .multistart import _loops
     from .synthesis import synthesize
 
     config = nominal_config(frf) if nominal is None else frf.config(nominal)
@@ -111,18 +112,25 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
     model = config.derived.get(("joint model",))
     if model is None:
         model = config.derived[("joint model",)] = fit_joint_model(config)
-    freq = np.geomspace(config.freq_hz[0], config.freq_hz[-1], max(MODEL_GRID_POINTS, config.freq_hz.size))
-    model_frf = FRFData.from_arrays(
-        freq,
-        model.evaluate(2 * np.pi * freq),
-        names=[f"{config.name} (model)"],
-        thetas=[config.theta],
-        metadata=dict(frf.metadata),
-        source=f"model fitted to '{config.name}'",
-    )
+    # the model's response as FRF data, made once for the configuration too: the same data object
+    # from search to search, so that the descent's points made of it are kept with it (_loops)
+    key = ("model data", tuple(frf.metadata.items()))
+    model_frf = config.derived.get(key)
+    if model_frf is None:
+        freq = np.geomspace(config.freq_hz[0], config.freq_hz[-1], max(MODEL_GRID_POINTS, config.freq_hz.size))
+        model_frf = config.derived[key] = FRFData.from_arrays(
+            freq,
+            model.evaluate(2 * np.pi * freq),
+            names=[f"{config.name} (model)"],
+            thetas=[config.theta],
+            metadata=dict(frf.metadata),
+            source=f"model fitted to '{config.name}'",
+        )
+    freq = model_frf.configs[0].freq_hz
     # between=0: the model is evaluated on MODEL_GRID_POINTS lines, as densely as wanted; points
     # between them would only estimate the model (and cost several times as much)
-    result = synthesize(model_frf, spec, _continuous(structure), between=0.0)
+    loop, _ = _loops(model_frf, _continuous(structure), {"between": 0.0})
+    result = synthesize(model_frf, spec, _continuous(structure), between=0.0, loop=loop)
     if not result.feasible:
         raise ValueError(f"the design on the model fitted to configuration '{config.name}' failed: {result.diagnosis}")
     controller = _to_structure(result.controller, structure)

@@ -281,3 +281,28 @@ def test_model_baseline_discrete_structure() -> None:
     # designed in s, then Tustin: the warping near 100 Hz costs a few percent of the W_T bound
     assert a.stable and a.circle_distance >= 0
     assert np.max(np.abs(spec.w_t(TWO_PI * a.freq_hz) * a.T)) <= 1.05
+
+
+def test_model_baseline_keeps_the_model_data_and_its_points(monkeypatch) -> None:
+    # a second design on the same data (a multi-start's next search) reuses the model's FRF data and
+    # the descent's points made of it, and gives the very same controller
+    from fjrtune.solver import _baselines
+    from fjrtune.solver._loop_data import LoopData
+
+    _, frf = family()
+    first = model_based(frf, PAPER_SPEC)
+    kept = [v for k, v in nominal_config(frf).derived.items() if k[0] == "model data"]
+    assert len(kept) == 1 and kept[0].source == "model fitted to 'c1'"
+    built = []
+    monkeypatch.setattr(LoopData, "build", classmethod(lambda cls, *a, **k: built.append(a) or pytest.fail("built again")))
+    again = model_based(frf, PAPER_SPEC)
+    assert built == []
+    np.testing.assert_array_equal(again.controller.num, first.controller.num)
+    np.testing.assert_array_equal(again.controller.den, first.controller.den)
+    assert again.notes == first.notes
+    # other metadata (what the model's data carries): other model data
+    monkeypatch.undo()
+    other = FRFData(frf.configs, {"ts_s": "0.002"})
+    model_based(other, PAPER_SPEC)
+    assert len([k for k in nominal_config(frf).derived if k[0] == "model data"]) == 2
+    assert _baselines.MODEL_GRID_POINTS == kept[0].configs[0].freq_hz.size
