@@ -216,10 +216,14 @@ def _resonance_and_heaviest(frf: FRFData, structure: Structure) -> tuple[float, 
     resonances = {}
     inertia = {}
     for c in frf.configs:
-        modes = detect_modes(c)
-        if modes:
-            resonances[c.name] = min(m[2] for m in modes)
-        inertia[c.name] = rigid_body_estimate(c, modes)[0]
+        # each configuration's from its data alone, made once (every search's heuristic start asks)
+        made = c.derived.get(("lowest resonance, inertia",))
+        if made is None:
+            modes = detect_modes(c)
+            made = c.derived[("lowest resonance, inertia",)] = (min(m[2] for m in modes) if modes else None, rigid_body_estimate(c, modes)[0])
+        if made[0] is not None:
+            resonances[c.name] = made[0]
+        inertia[c.name] = made[1]
     if resonances:
         lowest_name = min(resonances, key=resonances.get)
         w_res = resonances[lowest_name]
@@ -239,11 +243,68 @@ def _gain_scores(frf: FRFData, spec: Spec, unit: Controller, gains: np.ndarray) 
     the margin circle, W_T T and alpha U; analyze (Nyquist) then confirms the survivors."""
     scores = np.full(gains.size, np.inf)
     for c in frf.configs:
-        cu = unit.evaluate(c.omega_rad_s)
-        L = gains[:, None] * (c.response * cu)[None, :]
-        act = spec_check.activities(spec, c.omega_rad_s, 1.0, L, gains[:, None] * cu[None, :], c.response)
-        scores = np.minimum(scores, _slack(_terms(act)))
+        scores = np.minimum(scores, _config_slack(spec, c, unit.evaluate(c.omega_rad_s), gains))
     return scores
+
+
+def _config_slack(spec: Spec, config: FRFConfig, cu: np.ndarray, gains: np.ndarray, abs_w_t: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_slack` on one configuration of the unit controller's response ``cu`` there, at each
+    of ``gains`` (each gain's figure depends on it alone)."""
+    L = gains[:, None] * (config.response * cu)[None, :]
+    act = spec_check.activities(spec, config.omega_rad_s, 1.0, L, gains[:, None] * cu[None, :], config.response, abs_w_t=abs_w_t)
+    return _slack(_terms(act))
+
+
+def _passing_steps(frf: FRFData, spec: Spec, unit: Controller, gains: np.ndarray, abs_w_t: list[np.ndarray], order: list[int]) -> np.ndarray:
+    """The gain steps whose :func:`_gain_scores` score is >= -SPEC_TOL, in order: configuration by
+    configuration, each only on the steps that held on those before (the score is their minimum,
+    in any order of the configurations; most steps fail on one configuration). ``abs_w_t``: |W_T|
+    on each configuration; ``order``: the configurations' indices in the order to take them, the
+    one that fails every step moved to the front (it is likely to fail the next try's as well)."""
+    alive = np.arange(gains.size)
+    for i in list(order):
+        c = frf.configs[i]
+        alive = alive[_config_slack(spec, c, unit.evaluate(c.omega_rad_s), gains[alive], abs_w_t[i]) >= -spec_check.SPEC_TOL]
+        if alive.size == 0:
+            order.remove(i)
+            order.insert(0, i)
+            break
+    return alive
+
+
+def _tries(structure: Structure, spec: Spec, w_res: float, heavy: FRFConfig, n_lead: int):
+    """The heuristic's tries in its order: (divisor, crossover wc, lead sections nl, lead ratio,
+    target phase at wc, unit-gain controller, gain steps), the crossover as a fraction of w_res
+    (highest first) on the heaviest configuration, then lead sections and extra phase."""
+    for divisor in _CROSSOVER_DIVISORS:
+        wc = w_res / divisor
+        if wc <= heavy.omega_rad_s[0]:
+            break
+        g_c = np.interp(np.log(wc), np.log(heavy.omega_rad_s), heavy.response.real) + 1j * np.interp(
+            np.log(wc), np.log(heavy.omega_rad_s), heavy.response.imag
+        )
+        for nl, extra in itertools.product(range(1, n_lead + 1), _EXTRA_PHASE_DEG):
+            target = math.radians(min(spec.pm_deg + extra, 85.0)) - math.pi
+            need = float(np.angle(np.exp(1j * (target - np.angle(g_c)))))  # wrapped to (-pi, pi]
+            lo, hi = _lead_phase(structure, nl, wc, 1.0), _lead_phase(structure, nl, wc, _MAX_LEAD_RATIO)
+            if need > hi:
+                continue
+            ratio = 1.0 if need <= lo else brentq(lambda r: _lead_phase(structure, nl, wc, r) - need, 1.0, _MAX_LEAD_RATIO)
+            unit = _lead_controller(structure, nl, wc, ratio, 1.0)
+            gain0 = 1.0 / abs(g_c * unit.evaluate(np.array([wc]))[0])
+            yield divisor, wc, nl, ratio, target, unit, gain0 * _GAIN_STEP ** np.arange(_GAIN_STEPS)
+
+
+def _design_words(structure: Structure, divisor: float, where: str, heavy: FRFConfig, wc: float, nl: int, ratio: float,
+                  target: float, gain: float, step: int) -> str:
+    """A try of the heuristic in words."""
+    return (
+        f"crossover {wc / (2 * np.pi):.3g} Hz (1/{divisor:g} of the {where}) on the heaviest "
+        f"configuration '{heavy.name}', {nl} lead section{'s' if nl > 1 else ''} of ratio {ratio:.3g} "
+        f"for {math.degrees(target) + 180:.0f} deg at crossover"
+        f"{', PI zero at ' + format(_INTEGRAL_ZERO_FRACTION * wc / (2 * np.pi), '.3g') + ' Hz' if structure.integrator else ''}, "
+        f"gain {gain:.4g} ({step} steps of -10% from |L|=1)"
+    )
 
 
 def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> BaselineResult:
@@ -283,45 +344,32 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
             f"(use qn >= {1 + int(structure.integrator)}{' with the integrator' if structure.integrator else ''})"
         )
     w_res, where, heavy = _resonance_and_heaviest(frf, structure)
+    # The first try that passes, as the loop below would find it: only the steps that pass the
+    # screen are analyzed there, in order, and the first that analyze confirms is returned; the
+    # scores of the others only name the closest try when none passes. So the steps that pass are
+    # found first (most tries have none), and the loop below runs only when no try passes.
+    abs_w_t = [np.abs(spec.w_t(c.omega_rad_s)) for c in frf.configs]
+    order = list(range(len(frf.configs)))
+    for divisor, wc, nl, ratio, target, unit, gains in _tries(structure, spec, w_res, heavy, n_lead):
+        for step in _passing_steps(frf, spec, _to_structure(unit, structure), gains, abs_w_t, order):
+            controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
+            words, _ = _violations(analyze(controller, frf, spec), spec)
+            if not words:
+                design = _design_words(structure, divisor, where, heavy, wc, nl, ratio, target, gains[step], step)
+                notes = design + (f"; discretized (Tustin) at ts={structure.ts_s:g} s" if structure.ts_s is not None else "")
+                return BaselineResult(controller, "heuristic", notes)
     best: tuple[float, Controller, str] | None = None
-    for divisor in _CROSSOVER_DIVISORS:
-        wc = w_res / divisor
-        if wc <= heavy.omega_rad_s[0]:
-            break
-        g_c = np.interp(np.log(wc), np.log(heavy.omega_rad_s), heavy.response.real) + 1j * np.interp(
-            np.log(wc), np.log(heavy.omega_rad_s), heavy.response.imag
-        )
-        for nl, extra in itertools.product(range(1, n_lead + 1), _EXTRA_PHASE_DEG):
-            target = math.radians(min(spec.pm_deg + extra, 85.0)) - math.pi
-            need = float(np.angle(np.exp(1j * (target - np.angle(g_c)))))  # wrapped to (-pi, pi]
-            lo, hi = _lead_phase(structure, nl, wc, 1.0), _lead_phase(structure, nl, wc, _MAX_LEAD_RATIO)
-            if need > hi:
+    for divisor, wc, nl, ratio, target, unit, gains in _tries(structure, spec, w_res, heavy, n_lead):
+        scores = _gain_scores(frf, spec, _to_structure(unit, structure), gains)
+        for step in range(_GAIN_STEPS):
+            if scores[step] < -spec_check.SPEC_TOL and best is not None and scores[step] <= best[0]:
                 continue
-            ratio = 1.0 if need <= lo else brentq(lambda r: _lead_phase(structure, nl, wc, r) - need, 1.0, _MAX_LEAD_RATIO)
-            unit = _lead_controller(structure, nl, wc, ratio, 1.0)
-            gain0 = 1.0 / abs(g_c * unit.evaluate(np.array([wc]))[0])
-            gains = gain0 * _GAIN_STEP ** np.arange(_GAIN_STEPS)
-            scores = _gain_scores(frf, spec, _to_structure(unit, structure), gains)
-            for step in range(_GAIN_STEPS):
-                if scores[step] < -spec_check.SPEC_TOL and best is not None and scores[step] <= best[0]:
-                    continue
-                controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
-                design = (
-                    f"crossover {wc / (2 * np.pi):.3g} Hz (1/{divisor:g} of the {where}) on the heaviest "
-                    f"configuration '{heavy.name}', {nl} lead section{'s' if nl > 1 else ''} of ratio {ratio:.3g} "
-                    f"for {math.degrees(target) + 180:.0f} deg at crossover"
-                    f"{', PI zero at ' + format(_INTEGRAL_ZERO_FRACTION * wc / (2 * np.pi), '.3g') + ' Hz' if structure.integrator else ''}, "
-                    f"gain {gains[step]:.4g} ({step} steps of -10% from |L|=1)"
-                )
-                if scores[step] >= -spec_check.SPEC_TOL:
-                    words, score = _violations(analyze(controller, frf, spec), spec)
-                    if not words:
-                        notes = design + (f"; discretized (Tustin) at ts={structure.ts_s:g} s" if structure.ts_s is not None else "")
-                        return BaselineResult(controller, "heuristic", notes)
-                else:
-                    score = float(scores[step])
-                if best is None or score > best[0]:
-                    best = (score, controller, design)
+            controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
+            design = _design_words(structure, divisor, where, heavy, wc, nl, ratio, target, gains[step], step)
+            # a step that passes the screen missed the spec on analyze (the loop above)
+            score = _violations(analyze(controller, frf, spec), spec)[1] if scores[step] >= -spec_check.SPEC_TOL else float(scores[step])
+            if best is None or score > best[0]:
+                best = (score, controller, design)
     if best is None:
         diagnosis = "no crossover above the lowest data frequency could be placed"
     else:

@@ -306,3 +306,26 @@ def test_model_baseline_keeps_the_model_data_and_its_points(monkeypatch) -> None
     model_based(other, PAPER_SPEC)
     assert len([k for k in nominal_config(frf).derived if k[0] == "model data"]) == 2
     assert _baselines.MODEL_GRID_POINTS == kept[0].configs[0].freq_hz.size
+
+
+@pytest.mark.parametrize("structure", [Structure(), Structure(integrator=True), Structure(qn=3, qd=3, ts_s=1e-3)])
+def test_heuristic_passing_steps_are_those_of_the_scores(structure) -> None:
+    # the heuristic returns the first step that passes the screen of every configuration and
+    # analyze: the steps found configuration by configuration must be exactly those whose score
+    # over all configurations passes, on every try
+    from fjrtune.solver import _baselines, _spec_check
+
+    _, frf = family()
+    w_res, _, heavy = _baselines._resonance_and_heaviest(frf, structure)
+    n_lead = structure.qn - int(structure.integrator)
+    for spec in (PAPER_SPEC, Spec(gm=2.5, pm_deg=40.0, mt=1.1, alpha=0.02)):
+        abs_w_t = [np.abs(spec.w_t(c.omega_rad_s)) for c in frf.configs]
+        tries = passed = 0
+        order = list(range(len(frf.configs)))
+        for *_, unit, gains in _baselines._tries(structure, spec, w_res, heavy, n_lead):
+            unit = _baselines._to_structure(unit, structure)
+            want = np.flatnonzero(_baselines._gain_scores(frf, spec, unit, gains) >= -_spec_check.SPEC_TOL)
+            got = _baselines._passing_steps(frf, spec, unit, gains, abs_w_t, order)
+            np.testing.assert_array_equal(got, want)
+            tries, passed = tries + 1, passed + (want.size > 0)
+        assert tries > 10 and passed > 0
