@@ -208,8 +208,8 @@ def nyquist_unstable_poles(L: np.ndarray, open_loop_unstable: int, integrators: 
         Loop gain on increasing frequencies (M loops at once: one column each).
     open_loop_unstable : int
         Open-loop poles in the unstable region (not counting integrators).
-    integrators : int
-        Open-loop poles on the stability boundary at s = 0 (or z = 1).
+    integrators : int or ndarray (M,) of int
+        Open-loop poles on the stability boundary at s = 0 (or z = 1), per loop when an array.
 
     Returns
     -------
@@ -226,9 +226,15 @@ def nyquist_unstable_poles(L: np.ndarray, open_loop_unstable: int, integrators: 
     # where it is pi or more), without the unwrapped phase itself: only its ends are needed
     p = np.angle(f)
     dd = np.diff(p, axis=0)
-    ddmod = np.mod(dd + np.pi, 2 * np.pi) - np.pi
-    ddmod[(ddmod == -np.pi) & (dd > 0)] = np.pi
-    along = np.sum(np.where(np.abs(dd) < np.pi, dd, ddmod), axis=0)
+    # only the steps of pi or more are taken modulo 2 pi (a few of the samples: the curve's steps
+    # are small but where it passes near the origin or its phase wraps), in place
+    big = ~(np.abs(dd) < np.pi)
+    if big.any():
+        step = dd[big]
+        wrapped = np.mod(step + np.pi, 2 * np.pi) - np.pi
+        wrapped[(wrapped == -np.pi) & (step > 0)] = np.pi
+        dd[big] = wrapped
+    along = np.sum(dd, axis=0)
     low_arc = -integrators * np.pi + _wrap(2 * p[0] + integrators * np.pi)
     high_close = _wrap(-2 * (p[0] + along))
     winding = np.round((2 * along + low_arc + high_close) / (2 * np.pi)).astype(int)

@@ -202,6 +202,33 @@ def test_nyquist_unstable_poles_vectorized():
     assert list(z) == [nyquist_unstable_poles(L[:, i], 0, 1) for i in range(L.shape[1])] == [0, 0, 2, 2]
 
 
+
+def _unwrapped_count(L: np.ndarray, open_loop_unstable: int, integrators: int) -> int:
+    """nyquist_unstable_poles' count with the phase change along the data from np.unwrap (what its
+    sum of steps, each taken modulo 2 pi where it is pi or more, stands for)."""
+    p = np.unwrap(np.angle(1.0 + L))
+    along = p[-1] - p[0]
+    wrap = lambda a: np.pi - np.remainder(np.pi - a, 2 * np.pi)
+    low_arc = -integrators * np.pi + wrap(2 * p[0] + integrators * np.pi)
+    return open_loop_unstable - int(np.round((2 * along + low_arc + wrap(-2 * (p[0] + along))) / (2 * np.pi)))
+
+
+def test_nyquist_unstable_poles_follows_the_unwrapped_phase():
+    # curves that wind around -1 several times (steps of pi or more between samples, which only the
+    # modulo takes right) and smooth ones: the count is that of the unwrapped phase
+    rng = np.random.default_rng(7)
+    omega = np.geomspace(0.1, 100.0, 400)
+    for trial in range(60):
+        k = 10 ** rng.uniform(-1, 2)
+        delay = rng.uniform(0.0, 0.3)
+        m = int(rng.integers(0, 3))
+        L = k * np.exp(-1j * omega * delay) / (1j * omega) ** m / (1 + 1j * omega / rng.uniform(1, 50))
+        coarse = L[:: int(rng.integers(1, 8))]
+        for curve in (L, coarse, np.column_stack([L, 0.5 * L])):
+            got = np.atleast_1d(nyquist_unstable_poles(curve, 0, m))
+            want = [_unwrapped_count(c, 0, m) for c in np.atleast_2d(curve.T)]
+            assert got.tolist() == want, (trial, k, delay, m)
+
 @pytest.mark.parametrize(
     ("plant", "expected"),
     [
