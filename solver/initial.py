@@ -145,10 +145,23 @@ def _screen_admissible(loop: LoopData, spec: Spec, xs: np.ndarray) -> tuple[np.n
 
 def unstable_config(loop: LoopData, xs: np.ndarray, integrators: list[int], unstable: int, plant_unstable: int) -> np.ndarray:
     """Per candidate the first configuration whose closed loop the Nyquist test rejects (-1: none)."""
-    first = np.full(xs.shape[0], -1)
-    for i, L in enumerate(loop.nyquist_loops(xs)):
-        z = np.atleast_1d(nyquist_unstable_poles(L, plant_unstable + unstable, integrators[i]))
-        first[(first < 0) & (z != 0)] = i
+    loops = loop.nyquist_loops(xs)
+    m = xs.shape[0]
+    # the configurations with as many points counted in one call (their loops side by side, each
+    # candidate's column as contiguous as in its own configuration's array: the same sums)
+    z = [None] * len(loops)
+    for size in dict.fromkeys(L.shape[0] for L in loops):
+        same = [i for i, L in enumerate(loops) if L.shape[0] == size]
+        if len(same) == 1:
+            z[same[0]] = np.atleast_1d(nyquist_unstable_poles(loops[same[0]], plant_unstable + unstable, integrators[same[0]]))
+            continue
+        together = np.concatenate([loops[i].T for i in same], axis=0).T
+        counts = nyquist_unstable_poles(together, plant_unstable + unstable, np.repeat([integrators[i] for i in same], m))
+        for k, i in enumerate(same):
+            z[i] = counts[k * m:(k + 1) * m]
+    first = np.full(m, -1)
+    for i, zi in enumerate(z):
+        first[(first < 0) & (zi != 0)] = i
     return first
 
 

@@ -92,3 +92,30 @@ def test_lead_candidates_made_once_per_loop(frf):
     assert not first[1].flags.writeable
     other = initial._lead_candidates(loop, omega_cs, 1e3)  # another pole bound: made for it
     assert other is not first
+
+
+def test_unstable_config_counts_configurations_together_as_alone():
+    # configurations of equal length are counted in one call; the verdicts are those of one call
+    # per configuration, on data with three configurations of one length and one of another (both paths)
+    from fjrtune.solver.analysis import nyquist_unstable_poles
+    from fjrtune.solver.frf import FRFData
+
+    _, frf = benchmark_family(n_freq=120)
+    short = benchmark_family(n_freq=90)[1]
+    mixed = FRFData(frf.configs[:3] + tuple(type(c)(c.name + " short", c.freq_hz, c.response, c.theta) for c in short.configs[3:]))
+    rng = np.random.default_rng(2)
+    for structure in STRUCTURES[:2]:
+        loop = LoopData.build(mixed, structure)
+        xs = _candidates(loop, SPECS[0])
+        integ = [m + int(structure.integrator) for m in loop.integrators]
+        verdicts = set()
+        for m in (1, 2, 9, 60):
+            x = xs[rng.choice(xs.shape[0], m, replace=False)] * rng.uniform(0.3, 4.0)
+            want = np.full(m, -1)
+            for i, L in enumerate(loop.nyquist_loops(x)):
+                z = np.atleast_1d(nyquist_unstable_poles(L, 0, integ[i]))
+                want[(want < 0) & (z != 0)] = i
+            got = initial.unstable_config(loop, x, integ, 0, 0)
+            np.testing.assert_array_equal(got, want)
+            verdicts |= set(got.tolist())
+        assert -1 in verdicts and len(verdicts) > 1  # stable and unstable candidates both
