@@ -241,10 +241,22 @@ class LoopData:
         """The same data without the points between the lines (itself when it has none)."""
         if self.between == 0:
             return self
-        keep = self.line
+        return self.subset(self.line, between=0.0)
+
+    def subset(self, keep: np.ndarray, between: float | None = None) -> "LoopData":
+        """The same data at the points ``keep`` (a boolean mask over the points) only: every
+        per-point field taken there, the per-configuration ones (extensions, integrators) kept.
+
+        Parameters
+        ----------
+        keep : ndarray (K,) of bool
+            Each configuration's top point must be among them for the roll-off's figures.
+        between : float, optional
+            The spacing of the points between the lines to record (default: this data's).
+        """
         return replace(self, omega_rad_s=self.omega_rad_s[keep], config_index=self.config_index[keep], n_row=self.n_row[keep],
                        d_row=self.d_row[keep], gn_row=self.gn_row[keep], line=self.line[keep], measured=self.measured[keep],
-                       g=self.g[keep], s_point=self.s_point[keep], between=0.0,
+                       g=self.g[keep], s_point=self.s_point[keep], between=self.between if between is None else between,
                        s_weight=None if self.s_weight is None else self.s_weight[keep],
                        s_floor=None if self.s_floor is None else self.s_floor[keep],
                        spec_relax=None if self.spec_relax is None else self.spec_relax[keep])

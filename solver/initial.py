@@ -113,17 +113,11 @@ _PRESCREEN_TOL = 1e-9
 
 
 def _thinned(loop: LoopData, stride: int) -> LoopData:
-    """``loop`` on every ``stride``-th point and each configuration's top point (the fields
-    :meth:`LoopData.activities` reads at every point, as :meth:`LoopData.lines_only` takes them)."""
+    """``loop`` on every ``stride``-th point and each configuration's top point."""
     keep = np.zeros(loop.omega_rad_s.size, dtype=bool)
     keep[::stride] = True
     keep[loop.top_index] = True
-    return replace(loop, omega_rad_s=loop.omega_rad_s[keep], config_index=loop.config_index[keep], n_row=loop.n_row[keep],
-                   d_row=loop.d_row[keep], gn_row=loop.gn_row[keep], line=loop.line[keep], measured=loop.measured[keep],
-                   g=loop.g[keep], s_point=loop.s_point[keep],
-                   s_weight=None if loop.s_weight is None else loop.s_weight[keep],
-                   s_floor=None if loop.s_floor is None else loop.s_floor[keep],
-                   spec_relax=None if loop.spec_relax is None else loop.spec_relax[keep])
+    return loop.subset(keep)
 
 
 def _screen_admissible(loop: LoopData, spec: Spec, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[str, int, float]]]:
