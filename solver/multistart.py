@@ -346,9 +346,10 @@ def _design(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structu
 
 
 def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure, kwargs: dict, slot: int, deadline: float,
-         loops: tuple[LoopData, LoopData] | None = None) -> SynthesisResult:
+         loops: tuple[LoopData, LoopData] | None = None, after_iteration: Callable[[], None] | None = None) -> SynthesisResult:
     """One descent from the recipe's controller (in a worker process, ``frf`` packed by
-    :func:`_pack`, or in the caller, which may pass :func:`_loops`' pair)."""
+    :func:`_pack`, or in the caller, which may pass :func:`_loops`' pair, and a function to call
+    after each of its iterations)."""
     t0 = time.perf_counter()
     if isinstance(frf, tuple):
         frf, loops = _worker_data(frf, structure, kwargs)
@@ -361,7 +362,12 @@ def _run(recipe: Recipe, frf: FRFData | tuple, spec: Spec, structure: Structure,
         return _failed(recipe, structure, str(exc), time.perf_counter() - t0)
     if _cancelled(slot):
         raise Cancelled("cancelled")
-    return synthesize(frf, spec, structure, start, loop=full, deadline=deadline, keep_going=_Cancelled(slot), step_cap=recipe.step_cap, **kwargs)
+    keep_going = _Cancelled(slot)
+    if after_iteration is not None:
+        def keep_going(iteration: int, zeta: float, cancelled=keep_going) -> bool:
+            after_iteration()
+            return cancelled(iteration, zeta)
+    return synthesize(frf, spec, structure, start, loop=full, deadline=deadline, keep_going=keep_going, step_cap=recipe.step_cap, **kwargs)
 
 
 def _baseline_recipes(structure: Structure, baselines: bool) -> list[Recipe]:
@@ -556,9 +562,9 @@ class _Search:
         without the points between the lines (equal to ``LoopData.build(frf, structure)``)."""
         return self.loops[1]
 
-    def descend_here(self, recipe: Recipe) -> None:
-        """One descent in this process."""
-        self.take(recipe, _run(recipe, self.frf, self.spec, self.structure, self.here, -1, self.deadline, self.loops))
+    def descend_here(self, recipe: Recipe, after_iteration: Callable[[], None] | None = None) -> None:
+        """One descent in this process (``after_iteration()`` after each of its iterations)."""
+        self.take(recipe, _run(recipe, self.frf, self.spec, self.structure, self.here, -1, self.deadline, self.loops, after_iteration))
 
     def designed(self, recipe: Recipe, out: tuple[Controller | None, str, float]) -> list[Recipe]:
         """A baseline's descents, one per step cap, from the start designed once; when it could
@@ -618,6 +624,7 @@ class _Workers:
         self.waiting: list[tuple[float, int, Recipe]] = []  # descents not yet sent: (start's zeta, order, recipe)
         self.order = itertools.count()  # ties in the order they came
         self.futures: dict[cf.Future, Recipe] = {}  # descents (and baseline designs) sent
+        self.collected: set[cf.Future] = set()  # those whose results are taken
 
     def send(self, fn: Callable, recipe: Recipe) -> None:
         s = self.search
@@ -654,33 +661,46 @@ class _Workers:
         # This process descends from the first lead start (the first answer as fast as one
         # descent); the workers take the others, and a baseline's once it is designed. Jobs are
         # sent only as workers come free, so that the order is chosen when the costliest are
-        # known; while this process descends it cannot send, so two jobs per worker wait then.
+        # known: a baseline's descents, which start lowest, go before the lead starts' waiting
+        # then. This process's own descent looks for free workers after each of its iterations.
         own = plan[0] if plan[0].controller is not None and _key(plan[0]) not in s.results else None
         self.queue([r for r in plan if r.controller is not None and r is not own and _key(r) not in s.results])
-        self.dispatch(2 * _workers())
+        self.take_done(0.0)  # a baseline designed meanwhile: its descents are queued too
         if own is not None:
-            s.descend_here(own)
+            s.descend_here(own, after_iteration=lambda: self.take_done(0.0))
         self.collect()
         return plan, note
 
+    def take_done(self, wait_s: float) -> bool:
+        """Take the results of the jobs done (waiting up to ``wait_s`` for one when none is),
+        then send the waiting descents to the workers that are free; False when no job is left."""
+        self._take([f for f in self.futures if f not in self.collected and f.done()])
+        self.dispatch(_workers())
+        pending = [f for f in self.futures if f not in self.collected]
+        if not pending:
+            return False
+        if wait_s > 0:
+            done, _ = cf.wait(pending, timeout=wait_s, return_when=cf.FIRST_COMPLETED)
+            if done:
+                self._take(done)
+                self.dispatch(_workers())  # to the workers just freed
+        return True
+
+    def _take(self, done) -> None:
+        """Record the results of the jobs ``done``: a baseline's design queues its descents."""
+        for f in done:
+            self.collected.add(f)
+            recipe = self.futures[f]
+            try:
+                out = f.result()
+            except Cancelled:
+                continue
+            if recipe.controller is None:
+                self.queue(self.search.designed(recipe, out))
+            else:
+                self.search.take(recipe, out)
+
     def collect(self) -> None:
         """Take the jobs' results as they come, sending the waiting descents meanwhile."""
-        collected: set[cf.Future] = set()
-        while True:
-            self.dispatch(_workers())
-            pending = [f for f in self.futures if f not in collected]
-            if not pending:
-                break
-            done, _ = cf.wait(pending, timeout=0.05, return_when=cf.FIRST_COMPLETED)
-            for f in done:
-                collected.add(f)
-                recipe = self.futures[f]
-                try:
-                    out = f.result()
-                except Cancelled:
-                    continue
-                if recipe.controller is None:
-                    self.queue(self.search.designed(recipe, out))
-                else:
-                    self.search.take(recipe, out)
+        while self.take_done(0.05):
             raise_if_cancelled(self.search.cancel)

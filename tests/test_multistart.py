@@ -122,7 +122,7 @@ def test_a_baseline_is_designed_once_for_all_its_step_caps(frf, monkeypatch):
 def test_a_tie_goes_to_the_first_start_in_plan_order(frf, monkeypatch):
     # Two descents reach the same zeta; the one that comes first in the plan wins, not the one
     # that finished first (here a baseline's variant, run right after its first descent).
-    def fake_run(recipe, frf, spec, structure, kwargs, slot, deadline, loops=None):
+    def fake_run(recipe, frf, spec, structure, kwargs, slot, deadline, loops=None, after_iteration=None):
         zeta = 2.0 if recipe.step_cap == STEP_CAPS[0] and recipe.name in ("automatic", "heuristic") else 1.0
         controller = recipe.controller  # a baseline's start is designed before its descents
         outcome = StartOutcome(recipe.name, controller, zeta, Status.CONVERGED, 0.0)
