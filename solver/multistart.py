@@ -117,9 +117,10 @@ def _init_worker(shared, nice: int = 0) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)  # one process per core; BLAS threads would only compete
-    from . import _ipm
+    from . import _ipm, _working_set
 
     _ipm.warm()  # inherited when forked from a warm parent; else loaded from numba's cache now, not in a first job
+    _working_set.warm()
     if nice:
         try:
             os.nice(nice)  # prefer_caller
@@ -150,7 +151,7 @@ def _get_pool():
                 if method == "forkserver":
                     # imported once, in the forkserver: each worker would import the baselines'
                     # scipy.optimize (slow to import) on its first baseline design
-                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver._baselines", "fjrtune.solver._ipm"])
+                    ctx.set_forkserver_preload(["fjrtune.solver.multistart", "fjrtune.solver._baselines", "fjrtune.solver._ipm", "fjrtune.solver._working_set"])
                     # Started with the group's signals blocked, which its workers inherit: a Ctrl-C
                     # while a worker starts waits until its initializer ignores it (else the
                     # worker, with Python's default handler until then, prints a traceback). The
@@ -477,12 +478,13 @@ def search(
         The best one, with ``starts`` listing every start's outcome (best first is not implied:
         they are in the order of :func:`recipes`) and ``seconds`` the search's wall time.
     """
-    from . import _ipm
+    from . import _ipm, _working_set
 
     # compiled (or loaded from numba's cache) before the budget starts, and before the pool: a
     # first compile takes seconds, which the budget would otherwise spend on no design; forked
     # workers inherit it, the others find the cache written instead of each compiling it at once
     _ipm.warm()
+    _working_set.warm()
     t0 = time.perf_counter()
     deadline = time.monotonic() + budget_s
     pup, max_pole = kwargs.get("plant_unstable_poles", 0), kwargs.get("max_pole_rad_s")
