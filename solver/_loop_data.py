@@ -565,7 +565,7 @@ class LoopData:
             return hit
         nz = np.flatnonzero(free)
         t = free[:nz[-1] + 1] if nz.size else free[:0]
-        out = t, (np.roots(t[::-1]) if t.size > 1 else np.zeros(0, dtype=complex))
+        out = t, (_roots(t) if t.size > 1 else np.zeros(0, dtype=complex))
         if len(cache) >= 8:
             try:
                 cache.pop(next(iter(cache)), None)
@@ -733,6 +733,24 @@ class LoopData:
         if self.s_weight is not None:
             w = w / self.s_weight[self.s_point]
         return spec_check.zeta_rad_s(w, d[..., self.s_point], gn[..., self.s_point])
+
+
+def _roots(t: np.ndarray) -> np.ndarray:
+    """np.roots of the polynomial with coefficients ``t`` (lowest power first, the last nonzero),
+    without np.roots' checks and copies: the same companion matrix's eigenvalues (a descent asks
+    for its iterates' free denominators' roots a few hundred times a search)."""
+    p = t[::-1]
+    nz = np.flatnonzero(p)
+    zeros = p.size - 1 - nz[-1]  # zero roots (np.roots appends them)
+    p = p[:nz[-1] + 1]
+    if p.size < 2:
+        return np.zeros(zeros)
+    a = np.zeros((p.size - 1, p.size - 1))
+    a[0, :] = -p[1:] / p[0]
+    k = np.arange(p.size - 2)
+    a[k + 1, k] = 1.0
+    r = np.linalg.eigvals(a)
+    return np.concatenate([r, np.zeros(zeros, r.dtype)]) if zeros else r
 
 
 def _ray_damping(angle: float) -> float:
