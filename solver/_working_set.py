@@ -1,5 +1,6 @@
 """The synthesis' working sets, compiled (numba): per cone kind and configuration the points nearest
-to binding (fjrtune.solver.synthesis._working_set says which).
+to binding (fjrtune.solver.synthesis._working_set says which), and the points a step violates
+most that join them (the worst of each violated stretch).
 
 A round of constraint generation asks for them about 130 times a search. In numpy that is a dozen
 passes over every point (the activities gathered on the lines, their local peaks, the
@@ -113,9 +114,36 @@ def select(act: np.ndarray, lines: np.ndarray, other_config: np.ndarray, forced:
     return out, counts
 
 
+@numba.njit(cache=True, nogil=True)
+def _violated_peaks(slack, config_index, out):  # pragma: no cover - compiled
+    n = slack.size
+    worst = -1
+    for k in range(n):
+        if slack[k] < 0:
+            if worst >= 0 and config_index[k] != config_index[worst]:
+                out[worst] = True  # a stretch ends where the configuration changes
+                worst = -1
+            if worst < 0 or slack[k] < slack[worst]:
+                worst = k
+        elif worst >= 0:
+            out[worst] = True
+            worst = -1
+    if worst >= 0:
+        out[worst] = True
+
+
+def violated_peaks(slack: np.ndarray, config_index: np.ndarray) -> np.ndarray:
+    """The worst point of each violated stretch: consecutive points with slack < 0 in one
+    configuration; of equal worst slacks the first (fjrtune.solver.synthesis._violated_peaks)."""
+    out = np.zeros(slack.size, dtype=bool)
+    _violated_peaks(np.ascontiguousarray(slack, dtype=np.float64), config_index, out)
+    return out
+
+
 def warm() -> None:
     """Compile the selection, or load it from numba's cache, now (as fjrtune.solver._ipm.warm: a
     process that starts workers calls it first)."""
     act = np.array([[0.5, 1.5, 0.2]])
     select(act, np.arange(3), np.zeros(2, dtype=bool), np.zeros((1, 3), dtype=bool), np.zeros(3), np.zeros(1, dtype=np.int64),
            np.array([3]), np.array([2]))
+    violated_peaks(np.array([-1.0, 1.0]), np.zeros(2, dtype=np.int64))

@@ -222,26 +222,12 @@ def _kind_slack(rows: dict, lin: dict, x: np.ndarray) -> dict[str, np.ndarray]:
 
 def _violated_peaks(slack: np.ndarray, config_index: np.ndarray) -> np.ndarray:
     """The worst point of each violated stretch (consecutive points with slack < 0 in one
-    configuration), so that constraint generation adds what binds, not every point of a stretch
-    (on a dense grid, or a slack that wiggles along the stretch, local minima would be many)."""
-    bad = slack < 0
-    if not bad.any():
-        return bad
-    k = np.flatnonzero(bad)
-    # a stretch starts where the previous point is not violated or belongs to another configuration
-    starts = np.empty(k.size, dtype=bool)
-    starts[0] = True
-    starts[1:] = (np.diff(k) > 1) | (config_index[k[1:]] != config_index[k[:-1]])
-    run = np.cumsum(starts) - 1
-    worst = np.full(run[-1] + 1, -1)
-    order = np.lexsort((slack[k], run))  # by stretch, then by slack: the first of each is its worst
-    first = np.empty(order.size, dtype=bool)
-    first[0] = True
-    first[1:] = run[order][1:] != run[order][:-1]
-    worst[run[order][first]] = k[order][first]
-    out = np.zeros_like(bad)
-    out[worst] = True
-    return out
+    configuration; of equal worst slacks the first), so that constraint generation adds what
+    binds, not every point of a stretch (on a dense grid, or a slack that wiggles along the
+    stretch, local minima would be many). Compiled (fjrtune.solver._working_set)."""
+    from ._working_set import violated_peaks  # here, not at import: numba
+
+    return violated_peaks(slack, config_index)
 
 
 def _neighbours(points: np.ndarray, same_as_next: np.ndarray) -> np.ndarray:
