@@ -24,6 +24,7 @@ from . import _spec_check as spec_check
 from .analysis import ConfigAnalysis, analyze
 from .controller import Controller, Structure
 from .frf import FRFConfig, FRFData
+from ._loop_data import kept_loops
 from ._model_fit import JointModel, detect_modes, fit_joint_model, rigid_body_estimate
 from .specs import Spec
 
@@ -103,7 +104,6 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
     ValueError
         When the design on the fitted model finds no controller meeting the spec.
     """
-    from .multistart import _loops
     from .synthesis import synthesize
 
     config = nominal_config(frf) if nominal is None else frf.config(nominal)
@@ -129,7 +129,7 @@ def model_based(frf: FRFData, spec: Spec, structure: Structure = Structure(), no
     freq = model_frf.configs[0].freq_hz
     # between=0: the model is evaluated on MODEL_GRID_POINTS lines, as densely as wanted; points
     # between them would only estimate the model (and cost several times as much)
-    loop, _ = _loops(model_frf, _continuous(structure), {"between": 0.0})
+    loop, _ = kept_loops(model_frf, _continuous(structure), between=0.0)
     result = synthesize(model_frf, spec, _continuous(structure), between=0.0, loop=loop)
     if not result.feasible:
         raise ValueError(f"the design on the model fitted to configuration '{config.name}' failed: {result.diagnosis}")

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -23,7 +26,7 @@ from .frf import FRFData
 from .analysis import (DC_FACTOR, LOW_EXTENSION_POINTS, estimate_integrators, low_frequency_extension,
                        spec_extension)
 from . import _spec_check as spec_check
-from ._between import between_lines
+from ._between import BETWEEN_LOG_SPACING, between_lines
 from .specs import Spec
 
 # |L| at each configuration's highest measured frequency is held at or below this: the data say
@@ -139,7 +142,7 @@ class LoopData:
     def margin_row(self, sigma: float) -> np.ndarray:
         """Rows of G N + sigma D (the margin circle's centre distance) at every point."""
         key = ("margin", sigma)
-        rows = self._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (multistart._loops)
+        rows = self._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (kept_loops)
         if rows is None:
             rows = self._spec_cache[key] = self.gn_row + sigma * self.d_row
         return rows
@@ -560,7 +563,7 @@ class LoopData:
         free = np.asarray(x[self.structure.qn + 1:], dtype=float)
         key = free.tobytes()
         cache = self._roots_cache
-        hit = cache.get(key)  # read once: a search in another thread may share this loop (multistart._loops)
+        hit = cache.get(key)  # read once: a search in another thread may share this loop (kept_loops)
         if hit is not None:
             return hit
         nz = np.flatnonzero(free)
@@ -733,6 +736,54 @@ class LoopData:
         if self.s_weight is not None:
             w = w / self.s_weight[self.s_point]
         return spec_check.zeta_rad_s(w, d[..., self.s_point], gn[..., self.s_point])
+
+
+# The descents' points of the last data searched, by data object, structure and points between the
+# lines: they depend on these alone, and the dashboard's slider steps search the same data again and
+# again (7 ms to build on a bundled joint's effective plant, on the first answer's path).
+_LOOPS_KEPT = 8
+_loops_made: OrderedDict[tuple, tuple[weakref.ref, tuple[LoopData, LoopData]]] = OrderedDict()
+_loops_lock = threading.Lock()
+# A kept LoopData's per-spec rows (LoopData._spec_cache) are dropped past this many: one set per
+# spec a search asked for
+_SPEC_ROWS_KEPT = 48
+
+
+def kept_loops(frf: FRFData, structure: Structure, between: float = BETWEEN_LOG_SPACING) -> tuple[LoopData, LoopData]:
+    """``LoopData.build(frf, structure, between=between)`` and its lines alone (where starts are
+    made), made once for the same data object: the last :data:`_LOOPS_KEPT` are kept, and a new
+    object, even with the same values, gets its own.
+
+    Parameters
+    ----------
+    frf : FRFData
+    structure : Structure
+    between : float
+        The points between the lines (:meth:`LoopData.build`).
+
+    Returns
+    -------
+    tuple of LoopData
+        (every point, the lines alone); shared by every caller that asks for the same data object
+        (their per-spec rows too, dropped past :data:`_SPEC_ROWS_KEPT` sets).
+    """
+    key = (id(frf), structure, between)
+    with _loops_lock:
+        hit = _loops_made.get(key)
+        if hit is not None and hit[0]() is frf:
+            _loops_made.move_to_end(key)
+            for loop in hit[1]:
+                if len(loop._spec_cache) > _SPEC_ROWS_KEPT:
+                    loop._spec_cache.clear()
+            return hit[1]
+    full = LoopData.build(frf, structure, between=between)
+    made = (full, full.lines_only())
+    with _loops_lock:
+        _loops_made[key] = (weakref.ref(frf), made)
+        _loops_made.move_to_end(key)
+        while len(_loops_made) > _LOOPS_KEPT:
+            _loops_made.popitem(last=False)
+    return made
 
 
 def _roots(t: np.ndarray) -> np.ndarray:

@@ -332,7 +332,7 @@ def _lead_candidates(loop: LoopData, omega_cs: np.ndarray, max_pole_rad_s: float
     multi-start's lines, kept from search to search of the same data, are screened again for every
     spec)."""
     key = ("lead candidates", omega_cs.tobytes(), max_pole_rad_s)
-    made = loop._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (multistart._loops)
+    made = loop._spec_cache.get(key)  # read once: the cache may be cleared meanwhile (kept_loops)
     if made is None:
         made = _make_lead_candidates(loop, omega_cs, max_pole_rad_s)
         made[1].setflags(write=False)

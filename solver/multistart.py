@@ -32,7 +32,6 @@ import signal
 import threading
 import time
 import weakref
-from collections import OrderedDict
 from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Callable
@@ -43,7 +42,7 @@ from .cancel import Cancelled, CancelToken, end_with_parent, raise_if_cancelled
 from .controller import Controller, Structure
 from .frf import FRFData
 from .initial import InitialError, assess, back_off_gain, find_starts
-from ._loop_data import LoopData
+from ._loop_data import LoopData, kept_loops
 from .specs import Spec
 from .result import StartOutcome, Status, SynthesisResult
 from .synthesis import synthesize
@@ -268,38 +267,13 @@ def _unpack(packed: tuple) -> FRFData:
     return FRFData.from_arrays(*packed[1:3], names=packed[3], thetas=packed[4], metadata=packed[5], source=packed[6])
 
 
-# The descents' points of the last data searched, by data object, structure and points between the
-# lines: they depend on these alone, and the dashboard's slider steps search the same data again and
-# again (7 ms to build on a bundled joint's effective plant, on the first answer's path).
-_LOOPS_KEPT = 8
-_loops_made: OrderedDict[tuple, tuple[weakref.ref, tuple[LoopData, LoopData]]] = OrderedDict()
-_cache_lock = threading.Lock()
-# A kept LoopData's per-spec rows (LoopData._spec_cache) are dropped past this many: one set per
-# spec a search asked for
-_SPEC_ROWS_KEPT = 48
+_cache_lock = threading.Lock()  # the packing tokens'
 
 
 def _loops(frf: FRFData, structure: Structure, kwargs: dict) -> tuple[LoopData, LoopData]:
-    """A descent's points (lines and between them), and the lines alone, where starts are made;
-    made once for the same data object (kept for the last :data:`_LOOPS_KEPT`)."""
-    between = kwargs.get("between", BETWEEN_LOG_SPACING)
-    key = (id(frf), structure, between)
-    with _cache_lock:
-        hit = _loops_made.get(key)
-        if hit is not None and hit[0]() is frf:
-            _loops_made.move_to_end(key)
-            for loop in hit[1]:
-                if len(loop._spec_cache) > _SPEC_ROWS_KEPT:
-                    loop._spec_cache.clear()
-            return hit[1]
-    full = LoopData.build(frf, structure, between=between)
-    made = (full, full.lines_only())
-    with _cache_lock:
-        _loops_made[key] = (weakref.ref(frf), made)
-        _loops_made.move_to_end(key)
-        while len(_loops_made) > _LOOPS_KEPT:
-            _loops_made.popitem(last=False)
-    return made
+    """A descent's points (lines and between them) and the lines alone, for a search's keyword
+    arguments (:func:`fjrtune.solver._loop_data.kept_loops`)."""
+    return kept_loops(frf, structure, kwargs.get("between", BETWEEN_LOG_SPACING))
 
 
 # In a worker: the last searches' data, unpacked once, and their descents' points per structure

@@ -10,7 +10,7 @@ import threading
 import numpy as np
 import pytest
 
-from fjrtune.solver import _baselines as baselines, multistart
+from fjrtune.solver import _baselines as baselines, _loop_data, multistart
 from fjrtune.solver.cancel import Cancelled
 from fjrtune.solver.controller import Structure
 from fjrtune.solver.design import DesignOptions, design
@@ -219,9 +219,9 @@ def test_the_points_are_made_once_per_data_object(frf):
     np.testing.assert_array_equal(other[0].omega_rad_s, first[0].omega_rad_s)
     np.testing.assert_array_equal(other[0].gn_row, first[0].gn_row)
     # the per-spec rows a kept LoopData gathers are dropped past a bound, not kept for every spec
-    for k in range(multistart._SPEC_ROWS_KEPT + 1):
+    for k in range(_loop_data._SPEC_ROWS_KEPT + 1):
         first[0].abs_w_t(Spec(mt=1.2 + 0.01 * k))
-    assert len(first[0]._spec_cache) > multistart._SPEC_ROWS_KEPT
+    assert len(first[0]._spec_cache) > _loop_data._SPEC_ROWS_KEPT
     multistart._loops(frf, structure, {})
     assert len(first[0]._spec_cache) == 0
 
