@@ -350,24 +350,33 @@ def heuristic(frf: FRFData, spec: Spec, structure: Structure = Structure()) -> B
     # found first (most tries have none), and the loop below runs only when no try passes.
     abs_w_t = [np.abs(spec.w_t(c.omega_rad_s)) for c in frf.configs]
     order = list(range(len(frf.configs)))
-    for divisor, wc, nl, ratio, target, unit, gains in _tries(structure, spec, w_res, heavy, n_lead):
+    tries = []  # every try, for the closest's search below
+    analyzed: dict[tuple[int, int], float] = {}  # (try, step) that passed the screen: its analyze score
+    for t in _tries(structure, spec, w_res, heavy, n_lead):
+        tries.append(t)
+        divisor, wc, nl, ratio, target, unit, gains = t
         for step in _passing_steps(frf, spec, _to_structure(unit, structure), gains, abs_w_t, order):
             controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
-            words, _ = _violations(analyze(controller, frf, spec), spec)
+            words, score = _violations(analyze(controller, frf, spec), spec)
             if not words:
                 design = _design_words(structure, divisor, where, heavy, wc, nl, ratio, target, gains[step], step)
                 notes = design + (f"; discretized (Tustin) at ts={structure.ts_s:g} s" if structure.ts_s is not None else "")
                 return BaselineResult(controller, "heuristic", notes)
+            analyzed[(len(tries) - 1, int(step))] = score
     best: tuple[float, Controller, str] | None = None
-    for divisor, wc, nl, ratio, target, unit, gains in _tries(structure, spec, w_res, heavy, n_lead):
+    for i, (divisor, wc, nl, ratio, target, unit, gains) in enumerate(tries):
         scores = _gain_scores(frf, spec, _to_structure(unit, structure), gains)
         for step in range(_GAIN_STEPS):
             if scores[step] < -spec_check.SPEC_TOL and best is not None and scores[step] <= best[0]:
                 continue
             controller = _to_structure(_lead_controller(structure, nl, wc, ratio, gains[step]), structure)
             design = _design_words(structure, divisor, where, heavy, wc, nl, ratio, target, gains[step], step)
-            # a step that passes the screen missed the spec on analyze (the loop above)
-            score = _violations(analyze(controller, frf, spec), spec)[1] if scores[step] >= -spec_check.SPEC_TOL else float(scores[step])
+            if scores[step] < -spec_check.SPEC_TOL:
+                score = float(scores[step])
+            elif (i, step) in analyzed:  # passed the screen and missed the spec on analyze (the loop above)
+                score = analyzed[(i, step)]
+            else:
+                score = _violations(analyze(controller, frf, spec), spec)[1]
             if best is None or score > best[0]:
                 best = (score, controller, design)
     if best is None:
