@@ -20,6 +20,12 @@ spec), and measures
   strings, and the frame on the wire: viser's zstd-compressed msgpack); its way to the page's main
   thread (viser decodes the frame in a web worker); the page until plotly starts drawing (React,
   JSON.parse) and plotly's drawing of the Bode plot (Plotly.react -> 'plotly_afterplot'),
+- the click's own part split at the page's input event (its ``pointerdown``'s time stamp):
+  Playwright's dispatch before it, the page's slider (Mantine moves it on the next animation
+  frame) and viser's sender after it; and what the afterplot leaves out, the frame with the new
+  plot painted (a task posted from the next animation frame runs once that frame is painted).
+  "First answer on screen", the page's input event -> that frame painted, is what a user's
+  click waits for (the interaction-to-next-paint of the web's metrics),
 - search: the whole multi-start (design time), and click -> the last redraw (the best start's
   design, when it is better than the first answer),
 - the CPU each part used from the click to the search's end (this process with the dashboard's
@@ -84,7 +90,9 @@ TARGET_MEDIAN_S, TARGET_P90_S, TARGET_BEST_S = 0.15, 0.25, 1.0
 # and every Plotly.react, on the page's clock (ms since the epoch).
 PAGE_PROBE = """(() => {
     const now = () => performance.timeOrigin + performance.now();
-    const probe = window.__fjr = {sends: [], batches: [], parses: [], reacts: [], afterplots: []};
+    const probe = window.__fjr = {downs: [], sends: [], batches: [], parses: [], reacts: [], afterplots: [], paints: []};
+    // the click as the page gets it: the input event's own time stamp
+    window.addEventListener('pointerdown', ev => probe.downs.push(performance.timeOrigin + ev.timeStamp), true);
     const desc = Object.getOwnPropertyDescriptor(Worker.prototype, 'onmessage');
     Object.defineProperty(Worker.prototype, 'onmessage', {
         configurable: true, get() { return desc.get.call(this); },
@@ -135,7 +143,16 @@ HOOK = """() => {
     for (const gd of document.querySelectorAll('.js-plotly-plot')) {
         if (gd.__fjrHooked || !gd.on) continue;
         gd.__fjrHooked = true;
-        gd.on('plotly_afterplot', () => probe.afterplots.push({t: now(), title: title(gd)}));
+        gd.on('plotly_afterplot', () => {
+            const t = now();
+            probe.afterplots.push({t, title: title(gd)});
+            // the frame with the new plot: a task posted from the next animation frame runs after it is painted
+            requestAnimationFrame(() => {
+                const channel = new MessageChannel();
+                channel.port1.onmessage = () => probe.paints.push({after: t, t: now()});
+                channel.port2.postMessage(0);
+            });
+        });
     }
 }"""
 SIGNATURE = """() => Array.from(document.querySelectorAll('.js-plotly-plot')).filter(gd => gd.offsetParent !== null)
@@ -262,6 +279,8 @@ def cpu_by_group() -> dict[str, float]:
 STAGES = (
     ("to_server", "slider click -> server callback"),
     ("click_page", "  click -> page sends the value"),
+    ("click_event", "    click -> the page's input event (Playwright)"),
+    ("event_send", "    input event -> page sends the value"),
     ("page_server", "  page -> server's event loop"),
     ("loop_callback", "  event loop -> viser's callback thread"),
     ("design", "design: descent from the last design (solver)"),
@@ -281,6 +300,8 @@ STAGES = (
     ("reacts_n", "Plotly.react calls for the update (count)"),
     ("reacts", "  their time, in all (a hidden plot's: ~0)"),
     ("first", "= first answer drawn: click -> afterplot"),
+    ("painted", "  afterplot -> that frame painted"),
+    ("event_painted", "  the page's input event -> frame painted"),
     ("best", "best design drawn: click -> last redraw"),
     ("cpu_server", "CPU, click -> search done: server process"),
     ("cpu_workers", "  the solver's worker processes"),
@@ -396,7 +417,7 @@ def main() -> None:
                     wait(lambda: session.draws > before)
                     first_c = drawn(session).design.controller
                     changed = not (np.allclose(first_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(first_c.den, before_c.den, rtol=1e-9, atol=0))
-                    browser_s = None
+                    browser_s = painted_ms = down_ms = None
                     if changed and args.polled:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)
                         browser_s = time.perf_counter() - t0
@@ -405,7 +426,12 @@ def main() -> None:
                         # looked for by the page itself every 5 ms in its own record: nothing is read from here meanwhile
                         after = f"t => window.__fjr.afterplots.find(x => x.t > t && x.title.startsWith('{LOOP_TITLE}'))"
                         page.wait_for_function(after, arg=t0_epoch * 1000.0, polling=5, timeout=120_000)
-                        browser_s = page.evaluate(after, t0_epoch * 1000.0)["t"] / 1000.0 - t0_epoch
+                        drawn_ms = page.evaluate(after, t0_epoch * 1000.0)["t"]
+                        browser_s = drawn_ms / 1000.0 - t0_epoch
+                        paint = "t => window.__fjr.paints.find(x => x.after === t) ?? null"
+                        page.wait_for_function(paint, arg=drawn_ms, polling=5, timeout=120_000)
+                        painted_ms = page.evaluate(paint, drawn_ms)["t"]
+                        down_ms = page.evaluate("t => window.__fjr.downs.find(x => x >= t) ?? null", t0_epoch * 1000.0)
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)  # untimed: the plot shows new data
                     # then the whole search: the best start drawn when it is better
                     wait(lambda: not session.worker.busy)
@@ -419,6 +445,10 @@ def main() -> None:
                         stages[f"cpu_{group}"] = cpu1[group] - cpu0[group]
                     if browser_s is not None:
                         stages["first"] = browser_s
+                    if painted_ms is not None:
+                        stages["painted"] = (painted_ms - drawn_ms) / 1000.0
+                        if down_ms is not None:
+                            stages["event_painted"] = (painted_ms - down_ms) / 1000.0
                     for k, v in stages.items():
                         if v is not None:
                             row.setdefault(k, []).append(v)
@@ -452,6 +482,10 @@ def step_stages(probe: ServerProbe, page, t0: float, browser_s: float | None) ->
     page_sent = page.evaluate("t => window.__fjr.sends.find(x => x >= t) ?? null", (t0 + EPOCH_OFFSET) * 1000.0)
     if message is not None and page_sent is not None and message[0] <= request[0]:
         out["click_page"] = page_sent / 1000.0 - EPOCH_OFFSET - t0
+        down = page.evaluate("t => window.__fjr.downs.find(x => x >= t) ?? null", (t0 + EPOCH_OFFSET) * 1000.0)
+        if down is not None and down <= page_sent:
+            out["click_event"] = down / 1000.0 - EPOCH_OFFSET - t0
+            out["event_send"] = (page_sent - down) / 1000.0
         out["page_server"] = message[0] - (page_sent / 1000.0 - EPOCH_OFFSET)
         out["loop_callback"] = request[0] - message[0]
     if previews:
@@ -537,6 +571,11 @@ def print_report(rows: dict[str, dict[str, list[float]]], unchanged: dict[str, i
         ok = statistics.median(first) <= TARGET_MEDIAN_S and quantile(first, 0.9) <= TARGET_P90_S
         print(f"first answer drawn: median {statistics.median(first):.3f} s, 90% {quantile(first, 0.9):.3f} s "
               f"(target median <= {TARGET_MEDIAN_S} s, 90% <= {TARGET_P90_S} s): {'met' if ok else 'NOT met'}")
+    screen = values("event_painted")
+    if screen:
+        ok = statistics.median(screen) <= TARGET_MEDIAN_S and quantile(screen, 0.9) <= TARGET_P90_S
+        print(f"first answer on screen (the page's input event -> that frame painted): median {statistics.median(screen):.3f} s, "
+              f"90% {quantile(screen, 0.9):.3f} s (same target): {'met' if ok else 'NOT met'}")
     print(f"best design drawn: median {statistics.median(best):.3f} s, 90% {quantile(best, 0.9):.3f} s "
           f"(target median <= {TARGET_BEST_S} s): {'met' if statistics.median(best) <= TARGET_BEST_S else 'NOT met'}")
 
