@@ -67,7 +67,7 @@ class Dashboard:
         verbose: bool = False, joint: int | None = None,
     ) -> None:
         # a tab's first answer after a slider step is its server's descent from the last design:
-        # the search's workers yield the CPU to it (and to the page drawing it)
+        # the search's workers yield the CPU to it, and wait while the page draws it
         multistart.prefer_caller()
         self.datasets = dict(datasets)
         self.joint = joint

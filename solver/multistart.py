@@ -8,7 +8,8 @@ the continuous optimum; each also with the larger step cap of ``STEP_CAPS``. The
 in the calling process (so the first answer comes as fast as a single descent); the others run
 meanwhile in worker processes, one per core, each to convergence or the time budget. After a
 given start's descent the lead starts are screened in a worker as well, so that the calling
-process (the dashboard's server) is free to send that first answer. A baseline's start is
+process (the dashboard's server) is free to send that first answer; the dashboard also holds the
+workers' jobs while its browser draws it (:func:`prefer_caller`). A baseline's start is
 designed once, as a job of its own, and its descents (every step cap) follow. Descents are sent
 to the workers as they come free, those from the lowest start first: those climb furthest and take
 longest, and the last one sent would otherwise end the search alone. Every subproblem is solved
@@ -88,11 +89,19 @@ _GROUP_SIGNALS = {signal.SIGINT, signal.SIGHUP}
 # The workers' niceness (an os.nice increment), for the pool started next (prefer_caller)
 _worker_nice = 0
 _pool_nice = 0  # the running pool's
+# How long a search given a start waits after that start's descent before it sends the other
+# starts' jobs, when the workers take every core (prefer_caller)
+_hold_s = 0.0
+# The dashboard's hold: about what the browser takes to draw an answer on a 2-core machine
+# (bench_app, the hold on: the frame sent -> the Bode plot painted, 0.065-0.07 s median)
+ANSWER_HOLD_S = 0.08
 
 
-def prefer_caller(nice: int = 10) -> None:
-    """Run the search's worker processes at a lower priority than the calling process (niceness
-    ``nice``; 0: the same).
+def prefer_caller(nice: int = 10, hold_s: float = ANSWER_HOLD_S) -> None:
+    """Put the calling process's first answer before the rest of the search: the worker processes
+    at a lower priority (niceness ``nice``; 0: the caller's), and, in a search given a start
+    (``initial``), the other starts' jobs held for ``hold_s`` after that start's descent when the
+    workers would take every core.
 
     For a caller whose own descent is an answer on screen, which the workers must not slow: the
     dashboard, whose first answer after a slider step is the descent from the last design in its
@@ -101,9 +110,30 @@ def prefer_caller(nice: int = 10) -> None:
     time budget cut their descents (``bench_synthesis`` beside two CPU-bound programs: 5.3 s and
     a lower zeta, against 1.5 s). A pool running at another niceness is replaced at the next
     search that starts while no other search runs.
+
+    The hold is for the browser, which draws that answer meanwhile. Under Linux's autogroups (the
+    scheduler's default on desktop kernels) a niceness counts only against the processes of the
+    same session, and the browser runs in another: the workers took as much of two cores from it
+    as any program would, and plotly drew the Bode plot in 0.055-0.08 s instead of the 0.02-0.03 s
+    it takes with the cores free. With the jobs held 0.08 s, bench_app's first answer was on screen
+    about 0.02 s sooner (0.03-0.05 s at the 90th percentile) and the best design drawn 0.02-0.04 s
+    later (docs/speed.md, app change 9). When a core is left free (more cores than workers), the
+    browser draws on it and nothing is held. ``prefer_caller(0, 0.0)`` undoes both.
     """
-    global _worker_nice
+    global _worker_nice, _hold_s
     _worker_nice = int(nice)
+    _hold_s = max(0.0, float(hold_s))
+
+
+def _hold(cancel: CancelToken | None) -> None:
+    """Wait :data:`_hold_s` (prefer_caller) when the workers take every core, cancellable."""
+    if _hold_s <= 0.0 or _workers() < (os.cpu_count() or 1):
+        return
+    end = time.monotonic() + _hold_s
+    while (left := end - time.monotonic()) > 0:
+        raise_if_cancelled(cancel)
+        time.sleep(min(0.01, left))
+    raise_if_cancelled(cancel)
 
 
 def _init_worker(shared, nice: int = 0) -> None:
@@ -467,6 +497,8 @@ def search(
         # the given start first, before the other starts are even searched for: the dashboard's
         # first answer after a slider step comes as fast as one descent from the last design
         state.descend_here(Recipe("last design", initial))
+        if parallel:
+            _hold(cancel)  # while the dashboard's browser draws that answer (prefer_caller)
     bases = _baseline_recipes(structure, baselines)
     leads, note = None, ""
     if not bases and not (parallel and initial is not None):

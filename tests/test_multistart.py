@@ -6,6 +6,7 @@ the others finish."""
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -249,6 +250,7 @@ def test_workers_run_at_the_callers_priority_unless_the_caller_asks_to_be_prefer
     its server's first answer to come first (prefer_caller), and the pool is started again at
     that niceness by the next search, with the same design."""
     monkeypatch.setattr(multistart, "_worker_nice", 0)
+    monkeypatch.setattr(multistart, "_hold_s", 0.0)  # prefer_caller sets it too: restored after
     r0 = search(frf, SPEC, Structure(), budget_s=600.0)
     assert set(_worker_niceness()) == {0}
     pool = multistart._pool
@@ -260,3 +262,59 @@ def test_workers_run_at_the_callers_priority_unless_the_caller_asks_to_be_prefer
     multistart.prefer_caller(0)
     search(frf, SPEC, Structure(), budget_s=600.0)
     assert set(_worker_niceness()) == {0}
+
+
+TIGHTER = Spec(gm=SPEC.gm + 0.05, pm_deg=SPEC.pm_deg, mt=SPEC.mt)
+
+
+def _timed_search(frf, start, monkeypatch, cores: int, cancel_at_answer: bool = False):
+    """A search given ``start`` (the found design), on a slightly tighter spec, with
+    prefer_caller's hold at 1 s on a machine of ``cores`` cores (two workers): (the time of the
+    first answer, of the first job sent to the workers or None, the result or the exception)."""
+    monkeypatch.setattr(multistart, "_hold_s", 1.0)
+    monkeypatch.setattr(multistart, "_workers", lambda: 2)
+    monkeypatch.setattr(multistart.os, "cpu_count", lambda: cores)
+    sent: list[float] = []
+    send = multistart._Workers.send
+
+    def timed_send(self, fn, recipe):
+        sent.append(time.monotonic())
+        return send(self, fn, recipe)
+
+    monkeypatch.setattr(multistart._Workers, "send", timed_send)
+    answers: list[float] = []
+    cancel = threading.Event()
+
+    def on_result(r):
+        answers.append(time.monotonic())
+        if cancel_at_answer:
+            cancel.set()  # the next slider step withdraws the search while the browser draws
+
+    try:
+        out = search(frf, TIGHTER, Structure(), start, budget_s=600.0, cancel=cancel, on_result=on_result)
+    except Cancelled as exc:
+        out = exc
+    return answers[0], (sent[0] if sent else None), out
+
+
+def test_the_workers_jobs_wait_the_hold_after_the_first_answer_when_they_take_every_core(frf, found, monkeypatch):
+    # two workers on two cores: the browser drawing the first answer would share both with them
+    answer, first_job, out = _timed_search(frf, found.controller, monkeypatch, cores=2)
+    assert out.feasible and first_job is not None
+    assert first_job - answer >= 1.0 - 1e-3
+    # the same design as a search without the hold: only the jobs' timing changed
+    monkeypatch.setattr(multistart, "_hold_s", 0.0)
+    plain = search(frf, TIGHTER, Structure(), found.controller, budget_s=600.0)
+    assert plain.zeta_rad_s == out.zeta_rad_s
+    np.testing.assert_array_equal(plain.controller.num, out.controller.num)
+
+
+def test_nothing_is_held_when_a_core_is_left_free(frf, found, monkeypatch):
+    answer, first_job, out = _timed_search(frf, found.controller, monkeypatch, cores=8)
+    assert out.feasible and first_job is not None
+    assert first_job - answer < 1.0  # sent at once (milliseconds), not after the 1 s hold
+
+
+def test_a_search_cancelled_during_the_hold_sends_no_job(frf, found, monkeypatch):
+    answer, first_job, out = _timed_search(frf, found.controller, monkeypatch, cores=2, cancel_at_answer=True)
+    assert isinstance(out, Cancelled) and first_job is None
