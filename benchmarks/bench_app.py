@@ -417,7 +417,7 @@ def main() -> None:
                     wait(lambda: session.draws > before)
                     first_c = drawn(session).design.controller
                     changed = not (np.allclose(first_c.num, before_c.num, rtol=1e-9, atol=0) and np.allclose(first_c.den, before_c.den, rtol=1e-9, atol=0))
-                    browser_s = painted_ms = down_ms = None
+                    browser_s = painted_ms = None
                     if changed and args.polled:
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)
                         browser_s = time.perf_counter() - t0
@@ -431,7 +431,6 @@ def main() -> None:
                         paint = "t => window.__fjr.paints.find(x => x.after === t) ?? null"
                         page.wait_for_function(paint, arg=drawn_ms, polling=5, timeout=120_000)
                         painted_ms = page.evaluate(paint, drawn_ms)["t"]
-                        down_ms = page.evaluate("t => window.__fjr.downs.find(x => x >= t) ?? null", t0_epoch * 1000.0)
                         wait(lambda: page.evaluate(SIGNATURE) != before_sig)  # untimed: the plot shows new data
                     # then the whole search: the best start drawn when it is better
                     wait(lambda: not session.worker.busy)
@@ -447,8 +446,8 @@ def main() -> None:
                         stages["first"] = browser_s
                     if painted_ms is not None:
                         stages["painted"] = (painted_ms - drawn_ms) / 1000.0
-                        if down_ms is not None:
-                            stages["event_painted"] = (painted_ms - down_ms) / 1000.0
+                        if stages.get("click_event") is not None:  # the page's input event, from step_stages
+                            stages["event_painted"] = painted_ms / 1000.0 - t0_epoch - stages["click_event"]
                     for k, v in stages.items():
                         if v is not None:
                             row.setdefault(k, []).append(v)
